@@ -1,0 +1,486 @@
+"""The 28-state SINS model (SPEC §2, paper eqs. 1–2): dynamics, observation, noise, Jacobians.
+
+Everything is batched on the leading axis: ``propagate`` takes ``(28,)`` or ``(N, 28)`` and
+serves one EKF mean, 57 sigma points and 10⁵ particles through the same code.
+
+Continuous dynamics (paper eq. 1, with the Gauss–Markov sign fixed, SPEC §2)::
+
+    ṙ = v
+    v̇ = g_n(r) + C(Q) a − 2 ω_ie^n × v
+    Q̇ = ½ Ω(ω) Q
+    ȧ = w_a,  ω̇ = w_ω                         (random walks, PSD q_a, q_ω)
+    ṡ = −(s − s̄)/τ_s + w_s,  ḃ = −(b − b̄)/τ_b + w_b   (first-order Gauss–Markov)
+
+The Gauss–Markov processes revert to the configured prior mean s̄, b̄ (the sensor table's
+"mean"); with a zero mean this is exactly SPEC's ṡ = −s/τ + w. Their driving noise is chosen
+so the stationary SD equals the configured SD: q = 2σ²/τ, discretised exactly as
+Φ = e^(−dt/τ), Q_d = σ²(1 − e^(−2dt/τ)).
+
+Observation (paper eq. 2, with Earth rate added to the gyro channel)::
+
+    Y_a = (I + S_a) a + b_a + n_a
+    Y_ω = (I + S_ω)(ω + C(Q)ᵀ ω_ie^n) + b_ω + n_ω
+
+Propagation over one epoch holds a and ω constant (their random walks have zero-mean
+increments) and integrates (r, v, Q) with classical RK4 in M sub-steps, where M is chosen so
+no sub-step turns more than ``max_substep_angle_rad``. The one-epoch transition Jacobian is
+the exact derivative of that discrete map (tangent-linear RK4), not a first-order
+approximation, so the EKF and the Cramér–Rao bound linearise the same map the sigma-point
+filters and particles go through.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sinsd import quat
+from sinsd.earth import earth_rate_ned, normal_gravity, normal_gravity_dh
+from sinsd.state import BA, BW, N_OBS, N_STATE, SA, SW, A, Q, R, V, W
+
+Array = NDArray[np.float64]
+
+
+def _vec3(x: float | tuple[float, float, float] | Array) -> Array:
+    return np.broadcast_to(np.asarray(x, dtype=float), (3,)).copy()
+
+
+@dataclass(frozen=True)
+class SensorErrors:
+    """Prior of the IMU's errors (the paper's Table 1/2) and its white noise.
+
+    Means and SDs are per axis (a scalar applies to all three). ``sigma_accel_mps2`` and
+    ``sigma_gyro_radps`` are the white-noise SD of one observation as the filter sees it.
+    """
+
+    accel_noise_sd: float = 0.00170  # m/s^2, white noise SD of one reading
+    gyro_noise_sd: float = 0.00375  # rad/s
+    accel_scale_mean: float = 0.01200
+    gyro_scale_mean: float = 0.00200
+    accel_bias_mean: float = -0.02000  # m/s^2
+    gyro_bias_mean: float = -0.00250  # rad/s
+    accel_scale_sd: float = 0.00200
+    gyro_scale_sd: float = 0.00020
+    accel_bias_sd: float = 0.03000  # m/s^2
+    gyro_bias_sd: float = 0.00300  # rad/s
+    tau_scale_s: float = 3 * 3600.0  # Gauss–Markov correlation time of scale factors
+    tau_bias_s: float = 3 * 3600.0  # Gauss–Markov correlation time of biases
+
+    def mean_vector(self) -> Array:
+        """Prior mean of x[16:28] = (s_a, s_ω, b_a, b_ω)."""
+        return np.concatenate([_vec3(self.accel_scale_mean), _vec3(self.gyro_scale_mean),
+                               _vec3(self.accel_bias_mean), _vec3(self.gyro_bias_mean)])
+
+    def sd_vector(self) -> Array:
+        """Prior (and Gauss–Markov stationary) SD of x[16:28]."""
+        return np.concatenate([_vec3(self.accel_scale_sd), _vec3(self.gyro_scale_sd),
+                               _vec3(self.accel_bias_sd), _vec3(self.gyro_bias_sd)])
+
+    def tau_vector(self) -> Array:
+        return np.repeat([self.tau_scale_s, self.tau_scale_s, self.tau_bias_s,
+                          self.tau_bias_s], 3)
+
+    def obs_noise_sd(self) -> Array:
+        """SD of one 6-D observation [accel m/s², gyro rad/s]."""
+        return np.concatenate([_vec3(self.accel_noise_sd), _vec3(self.gyro_noise_sd)])
+
+
+# The paper's two sensor tables (SPEC §4).
+TABLE1 = SensorErrors()
+TABLE2 = SensorErrors(accel_noise_sd=0.00172, gyro_noise_sd=0.00310, accel_scale_mean=0.01170,
+                      gyro_scale_mean=0.00190, accel_bias_mean=-0.01950,
+                      gyro_bias_mean=-0.00242, accel_scale_sd=0.00183, gyro_scale_sd=0.00019,
+                      accel_bias_sd=0.02800, gyro_bias_sd=0.00296)
+SENSOR_TABLES: dict[str, SensorErrors] = {"table1": TABLE1, "table2": TABLE2}
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    """Configuration of the model. Tuning values are ours, not the paper's (it gives none).
+
+    q_accel: PSD of the specific-force random walk, (m/s²)²/s.
+    q_gyro: PSD of the angular-rate random walk, (rad/s)²/s.
+    q_norm_sd: SD per √s of a process noise along the quaternion itself. It keeps the 4×4
+        quaternion block of P positive definite (the attitude has 3 DOF); its size is far
+        below anything physical, and the estimate is renormalised every step.
+    """
+
+    lat0_rad: float = math.radians(56.47)
+    h0_m: float = 150.0
+    sensor: SensorErrors = field(default_factory=SensorErrors)
+    q_accel: float = 1e-4
+    q_gyro: float = 1e-6
+    q_norm_sd: float = 1e-5
+    earth_rate_in_obs: bool = True
+    max_substep_angle_rad: float = 0.2
+    min_substeps: int = 1
+
+
+class SinsModel:
+    """The model as plain functions of a parameter set; holds no estimate."""
+
+    __slots__ = ("_g_poly", "_gm_mean", "_gm_sd", "_gm_tau", "_w_ie", "params")
+
+    def __init__(self, params: ModelParams | None = None) -> None:
+        self.params = params or ModelParams()
+        self._w_ie = earth_rate_ned(self.params.lat0_rad)
+        self._gm_mean = self.params.sensor.mean_vector()
+        self._gm_sd = self.params.sensor.sd_vector()
+        self._gm_tau = self.params.sensor.tau_vector()
+        # γ(h0 − r_D) is exactly quadratic in r_D (free-air term): γ = c0 + c1 r_D + c2 r_D².
+        h0, lat = self.params.h0_m, self.params.lat0_rad
+        c2 = 0.5 * (normal_gravity(lat, h0 + 1.0) - 2 * normal_gravity(lat, h0)
+                    + normal_gravity(lat, h0 - 1.0))
+        c1 = -float(normal_gravity_dh(lat, h0))
+        self._g_poly = (float(normal_gravity(lat, h0)), c1, float(c2))
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def earth_rate(self) -> Array:
+        """ω_ie^n, rad/s."""
+        return self._w_ie
+
+    def gravity(self, r_down: Array | float) -> Array:
+        """γ at height h0 − r_D, m/s² (WGS-84 normal gravity with the free-air term)."""
+        return normal_gravity(self.params.lat0_rad, self.params.h0_m - np.asarray(r_down))
+
+    def substeps(self, x: Array, dt: float) -> int:
+        """Sub-steps M so that |ω|·dt/M <= max_substep_angle over the whole batch."""
+        w = np.asarray(x)[..., W]
+        rate = float(np.sqrt(np.max(np.sum(w * w, axis=-1)))) if w.size else 0.0
+        m = math.ceil(rate * abs(dt) / self.params.max_substep_angle_rad) if rate > 0 else 1
+        return max(self.params.min_substeps, m, 1)
+
+    # ------------------------------------------------------------------ dynamics
+    def _f_components(self, z: list, a: list, w: list) -> list:
+        """ż for z = (r, v, Q) as 10 components, constant a, ω (eq. 1).
+
+        Written with arithmetic only, so each component may be a Python float (one state) or
+        a contiguous row of a batch (component-first layout): the same algebra serves both.
+        """
+        _, _, rd, vn, ve, vd, q0, q1, q2, q3 = z
+        ax, ay, az = a
+        wx, wy, wz = w
+        wn, wdn = self._w_ie[0], self._w_ie[2]
+        c0, c1, c2 = self._g_poly
+        g = c0 + (c1 + c2 * rd) * rd
+        q00, q11, q22, q33 = q0 * q0, q1 * q1, q2 * q2, q3 * q3
+        q01, q02, q03 = q0 * q1, q0 * q2, q0 * q3
+        q12, q13, q23 = q1 * q2, q1 * q3, q2 * q3
+        can = (q00 + q11 - q22 - q33) * ax + 2 * (q12 - q03) * ay + 2 * (q13 + q02) * az
+        cae = 2 * (q12 + q03) * ax + (q00 - q11 + q22 - q33) * ay + 2 * (q23 - q01) * az
+        cad = 2 * (q13 - q02) * ax + 2 * (q23 + q01) * ay + (q00 - q11 - q22 + q33) * az
+        return [vn, ve, vd,
+                can + 2.0 * wdn * ve,
+                cae - 2.0 * (wdn * vn - wn * vd),
+                cad + g - 2.0 * wn * ve,
+                0.5 * (-q1 * wx - q2 * wy - q3 * wz),
+                0.5 * (q0 * wx - q3 * wy + q2 * wz),
+                0.5 * (q3 * wx + q0 * wy - q1 * wz),
+                0.5 * (-q2 * wx + q1 * wy + q0 * wz)]
+
+    def _f(self, z: Array, a: Array, w: Array) -> Array:
+        """Time derivative of z = (r, v, Q) (``(..., 10)``) for constant a, ω (eq. 1)."""
+        zt, at, wt = np.moveaxis(z, -1, 0), np.moveaxis(a, -1, 0), np.moveaxis(w, -1, 0)
+        return np.stack(self._f_components(list(zt), list(at), list(wt)), axis=-1)
+
+    def _jac_single(self, z: list, a: list, w: list) -> Array:
+        """∂ż/∂(r, v, Q, a, ω) for one state (10 × 16), built from floats (EKF hot path)."""
+        _, _, rd, _, _, _, q0, q1, q2, q3 = z
+        ax, ay, az = a
+        wx, wy, wz = w
+        wn, wdn = float(self._w_ie[0]), float(self._w_ie[2])
+        _, c1, c2 = self._g_poly
+        # ∂(C(Q)a)/∂Q (NOTES): columns q0 | q_v.
+        qa = q1 * ax + q2 * ay + q3 * az
+        d0 = [2 * (q0 * ax + q2 * az - q3 * ay), 2 * (q0 * ay + q3 * ax - q1 * az),
+              2 * (q0 * az + q1 * ay - q2 * ax)]
+        qv = (q1, q2, q3)
+        av = (ax, ay, az)
+        sk = ((0.0, -az, ay), (az, 0.0, -ax), (-ay, ax, 0.0))
+        dq = [[2 * ((qa if i == j else 0.0) + qv[i] * av[j] - av[i] * qv[j] - q0 * sk[i][j])
+               for j in range(3)] for i in range(3)]
+        C = [[q0*q0 + q1*q1 - q2*q2 - q3*q3, 2*(q1*q2 - q0*q3), 2*(q1*q3 + q0*q2)],
+             [2*(q1*q2 + q0*q3), q0*q0 - q1*q1 + q2*q2 - q3*q3, 2*(q2*q3 - q0*q1)],
+             [2*(q1*q3 - q0*q2), 2*(q2*q3 + q0*q1), q0*q0 - q1*q1 - q2*q2 + q3*q3]]
+        z3 = [0.0, 0.0, 0.0]
+        h = 0.5
+        rows = [
+            [0, 0, 0, 1, 0, 0, 0, 0, 0, 0, *z3, *z3],
+            [0, 0, 0, 0, 1, 0, 0, 0, 0, 0, *z3, *z3],
+            [0, 0, 0, 0, 0, 1, 0, 0, 0, 0, *z3, *z3],
+            [0, 0, 0, 0, 2 * wdn, 0, d0[0], *dq[0], *C[0], *z3],
+            [0, 0, 0, -2 * wdn, 0, 2 * wn, d0[1], *dq[1], *C[1], *z3],
+            [0, 0, c1 + 2 * c2 * rd, 0, -2 * wn, 0, d0[2], *dq[2], *C[2], *z3],
+            [0, 0, 0, 0, 0, 0, 0, -h * wx, -h * wy, -h * wz, *z3, -h * q1, -h * q2, -h * q3],
+            [0, 0, 0, 0, 0, 0, h * wx, 0, h * wz, -h * wy, *z3, h * q0, -h * q3, h * q2],
+            [0, 0, 0, 0, 0, 0, h * wy, -h * wz, 0, h * wx, *z3, h * q3, h * q0, -h * q1],
+            [0, 0, 0, 0, 0, 0, h * wz, h * wy, -h * wx, 0, *z3, -h * q2, h * q1, h * q0],
+        ]
+        return np.array(rows, dtype=float)
+
+    def _jac_f(self, z: Array, a: Array, w: Array) -> Array:
+        """∂ż/∂(r, v, Q, a, ω): ``(..., 10, 16)``, analytic (NOTES: EKF Jacobians)."""
+        batch = z.shape[:-1]
+        J = np.zeros((*batch, 10, 16))
+        q = z[..., 6:10]
+        J[..., 0:3, 3:6] = np.eye(3)
+        J[..., 5, 2] = self._g_poly[1] + 2.0 * self._g_poly[2] * z[..., 2]
+        wn, wd = self._w_ie[0], self._w_ie[2]
+        J[..., 3, 4] = 2.0 * wd
+        J[..., 4, 3] = -2.0 * wd
+        J[..., 4, 5] = 2.0 * wn
+        J[..., 5, 4] = -2.0 * wn
+        J[..., 3:6, 6:10] = _d_rotate_dq(q, a)
+        J[..., 3:6, 10:13] = quat.dcm(q)
+        J[..., 6:10, 6:10] = 0.5 * quat.omega_matrix(w)
+        J[..., 6:10, 13:16] = 0.5 * quat.xi_matrix(q)
+        return J
+
+    def propagate(self, x: Array, dt: float) -> Array:
+        """x(t + dt) from x(t), batched ``(..., 28)`` (RK4 on (r, v, Q); exact GM decay)."""
+        x = np.asarray(x, dtype=float)
+        out = x.copy()
+        m = self.substeps(x, dt)
+        h = dt / m
+        if x.ndim == 1:
+            z = x[:10].tolist()
+            a, w = x[A].tolist(), x[W].tolist()
+            for _ in range(m):
+                z = self._rk4_components(z, a, w, h)
+            out[:10] = z
+        else:
+            xt = np.ascontiguousarray(np.moveaxis(x, -1, 0))  # component-first
+            z = list(xt[:10])
+            a, w = list(xt[A]), list(xt[W])
+            for _ in range(m):
+                z = self._rk4_components(z, a, w, h)
+            out[..., :10] = np.stack(z, axis=-1)
+        phi = np.exp(-abs(dt) / self._gm_tau)
+        out[..., 16:] = self._gm_mean + phi * (x[..., 16:] - self._gm_mean)
+        return out
+
+    def _rk4_components(self, z: list, a: list, w: list, h: float) -> list:
+        """One classical RK4 step of ż = f(z) on component lists."""
+        f = self._f_components
+        k1 = f(z, a, w)
+        k2 = f([zi + 0.5 * h * ki for zi, ki in zip(z, k1, strict=True)], a, w)
+        k3 = f([zi + 0.5 * h * ki for zi, ki in zip(z, k2, strict=True)], a, w)
+        k4 = f([zi + h * ki for zi, ki in zip(z, k3, strict=True)], a, w)
+        return [zi + (h / 6.0) * (p + 2.0 * q + 2.0 * r + s)
+                for zi, p, q, r, s in zip(z, k1, k2, k3, k4, strict=True)]
+
+    def propagate_jacobian(self, x: Array, dt: float) -> tuple[Array, Array]:
+        """(x(t + dt), F) with F = ∂x(t+dt)/∂x(t), the exact Jacobian of :meth:`propagate`.
+
+        Tangent-linear RK4: with E = [[S], [0, I₆]] (16 × 16) the sensitivity of the stage
+        argument to (z₀, a, ω), each stage's derivative is dk = J_f(stage) · E. One state
+        only (the EKF and the CRB call it per state); ``_jac_f`` is the batched twin.
+        """
+        x = np.asarray(x, dtype=float)
+        a, w = x[A].tolist(), x[W].tolist()
+        z = x[:10].copy()
+        S = np.zeros((10, 16))
+        S[:, :10] = np.eye(10)
+        E = np.zeros((16, 16))
+        E[10:, 10:] = np.eye(6)
+        m = self.substeps(x, dt)
+        h = dt / m
+        f, jac = self._f_components, self._jac_single
+
+        def stage(zs: Array, Ss: Array) -> tuple[Array, Array]:
+            E[:10] = Ss
+            zl = zs.tolist()
+            return np.array(f(zl, a, w)), jac(zl, a, w) @ E
+
+        for _ in range(m):
+            k1, d1 = stage(z, S)
+            k2, d2 = stage(z + 0.5 * h * k1, S + 0.5 * h * d1)
+            k3, d3 = stage(z + 0.5 * h * k2, S + 0.5 * h * d2)
+            k4, d4 = stage(z + h * k3, S + h * d3)
+            z = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            S = S + (h / 6.0) * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+        out = x.copy()
+        out[:10] = z
+        phi = np.exp(-abs(dt) / self._gm_tau)
+        out[16:] = self._gm_mean + phi * (x[16:] - self._gm_mean)
+        F = np.zeros((N_STATE, N_STATE))
+        F[:10, :16] = S
+        idx = np.arange(10, 16)
+        F[idx, idx] = 1.0
+        idx = np.arange(16, 28)
+        F[idx, idx] = phi
+        return out, F
+
+    # ------------------------------------------------------------------ observation
+    def _w_ib(self, x: Array) -> Array:
+        """ω_ib = ω + C(Q)ᵀ ω_ie^n, body, rad/s (what a gyro measures)."""
+        if not self.params.earth_rate_in_obs:
+            return x[..., W]
+        q = x[..., Q]
+        return x[..., W] + quat.rotate_t(q, np.broadcast_to(self._w_ie, q.shape[:-1] + (3,)))
+
+    def observe(self, x: Array) -> Array:
+        """h(x) = [(I + S_a) a + b_a, (I + S_ω) ω_ib + b_ω], ``(..., 6)`` (eq. 2)."""
+        x = np.asarray(x, dtype=float)
+        ya = (1.0 + x[..., SA]) * x[..., A] + x[..., BA]
+        yw = (1.0 + x[..., SW]) * self._w_ib(x) + x[..., BW]
+        return np.concatenate([ya, yw], axis=-1)
+
+    def observe_jacobian(self, x: Array) -> Array:
+        """H = ∂h/∂x, ``(..., 6, 28)``, analytic."""
+        x = np.asarray(x, dtype=float)
+        batch = x.shape[:-1]
+        H = np.zeros((*batch, N_OBS, N_STATE))
+        i3 = np.arange(3)
+        H[..., i3, A.start + i3] = 1.0 + x[..., SA]
+        H[..., i3, SA.start + i3] = x[..., A]
+        H[..., i3, BA.start + i3] = 1.0
+        H[..., 3 + i3, W.start + i3] = 1.0 + x[..., SW]
+        H[..., 3 + i3, SW.start + i3] = self._w_ib(x)
+        H[..., 3 + i3, BW.start + i3] = 1.0
+        if self.params.earth_rate_in_obs:
+            q = x[..., Q]
+            u = np.broadcast_to(self._w_ie, batch + (3,))
+            H[..., 3:6, Q] = (1.0 + x[..., SW])[..., :, None] * _d_rotate_t_dq(q, u)
+        return H
+
+    def obs_noise_cov(self, count: int = 1, floor_sd: Array | None = None) -> Array:
+        """R of an epoch observation averaging ``count`` samples: diag(σ²)/count, floored."""
+        sd = self.params.sensor.obs_noise_sd() / math.sqrt(max(count, 1))
+        if floor_sd is not None:
+            sd = np.maximum(sd, floor_sd)
+        return np.diag(sd**2)
+
+    # ------------------------------------------------------------------ process noise
+    def _chain_factors(self, dt: float) -> tuple[Array, Array]:
+        """Cholesky factors of the integrated random walks, one axis.
+
+        a-chain over (ΔW, ∫W, ∫∫W): q_a [[dt, dt²/2, dt³/6], [dt²/2, dt³/3, dt⁴/8],
+        [dt³/6, dt⁴/8, dt⁵/20]]; ω-chain over (ΔW, ∫W): q_ω [[dt, dt²/2], [dt²/2, dt³/3]].
+        """
+        return _chain_factors(self.params.q_accel, self.params.q_gyro, abs(float(dt)))
+
+    def process_noise_factor(self, x: Array, dt: float) -> Array:
+        """G (28 × 31) with Q_d = G Gᵀ, evaluated at the state x (one state, not a batch).
+
+        Columns: 9 for the specific-force random walk and its once/twice integrated effect on
+        v and r (rotated to nav by C(Q)); 6 for the angular-rate walk and its integrated
+        effect on Q (through ½Ξ(Q)); 12 exact Gauss–Markov increments; 1 along Q for the
+        quaternion-norm term.
+        """
+        x = np.asarray(x, dtype=float)
+        la, lw = self._chain_factors(dt)
+        q = x[Q]
+        C = quat.dcm(q)
+        Xi = 0.5 * quat.xi_matrix(q)
+        G = np.zeros((N_STATE, 31))
+        # a-chain: column 3i+j drives axis i with row j of the factor.
+        G[A.start + _I3[:, None], 3 * _I3[:, None] + _I3[None, :]] = la[0][None, :]
+        G[V, :9] = (C[:, :, None] * la[1][None, None, :]).reshape(3, 9)
+        G[R, :9] = (C[:, :, None] * la[2][None, None, :]).reshape(3, 9)
+        G[W.start + _I3[:, None], 9 + 2 * _I3[:, None] + np.arange(2)[None, :]] = lw[0][None, :]
+        G[Q, 9:15] = (Xi[:, :, None] * lw[1][None, None, :]).reshape(4, 6)
+        gm = self._gm_sd * np.sqrt(-np.expm1(-2.0 * abs(dt) / self._gm_tau))
+        G[_I12 + 16, _I12 + 15] = gm
+        G[Q, 27] = self.params.q_norm_sd * math.sqrt(abs(dt)) * q / np.linalg.norm(q)
+        return G
+
+    def process_noise(self, x: Array, dt: float) -> Array:
+        """Q_d = G Gᵀ (28 × 28) at state x."""
+        G = self.process_noise_factor(x, dt)
+        return G @ G.T
+
+    def sample_process_noise(self, X: Array, dt: float, rng: np.random.Generator) -> Array:
+        """Draws of the process noise for a batch ``(N, 28)``, rotated per particle by C(Q_i)."""
+        X = np.atleast_2d(X)
+        n = X.shape[0]
+        la, lw = self._chain_factors(dt)
+        xa = rng.standard_normal((n, 3, 3)) @ la.T  # per axis: (ΔW, ∫W, ∫∫W)
+        xw = rng.standard_normal((n, 3, 2)) @ lw.T
+        q = X[:, Q]
+        out = np.zeros_like(X)
+        out[:, A] = xa[:, :, 0]
+        out[:, V] = quat.rotate(q, xa[:, :, 1])
+        out[:, R] = quat.rotate(q, xa[:, :, 2])
+        out[:, W] = xw[:, :, 0]
+        xi = 0.5 * quat.xi_matrix(q)  # (N, 4, 3)
+        qn = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        out[:, Q] = (np.einsum("nij,nj->ni", xi, xw[:, :, 1])
+                     + self.params.q_norm_sd * math.sqrt(abs(dt))
+                     * rng.standard_normal((n, 1)) * qn)
+        gm = self._gm_sd * np.sqrt(-np.expm1(-2.0 * abs(dt) / self._gm_tau))
+        out[:, 16:] = gm * rng.standard_normal((n, 12))
+        return out
+
+    # ------------------------------------------------------------------ initial belief
+    def initial_covariance(self, q: Array, *, pos_sd: Array, vel_sd: Array, att_sd_rad: Array,
+                           accel_sd: float, rate_sd: float) -> Array:
+        """P₀ from per-axis SDs. Attitude SD is a small rotation in body axes mapped to the
+        quaternion by ½Ξ(Q); the quaternion-norm direction gets ``q_norm_sd``² (1 s worth)."""
+        P = np.zeros((N_STATE, N_STATE))
+        P[R, R] = np.diag(_vec3(pos_sd) ** 2)
+        P[V, V] = np.diag(_vec3(vel_sd) ** 2)
+        Xi = 0.5 * quat.xi_matrix(q)
+        qn = q / np.linalg.norm(q)
+        P[Q, Q] = Xi @ np.diag(_vec3(att_sd_rad) ** 2) @ Xi.T + self.params.q_norm_sd**2 * np.outer(
+            qn, qn)
+        P[A, A] = np.eye(3) * accel_sd**2
+        P[W, W] = np.eye(3) * rate_sd**2
+        idx = np.arange(16, 28)
+        P[idx, idx] = self._gm_sd**2
+        return P
+
+
+_I3 = np.arange(3)
+_I12 = np.arange(12)
+
+
+@functools.lru_cache(maxsize=64)
+def _chain_factors(q_accel: float, q_gyro: float, t: float) -> tuple[Array, Array]:
+    ka = q_accel * np.array([[t, t**2 / 2, t**3 / 6],
+                             [t**2 / 2, t**3 / 3, t**4 / 8],
+                             [t**3 / 6, t**4 / 8, t**5 / 20]])
+    kw = q_gyro * np.array([[t, t**2 / 2], [t**2 / 2, t**3 / 3]])
+    la, lw = np.linalg.cholesky(ka), np.linalg.cholesky(kw)
+    la.setflags(write=False)
+    lw.setflags(write=False)
+    return la, lw
+
+
+def _d_rotate_dq(q: Array, a: Array) -> Array:
+    """∂(C(Q) a)/∂Q, ``(..., 3, 4)``: [2(q0 a + q_v × a), 2(q_vᵀa I + q_v aᵀ − a q_vᵀ − q0[a×])]."""
+    q0 = q[..., 0]
+    qv = q[..., 1:4]
+    out = np.empty((*q.shape[:-1], 3, 4))
+    out[..., :, 0] = 2.0 * (q0[..., None] * a + np.cross(qv, a))
+    qa = np.sum(qv * a, axis=-1)
+    M = (qa[..., None, None] * np.eye(3) + qv[..., :, None] * a[..., None, :]
+         - a[..., :, None] * qv[..., None, :] - q0[..., None, None] * _skew(a))
+    out[..., :, 1:] = 2.0 * M
+    return out
+
+
+def _d_rotate_t_dq(q: Array, u: Array) -> Array:
+    """∂(C(Q)ᵀ u)/∂Q, ``(..., 3, 4)``: [2(q0 u − q_v × u), 2(q_vᵀu I + q_v uᵀ − u q_vᵀ + q0[u×])]."""
+    q0 = q[..., 0]
+    qv = q[..., 1:4]
+    out = np.empty((*q.shape[:-1], 3, 4))
+    out[..., :, 0] = 2.0 * (q0[..., None] * u - np.cross(qv, u))
+    qu = np.sum(qv * u, axis=-1)
+    M = (qu[..., None, None] * np.eye(3) + qv[..., :, None] * u[..., None, :]
+         - u[..., :, None] * qv[..., None, :] + q0[..., None, None] * _skew(u))
+    out[..., :, 1:] = 2.0 * M
+    return out
+
+
+def _skew(v: Array) -> Array:
+    """[v×], ``(..., 3, 3)``."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    o = np.zeros_like(x)
+    return np.stack([np.stack([o, -z, y], -1), np.stack([z, o, -x], -1),
+                     np.stack([-y, x, o], -1)], -2)
