@@ -124,6 +124,7 @@ class SinsModel:
     """The model as plain functions of a parameter set; holds no estimate."""
 
     __slots__ = ("_g_poly", "_gm_mean", "_gm_sd", "_gm_tau", "_w_ie", "params")
+    n = N_STATE
 
     def __init__(self, params: ModelParams | None = None) -> None:
         self.params = params or ModelParams()
@@ -139,6 +140,13 @@ class SinsModel:
         self._g_poly = (float(normal_gravity(lat, h0)), c1, float(c2))
 
     # ------------------------------------------------------------------ helpers
+    @staticmethod
+    def normalize(x: Array) -> Array:
+        """x with its quaternion scaled to unit norm (in place; also returned)."""
+        q = x[..., Q]
+        x[..., Q] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        return x
+
     @property
     def earth_rate(self) -> Array:
         """ω_ie^n, rad/s."""
@@ -322,7 +330,7 @@ class SinsModel:
         if not self.params.earth_rate_in_obs:
             return x[..., W]
         q = x[..., Q]
-        return x[..., W] + quat.rotate_t(q, np.broadcast_to(self._w_ie, q.shape[:-1] + (3,)))
+        return x[..., W] + quat.rotate_t(q, np.broadcast_to(self._w_ie, (*q.shape[:-1], 3)))
 
     def observe(self, x: Array) -> Array:
         """h(x) = [(I + S_a) a + b_a, (I + S_ω) ω_ib + b_ω], ``(..., 6)`` (eq. 2)."""
@@ -345,7 +353,7 @@ class SinsModel:
         H[..., 3 + i3, BW.start + i3] = 1.0
         if self.params.earth_rate_in_obs:
             q = x[..., Q]
-            u = np.broadcast_to(self._w_ie, batch + (3,))
+            u = np.broadcast_to(self._w_ie, (*batch, 3))
             H[..., 3:6, Q] = (1.0 + x[..., SW])[..., :, None] * _d_rotate_t_dq(q, u)
         return H
 
@@ -466,7 +474,8 @@ def _d_rotate_dq(q: Array, a: Array) -> Array:
 
 
 def _d_rotate_t_dq(q: Array, u: Array) -> Array:
-    """∂(C(Q)ᵀ u)/∂Q, ``(..., 3, 4)``: [2(q0 u − q_v × u), 2(q_vᵀu I + q_v uᵀ − u q_vᵀ + q0[u×])]."""
+    """∂(C(Q)ᵀ u)/∂Q, ``(..., 3, 4)``:
+    [2(q0 u − q_v × u), 2(q_vᵀu I + q_v uᵀ − u q_vᵀ + q0[u×])]."""
     q0 = q[..., 0]
     qv = q[..., 1:4]
     out = np.empty((*q.shape[:-1], 3, 4))
@@ -484,3 +493,28 @@ def _skew(v: Array) -> Array:
     o = np.zeros_like(x)
     return np.stack([np.stack([o, -z, y], -1), np.stack([z, o, -x], -1),
                      np.stack([-y, x, o], -1)], -2)
+
+
+def initial_state(model: SinsModel, *, r_ned: Array, v_ned: Array, q: Array, y0: Array,
+                  pos_sd: Array | float, vel_sd: Array | float, att_sd_rad: Array | float,
+                  accel_sd: float = 1.0, rate_sd: float = 0.1) -> tuple[Array, Array]:
+    """(x₀, P₀) from initial conditions (e.g. a GNSS fix) and the first IMU reading ``y0``.
+
+    Scale factors and biases start at the sensor prior (table mean, SD). The specific force
+    and rate start at the first reading corrected by the nominal parameters,
+    a₀ = (Y_a − b̄_a)/(1 + s̄_a), ω₀ = (Y_ω − b̄_ω)/(1 + s̄_ω) − C(Q)ᵀω_ie, with vague SDs
+    (``accel_sd`` m/s², ``rate_sd`` rad/s): a linearisation point, not information — the
+    first update with y0 carries the information and its correlation with the biases.
+    """
+    sens = model.params.sensor
+    mu = sens.mean_vector()
+    x = np.zeros(N_STATE)
+    x[R], x[V] = r_ned, v_ned
+    x[Q] = np.asarray(q, float) / np.linalg.norm(q)
+    x[A] = (y0[:3] - mu[6:9]) / (1.0 + mu[0:3])
+    w_ie_b = quat.rotate_t(x[Q], model.earth_rate) if model.params.earth_rate_in_obs else 0.0
+    x[W] = (y0[3:] - mu[9:12]) / (1.0 + mu[3:6]) - w_ie_b
+    x[16:] = mu
+    P = model.initial_covariance(x[Q], pos_sd=pos_sd, vel_sd=vel_sd, att_sd_rad=att_sd_rad,
+                                 accel_sd=accel_sd, rate_sd=rate_sd)
+    return x, P

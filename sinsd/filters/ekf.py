@@ -1,0 +1,49 @@
+"""Extended Kalman filter (Sage & Melsa) with analytic Jacobians and the Joseph-form update.
+
+Predict:  x⁻ = f(x),  P⁻ = F P Fᵀ + G Gᵀ          (F: exact Jacobian of the one-epoch map)
+Update:   S = H P⁻ Hᵀ + R,  K = P⁻ Hᵀ S⁻¹,  x = x⁻ + K ν,
+          P = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ       (Joseph form: PSD for any K)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+
+from sinsd.filters.base import Array, Filter, Gaussian, StepDiagnostics
+from sinsd.filters.linalg import min_diag, safe_cholesky, symmetrize
+
+
+class EKF(Filter):
+    name = "ekf"
+
+    def initialize(self, x0: Array, P0: Array, *, rng: np.random.Generator | None = None
+                   ) -> Gaussian:
+        repairs: dict[str, int] = {}
+        L, P = safe_cholesky(symmetrize(np.asarray(P0, float), repairs), repairs)
+        return Gaussian(self.model.normalize(np.asarray(x0, float).copy()), P, L)
+
+    def predict(self, belief: Gaussian, dt: float, *, rng: np.random.Generator | None = None
+                ) -> Gaussian:
+        x, F = self.model.propagate_jacobian(belief.x, dt)
+        G = self.model.process_noise_factor(belief.x, dt)
+        P = F @ belief.P @ F.T + G @ G.T
+        return Gaussian(x, P)
+
+    def update(self, belief: Gaussian, y: Array, R: Array, *,
+               rng: np.random.Generator | None = None) -> tuple[Gaussian, StepDiagnostics]:
+        repairs: dict[str, int] = {}
+        x, P = belief.x, belief.P
+        H = self.model.observe_jacobian(x)
+        nu = y - self.model.observe(x)
+        PHt = P @ H.T
+        S = H @ PHt + R
+        cS = sla.cho_factor(S, lower=True, check_finite=False)
+        K = sla.cho_solve(cS, PHt.T, check_finite=False).T
+        IKH = np.eye(x.size) - K @ H
+        P = IKH @ P @ IKH.T + K @ R @ K.T
+        x = self.model.normalize(x + K @ nu)
+        P = symmetrize(P, repairs)
+        L, P = safe_cholesky(P, repairs)
+        nis = float(nu @ sla.cho_solve(cS, nu, check_finite=False))
+        return Gaussian(x, P, L), StepDiagnostics(nu, S, nis, min_diag(L), repairs)

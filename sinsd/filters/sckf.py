@@ -1,0 +1,84 @@
+"""Square-root cubature Kalman filter (Arasaratnam & Haykin 2009, 2008).
+
+The covariance is kept as a lower-triangular factor S (P = S Sᵀ) and changed only by QR
+(Tria); after ``initialize`` no Cholesky of a full covariance is ever taken. With m = 2n
+cubature points and weighted centred matrices χ* = (X⁻ − x⁻)ᵀ/√m:
+
+    predict:  S⁻ = Tria([χ*, G])                                  (a 28 × 59 QR)
+    update:   𝒳 = (X − x⁻)ᵀ/√m,  𝒵 = (Z − ẑ)ᵀ/√m,  S_zz = Tria([𝒵, S_R]),
+              P_xz = 𝒳 𝒵ᵀ,  K = (P_xz / S_zzᵀ) / S_zz,
+              x = x⁻ + K ν,  S = Tria([𝒳 − K 𝒵, K S_R]),  NIS = ‖S_zz⁻¹ ν‖²
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from sinsd.filters.base import Array, Filter, StepDiagnostics
+from sinsd.filters.linalg import min_diag, safe_cholesky, symmetrize, tria
+
+
+@dataclass(frozen=True, slots=True)
+class SqrtGaussian:
+    """Mean ``x`` and lower-triangular factor ``S`` of the covariance."""
+
+    x: Array
+    S: Array
+
+    @property
+    def mean(self) -> Array:
+        return self.x
+
+    @property
+    def cov(self) -> Array:
+        return self.S @ self.S.T
+
+
+class SCKF(Filter):
+    name = "sckf"
+
+    def __init__(self, model) -> None:
+        super().__init__(model)
+        n = model.n
+        e = math.sqrt(n) * np.eye(n)
+        self._xi = np.vstack([e, -e])
+        self._sqrt_m = math.sqrt(2 * n)
+
+    def initialize(self, x0: Array, P0: Array, *, rng: np.random.Generator | None = None
+                   ) -> SqrtGaussian:
+        repairs: dict[str, int] = {}
+        L, _ = safe_cholesky(symmetrize(np.asarray(P0, float), repairs), repairs)
+        return SqrtGaussian(self.model.normalize(np.asarray(x0, float).copy()), L)
+
+    def predict(self, belief: SqrtGaussian, dt: float, *,
+                rng: np.random.Generator | None = None) -> SqrtGaussian:
+        Xp = self.model.propagate(belief.x + self._xi @ belief.S.T, dt)
+        x = Xp.mean(axis=0)
+        chi = (Xp - x).T / self._sqrt_m
+        G = self.model.process_noise_factor(belief.x, dt)
+        return SqrtGaussian(x, tria(np.hstack([chi, G])))
+
+    def update(self, belief: SqrtGaussian, y: Array, R: Array, *,
+               rng: np.random.Generator | None = None) -> tuple[SqrtGaussian, StepDiagnostics]:
+        x0, S = belief.x, belief.S
+        X = x0 + self._xi @ S.T
+        Z = self.model.observe(X)
+        z = Z.mean(axis=0)
+        Xc = (X - x0).T / self._sqrt_m
+        Zc = (Z - z).T / self._sqrt_m
+        SR = np.linalg.cholesky(R)  # R is the (small, diagonal) observation noise, not P
+        Szz = tria(np.hstack([Zc, SR]))
+        Pxz = Xc @ Zc.T
+        K = sla.solve_triangular(Szz, sla.solve_triangular(Szz, Pxz.T, lower=True,
+                                                           check_finite=False),
+                                 lower=True, trans="T", check_finite=False).T
+        nu = y - z
+        x = self.model.normalize(x0 + K @ nu)
+        Snew = tria(np.hstack([Xc - K @ Zc, K @ SR]))
+        e = sla.solve_triangular(Szz, nu, lower=True, check_finite=False)
+        return SqrtGaussian(x, Snew), StepDiagnostics(nu, Szz @ Szz.T, float(e @ e),
+                                                      min_diag(Snew), {})

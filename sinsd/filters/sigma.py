@@ -1,0 +1,110 @@
+"""Sigma-point Kalman filters: the cubature KF and the unscented KF share everything but the
+point set (STYLE lesson 5).
+
+With unit points ξᵢ and weights (wᵐ, wᶜ), points X = x̂ + L ξ (L Lᵀ = P) and centred moments:
+
+    predict:  X⁻ = f(X),  x⁻ = Σ wᵐ X⁻,  P⁻ = Σ wᶜ (X⁻ − x⁻)(X⁻ − x⁻)ᵀ + G Gᵀ
+    update:   points redrawn from (x⁻, P⁻);  Z = h(X),  ẑ = Σ wᵐ Z,
+              P_zz = Σ wᶜ (Z − ẑ)(Z − ẑ)ᵀ + R,  P_xz = Σ wᶜ (X − x⁻)(Z − ẑ)ᵀ,
+              K = P_xz P_zz⁻¹,  x = x⁻ + K ν,  P = P⁻ − K P_zz Kᵀ
+
+CKF (Arasaratnam & Haykin 2009): 2n points √n[I, −I], weights 1/(2n).
+
+UKF (Julier & Uhlmann 2000, scaled UT): 2n+1 points at ±√(n+λ) with λ = α²(n+κ) − n.
+We use α = 1, κ = 0, β = 2: λ = 0, so wᵐ₀ = 0, wᶜ₀ = β = 2, wᵢ = 1/(2n). No weight is
+negative, so P⁻ is a sum of PSD terms. The common α = 1e-3 gives wᵐ₀ ≈ −10⁶ at n = 28 and
+Julier's κ = 3 − n gives −8.3; both broke the covariance in trials (NOTES). With this choice
+the UKF is the CKF plus a centre point carrying β's fourth-moment correction.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.linalg as sla
+
+from sinsd.filters.base import Array, Filter, Gaussian, StepDiagnostics
+from sinsd.filters.linalg import min_diag, safe_cholesky, symmetrize
+
+
+class SigmaPointFilter(Filter):
+    """Shared predict/update; subclasses define :meth:`unit_points`."""
+
+    def __init__(self, model) -> None:
+        super().__init__(model)
+        self._xi, self._wm, self._wc = self.unit_points(model.n)
+
+    def unit_points(self, n: int) -> tuple[Array, Array, Array]:
+        """(ξ (m, n), wᵐ (m,), wᶜ (m,))."""
+        raise NotImplementedError
+
+    def _points(self, x: Array, L: Array) -> Array:
+        return x + self._xi @ L.T
+
+    def initialize(self, x0: Array, P0: Array, *, rng: np.random.Generator | None = None
+                   ) -> Gaussian:
+        repairs: dict[str, int] = {}
+        L, P = safe_cholesky(symmetrize(np.asarray(P0, float), repairs), repairs)
+        return Gaussian(self.model.normalize(np.asarray(x0, float).copy()), P, L)
+
+    def _factor(self, belief: Gaussian, repairs: dict[str, int]) -> tuple[Array, Array]:
+        if belief.L is not None:
+            return belief.L, belief.P
+        return safe_cholesky(belief.P, repairs)
+
+    def predict(self, belief: Gaussian, dt: float, *, rng: np.random.Generator | None = None
+                ) -> Gaussian:
+        L, _ = self._factor(belief, {})
+        Xp = self.model.propagate(self._points(belief.x, L), dt)
+        x = self._wm @ Xp
+        D = Xp - x
+        G = self.model.process_noise_factor(belief.x, dt)
+        P = (D.T * self._wc) @ D + G @ G.T
+        return Gaussian(x, P)
+
+    def update(self, belief: Gaussian, y: Array, R: Array, *,
+               rng: np.random.Generator | None = None) -> tuple[Gaussian, StepDiagnostics]:
+        repairs: dict[str, int] = {}
+        P = symmetrize(belief.P, repairs)
+        L, P = safe_cholesky(P, repairs)
+        X = self._points(belief.x, L)
+        Z = self.model.observe(X)
+        z = self._wm @ Z
+        DZ = Z - z
+        DX = X - belief.x
+        Pzz = (DZ.T * self._wc) @ DZ + R
+        Pxz = (DX.T * self._wc) @ DZ
+        cS = sla.cho_factor(Pzz, lower=True, check_finite=False)
+        K = sla.cho_solve(cS, Pxz.T, check_finite=False).T
+        nu = y - z
+        x = self.model.normalize(belief.x + K @ nu)
+        P = symmetrize(P - K @ Pzz @ K.T, repairs)
+        Lp, P = safe_cholesky(P, repairs)
+        nis = float(nu @ sla.cho_solve(cS, nu, check_finite=False))
+        return Gaussian(x, P, Lp), StepDiagnostics(nu, Pzz, nis, min_diag(Lp), repairs)
+
+
+class CKF(SigmaPointFilter):
+    name = "ckf"
+
+    def unit_points(self, n: int) -> tuple[Array, Array, Array]:
+        e = math.sqrt(n) * np.eye(n)
+        w = np.full(2 * n, 1.0 / (2 * n))
+        return np.vstack([e, -e]), w, w
+
+
+class UKF(SigmaPointFilter):
+    name = "ukf"
+    alpha = 1.0
+    beta = 2.0
+    kappa = 0.0
+
+    def unit_points(self, n: int) -> tuple[Array, Array, Array]:
+        lam = self.alpha**2 * (n + self.kappa) - n
+        e = math.sqrt(n + lam) * np.eye(n)
+        wi = 1.0 / (2.0 * (n + lam))
+        wm = np.concatenate([[lam / (n + lam)], np.full(2 * n, wi)])
+        wc = wm.copy()
+        wc[0] += 1.0 - self.alpha**2 + self.beta
+        return np.vstack([np.zeros(n), e, -e]), wm, wc
