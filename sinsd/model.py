@@ -44,6 +44,10 @@ from sinsd.state import BA, BW, N_OBS, N_STATE, SA, SW, A, Q, R, V, W
 
 Array = NDArray[np.float64]
 
+# Heights (m above the ellipsoid) outside which gravity is held at its value at the bound.
+GRAVITY_H_MIN_M = -10_000.0
+GRAVITY_H_MAX_M = 100_000.0
+
 
 def _vec3(x: float | tuple[float, float, float] | Array) -> Array:
     return np.broadcast_to(np.asarray(x, dtype=float), (3,)).copy()
@@ -123,7 +127,7 @@ class ModelParams:
 class SinsModel:
     """The model as plain functions of a parameter set; holds no estimate."""
 
-    __slots__ = ("_g_poly", "_gm_mean", "_gm_sd", "_gm_tau", "_w_ie", "params")
+    __slots__ = ("_g_poly", "_gm_mean", "_gm_sd", "_gm_tau", "_rd_range", "_w_ie", "params")
     n = N_STATE
 
     def __init__(self, params: ModelParams | None = None) -> None:
@@ -138,6 +142,7 @@ class SinsModel:
                     + normal_gravity(lat, h0 - 1.0))
         c1 = -float(normal_gravity_dh(lat, h0))
         self._g_poly = (float(normal_gravity(lat, h0)), c1, float(c2))
+        self._rd_range = (h0 - GRAVITY_H_MAX_M, h0 - GRAVITY_H_MIN_M)
 
     # ------------------------------------------------------------------ helpers
     @staticmethod
@@ -175,13 +180,20 @@ class SinsModel:
         wx, wy, wz = w
         wn, wdn = self._w_ie[0], self._w_ie[2]
         c0, c1, c2 = self._g_poly
-        g = c0 + (c1 + c2 * rd) * rd
+        lo, hi = self._rd_range
+        # Normal gravity's height series holds for |h| << a; beyond the clamp (h outside
+        # [−10 km, 100 km]) it would feed the vertical channel's instability to overflow.
+        rdc = min(max(rd, lo), hi) if isinstance(rd, float) else np.clip(rd, lo, hi)
+        g = c0 + (c1 + c2 * rdc) * rdc
         q00, q11, q22, q33 = q0 * q0, q1 * q1, q2 * q2, q3 * q3
         q01, q02, q03 = q0 * q1, q0 * q2, q0 * q3
         q12, q13, q23 = q1 * q2, q1 * q3, q2 * q3
-        can = (q00 + q11 - q22 - q33) * ax + 2 * (q12 - q03) * ay + 2 * (q13 + q02) * az
-        cae = 2 * (q12 + q03) * ax + (q00 - q11 + q22 - q33) * ay + 2 * (q23 - q01) * az
-        cad = 2 * (q13 - q02) * ax + 2 * (q23 + q01) * ay + (q00 - q11 - q22 + q33) * az
+        # C(Q) a / |Q|²: a pure rotation even where an RK4 stage leaves |Q| ≠ 1 (by ~1e-3 at
+        # 0.15 rad/s), which would otherwise scale the gravity-cancelling specific force.
+        inv = 1.0 / (q00 + q11 + q22 + q33)
+        can = ((q00 + q11 - q22 - q33) * ax + 2 * (q12 - q03) * ay + 2 * (q13 + q02) * az) * inv
+        cae = (2 * (q12 + q03) * ax + (q00 - q11 + q22 - q33) * ay + 2 * (q23 - q01) * az) * inv
+        cad = (2 * (q13 - q02) * ax + 2 * (q23 + q01) * ay + (q00 - q11 - q22 + q33) * az) * inv
         return [vn, ve, vd,
                 can + 2.0 * wdn * ve,
                 cae - 2.0 * (wdn * vn - wn * vd),
@@ -203,6 +215,8 @@ class SinsModel:
         wx, wy, wz = w
         wn, wdn = float(self._w_ie[0]), float(self._w_ie[2])
         _, c1, c2 = self._g_poly
+        lo, hi = self._rd_range
+        dg = c1 + 2 * c2 * rd if lo < rd < hi else 0.0
         # ∂(C(Q)a)/∂Q (NOTES): columns q0 | q_v.
         qa = q1 * ax + q2 * ay + q3 * az
         d0 = [2 * (q0 * ax + q2 * az - q3 * ay), 2 * (q0 * ay + q3 * ax - q1 * az),
@@ -215,6 +229,14 @@ class SinsModel:
         C = [[q0*q0 + q1*q1 - q2*q2 - q3*q3, 2*(q1*q2 - q0*q3), 2*(q1*q3 + q0*q2)],
              [2*(q1*q2 + q0*q3), q0*q0 - q1*q1 + q2*q2 - q3*q3, 2*(q2*q3 - q0*q1)],
              [2*(q1*q3 - q0*q2), 2*(q2*q3 + q0*q1), q0*q0 - q1*q1 - q2*q2 + q3*q3]]
+        # v̇ uses C(Q) a / n with n = |Q|²: ∂/∂Q = (∂(C a)/∂Q)/n − (C a)(2Q)ᵀ/n².
+        inv = 1.0 / (q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        ca = [C[i][0] * ax + C[i][1] * ay + C[i][2] * az for i in range(3)]
+        qq = (q0, q1, q2, q3)
+        d0 = [d0[i] * inv - 2.0 * ca[i] * q0 * inv * inv for i in range(3)]
+        dq = [[dq[i][j] * inv - 2.0 * ca[i] * qq[j + 1] * inv * inv for j in range(3)]
+              for i in range(3)]
+        C = [[c * inv for c in row] for row in C]
         z3 = [0.0, 0.0, 0.0]
         h = 0.5
         rows = [
@@ -223,7 +245,7 @@ class SinsModel:
             [0, 0, 0, 0, 0, 1, 0, 0, 0, 0, *z3, *z3],
             [0, 0, 0, 0, 2 * wdn, 0, d0[0], *dq[0], *C[0], *z3],
             [0, 0, 0, -2 * wdn, 0, 2 * wn, d0[1], *dq[1], *C[1], *z3],
-            [0, 0, c1 + 2 * c2 * rd, 0, -2 * wn, 0, d0[2], *dq[2], *C[2], *z3],
+            [0, 0, dg, 0, -2 * wn, 0, d0[2], *dq[2], *C[2], *z3],
             [0, 0, 0, 0, 0, 0, 0, -h * wx, -h * wy, -h * wz, *z3, -h * q1, -h * q2, -h * q3],
             [0, 0, 0, 0, 0, 0, h * wx, 0, h * wz, -h * wy, *z3, h * q0, -h * q3, h * q2],
             [0, 0, 0, 0, 0, 0, h * wy, -h * wz, 0, h * wx, *z3, h * q3, h * q0, -h * q1],
@@ -237,14 +259,19 @@ class SinsModel:
         J = np.zeros((*batch, 10, 16))
         q = z[..., 6:10]
         J[..., 0:3, 3:6] = np.eye(3)
-        J[..., 5, 2] = self._g_poly[1] + 2.0 * self._g_poly[2] * z[..., 2]
+        rd = z[..., 2]
+        inside = (rd > self._rd_range[0]) & (rd < self._rd_range[1])
+        J[..., 5, 2] = np.where(inside, self._g_poly[1] + 2.0 * self._g_poly[2] * rd, 0.0)
         wn, wd = self._w_ie[0], self._w_ie[2]
         J[..., 3, 4] = 2.0 * wd
         J[..., 4, 3] = -2.0 * wd
         J[..., 4, 5] = 2.0 * wn
         J[..., 5, 4] = -2.0 * wn
-        J[..., 3:6, 6:10] = _d_rotate_dq(q, a)
-        J[..., 3:6, 10:13] = quat.dcm(q)
+        n = np.sum(q * q, axis=-1)[..., None, None]
+        C = quat.dcm(q)
+        ca = C @ a[..., :, None]  # (..., 3, 1)
+        J[..., 3:6, 6:10] = _d_rotate_dq(q, a) / n - 2.0 * ca * q[..., None, :] / n**2
+        J[..., 3:6, 10:13] = C / n
         J[..., 6:10, 6:10] = 0.5 * quat.omega_matrix(w)
         J[..., 6:10, 13:16] = 0.5 * quat.xi_matrix(q)
         return J

@@ -1,9 +1,25 @@
-"""Truth trajectories of the paper's two motions (SPEC §4), analytic in closed form.
+"""Truth trajectories of the paper's two motions (SPEC §4).
 
-Each scenario returns, at arbitrary times, the vehicle's position, velocity and attitude in the
-NED tangent plane and what an ideal IMU would sense in body axes: the specific force
-f_b = C(Q)ᵀ (v̇ − g_n + 2 ω_ie × v) and the inertial rate ω_ib = ω_nb + C(Q)ᵀ ω_ie. The
-expressions are analytic, hence independent of the filters' RK4 propagation.
+The paper defines its motions by what the IMU senses: "uniformly accelerated motion with an
+*apparent* acceleration (specific force) of 1 m/s² along two axes" and "circular motion with a
+constant angular rate of 0.15 rad/s and constant normal acceleration of 1 m/s²". So each
+scenario fixes a constant body specific force f_b and a constant body rate ω_nb, and the
+truth is the solution of the navigation equations (eq. 1: ṙ = v, v̇ = g_n(r) + C(Q) f_b −
+2 ω_ie × v, Q̇ = ½ Ω(ω_nb) Q) integrated by SciPy's DOP853 at rtol = atol = 1e-12 with dense
+output — a method independent of the filters' fixed-step RK4.
+
+What an ideal IMU senses: f_b, and the inertial rate ω_ib = ω_nb + C(Q)ᵀ ω_ie.
+
+=========  =====================================  ===================  =================
+scenario   f_b (body, m/s²)                       ω_nb (body, rad/s)   initial v (NED)
+=========  =====================================  ===================  =================
+accel      [1, 1, −γ₀]                             0                    0
+circle     [0, 1, −γ₀]                             [0, 0, 0.15]         [1/0.15, 0, 0]
+static     [0, 0, −γ₀]                             0                    0
+=========  =====================================  ===================  =================
+
+γ₀ is normal gravity at the origin, so the level vehicle neither climbs nor sinks at t = 0;
+Coriolis then bends the motion slightly (a few mm/s² at these speeds), as the model says.
 """
 
 from __future__ import annotations
@@ -13,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.integrate import solve_ivp
 
 from sinsd import quat
 from sinsd.earth import earth_rate_ned, normal_gravity
@@ -20,11 +37,9 @@ from sinsd.state import N_STATE, A, Q, R, V, W
 
 Array = NDArray[np.float64]
 
-# Circle of SPEC §4: yaw rate 0.15 rad/s, centripetal acceleration 1 m/s².
 CIRCLE_RATE_RADPS = 0.15
 CIRCLE_ACCEL_MPS2 = 1.0
-# Accel of SPEC §4: 1 m/s² along body x and y, level, constant attitude, from rest.
-ACCEL_MPS2 = (1.0, 1.0, 0.0)
+ACCEL_MPS2 = 1.0
 
 
 @dataclass(frozen=True)
@@ -48,53 +63,56 @@ class Truth:
         return x
 
 
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """Constant body specific force (its horizontal part; −γ₀ is added on z) and rate."""
+
+    f_b_horizontal: tuple[float, float]
+    w_nb_b: tuple[float, float, float]
+    v0_ned: tuple[float, float, float]
+
+
+SCENARIOS: dict[str, ScenarioSpec] = {
+    "accel": ScenarioSpec((ACCEL_MPS2, ACCEL_MPS2), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+    "circle": ScenarioSpec((0.0, CIRCLE_ACCEL_MPS2), (0.0, 0.0, CIRCLE_RATE_RADPS),
+                           (CIRCLE_ACCEL_MPS2 / CIRCLE_RATE_RADPS, 0.0, 0.0)),
+    "static": ScenarioSpec((0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+}
+
+
 def trajectory(scenario: str, t: ArrayLike, *, lat0_rad: float = math.radians(56.47),
                h0_m: float = 150.0) -> Truth:
-    """Evaluate scenario ``accel``, ``circle`` or ``static`` at times ``t`` (s)."""
+    """Evaluate scenario ``accel``, ``circle`` or ``static`` at times ``t`` (s, ≥ 0)."""
     try:
-        fn = SCENARIOS[scenario]
+        spec = SCENARIOS[scenario]
     except KeyError:
         raise ValueError(f"unknown scenario {scenario!r}; expected one of: "
                          f"{', '.join(SCENARIOS)}") from None
     t = np.atleast_1d(np.asarray(t, dtype=float))
-    r, v, vdot, q, w_nb = fn(t)
+    if t.size and (t.min() < 0 or not np.all(np.isfinite(t))):
+        raise ValueError("trajectory times must be finite and >= 0")
+    g0 = float(normal_gravity(lat0_rad, h0_m))
+    f_b = np.array([*spec.f_b_horizontal, -g0])
+    w_nb = np.asarray(spec.w_nb_b, dtype=float)
     w_ie = earth_rate_ned(lat0_rad)
-    g = np.zeros_like(r)
-    g[:, 2] = normal_gravity(lat0_rad, h0_m - r[:, 2])
-    cor = 2.0 * np.cross(np.broadcast_to(w_ie, v.shape), v)
-    f_b = quat.rotate_t(q, vdot - g + cor)
-    w_ib = w_nb + quat.rotate_t(q, np.broadcast_to(w_ie, v.shape))
-    return Truth(scenario, t, r, v, q, f_b, w_nb, w_ib)
+    om = 0.5 * quat.omega_matrix(w_nb)
 
+    def rhs(_t: float, z: Array) -> Array:
+        v, q = z[3:6], z[6:10]
+        g = np.array([0.0, 0.0, float(normal_gravity(lat0_rad, h0_m - z[2]))])
+        vdot = g + quat.rotate(q, f_b) - 2.0 * np.cross(w_ie, v)
+        return np.concatenate([v, vdot, om @ q])
 
-def _accel(t: Array) -> tuple[Array, ...]:
-    acc = np.asarray(ACCEL_MPS2)
-    tt = t[:, None]
-    q = np.zeros((t.size, 4))
-    q[:, 0] = 1.0
-    return 0.5 * acc * tt**2, acc * tt, np.broadcast_to(acc, (t.size, 3)).copy(), q, \
-        np.zeros((t.size, 3))
-
-
-def _circle(t: Array) -> tuple[Array, ...]:
-    om, acc = CIRCLE_RATE_RADPS, CIRCLE_ACCEL_MPS2
-    speed = acc / om  # 6.67 m/s; radius speed/om = 44.4 m
-    psi = om * t
-    c, s = np.cos(psi), np.sin(psi)
-    z = np.zeros_like(t)
-    r = np.stack([speed / om * s, speed / om * (1.0 - c), z], -1)
-    v = np.stack([speed * c, speed * s, z], -1)
-    vdot = np.stack([-speed * om * s, speed * om * c, z], -1)
-    q = np.stack([np.cos(psi / 2), z, z, np.sin(psi / 2)], -1)
-    w = np.stack([z, z, np.full_like(t, om)], -1)
-    return r, v, vdot, q, w
-
-
-def _static(t: Array) -> tuple[Array, ...]:
-    z = np.zeros((t.size, 3))
-    q = np.zeros((t.size, 4))
-    q[:, 0] = 1.0
-    return z, z.copy(), z.copy(), q, z.copy()
-
-
-SCENARIOS = {"accel": _accel, "circle": _circle, "static": _static}
+    z0 = np.concatenate([np.zeros(3), spec.v0_ned, [1.0, 0.0, 0.0, 0.0]])
+    t_end = float(t.max()) if t.size else 0.0
+    if t_end > 0.0:
+        sol = solve_ivp(rhs, (0.0, t_end), z0, method="DOP853", rtol=1e-12, atol=1e-12,
+                        dense_output=True, max_step=1.0)
+        z = sol.sol(t).T
+    else:
+        z = np.tile(z0, (t.size, 1))
+    q = z[:, 6:10] / np.linalg.norm(z[:, 6:10], axis=1, keepdims=True)
+    k = t.size
+    w_ib = w_nb + quat.rotate_t(q, np.broadcast_to(w_ie, (k, 3)))
+    return Truth(scenario, t, z[:, 0:3], z[:, 3:6], q, np.tile(f_b, (k, 1)),
+                 np.tile(w_nb, (k, 1)), w_ib)
