@@ -28,9 +28,10 @@ def random_state(rng: np.random.Generator, model: SinsModel) -> np.ndarray:
     x[3:6] = rng.normal(0, 10, 3)
     q = rng.normal(size=4)
     x[6:10] = q / np.linalg.norm(q)
-    x[10:13] = rng.normal(0, 3, 3) + [0, 0, -9.8]
+    x[10:13] = rng.normal(0, 3, 3) + np.array([0.0, 0.0, -9.8])
     x[13:16] = rng.normal(0, 0.3, 3)
-    x[16:] = model.params.sensor.mean_vector() + rng.normal(size=12) * model.params.sensor.sd_vector()
+    sens = model.params.sensor
+    x[16:] = sens.mean_vector() + rng.normal(size=12) * sens.sd_vector()
     return x
 
 
