@@ -369,6 +369,8 @@ class SinsModel:
     def observe_jacobian(self, x: Array) -> Array:
         """H = ∂h/∂x, ``(..., 6, 28)``, analytic."""
         x = np.asarray(x, dtype=float)
+        if x.ndim == 1:
+            return self._observe_jacobian_single(x)
         batch = x.shape[:-1]
         H = np.zeros((*batch, N_OBS, N_STATE))
         i3 = np.arange(3)
@@ -382,6 +384,37 @@ class SinsModel:
             q = x[..., Q]
             u = np.broadcast_to(self._w_ie, (*batch, 3))
             H[..., 3:6, Q] = (1.0 + x[..., SW])[..., :, None] * _d_rotate_t_dq(q, u)
+        return H
+
+    def _observe_jacobian_single(self, x: Array) -> Array:
+        """H for one state from floats (the EKF hot path); equals the batched formula."""
+        H = np.zeros((N_OBS, N_STATE))
+        xl = x.tolist()
+        q0, q1, q2, q3 = xl[6:10]
+        ux, uy, uz = self._w_ie.tolist() if self.params.earth_rate_in_obs else (0.0, 0.0, 0.0)
+        C = _dcm_rows(q0, q1, q2, q3)
+        # C(Q)ᵀ u
+        cu = [C[0][i] * ux + C[1][i] * uy + C[2][i] * uz for i in range(3)]
+        for i in range(3):
+            H[i, 10 + i] = 1.0 + xl[16 + i]
+            H[i, 16 + i] = xl[10 + i]
+            H[i, 22 + i] = 1.0
+            H[3 + i, 13 + i] = 1.0 + xl[19 + i]
+            H[3 + i, 19 + i] = xl[13 + i] + cu[i]
+            H[3 + i, 25 + i] = 1.0
+        if self.params.earth_rate_in_obs:
+            u = (ux, uy, uz)
+            qv = (q1, q2, q3)
+            qu = q1 * ux + q2 * uy + q3 * uz
+            # q_v × u
+            cr = (q2 * uz - q3 * uy, q3 * ux - q1 * uz, q1 * uy - q2 * ux)
+            sk = ((0.0, -uz, uy), (uz, 0.0, -ux), (-uy, ux, 0.0))
+            for i in range(3):
+                k = 1.0 + xl[19 + i]
+                H[3 + i, 6] = k * 2.0 * (q0 * u[i] - cr[i])
+                for j in range(3):
+                    H[3 + i, 7 + j] = k * 2.0 * ((qu if i == j else 0.0) + qv[i] * u[j]
+                                                 - u[i] * qv[j] + q0 * sk[i][j])
         return H
 
     def obs_noise_cov(self, count: int = 1, floor_sd: Array | None = None) -> Array:
@@ -411,8 +444,9 @@ class SinsModel:
         x = np.asarray(x, dtype=float)
         la, lw = self._chain_factors(dt)
         q = x[Q]
-        C = quat.dcm(q)
-        Xi = 0.5 * quat.xi_matrix(q)
+        q0, q1, q2, q3 = q.tolist()
+        C = np.array(_dcm_rows(q0, q1, q2, q3))
+        Xi = 0.5 * np.array([[-q1, -q2, -q3], [q0, -q3, q2], [q3, q0, -q1], [-q2, q1, q0]])
         G = np.zeros((N_STATE, 31))
         # a-chain: column 3i+j drives axis i with row j of the factor.
         G[A.start + _I3[:, None], 3 * _I3[:, None] + _I3[None, :]] = la[0][None, :]
@@ -469,6 +503,13 @@ class SinsModel:
         idx = np.arange(16, 28)
         P[idx, idx] = self._gm_sd**2
         return P
+
+
+def _dcm_rows(q0: float, q1: float, q2: float, q3: float) -> list[list[float]]:
+    """C(Q) as nested lists of floats (one state)."""
+    return [[q0*q0 + q1*q1 - q2*q2 - q3*q3, 2*(q1*q2 - q0*q3), 2*(q1*q3 + q0*q2)],
+            [2*(q1*q2 + q0*q3), q0*q0 - q1*q1 + q2*q2 - q3*q3, 2*(q2*q3 - q0*q1)],
+            [2*(q1*q3 - q0*q2), 2*(q2*q3 + q0*q1), q0*q0 - q1*q1 - q2*q2 + q3*q3]]
 
 
 _I3 = np.arange(3)

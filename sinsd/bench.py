@@ -1,0 +1,99 @@
+"""``sinsd bench``: time one filter step (predict + update) on the 28-state model.
+
+The workload is the circle scenario with Table-1 sensor errors: a filter is warmed up on the
+first epochs of a run, then each of ``--steps`` steps is timed with ``time.perf_counter``
+(a monotonic clock). Medians and p99 are reported, never single timings (2-core machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+
+DEFAULT_FILTERS = "ekf,ukf,ckf,sckf"
+WARMUP = 20
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--filters", default=DEFAULT_FILTERS,
+                   help=f"comma-separated filter names (default {DEFAULT_FILTERS})")
+    p.add_argument("--steps", type=int, default=300, help="timed steps per filter (>= 200)")
+    p.add_argument("--particles", default="",
+                   help="particle counts for particle filters, e.g. 100,1000 (keys name@N)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def machine_info() -> dict[str, object]:
+    info: dict[str, object] = {"python": platform.python_version(), "numpy": np.__version__,
+                               "cpus": os.cpu_count(), "platform": platform.platform()}
+    try:
+        from threadpoolctl import threadpool_info
+
+        info["blas"] = [(i.get("internal_api"), i.get("num_threads")) for i in threadpool_info()]
+    except ImportError:
+        pass
+    return info
+
+
+def time_filter(name: str, *, steps: int, particles: int | None, seed: int
+                ) -> dict[str, float]:
+    """Median, p99 and spread (IQR) of the step time in ms for one filter."""
+    from sinsd.filters import FILTERS, make_filter
+    from sinsd.model import SinsModel
+    from sinsd.sim.scenario import make_run
+
+    model = SinsModel()
+    rng = np.random.default_rng(seed)
+    run = make_run(model, "circle", rng, duration_s=float(steps + WARMUP))
+    if name not in FILTERS:
+        raise SystemExit(f"sinsd bench: unknown filter {name!r}; expected one of: "
+                         f"{', '.join(FILTERS)}")
+    if particles is None:
+        f = make_filter(name, model)
+    else:
+        f = make_filter(name, model, particles=particles)  # type: ignore[call-arg]
+    b = f.initialize(run.x0, run.P0, rng=rng)
+    b, _ = f.update(b, run.y[0], run.R, rng=rng)
+    times = []
+    for k in range(1, run.t.size):
+        t0 = time.perf_counter()
+        b, _ = f.step(b, 1.0, run.y[k], run.R, rng=rng)
+        dt = time.perf_counter() - t0
+        if k > WARMUP:
+            times.append(dt * 1e3)
+    a = np.asarray(times)
+    q25, q50, q75, q99 = np.percentile(a, [25, 50, 75, 99])
+    return {"median_ms": float(q50), "p99_ms": float(q99), "iqr_ms": float(q75 - q25),
+            "steps": int(a.size)}
+
+
+def _takes_particles(name: str) -> bool:
+    return name in ("pf", "mpf")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.steps < 200:
+        raise SystemExit("sinsd bench: --steps must be >= 200")
+    names = [n.strip() for n in args.filters.split(",") if n.strip()]
+    counts = [int(c) for c in args.particles.split(",") if c.strip()] if args.particles else []
+    results: dict[str, dict[str, float]] = {}
+    for name in names:
+        if _takes_particles(name):
+            for n in counts or [100]:
+                results[f"{name}@{n}"] = time_filter(name, steps=args.steps, particles=n,
+                                                     seed=args.seed)
+        else:
+            results[name] = time_filter(name, steps=args.steps, particles=None, seed=args.seed)
+    if args.json:
+        print(json.dumps({"filters": results, "machine": machine_info()}))
+    else:
+        print(f"{'filter':<14}{'median ms':>11}{'p99 ms':>10}{'IQR ms':>10}")
+        for key, r in results.items():
+            print(f"{key:<14}{r['median_ms']:>11.3f}{r['p99_ms']:>10.3f}{r['iqr_ms']:>10.3f}")
+    return 0
