@@ -1,0 +1,145 @@
+"""The Zenoh payloads of SPEC §6.2 as pydantic models. Field names are the contract.
+
+Every payload carries ``schema`` (``sinsd.<kind>/1``), ``t`` (sensor time of the epoch's close,
+s), ``epoch`` (index, from 0) and ``filter`` (name of the filter that produced it). Values are
+finite: JSON has no NaN, and a non-finite estimate is a bug the daemon's guard must catch
+before publishing, so building such a payload raises.
+
+The wire form is ``model.model_dump_json()`` (UTF-8 JSON, encoding application/json); a
+subscriber decodes with :func:`parse_payload`.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
+NonNeg = Annotated[float, Field(ge=0)]
+HealthState = Literal["WAIT_INIT", "RUNNING", "DEGRADED", "STALE"]
+
+
+# ``schema`` would shadow a BaseModel attribute: the field is ``schema_``, aliased on the wire.
+_MODEL_CONFIG = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False,
+                           validate_by_name=True, validate_by_alias=True,
+                           serialize_by_alias=True,
+                           json_schema_serialization_defaults_required=True)
+
+
+class _Payload(BaseModel):
+    model_config = _MODEL_CONFIG
+
+    # Declared here so that ``schema`` comes first on the wire; each payload narrows it.
+    schema_: str = Field(alias="schema", description="payload schema name and version")
+    t: float = Field(description="sensor time of the epoch's close, s")
+    epoch: int = Field(ge=0, description="epoch index, from 0")
+    filter: str = Field(min_length=1, description="name of the filter (ekf, ukf, ckf, ...)")
+
+
+class Pose(_Payload):
+    """``<prefix>/pose``: navigation solution. Positions NED from the initial fix, m;
+    ``quaternion`` body→NED, scalar first; ``euler_deg`` = [roll, pitch, yaw] (ZYX).
+    ``valid`` is false until initialised and while the filter is not trusted."""
+
+    schema_: Literal["sinsd.pose/1"] = Field("sinsd.pose/1", alias="schema")
+    position_ned_m: Vec3
+    position_sigma_m: Vec3
+    lat_deg: float = Field(ge=-90, le=90)
+    lon_deg: float = Field(ge=-180, le=180)
+    alt_m: float
+    velocity_ned_mps: Vec3
+    velocity_sigma_mps: Vec3
+    quaternion: Vec4
+    euler_deg: Vec3
+    valid: bool
+
+
+class Bias(_Payload):
+    """``<prefix>/bias``: the IMU error estimates (body/sensor axes x, y, z) with 1-σ twins.
+    Biases in m/s² and rad/s; scale-factor errors dimensionless."""
+
+    schema_: Literal["sinsd.bias/1"] = Field("sinsd.bias/1", alias="schema")
+    accel_bias_mps2: Vec3
+    accel_bias_mps2_sigma: Vec3
+    gyro_bias_radps: Vec3
+    gyro_bias_radps_sigma: Vec3
+    accel_scale: Vec3
+    accel_scale_sigma: Vec3
+    gyro_scale: Vec3
+    gyro_scale_sigma: Vec3
+
+
+class Timing(_Payload):
+    """``<prefix>/timing``: one filter step against its deadline. ``step_ms``: compute time of
+    the step (monotonic clock); ``latency_ms``: epoch close to hand-over for publishing;
+    ``samples``: valid IMU samples in the epoch."""
+
+    schema_: Literal["sinsd.timing/1"] = Field("sinsd.timing/1", alias="schema")
+    step_ms: NonNeg
+    budget_ms: Annotated[float, Field(gt=0)]
+    overrun: bool
+    overruns_total: int = Field(ge=0)
+    samples: int = Field(ge=0)
+    latency_ms: NonNeg
+
+
+class Health(_Payload):
+    """``<prefix>/health``: state (SPEC §6.1), counters by name (bad frames by reason, gaps,
+    rejected messages, repairs, …; monotonic since start) and the last step's NIS (None
+    before the first update)."""
+
+    schema_: Literal["sinsd.health/1"] = Field("sinsd.health/1", alias="schema")
+    state: HealthState
+    counters: dict[str, Annotated[int, Field(ge=0)]]
+    nis: Annotated[float, Field(ge=0)] | None
+
+
+class Status(BaseModel):
+    """``<prefix>/status`` (queryable): the latest of each payload (None until the first),
+    time since start (s) and the daemon's version."""
+
+    model_config = _MODEL_CONFIG
+
+    schema_: Literal["sinsd.status/1"] = Field("sinsd.status/1", alias="schema")
+    pose: Pose | None = None
+    bias: Bias | None = None
+    timing: Timing | None = None
+    health: Health | None = None
+    uptime_s: NonNeg
+    version: str
+
+
+Payload = Pose | Bias | Timing | Health
+
+# key suffix under the prefix -> model; the suffix is also the Status field name.
+TOPICS: dict[str, type[Pose] | type[Bias] | type[Timing] | type[Health]] = {
+    "pose": Pose, "bias": Bias, "timing": Timing, "health": Health,
+}
+SCHEMAS: dict[str, type[BaseModel]] = {
+    "sinsd.pose/1": Pose, "sinsd.bias/1": Bias, "sinsd.timing/1": Timing,
+    "sinsd.health/1": Health, "sinsd.status/1": Status,
+}
+
+
+def topic_of(payload: Payload) -> str:
+    """The key suffix (``pose``, ``bias``, …) a payload is published under."""
+    return payload.schema_.split(".", 1)[1].split("/", 1)[0]
+
+
+def to_json(payload: BaseModel) -> bytes:
+    """Wire form: UTF-8 JSON with the contract's field names (``schema``, not ``schema_``)."""
+    return payload.model_dump_json().encode()
+
+
+def parse_payload(data: bytes | str) -> BaseModel:
+    """Decode any sinsd payload by its ``schema`` field. Raises ``ValueError`` if unknown."""
+    import json
+
+    obj = json.loads(data)
+    name = obj.get("schema") if isinstance(obj, dict) else None
+    model = SCHEMAS.get(name) if isinstance(name, str) else None
+    if model is None:
+        raise ValueError(f"unknown schema {name!r}; known: {', '.join(SCHEMAS)}")
+    return model.model_validate(obj)
