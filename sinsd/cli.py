@@ -15,6 +15,7 @@ from sinsd import __version__
 # name -> (module, one-line help). Keep sorted by the order a user meets them.
 COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("sinsd.bench", "time the filters' predict+update on the 28-state model"),
+    "echo": ("sinsd.cmd_echo", "subscribe to the daemon's Zenoh keys and print the payloads"),
 }
 
 

@@ -21,7 +21,7 @@ import typing
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 import numpy as np
 from pydantic import (
@@ -39,6 +39,8 @@ ImuSource = Literal["can", "mavlink", "replay", "sim"]
 GnssSource = Literal["mavlink", "config", "sim"]
 OverrunPolicy = Literal["warn", "skip", "fallback"]
 ZenohMode = Literal["peer", "client", "router"]
+
+_M = TypeVar("_M", bound=BaseModel)
 
 DEFAULT_CONFIG = "sitl.toml"  # inside the package's data folder
 
@@ -381,13 +383,21 @@ class _KeyedError(ValueError):
 
 def parse_config(data: Mapping[str, Any], *, source: str = "config") -> Config:
     """Validate a parsed TOML document. Raises :class:`ConfigError`."""
+    return parse_section(Config, data, source=source)
+
+
+def parse_section(model: type[_M], data: Mapping[str, Any], *, path: str = "",
+                  source: str = "config") -> _M:
+    """Validate one table (e.g. ``ZenohConfig`` built from command-line flags) with the same
+    errors as a file; ``path`` is its dotted key (``"zenoh"``) used in the messages."""
     try:
-        return Config.model_validate(dict(data))
+        return model.model_validate(dict(data))
     except ValidationError as exc:
         # One entry per key: the branches of a union (``speed = 1.0 | "max"``) fail together.
+        prefix = path.split(".") if path else []
         merged: dict[str, list[str]] = {}
         for err in exc.errors():
-            key, msg = _describe(err)
+            key, msg = _describe(err, model, prefix)
             merged.setdefault(key, []).append(msg)
         raise ConfigError([(k, _merge(v)) for k, v in merged.items()], source=source) from None
 
@@ -441,10 +451,11 @@ def _join_loc(loc: list[Any]) -> str:
     return out
 
 
-def _describe(err: Any) -> tuple[str, str]:
+def _describe(err: Any, root: type[BaseModel], prefix: list[str]) -> tuple[str, str]:
     """Turn one pydantic error into (dotted key, message naming the allowed values/keys)."""
-    raw = [p for p in err["loc"] if not (isinstance(p, str) and _TAG.match(p))]
-    loc = [str(p) for p in raw]
+    local = [p for p in err["loc"] if not (isinstance(p, str) and _TAG.match(p))]
+    raw = [*prefix, *local]
+    loc = [str(p) for p in local]
     msg = err["msg"]
     kind = err["type"]
     if kind == "value_error" and isinstance(err.get("ctx", {}).get("error"), _KeyedError):
@@ -452,11 +463,11 @@ def _describe(err: Any) -> tuple[str, str]:
         return _join_loc([*raw, keyed.key]), msg.split("@ ", 1)[1]
     path = _join_loc(raw)
     if kind == "extra_forbidden":
-        parent = _model_at(loc[:-1])
+        parent = _model_at(root, loc[:-1])
         allowed = ", ".join(parent.model_fields) if parent else "?"
         return path, f"unknown key; allowed keys: {allowed}"
     if kind == "literal_error":
-        choices = _literal_choices(loc)
+        choices = _literal_choices(root, loc)
         if choices:
             msg = "expected one of: " + ", ".join(str(c) for c in choices)
     if kind == "value_error":
@@ -469,9 +480,9 @@ def _describe(err: Any) -> tuple[str, str]:
     return path, msg
 
 
-def _model_at(loc: list[str]) -> type[BaseModel] | None:
+def _model_at(root: type[BaseModel], loc: list[str]) -> type[BaseModel] | None:
     """The model class holding the table at ``loc`` (None past a free table or a list)."""
-    model: type[BaseModel] | None = Config
+    model: type[BaseModel] | None = root
     for part in loc:
         if model is None or part not in model.model_fields:
             return None
@@ -489,8 +500,8 @@ def _submodel(tp: Any) -> type[BaseModel] | None:
     return None
 
 
-def _literal_choices(loc: list[str]) -> list[Any]:
-    parent = _model_at(loc[:-1])
+def _literal_choices(root: type[BaseModel], loc: list[str]) -> list[Any]:
+    parent = _model_at(root, loc[:-1])
     if not loc or parent is None or loc[-1] not in parent.model_fields:
         return []
     return list(_literals(parent.model_fields[loc[-1]].annotation))

@@ -172,3 +172,15 @@ def test_can_options_pass_through() -> None:
                                         "options": options}}})
     assert cfg.imu.can.options == options
     assert type(cfg.imu.can.options["receive_own_messages"]) is bool
+
+
+def test_parse_section_uses_the_same_messages() -> None:
+    from sinsd.config import ZenohConfig, parse_section
+
+    with pytest.raises(ConfigError) as info:
+        parse_section(ZenohConfig, {"mode": "mesh", "connect": ["x"]}, path="zenoh")
+    problems = dict(info.value.problems)
+    assert "expected one of: peer, client, router" in problems["zenoh.mode"]
+    assert "tcp/127.0.0.1:7447" in problems["zenoh.connect[0]"]
+    assert parse_section(ZenohConfig, {"connect": ["tcp/127.0.0.1:1"]}).connect == [
+        "tcp/127.0.0.1:1"]
