@@ -91,7 +91,9 @@ def run(args: argparse.Namespace) -> int:
         else:
             results[name] = time_filter(name, steps=args.steps, particles=None, seed=args.seed)
     if args.json:
-        print(json.dumps({"filters": results, "machine": machine_info()}))
+        contract = {k: {"median_ms": r["median_ms"], "p99_ms": r["p99_ms"]}
+                    for k, r in results.items()}
+        print(json.dumps({"filters": contract, "machine": machine_info()}))
     else:
         print(f"{'filter':<14}{'median ms':>11}{'p99 ms':>10}{'IQR ms':>10}")
         for key, r in results.items():

@@ -24,6 +24,7 @@ Coriolis then bends the motion slightly (a few mm/s² at these speeds), as the m
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -91,6 +92,27 @@ def trajectory(scenario: str, t: ArrayLike, *, lat0_rad: float = math.radians(56
     t = np.atleast_1d(np.asarray(t, dtype=float))
     if t.size and (t.min() < 0 or not np.all(np.isfinite(t))):
         raise ValueError("trajectory times must be finite and >= 0")
+    f_b, w_nb, sol = _solve(scenario, lat0_rad, h0_m, float(t.max()) if t.size else 0.0)
+    z = sol(t).T if sol is not None else np.tile(_z0(spec), (t.size, 1))
+    q = z[:, 6:10] / np.linalg.norm(z[:, 6:10], axis=1, keepdims=True)
+    k = t.size
+    w_ie = earth_rate_ned(lat0_rad)
+    w_ib = w_nb + quat.rotate_t(q, np.broadcast_to(w_ie, (k, 3)))
+    return Truth(scenario, t, z[:, 0:3], z[:, 3:6], q, np.tile(f_b, (k, 1)),
+                 np.tile(w_nb, (k, 1)), w_ib)
+
+
+def _z0(spec: ScenarioSpec) -> Array:
+    return np.concatenate([np.zeros(3), spec.v0_ned, [1.0, 0.0, 0.0, 0.0]])
+
+
+@functools.lru_cache(maxsize=32)
+def _solve(scenario: str, lat0_rad: float, h0_m: float, t_end: float
+           ) -> tuple[Array, Array, object]:
+    """Constant f_b, ω_nb and the dense DOP853 solution over [0, t_end] (cached: every Monte
+    Carlo run of a scenario shares one truth). The step is tolerance-controlled at
+    rtol = atol = 1e-12, far tighter than a fixed 100 Hz RK4, and capped at 1 s."""
+    spec = SCENARIOS[scenario]
     g0 = float(normal_gravity(lat0_rad, h0_m))
     f_b = np.array([*spec.f_b_horizontal, -g0])
     w_nb = np.asarray(spec.w_nb_b, dtype=float)
@@ -103,16 +125,12 @@ def trajectory(scenario: str, t: ArrayLike, *, lat0_rad: float = math.radians(56
         vdot = g + quat.rotate(q, f_b) - 2.0 * np.cross(w_ie, v)
         return np.concatenate([v, vdot, om @ q])
 
-    z0 = np.concatenate([np.zeros(3), spec.v0_ned, [1.0, 0.0, 0.0, 0.0]])
-    t_end = float(t.max()) if t.size else 0.0
-    if t_end > 0.0:
-        sol = solve_ivp(rhs, (0.0, t_end), z0, method="DOP853", rtol=1e-12, atol=1e-12,
-                        dense_output=True, max_step=1.0)
-        z = sol.sol(t).T
-    else:
-        z = np.tile(z0, (t.size, 1))
-    q = z[:, 6:10] / np.linalg.norm(z[:, 6:10], axis=1, keepdims=True)
-    k = t.size
-    w_ib = w_nb + quat.rotate_t(q, np.broadcast_to(w_ie, (k, 3)))
-    return Truth(scenario, t, z[:, 0:3], z[:, 3:6], q, np.tile(f_b, (k, 1)),
-                 np.tile(w_nb, (k, 1)), w_ib)
+    if t_end <= 0.0:
+        return f_b, w_nb, None
+    sol = solve_ivp(rhs, (0.0, t_end), _z0(spec), method="DOP853", rtol=1e-12, atol=1e-12,
+                    dense_output=True, max_step=1.0)
+    if not sol.success:
+        raise RuntimeError(f"truth integration failed: {sol.message}")
+    f_b.setflags(write=False)
+    w_nb.setflags(write=False)
+    return f_b, w_nb, sol.sol
