@@ -425,6 +425,155 @@ class SinsModel:
         out[:, 16:] = gm * rng.standard_normal((n, 12))
         return out
 
+    # ------------------------------------------------------------------ particle primitives
+    # Added for the particle filters (PF, MPF); they change no existing behaviour. The
+    # ``*_components`` methods take the component-first layout ``xt`` of shape (28, N) (one
+    # contiguous row per state component), which is what the hot path of a 10⁵-particle
+    # filter wants; the ``*_batch`` methods are batched twins of one-state methods.
+    def propagate_components(self, xt: Array, dt: float) -> Array:
+        """:meth:`propagate` on the component-first layout, (28, N) → (28, N).
+
+        Same arithmetic as :meth:`propagate` (the same ``_rk4_components``), so the result
+        is bit-for-bit the transpose of ``propagate(xt.T, dt)``.
+        """
+        xt = np.asarray(xt, dtype=float)
+        w = xt[W]
+        rate = float(np.sqrt(np.max(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])))
+        m = math.ceil(rate * abs(dt) / self.params.max_substep_angle_rad) if rate > 0 else 1
+        m = max(self.params.min_substeps, m, 1)
+        h = dt / m
+        z = list(xt[:10])
+        a, w = list(xt[A]), list(xt[W])
+        for _ in range(m):
+            z = self._rk4_components(z, a, w, h)
+        out = np.empty_like(xt)
+        for i, zi in enumerate(z):
+            out[i] = zi
+        out[10:16] = xt[10:16]
+        phi = np.exp(-abs(dt) / self._gm_tau)
+        mu = self._gm_mean[:, None]
+        out[16:] = mu + phi[:, None] * (xt[16:] - mu)
+        return out
+
+    def observe_components(self, xt: Array) -> Array:
+        """:meth:`observe` on the component-first layout, (28, N) → (6, N)."""
+        xt = np.asarray(xt, dtype=float)
+        out = np.empty((N_OBS, xt.shape[1]))
+        out[:3] = (1.0 + xt[SA]) * xt[A] + xt[BA]
+        w_ib = xt[W]
+        if self.params.earth_rate_in_obs:
+            q0, q1, q2, q3 = xt[Q]
+            un, ue, ud = (float(c) for c in self._w_ie)
+            # C(Q)ᵀ u, written out (rows of C(Q) become columns).
+            w_ib = w_ib + np.stack([
+                (q0*q0 + q1*q1 - q2*q2 - q3*q3)*un + 2*(q1*q2 + q0*q3)*ue + 2*(q1*q3 - q0*q2)*ud,
+                2*(q1*q2 - q0*q3)*un + (q0*q0 - q1*q1 + q2*q2 - q3*q3)*ue + 2*(q2*q3 + q0*q1)*ud,
+                2*(q1*q3 + q0*q2)*un + 2*(q2*q3 - q0*q1)*ue + (q0*q0 - q1*q1 - q2*q2 + q3*q3)*ud,
+            ])
+        out[3:] = (1.0 + xt[SW]) * w_ib + xt[BW]
+        return out
+
+    def sample_process_noise_components(self, xt: Array, dt: float, rng: np.random.Generator
+                                        ) -> Array:
+        """Draws of the process noise on the component-first layout, (28, N) → (28, N).
+
+        The same distribution as :meth:`sample_process_noise` (Q_d = G Gᵀ of
+        :meth:`process_noise_factor` at each particle), written with row arithmetic instead
+        of batched 3 × 3 products; it uses 28 standard normals per particle (a different
+        stream from :meth:`sample_process_noise`).
+        """
+        xt = np.asarray(xt, dtype=float)
+        n = xt.shape[1]
+        la, lw = self._chain_factors(dt)
+        e = rng.standard_normal((N_STATE, n))
+        out = np.empty((N_STATE, n))
+        # a-chain, per axis i: (ΔW, ∫W, ∫∫W) = la @ e[3i:3i+3] (la lower triangular).
+        ea = e[0:9].reshape(3, 3, n)
+        x0 = la[0, 0] * ea[:, 0]
+        x1 = la[1, 0] * ea[:, 0] + la[1, 1] * ea[:, 1]
+        x2 = la[2, 0] * ea[:, 0] + la[2, 1] * ea[:, 1] + la[2, 2] * ea[:, 2]
+        q0, q1, q2, q3 = xt[Q]
+        c = ((q0*q0 + q1*q1 - q2*q2 - q3*q3, 2*(q1*q2 - q0*q3), 2*(q1*q3 + q0*q2)),
+             (2*(q1*q2 + q0*q3), q0*q0 - q1*q1 + q2*q2 - q3*q3, 2*(q2*q3 - q0*q1)),
+             (2*(q1*q3 - q0*q2), 2*(q2*q3 + q0*q1), q0*q0 - q1*q1 - q2*q2 + q3*q3))
+        out[A] = x0
+        for i in range(3):
+            out[V.start + i] = c[i][0] * x1[0] + c[i][1] * x1[1] + c[i][2] * x1[2]
+            out[R.start + i] = c[i][0] * x2[0] + c[i][1] * x2[1] + c[i][2] * x2[2]
+        # ω-chain, per axis: (ΔW, ∫W) = lw @ e[9+2i : 11+2i].
+        ew = e[9:15].reshape(3, 2, n)
+        out[W] = lw[0, 0] * ew[:, 0]
+        u1, u2, u3 = lw[1, 0] * ew[:, 0] + lw[1, 1] * ew[:, 1]
+        # ½ Ξ(Q) u + norm-direction term along Q/|Q|.
+        k = self.params.q_norm_sd * math.sqrt(abs(dt)) * e[15] / np.sqrt(
+            q0*q0 + q1*q1 + q2*q2 + q3*q3)
+        out[6] = 0.5 * (-q1*u1 - q2*u2 - q3*u3) + k * q0
+        out[7] = 0.5 * (q0*u1 - q3*u2 + q2*u3) + k * q1
+        out[8] = 0.5 * (q3*u1 + q0*u2 - q1*u3) + k * q2
+        out[9] = 0.5 * (-q2*u1 + q1*u2 + q0*u3) + k * q3
+        gm = self._gm_sd * np.sqrt(-np.expm1(-2.0 * abs(dt) / self._gm_tau))
+        out[16:] = gm[:, None] * e[16:28]
+        return out
+
+    def propagate_jacobian_batch(self, X: Array, dt: float) -> tuple[Array, Array]:
+        """Batched :meth:`propagate_jacobian`: X (N, 28) → (X⁺ (N, 28), F (N, 28, 28)).
+
+        The same tangent-linear RK4; X⁺ equals :meth:`propagate` (same stage arithmetic).
+        """
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        n = X.shape[0]
+        a, w = X[:, A], X[:, W]
+        z = X[:, :10]
+        S = np.zeros((n, 10, 16))
+        S[:, np.arange(10), np.arange(10)] = 1.0
+        m = self.substeps(X, dt)
+        h = dt / m
+
+        def stage(zs: Array, Ss: Array) -> tuple[Array, Array]:
+            J = self._jac_f(zs, a, w)
+            d = J[..., :10] @ Ss
+            d[..., 10:] += J[..., 10:]
+            return self._f(zs, a, w), d
+
+        for _ in range(m):
+            k1, d1 = stage(z, S)
+            k2, d2 = stage(z + 0.5 * h * k1, S + 0.5 * h * d1)
+            k3, d3 = stage(z + 0.5 * h * k2, S + 0.5 * h * d2)
+            k4, d4 = stage(z + h * k3, S + h * d3)
+            z = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            S = S + (h / 6.0) * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+        out = X.copy()
+        out[:, :10] = z
+        phi = np.exp(-abs(dt) / self._gm_tau)
+        out[:, 16:] = self._gm_mean + phi * (X[:, 16:] - self._gm_mean)
+        F = np.zeros((n, N_STATE, N_STATE))
+        F[:, :10, :16] = S
+        idx = np.arange(10, 16)
+        F[:, idx, idx] = 1.0
+        idx = np.arange(16, 28)
+        F[:, idx, idx] = phi
+        return out, F
+
+    def process_noise_factor_batch(self, X: Array, dt: float) -> Array:
+        """Batched :meth:`process_noise_factor`: X (N, 28) → G (N, 28, 31)."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        n = X.shape[0]
+        la, lw = self._chain_factors(dt)
+        q = X[:, Q]
+        C = quat.dcm(q)
+        Xi = 0.5 * quat.xi_matrix(q)
+        G = np.zeros((n, N_STATE, 31))
+        G[:, A.start + _I3[:, None], 3 * _I3[:, None] + _I3[None, :]] = la[0][None, :]
+        G[:, V, :9] = (C[:, :, :, None] * la[1]).reshape(n, 3, 9)
+        G[:, R, :9] = (C[:, :, :, None] * la[2]).reshape(n, 3, 9)
+        G[:, W.start + _I3[:, None], 9 + 2 * _I3[:, None] + np.arange(2)[None, :]] = lw[0]
+        G[:, Q, 9:15] = (Xi[:, :, :, None] * lw[1]).reshape(n, 4, 6)
+        gm = self._gm_sd * np.sqrt(-np.expm1(-2.0 * abs(dt) / self._gm_tau))
+        G[:, _I12 + 16, _I12 + 15] = gm
+        G[:, Q, 27] = (self.params.q_norm_sd * math.sqrt(abs(dt))
+                       * q / np.linalg.norm(q, axis=-1, keepdims=True))
+        return G
+
     # ------------------------------------------------------------------ initial belief
     def initial_covariance(self, q: Array, *, pos_sd: Array, vel_sd: Array, att_sd_rad: Array,
                            accel_sd: float, rate_sd: float) -> Array:
