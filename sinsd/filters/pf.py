@@ -1,0 +1,226 @@
+"""Bootstrap SIR particle filter (Gordon, Salmond & Smith 1993), on log weights.
+
+Particles go through the shared batched model; the proposal is the prior (the model's own
+process-noise sampler), the weight is the observation likelihood:
+
+    predict:  xᵢ⁻ = f(xᵢ) + wᵢ,  wᵢ ~ N(0, Q_d(xᵢ))        (quaternion renormalised per particle)
+    update:   log wᵢ += −½ ‖L_R⁻¹ (y − h(xᵢ⁻))‖²,  normalise (log-sum-exp),
+              ESS = 1/Σwᵢ²;  resample when ESS < N/2 (then optional roughening)
+
+The estimate is the weighted mean and the centred weighted covariance Σ wᵢ (xᵢ − x̄)(xᵢ − x̄)ᵀ,
+taken *before* resampling (resampling adds noise, not information); the mean's quaternion is
+renormalised. The ESS reported in the diagnostics is the one before resampling. The
+innovation is y − Σ wᵢ h(xᵢ⁻) under the predicted weights, with covariance
+Σ wᵢ (h(xᵢ⁻) − ŷ)(h(xᵢ⁻) − ŷ)ᵀ + R.
+
+Particles are stored component-first, ``xt`` of shape (n, N) with one contiguous row per
+state component (the model's ``*_components`` primitives work on rows; models without them,
+such as the linear-Gaussian reference, go through their (N, n) methods). On the 28-state
+model the filter collapses (SPEC §2): the 6-D IMU observation is far sharper than the
+one-step prior on a and ω, so ESS ≈ 1 for any affordable N. It is here as the paper's
+baseline; :mod:`sinsd.filters.mpf` is the particle filter that works on this model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import scipy.linalg as sla
+
+from sinsd.filters.base import Array, Filter, FilterError, StateSpaceModel, StepDiagnostics
+from sinsd.filters.linalg import safe_cholesky, symmetrize
+from sinsd.filters.resampling import (
+    effective_sample_size,
+    get_resampler,
+    normalize_log_weights,
+    roughen,
+)
+
+DEFAULT_PARTICLES = 1000
+# Resample when ESS < ESS_FRACTION · N (SPEC §3).
+ESS_FRACTION = 0.5
+
+
+def require_rng(rng: np.random.Generator | None, name: str) -> np.random.Generator:
+    """Particle filters draw; every draw comes from the caller's Generator (determinism)."""
+    if rng is None:
+        raise ValueError(f"filter {name!r} draws random numbers: pass rng=np.random.Generator")
+    return rng
+
+
+def check_particles(particles: int | None, default: int) -> int:
+    n = default if particles is None else particles
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+        raise ValueError(f"particles must be a positive integer, got {particles!r}")
+    return int(n)
+
+
+def check_roughening(roughening: float | None) -> float:
+    if roughening is None:
+        return 0.0
+    k = float(roughening)
+    if not np.isfinite(k) or k < 0.0:
+        raise ValueError(f"roughening must be a finite number >= 0, got {roughening!r}")
+    return k
+
+
+def weighted_moments(xt: Array, w: Array) -> tuple[Array, Array]:
+    """Weighted mean (n,) and centred covariance (n, n) of component-first particles."""
+    mean = xt @ w
+    d = xt - mean[:, None]
+    cov = (d * w) @ d.T
+    return mean, 0.5 * (cov + cov.T)
+
+
+def factor_min_diag(P: Array) -> float:
+    """Smallest diagonal of a lower factor of P (0 when P is singular, e.g. one survivor)."""
+    d2 = np.diagonal(P)
+    if not np.all(np.isfinite(P)):
+        raise FilterError("covariance has non-finite entries")
+    if np.any(d2 <= 0.0):
+        return 0.0
+    d = np.sqrt(d2)
+    try:
+        Lc = np.linalg.cholesky(P / np.outer(d, d))
+    except np.linalg.LinAlgError:
+        return 0.0
+    return float(np.min(d * np.diagonal(Lc)))
+
+
+def innovation_stats(yt: Array, w: Array, y: Array, R: Array
+                     ) -> tuple[Array, Array, float]:
+    """(ν, S, NIS) of the predictive y ≈ Σ wᵢ δ(h(xᵢ)) ⊕ N(0, R); yt is (p, N)."""
+    yhat, S = weighted_moments(yt, w)
+    S = S + R
+    nu = np.asarray(y, float) - yhat
+    cS = sla.cho_factor(S, lower=True, check_finite=False)
+    return nu, S, float(nu @ sla.cho_solve(cS, nu, check_finite=False))
+
+
+@dataclass(frozen=True, eq=False)
+class ParticleBelief:
+    """Weighted particles: ``xt`` (n, N) component-first, ``log_weights`` (N,) normalised.
+
+    ``particles`` is the (N, n) view. ``mean``/``cov`` come from ``estimate`` when the
+    update stored the pre-resampling estimate, else from the particles.
+    """
+
+    xt: Array
+    log_weights: Array
+    estimate: tuple[Array, Array] | None = field(default=None, repr=False)
+    normalize: Callable[[Array], Array] | None = field(default=None, repr=False)
+
+    @property
+    def particles(self) -> Array:
+        return self.xt.T
+
+    @property
+    def weights(self) -> Array:
+        return np.exp(self.log_weights)
+
+    @cached_property
+    def _moments(self) -> tuple[Array, Array]:
+        if self.estimate is not None:
+            return self.estimate
+        m, P = weighted_moments(self.xt, self.weights)
+        return (m if self.normalize is None else self.normalize(m)), P
+
+    @property
+    def mean(self) -> Array:
+        return self._moments[0]
+
+    @property
+    def cov(self) -> Array:
+        return self._moments[1]
+
+
+class PF(Filter):
+    """Bootstrap SIR with log weights; see the module docstring."""
+
+    name = "pf"
+
+    def __init__(self, model: StateSpaceModel, *, particles: int | None = None,
+                 resampling: str = "systematic", roughening: float | None = None) -> None:
+        super().__init__(model)
+        self.particles = check_particles(particles, DEFAULT_PARTICLES)
+        self.resampling = resampling
+        self._resample = get_resampler(resampling)
+        self.roughening = check_roughening(roughening)
+        # Component-first fast path when the model offers it (SinsModel does).
+        self._prop_c = getattr(model, "propagate_components", None)
+        self._noise_c = getattr(model, "sample_process_noise_components", None)
+        self._obs_c = getattr(model, "observe_components", None)
+
+    # ------------------------------------------------------------------ model adapters
+    def _propagate(self, xt: Array, dt: float) -> Array:
+        if self._prop_c is not None:
+            return self._prop_c(xt, dt)
+        return np.ascontiguousarray(np.asarray(self.model.propagate(xt.T, dt)).T)
+
+    def _noise(self, xt: Array, dt: float, rng: np.random.Generator) -> Array:
+        if self._noise_c is not None:
+            return self._noise_c(xt, dt, rng)
+        return np.asarray(self.model.sample_process_noise(xt.T, dt, rng)).T
+
+    def _observe(self, xt: Array) -> Array:
+        if self._obs_c is not None:
+            return self._obs_c(xt)
+        return np.ascontiguousarray(np.asarray(self.model.observe(xt.T)).T)
+
+    def _normalize(self, xt: Array) -> Array:
+        self.model.normalize(xt.T)  # in place through the (N, n) view
+        return xt
+
+    def _estimate(self, xt: Array, w: Array) -> tuple[Array, Array]:
+        m, P = weighted_moments(xt, w)
+        return self.model.normalize(m), P
+
+    # ------------------------------------------------------------------ interface
+    def initialize(self, x0: Array, P0: Array, *, rng: np.random.Generator | None = None
+                   ) -> ParticleBelief:
+        rng = require_rng(rng, self.name)
+        L, _ = safe_cholesky(symmetrize(np.asarray(P0, float), {}), {})
+        n = L.shape[0]
+        xt = np.asarray(x0, float)[:, None] + L @ rng.standard_normal((n, self.particles))
+        xt = self._normalize(np.ascontiguousarray(xt))
+        lw = np.full(self.particles, -np.log(self.particles))
+        return ParticleBelief(xt, lw, normalize=self.model.normalize)
+
+    def predict(self, belief: ParticleBelief, dt: float, *,
+                rng: np.random.Generator | None = None) -> ParticleBelief:
+        rng = require_rng(rng, self.name)
+        xt = belief.xt
+        out = self._propagate(xt, dt)
+        out += self._noise(xt, dt, rng)  # Q_d evaluated at the pre-propagation particle
+        return ParticleBelief(self._normalize(out), belief.log_weights,
+                              normalize=self.model.normalize)
+
+    def update(self, belief: ParticleBelief, y: Array, R: Array, *,
+               rng: np.random.Generator | None = None
+               ) -> tuple[ParticleBelief, StepDiagnostics]:
+        rng = require_rng(rng, self.name)
+        xt, lw = belief.xt, belief.log_weights
+        yt = self._observe(xt)
+        w_prior = np.exp(lw)
+        nu, S, nis = innovation_stats(yt, w_prior, y, R)
+        LR = np.linalg.cholesky(np.asarray(R, float))
+        e = sla.solve_triangular(LR, np.asarray(y, float)[:, None] - yt, lower=True,
+                                 check_finite=False)
+        loglik = -0.5 * np.einsum("ij,ij->j", e, e)
+        try:
+            lw, w = normalize_log_weights(lw + loglik)
+        except ValueError as exc:
+            raise FilterError(f"pf: {exc}") from None
+        ess = effective_sample_size(w)
+        estimate = self._estimate(xt, w)
+        if ess < ESS_FRACTION * self.particles:
+            idx = self._resample(w, rng)
+            xt = np.take(xt, idx, axis=1)
+            if self.roughening > 0.0:
+                xt = self._normalize(roughen(xt, rng, self.roughening, axis=1))
+            lw = np.full(self.particles, -np.log(self.particles))
+        diag = StepDiagnostics(nu, S, nis, factor_min_diag(estimate[1]), {}, ess)
+        return ParticleBelief(xt, lw, estimate, self.model.normalize), diag
