@@ -430,6 +430,11 @@ class SinsModel:
     # ``*_components`` methods take the component-first layout ``xt`` of shape (28, N) (one
     # contiguous row per state component), which is what the hot path of a 10⁵-particle
     # filter wants; the ``*_batch`` methods are batched twins of one-state methods.
+    def gauss_markov_prior(self) -> tuple[Array, Array, Array]:
+        """(indices, mean, stationary SD) of the Gauss–Markov states x[16:28] (s_a, s_ω, b_a,
+        b_ω): the distribution their dynamics leave invariant."""
+        return np.arange(16, 28), self._gm_mean.copy(), self._gm_sd.copy()
+
     def propagate_components(self, xt: Array, dt: float) -> Array:
         """:meth:`propagate` on the component-first layout, (28, N) → (28, N).
 

@@ -1,0 +1,421 @@
+"""Marginalised (Rao-Blackwellised) particle filter: the "full" MPF of Schön, Gustafsson &
+Nordlund (2005), vectorised across particles.
+
+Partition (a parameter, :class:`Partition`; SPEC §3 for the 28-state model)::
+
+    xⁿ = (Q, s_a, s_ω)                 particles
+    xˡ = (r, v, a, ω, b_a, b_ω)        a Kalman filter per particle: x̂ˡᵢ, Pᵢ
+
+Given xⁿ the observation is affine in xˡ (a, ω enter multiplied by (I + S), the biases
+additively, the Earth-rate term C(Q)ᵀω_ie depends on Q only), so ``y = h(xⁿ, x̂ˡ) + Cᵢ (xˡ − x̂ˡ)
++ e`` holds exactly with Cᵢ = ∂h/∂xˡ. The dynamics couple the parts both ways (v̇ = C(Q) a,
+Q̇ = ½ Ξ(Q) ω: Aⁿ ≠ 0, the "full" case); the one-epoch map f (the model's RK4) is linearised
+in xˡ only, per particle, about its KF mean (the particle part enters exactly):
+
+    x_{k+1} ≈ f(xⁿᵢ, x̂ˡᵢ) + Jᵢ (xˡ − x̂ˡᵢ) + w,   w ~ N(0, Q_d(xᵢ)),   Jᵢ = ∂f/∂xˡ
+
+**Time update** (Schön et al. eqs. 8–10, with the process-noise cross-covariance Qⁿˡ that
+this model has, ω's random walk drives both ω and Q): per particle the predicted joint
+(xⁿ, xˡ)_{k+1} is Gaussian, mean f(xᵢ), covariance Σᵢ = Jᵢ Pᵢ Jᵢᵀ + Q_dᵢ, ordered [n, l].
+One batched Cholesky Σᵢ = Lᵢ Lᵢᵀ gives everything: the new particle xⁿ_{k+1} = fⁿ + Lₙₙ ε
+(the proposal p(xⁿ_{k+1} | xⁿ_{0:k}, y_{0:k})), and the KF "measurement update" with that
+propagated particle, x̂ˡ = fˡ + Lₗₙ ε, P = Lₗₗ Lₗₗᵀ — the Schur complement
+Σₗₗ − Σₗₙ Σₙₙ⁻¹ Σₙₗ, PSD by construction. Weights do not change in the time update.
+
+**Measurement update** (eqs. 6–7): Sᵢ = Cᵢ Pᵢ Cᵢᵀ + R, log wᵢ += log N(y; h(xᵢ), Sᵢ), then the
+per-particle KF update. ESS before resampling is reported; resample when ESS < N/2.
+
+**Near-static particle components (s_a, s_ω): a prior-reversible (pCN) move after
+resampling.** The scale factors drift by ~3e-5 per epoch (τ = 3 h) against a prior SD of
+2e-3, so their particle values never renew: each resampling (every 2–3 epochs here, ESS ≈
+30–90 of 100) loses diversity by genetic drift, and in a trial the s-cloud's SD fell to
+0.2–0.5 of the prior's by 60 s while the data say almost nothing about s (y pins
+(1 + s)a + b, not s), making the covariance overconfident (s_a,z error² / variance ≈ 56).
+A moment-preserving Liu–West kernel (shrink to the cloud's mean) was tried first and keeps
+the *drifted* variance, so it does not help. Plain roughening inflates without bound.
+Chosen: after each resampling the static components take a preconditioned Crank–Nicolson
+step that is reversible with respect to their Gauss–Markov stationary prior N(s̄, σ²)
+(``model.gauss_markov_prior``):
+
+    s' = s̄ + a (s − s̄) + β σ ε,   a = √(1 − β²),   β = ``roughening`` (default 0.3)
+
+— the same AR(1) form as the model's own s dynamics, with a shorter effective correlation
+time. It is accepted without a Metropolis–Hastings test: the exact acceptance would need
+each particle's likelihood of the whole data history as a function of s (re-running its KF
+from t₀), and an MH move on s_k alone is always rejected by the tight transition density.
+So the move is an approximation that pulls the s-cloud toward its prior at rate β² per
+resampling; if the data did inform s, the weights would pull back and the estimate would
+be biased toward the prior by O(β²). Because each particle's KF has learnt its biases
+*given its s*, moving s alone would make the particle contradict the data; the move also
+shifts the KF mean by the minimum-P-norm Δ with C'ᵢ Δ = h(xᵢ) − h(x'ᵢ), which keeps each
+particle's predicted observation. ``roughening=0`` disables the move.
+
+**Output**: the mixture mean Σ wᵢ xᵢ and covariance Σ wᵢ[(xᵢ − x̄)(xᵢ − x̄)ᵀ + blkdiag(0, Pᵢ)] over
+all n states in the model's order (before resampling); the mean's quaternion renormalised.
+
+All particle arrays are batched on axis 0, (N, ·) and (N, k, k); no Python loop over
+particles. What the model must offer is :class:`ConditionallyLinearModel`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Protocol
+
+import numpy as np
+
+from sinsd.filters.base import Array, Filter, FilterError, StepDiagnostics
+from sinsd.filters.linalg import EIG_FLOOR, symmetrize
+from sinsd.filters.pf import (
+    ESS_FRACTION,
+    check_particles,
+    check_roughening,
+    factor_min_diag,
+    require_rng,
+)
+from sinsd.filters.resampling import (
+    effective_sample_size,
+    get_resampler,
+    normalize_log_weights,
+)
+from sinsd.state import BA, BW, SA, SW, A, Q, R, V, W
+
+DEFAULT_PARTICLES = 100
+DEFAULT_ROUGHENING = 0.3
+
+
+class ConditionallyLinearModel(Protocol):
+    """What the MPF needs of a model (``SinsModel`` provides all of it)."""
+
+    n: int
+
+    def propagate_jacobian_batch(self, X: Array, dt: float) -> tuple[Array, Array]: ...
+    def process_noise_factor_batch(self, X: Array, dt: float) -> Array: ...
+    def observe(self, x: Array) -> Array: ...
+    def observe_jacobian(self, x: Array) -> Array: ...
+    def normalize(self, x: Array) -> Array: ...
+
+
+def _indices(*blocks: slice) -> tuple[int, ...]:
+    return tuple(i for b in blocks for i in range(b.start, b.stop))
+
+
+@dataclass(frozen=True)
+class Partition:
+    """Which state indices are particles (``nonlinear``) and which a per-particle KF
+    (``linear``); ``static`` ⊂ ``nonlinear`` are the near-static ones that get the move."""
+
+    nonlinear: tuple[int, ...]
+    linear: tuple[int, ...]
+    static: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        both = set(self.nonlinear) | set(self.linear)
+        if set(self.nonlinear) & set(self.linear) or len(both) != len(self.nonlinear) + len(
+                self.linear):
+            raise ValueError("partition: nonlinear and linear indices must be disjoint")
+        if not set(self.static) <= set(self.nonlinear):
+            raise ValueError("partition: static indices must be nonlinear (particle) indices")
+
+    @property
+    def n(self) -> int:
+        return len(self.nonlinear) + len(self.linear)
+
+
+SINS_PARTITION = Partition(nonlinear=_indices(Q, SA, SW), linear=_indices(R, V, A, W, BA, BW),
+                           static=_indices(SA, SW))
+
+
+@dataclass(frozen=True, eq=False)
+class MixtureBelief:
+    """A weighted mixture over N particles, ``log_weights`` (N,) normalised.
+
+    Drawn (``pending`` False): ``X`` (N, n) holds each particle's xⁿ and KF mean x̂ˡ, ``P``
+    (N, l, l) the KF covariances over ``linear``. Predicted (``pending`` True): particle i
+    is the joint Gaussian N(X[i], P[i]) over all n states (model order); its xⁿ is drawn at
+    the next update, where the observation can shape the proposal.
+    """
+
+    X: Array
+    P: Array
+    log_weights: Array
+    linear: tuple[int, ...]
+    pending: bool = False
+    estimate: tuple[Array, Array] | None = field(default=None, repr=False)
+    normalize: Callable[[Array], Array] | None = field(default=None, repr=False)
+
+    @property
+    def weights(self) -> Array:
+        return np.exp(self.log_weights)
+
+    @cached_property
+    def _moments(self) -> tuple[Array, Array]:
+        if self.estimate is not None:
+            return self.estimate
+        return mixture_moments(self.X, self.P, self.weights, None if self.pending else
+                               self.linear, self.normalize)
+
+    @property
+    def mean(self) -> Array:
+        return self._moments[0]
+
+    @property
+    def cov(self) -> Array:
+        return self._moments[1]
+
+
+def mixture_moments(X: Array, P: Array, w: Array, linear: tuple[int, ...] | None,
+                    normalize: Callable[[Array], Array] | None) -> tuple[Array, Array]:
+    """Mean and covariance of Σ wᵢ N(xᵢ, Pᵢ) with Pᵢ over ``linear`` (None: all states),
+    centred sums."""
+    m = w @ X
+    D = X - m
+    cov = (D.T * w) @ D
+    if linear is None:
+        cov += np.tensordot(w, P, axes=1)
+    else:
+        li = np.asarray(linear)
+        cov[np.ix_(li, li)] += np.tensordot(w, P, axes=1)
+    cov = 0.5 * (cov + cov.T)
+    return (m if normalize is None else normalize(m)), cov
+
+
+def batched_factor(S: Array, repairs: dict[str, int]) -> Array:
+    """Lower factors L (N, k, k) of PSD matrices S (N, k, k), on the correlation matrices.
+
+    A zero-variance component (a deterministic one) gets a zero row and column in L. If a
+    Cholesky fails, the correlation matrices' eigenvalues are clamped to ``EIG_FLOOR`` and
+    a ``jitter`` repair is counted per repaired matrix.
+    """
+    if not np.all(np.isfinite(S)):
+        raise FilterError("mpf: covariance has non-finite entries")
+    k = S.shape[-1]
+    d2 = np.diagonal(S, axis1=-2, axis2=-1)
+    if np.any(d2 < 0.0):
+        raise FilterError("mpf: covariance has a negative diagonal")
+    d = np.sqrt(d2)
+    zero = d == 0.0
+    ds = np.where(zero, 1.0, d)
+    C = S / (ds[..., :, None] * ds[..., None, :])
+    if zero.any():
+        C = np.where(zero[..., :, None] | zero[..., None, :], 0.0, C)
+        ii = np.arange(k)
+        C[..., ii, ii] = np.where(zero, 1.0, C[..., ii, ii])
+    try:
+        Lc = np.linalg.cholesky(C)
+    except np.linalg.LinAlgError:
+        lam, V = np.linalg.eigh(0.5 * (C + np.swapaxes(C, -1, -2)))
+        bad = lam.min(axis=-1) < EIG_FLOOR
+        repairs["jitter"] = repairs.get("jitter", 0) + int(bad.sum())
+        lam = np.maximum(lam, EIG_FLOOR)
+        C = (V * lam[..., None, :]) @ np.swapaxes(V, -1, -2)
+        Lc = np.linalg.cholesky(C)
+    return d[..., :, None] * Lc
+
+
+def _whiten(L: Array, r: Array) -> tuple[Array, Array]:
+    """(z, log det L) with L z = r for batched lower factors that may have zero rows
+    (deterministic components: their residual is 0 and they are left out of log det)."""
+    diag = np.diagonal(L, axis1=-2, axis2=-1)
+    zero = diag == 0.0
+    if zero.any():
+        L = L.copy()
+        ii = np.arange(L.shape[-1])
+        L[..., ii, ii] = np.where(zero, 1.0, diag)
+    z = np.linalg.solve(L, r[..., None])[..., 0]
+    logdet = np.log(np.where(zero, 1.0, diag)).sum(axis=-1)
+    return z, logdet
+
+
+class MPF(Filter):
+    """Marginalised PF; see the module docstring."""
+
+    name = "mpf"
+
+    def __init__(self, model: ConditionallyLinearModel, *, particles: int | None = None,
+                 resampling: str = "systematic", roughening: float | None = None,
+                 partition: Partition = SINS_PARTITION) -> None:
+        super().__init__(model)  # type: ignore[arg-type]
+        if partition.n != model.n:
+            raise ValueError(f"partition covers {partition.n} states, model has {model.n}")
+        self.particles = check_particles(particles, DEFAULT_PARTICLES)
+        self.resampling = resampling
+        self._resample = get_resampler(resampling)
+        self.roughening = (DEFAULT_ROUGHENING if roughening is None
+                           else check_roughening(roughening))
+        self.partition = partition
+        self._nl = np.asarray(partition.nonlinear, dtype=np.intp)
+        self._li = np.asarray(partition.linear, dtype=np.intp)
+        self._perm = np.concatenate([self._nl, self._li])
+        self._st = np.asarray(partition.static, dtype=np.intp)
+        self._st_mean = self._st_sd = np.zeros(0)
+        if self._st.size and self.roughening > 0.0:
+            prior = getattr(model, "gauss_markov_prior", None)
+            if prior is None:
+                raise ValueError("mpf: the static-component move needs model.gauss_markov_prior"
+                                 "(); pass roughening=0 or a partition without static indices")
+            idx, mean, sd = prior()
+            pos = {int(j): k for k, j in enumerate(idx)}
+            if not all(int(j) in pos for j in self._st):
+                raise ValueError("mpf: static indices must be Gauss–Markov states")
+            sel = np.array([pos[int(j)] for j in self._st])
+            self._st_mean, self._st_sd = mean[sel], sd[sel]
+
+    def _belief(self, X: Array, P: Array, lw: Array, *, pending: bool = False,
+                estimate: tuple[Array, Array] | None = None) -> MixtureBelief:
+        return MixtureBelief(X, P, lw, self.partition.linear, pending, estimate,
+                             self.model.normalize)
+
+    def _permuted(self, S: Array) -> Array:
+        return S[:, self._perm][:, :, self._perm]
+
+    def _draw(self, m: Array, L: Array, eps: Array) -> tuple[Array, Array, Array]:
+        """xⁿ = mₙ + Lₙₙ ε, x̂ˡ = mₗ + Lₗₙ ε, P = Lₗₗ Lₗₗᵀ from the factor L of a joint
+        Gaussian ordered [n, l] (the Schur complement, PSD by construction)."""
+        k = self._nl.size
+        X = m.copy()
+        X[:, self._nl] += np.einsum("nij,nj->ni", L[:, :k, :k], eps)
+        X[:, self._li] += np.einsum("nij,nj->ni", L[:, k:, :k], eps)
+        Ll = L[:, k:, k:]
+        return X, Ll @ np.swapaxes(Ll, -1, -2), eps
+
+    def _resolve(self, belief: MixtureBelief, rng: np.random.Generator) -> MixtureBelief:
+        """Draw the particle part of a predicted belief from its prior (no observation)."""
+        if not belief.pending:
+            return belief
+        L = batched_factor(self._permuted(belief.P), {})
+        eps = rng.standard_normal((belief.X.shape[0], self._nl.size))
+        X, P, _ = self._draw(belief.X, L, eps)
+        self.model.normalize(X)
+        return self._belief(X, P, belief.log_weights)
+
+    # ------------------------------------------------------------------ interface
+    def initialize(self, x0: Array, P0: Array, *, rng: np.random.Generator | None = None
+                   ) -> MixtureBelief:
+        rng = require_rng(rng, self.name)
+        n = self.particles
+        P0 = symmetrize(np.asarray(P0, float), {})
+        X = np.broadcast_to(np.asarray(x0, float), (n, self.model.n)).copy()
+        P = np.broadcast_to(P0, (n, *P0.shape))
+        return self._resolve(self._belief(X, P, np.full(n, -np.log(n)), pending=True), rng)
+
+    def predict(self, belief: MixtureBelief, dt: float, *,
+                rng: np.random.Generator | None = None) -> MixtureBelief:
+        rng = require_rng(rng, self.name)
+        belief = self._resolve(belief, rng)  # two predicts in a row: draw without y
+        X = belief.X
+        Xp, F = self.model.propagate_jacobian_batch(X, dt)
+        J = F[:, :, self._li]  # (N, n, l): the map linearised in xˡ only
+        G = self.model.process_noise_factor_batch(X, dt)
+        Sigma = (J @ belief.P) @ np.swapaxes(J, -1, -2) + G @ np.swapaxes(G, -1, -2)
+        return self._belief(Xp, Sigma, belief.log_weights, pending=True)
+
+    def update(self, belief: MixtureBelief, y: Array, R: Array, *,
+               rng: np.random.Generator | None = None
+               ) -> tuple[MixtureBelief, StepDiagnostics]:
+        rng = require_rng(rng, self.name)
+        repairs: dict[str, int] = {}
+        y = np.asarray(y, float)
+        R = np.asarray(R, float)
+        lw = belief.log_weights
+        w0 = np.exp(lw)
+        if belief.pending:
+            X, P, log_ratio, (Yh0, S0) = self._propose(belief, y, R, rng, repairs)
+        else:
+            X, P, log_ratio, (Yh0, S0) = belief.X, belief.P, 0.0, (None, None)
+        Yh = self.model.observe(X)  # (N, p)
+        C = self.model.observe_jacobian(X)[:, :, self._li]  # (N, p, l), exact: h affine in xˡ
+        PCt = P @ np.swapaxes(C, -1, -2)  # (N, l, p)
+        S = C @ PCt + R
+        LS = np.linalg.cholesky(S)
+        nu = y - Yh
+        # One batched solve gives the whitened innovation and Uᵀ = L_S⁻¹ C P.
+        Wt = np.linalg.solve(LS, np.concatenate([nu[:, :, None], np.swapaxes(PCt, -1, -2)],
+                                                axis=2))
+        e, Ut = Wt[:, :, 0], Wt[:, :, 1:]
+        loglik = -0.5 * np.einsum("ni,ni->n", e, e) - np.log(
+            np.diagonal(LS, axis1=-2, axis2=-1)).sum(axis=-1)
+        # Predictive diagnostics under the predicted weights.
+        if Yh0 is None:
+            Yh0, S0 = Yh, S
+        yhat = w0 @ Yh0
+        Dy = Yh0 - yhat
+        Smix = np.tensordot(w0, S0, axes=1) + (Dy.T * w0) @ Dy
+        Smix = 0.5 * (Smix + Smix.T)
+        innov = y - yhat
+        nis = float(innov @ np.linalg.solve(Smix, innov))
+        # Per-particle KF update.
+        Xu = X.copy()
+        Xu[:, self._li] += np.einsum("npl,np->nl", Ut, e)
+        Pu = P - np.swapaxes(Ut, -1, -2) @ Ut
+        Pu = 0.5 * (Pu + np.swapaxes(Pu, -1, -2))
+        try:
+            lw, w = normalize_log_weights(lw + loglik + log_ratio)
+        except ValueError as exc:
+            raise FilterError(f"mpf: {exc}") from None
+        ess = effective_sample_size(w)
+        estimate = mixture_moments(Xu, Pu, w, self.partition.linear, self.model.normalize)
+        if ess < ESS_FRACTION * self.particles:
+            idx = self._resample(w, rng)
+            Xu, Pu = Xu[idx], Pu[idx]
+            lw = np.full(self.particles, -np.log(self.particles))
+            if self.roughening > 0.0 and self._st.size:
+                Xu = self._move_static(Xu, Pu, R, rng)
+        diag = StepDiagnostics(innov, Smix, nis, factor_min_diag(estimate[1]), repairs, ess)
+        return self._belief(Xu, Pu, lw, estimate=estimate), diag
+
+    def _propose(self, belief: MixtureBelief, y: Array, R: Array, rng: np.random.Generator,
+                 repairs: dict[str, int]) -> tuple[Array, Array, Array, tuple[Array, Array]]:
+        """Draw xⁿ from the Gaussian approximation of p(xⁿ_{k+1} | xⁿ_{0:k}, y_{0:k+1}).
+
+        Per particle the predicted joint N(m, Σ) is conditioned on y with h linearised in
+        all states at m (h is affine in xˡ; in xⁿ only s·a, s·ω and the Earth-rate term are
+        nonlinear); xⁿ is drawn from that conditional q, then xˡ is conditioned on xⁿ
+        exactly as in the prior time update (the Schur complement). The importance weight
+        factor p(xⁿ | past) / q(xⁿ) is returned; the caller multiplies in the exact
+        p(y | xⁿ, past). Also returns the predictive (ŷ, S) of the joint, for diagnostics.
+        """
+        k = self._nl.size
+        m, Sig = belief.X, self._permuted(belief.P)  # [n, l] order
+        L = batched_factor(Sig, repairs)
+        H = self.model.observe_jacobian(m)[:, :, self._perm]  # (N, p, n)
+        Yh = self.model.observe(m)
+        SHt = Sig @ np.swapaxes(H, -1, -2)  # (N, n, p)
+        S = H @ SHt + R
+        LS = np.linalg.cholesky(S)
+        # Kₙ = (Σ Hᵀ)ₙ S⁻¹ via the whitened pair (L_S⁻¹ (H Σ)ₙ, L_S⁻¹ ν).
+        Bt = np.linalg.solve(LS, np.concatenate([(y - Yh)[:, :, None],
+                                                 np.swapaxes(SHt[:, :k], -1, -2)], axis=2))
+        e, Bn = Bt[:, :, 0], Bt[:, :, 1:]  # Bn = L_S⁻¹ (H Σ)ₙ, (N, p, k)
+        mq = m[:, self._nl] + np.einsum("npk,np->nk", Bn, e)
+        Sq = Sig[:, :k, :k] - np.swapaxes(Bn, -1, -2) @ Bn
+        Lq = batched_factor(0.5 * (Sq + np.swapaxes(Sq, -1, -2)), repairs)
+        eps = rng.standard_normal((m.shape[0], k))
+        xn = mq + np.einsum("nij,nj->ni", Lq, eps)
+        _, logdet_q = _whiten(Lq, np.zeros_like(eps))
+        log_q = -0.5 * np.einsum("ni,ni->n", eps, eps) - logdet_q
+        z, logdet_p = _whiten(L[:, :k, :k], xn - m[:, self._nl])
+        log_p = -0.5 * np.einsum("ni,ni->n", z, z) - logdet_p
+        X, P, _ = self._draw(m, L, z)
+        self.model.normalize(X)
+        return X, P, log_p - log_q, (Yh, S)
+
+    def _move_static(self, X: Array, P: Array, R: Array, rng: np.random.Generator) -> Array:
+        """pCN move of the static components toward their Gauss–Markov prior, with the
+        KF-mean shift that keeps each particle's predicted observation (module docstring)."""
+        st = self._st
+        beta = min(self.roughening, 1.0)
+        a = np.sqrt(1.0 - beta**2)
+        Xn = X.copy()
+        Xn[:, st] = (self._st_mean + a * (X[:, st] - self._st_mean)
+                     + beta * self._st_sd * rng.standard_normal((X.shape[0], st.size)))
+        dy = self.model.observe(X) - self.model.observe(Xn)  # (N, p)
+        C = self.model.observe_jacobian(Xn)[:, :, self._li]
+        PCt = P @ np.swapaxes(C, -1, -2)
+        M = C @ PCt
+        # Minimum-P-norm Δ with C Δ = dy (a noiseless KF step towards the old prediction).
+        Xn[:, self._li] += np.einsum("nlp,np->nl", PCt,
+                                     np.linalg.solve(M, dy[:, :, None])[..., 0])
+        return Xn
