@@ -394,8 +394,8 @@ class MPF(Filter):
         Lq = batched_factor(0.5 * (Sq + np.swapaxes(Sq, -1, -2)), repairs)
         eps = rng.standard_normal((m.shape[0], k))
         xn = mq + np.einsum("nij,nj->ni", Lq, eps)
-        _, logdet_q = _whiten(Lq, np.zeros_like(eps))
-        log_q = -0.5 * np.einsum("ni,ni->n", eps, eps) - logdet_q
+        zq, logdet_q = _whiten(Lq, xn - mq)  # = ε, less its deterministic components
+        log_q = -0.5 * np.einsum("ni,ni->n", zq, zq) - logdet_q
         z, logdet_p = _whiten(L[:, :k, :k], xn - m[:, self._nl])
         log_p = -0.5 * np.einsum("ni,ni->n", z, z) - logdet_p
         X, P, _ = self._draw(m, L, z)

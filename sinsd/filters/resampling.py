@@ -102,14 +102,16 @@ def residual(weights: Array, rng: np.random.Generator) -> IntArray:
     n = c.size
     w = np.asarray(weights, dtype=float)
     nw = n * (w / np.sum(w))
-    counts = np.floor(nw).astype(np.intp)
+    # N·w within rounding of an integer counts as that integer (uniform weights give
+    # N·(1/N) = 1 − 1e-16, whose floor would send every particle to the random part).
+    counts = np.floor(nw + 4.0 * n * np.finfo(float).eps).astype(np.intp)
     excess = int(counts.sum()) - n
     if excess > 0:  # rounding only (e.g. N·w landing on an integer from below): trim
         counts[np.argsort(counts)[::-1][:excess]] -= 1
     rest = n - int(counts.sum())
     idx = np.repeat(np.arange(n, dtype=np.intp), counts)
     if rest > 0:
-        res = nw - np.floor(nw)
+        res = np.maximum(nw - counts, 0.0)
         cr = _cumulative(np.maximum(res, 0.0))
         idx = np.concatenate([idx, _search(cr, np.sort(rng.random(rest)))])
     return idx
