@@ -15,15 +15,21 @@ in xˡ only, per particle, about its KF mean (the particle part enters exactly):
     x_{k+1} ≈ f(xⁿᵢ, x̂ˡᵢ) + Jᵢ (xˡ − x̂ˡᵢ) + w,   w ~ N(0, Q_d(xᵢ)),   Jᵢ = ∂f/∂xˡ
 
 **Time update** (Schön et al. eqs. 8–10, with the process-noise cross-covariance Qⁿˡ that
-this model has, ω's random walk drives both ω and Q): per particle the predicted joint
-(xⁿ, xˡ)_{k+1} is Gaussian, mean f(xᵢ), covariance Σᵢ = Jᵢ Pᵢ Jᵢᵀ + Q_dᵢ, ordered [n, l].
-One batched Cholesky Σᵢ = Lᵢ Lᵢᵀ gives everything: the new particle xⁿ_{k+1} = fⁿ + Lₙₙ ε
-(the proposal p(xⁿ_{k+1} | xⁿ_{0:k}, y_{0:k})), and the KF "measurement update" with that
-propagated particle, x̂ˡ = fˡ + Lₗₙ ε, P = Lₗₗ Lₗₗᵀ — the Schur complement
-Σₗₗ − Σₗₙ Σₙₙ⁻¹ Σₙₗ, PSD by construction. Weights do not change in the time update.
+this model has: ω's random walk drives both ω and Q): per particle the predicted joint
+(xⁿ, xˡ)_{k+1} is Gaussian, mean f(xᵢ), covariance Σᵢ = Jᵢ Pᵢ Jᵢᵀ + Q_dᵢ. The predicted belief
+keeps these N joint Gaussians (``pending``); the particle part is drawn at the update,
+where y_{k+1} is known.
 
-**Measurement update** (eqs. 6–7): Sᵢ = Cᵢ Pᵢ Cᵢᵀ + R, log wᵢ += log N(y; h(xᵢ), Sᵢ), then the
-per-particle KF update. ESS before resampling is reported; resample when ESS < N/2.
+**Measurement update.** (1) Proposal: per particle, N(f(xᵢ), Σᵢ) is conditioned on y with
+h linearised at f(xᵢ) (h is affine in xˡ; in xⁿ only s·a, s·ω and the Earth-rate term are
+nonlinear), and xⁿ_{k+1} is drawn from that conditional q — the bootstrap choice
+p(xⁿ_{k+1} | xⁿ_{0:k}, y_{0:k}) of Schön et al. wasted most particles here (ESS fell to ~30 %
+in one step). (2) The KF "measurement update" with the drawn particle: with the Cholesky
+factor L of Σᵢ ordered [n, l], x̂ˡ = fˡ + Lₗₙ Lₙₙ⁻¹(xⁿ − fⁿ), P = Lₗₗ Lₗₗᵀ (the Schur complement
+Σₗₗ − Σₗₙ Σₙₙ⁻¹ Σₙₗ, PSD by construction). (3) Weights (eqs. 6–7 with the proposal
+correction): log wᵢ += log N(y; h(xᵢ), Cᵢ Pᵢ Cᵢᵀ + R) + log N(xⁿ; fⁿ, Σₙₙ) − log q(xⁿ), then the
+per-particle KF update with y. ESS before resampling is reported; resample when ESS < N/2.
+Without an observation (two predicts in a row) the particle part is drawn from the prior.
 
 **Near-static particle components (s_a, s_ω): a prior-reversible (pCN) move after
 resampling.** The scale factors drift by ~3e-5 per epoch (τ = 3 h) against a prior SD of

@@ -364,8 +364,10 @@ RUNS = 20
 
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["accel", "circle"])
-@pytest.mark.xfail(strict=True, reason="measured at N=100, 20 runs: RMSE ratio mpf/sckf "
-                   "1.15 (circle), 1.29 (accel); ANEES(60 s) 261, 398 — see the branch note")
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="measured at N=100, 20 runs: RMSE ratio mpf/sckf 1.15 "
+                   "(circle), 1.29 (accel); ANEES(60 s) 261, 398. At N=1000 (circle) "
+                   "1.00 and 32: Monte Carlo/degeneracy at N=100, not bias")
 def test_mpf_100_against_sckf(scenario: str) -> None:
     """SPEC/issue 4: mpf@100 60-s position RMSE within 5 % of sckf's (same runs) and its
     ANEES inside [0.5, 2] × 27."""
