@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from sinsd import __version__
@@ -32,7 +33,20 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _single_threaded_blas() -> None:
+    """Pin BLAS/OpenMP pools to one thread unless the user chose otherwise.
+
+    The filters work on 28 × 28 matrices and batched small products: on a 2-core flight
+    computer a second BLAS thread only contends with the daemon's own threads (measured
+    10–40× slower particle steps under load) and makes step times jittery. Set before numpy
+    is first imported, which is why it lives at the entry point and nowhere else.
+    """
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+
 def main(argv: list[str] | None = None) -> int:
+    _single_threaded_blas()
     argv = sys.argv[1:] if argv is None else argv
     command = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(command if command in COMMANDS else None)
