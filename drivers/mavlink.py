@@ -1,0 +1,577 @@
+"""MAVLink inputs (SPEC §5.3): a pure decoder (bytes in, samples out), a live source on any
+pymavlink connection string, and .tlog reading/writing.
+
+``MavlinkDecoder`` frames the byte stream itself rather than through pymavlink's
+``parse_buffer``: on a bad CRC pymavlink's robust parser throws away the whole claimed frame,
+which loses good packets after a stray 0xFD; this framer skips one byte and rescans, so a
+corrupt stream or log loses only the bytes that are actually bad (one ``bad_data`` count per
+contiguous bad run). Packets are decoded and signature-checked by pymavlink's own
+``MAVLink.decode``.
+
+Times are the autopilot's: ``time_usec`` × 1e-6 or ``time_boot_ms`` × 1e-3 s, as sent.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import struct
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from drivers.adis16354 import G0_MPS2
+from drivers.types import AttitudePrior, Counters, GnssFix, ImuSample, Item
+
+# pymavlink chooses MAVLink 1 or 2 from this variable when mavutil is first imported. Set it
+# here, once, before that import: signing and the extension fields need MAVLink 2.
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+mavlink = mavutil.mavlink
+if getattr(mavlink, "WIRE_PROTOCOL_VERSION", "2.0") != "2.0":  # pragma: no cover
+    raise ImportError("pymavlink was imported for MAVLink 1 before drivers.mavlink; "
+                      "import drivers.mavlink first or set MAVLINK20=1")
+
+IMU_MESSAGES = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "HIGHRES_IMU")
+GNSS_MESSAGES = ("GPS_RAW_INT", "GPS_INPUT", "GLOBAL_POSITION_INT")
+_HIGHRES_IMU_BITS = 0x3F  # xacc..zgyro of fields_updated
+_V1, _V2 = 0xFE, 0xFD
+_TLOG_TS = struct.Struct(">Q")
+
+
+def read_key_file(path: str | os.PathLike) -> bytes:
+    """A MAVLink 2 signing key: 32 raw bytes, or 64 hex digits, in a file."""
+    raw = Path(path).read_bytes()
+    if len(raw) == 32:
+        return raw
+    text = raw.decode("ascii", "replace").strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise ValueError(f"{path}: a signing key is 32 bytes (raw) or 64 hex digits")
+    return key
+
+
+def _nan_if(x: float, unknown: float) -> float:
+    return math.nan if x == unknown else float(x)
+
+
+class MavlinkDecoder:
+    """MAVLink bytes -> ``ImuSample``/``GnssFix``/``AttitudePrior`` with counters. No I/O.
+
+    Keyword-only configuration:
+
+    - ``signing_key``: 32 bytes; when set, unsigned or badly signed packets are rejected
+      (``signature``). Timestamps must increase per stream; a new stream is accepted whatever
+      its timestamp (the decoder has no clock), so signed logs replay.
+    - ``source_system`` / ``source_component``: accept only these (others count ``ignored``).
+    - ``imu_message``: one of ``IMU_MESSAGES``; None locks onto the first IMU message seen, so
+      two IMUs never mix in one epoch. ``imu_instance`` selects RAW_IMU's ``id``.
+    - ``raw_imu_accel_lsb_mps2`` / ``raw_imu_gyro_lsb_radps``: RAW_IMU units (default
+      ArduPilot's calibrated mg and mrad/s).
+    - ``highres_require_updated``: HIGHRES_IMU without all six IMU bits in ``fields_updated``
+      is rejected ``stale``.
+    - ``mounting``: 3×3 rotation body←sensor; ``attitude_sigma_rad``: σ given to
+      ATTITUDE_QUATERNION priors (the message carries none).
+    - ``on_packet``: called with each well-framed packet's bytes (the recorder's hook).
+
+    GNSS: GPS_RAW_INT (fix_type ≥ 2; ``alt_ellipsoid`` if sent, else MSL ``alt``; accuracies
+    from h_acc/v_acc/vel_acc, 0 = unknown = NaN — never from eph/epv, which are DOP×100) and
+    GPS_INPUT (fields per ``ignore_flags``; its alt is MSL). The NED velocity of a GPS_RAW_INT
+    fix comes from the latest GLOBAL_POSITION_INT received since the previous fix, else from
+    vel/cog with an unknown (NaN) down component.
+    """
+
+    def __init__(self, *, signing_key: bytes | None = None, source_system: int | None = None,
+                 source_component: int | None = None, imu_message: str | None = None,
+                 imu_instance: int = 0, raw_imu_accel_lsb_mps2: float = 1e-3 * G0_MPS2,
+                 raw_imu_gyro_lsb_radps: float = 1e-3, highres_require_updated: bool = True,
+                 mounting: ArrayLike | None = None,
+                 attitude_sigma_rad: float = math.radians(2.0),
+                 on_packet: Callable[[bytes], None] | None = None) -> None:
+        if imu_message is not None and imu_message not in IMU_MESSAGES:
+            raise ValueError(f"imu_message must be one of {', '.join(IMU_MESSAGES)}, "
+                             f"not {imu_message!r}")
+        if signing_key is not None and len(signing_key) != 32:
+            raise ValueError("signing_key must be 32 bytes")
+        self._mav = mavlink.MAVLink(None, 0, 0)
+        self._mav.signing.secret_key = signing_key
+        self._mav.signing.allow_unsigned_callback = None
+        self.source_system = source_system
+        self.source_component = source_component
+        self.imu_message = imu_message
+        self.imu_instance = imu_instance
+        self._raw_a = float(raw_imu_accel_lsb_mps2)
+        self._raw_g = float(raw_imu_gyro_lsb_radps)
+        self._require_updated = highres_require_updated
+        m = None if mounting is None else np.asarray(mounting, dtype=float).reshape(3, 3)
+        self._mount = None if m is None or np.array_equal(m, np.eye(3)) else m
+        self.attitude_sigma_rad = float(attitude_sigma_rad)
+        self.on_packet = on_packet
+        self.counters = Counters()
+        self._buf = bytearray()
+        self._garbage = 0
+        self._imu_count = 0
+        self._gpi_vel: np.ndarray | None = None
+        self._handlers = {
+            "RAW_IMU": self._raw_imu, "SCALED_IMU": self._scaled_imu,
+            "SCALED_IMU2": self._scaled_imu, "SCALED_IMU3": self._scaled_imu,
+            "HIGHRES_IMU": self._highres_imu, "GPS_RAW_INT": self._gps_raw_int,
+            "GPS_INPUT": self._gps_input, "GLOBAL_POSITION_INT": self._global_position_int,
+            "ATTITUDE_QUATERNION": self._attitude_quaternion,
+        }
+
+    # -- bytes ----------------------------------------------------------------------------------
+    def feed(self, data: bytes | bytearray) -> list[Item]:
+        """Any chunk of a MAVLink byte stream (a datagram, a serial read, a log record)."""
+        out: list[Item] = []
+        buf = self._buf
+        buf += data
+        i, n = 0, len(buf)
+        while i < n:
+            b = buf[i]
+            if b == _V2:
+                if n - i < 3:
+                    break
+                inc = buf[i + 2]
+                if inc & ~0x01:
+                    self._garbage += 1
+                    i += 1
+                    continue
+                flen = buf[i + 1] + 12 + (13 if inc & 0x01 else 0)
+            elif b == _V1:
+                if n - i < 2:
+                    break
+                flen = buf[i + 1] + 8
+            else:
+                self._garbage += 1
+                i += 1
+                continue
+            if n - i < flen:
+                break
+            frame = buf[i:i + flen]
+            try:
+                msg = self._mav.decode(frame)
+            except mavlink.MAVError as e:
+                if "signature" in str(e).lower():  # framing and CRC were sound
+                    self._end_garbage()
+                    self.counters.inc("received")
+                    self.counters.reject("signature")
+                    if self.on_packet is not None:
+                        self.on_packet(bytes(frame))
+                    i += flen
+                else:
+                    self._garbage += 1
+                    i += 1
+                continue
+            except Exception:  # a dialect bug must not take the daemon down
+                self._garbage += 1
+                i += 1
+                continue
+            if isinstance(msg, mavlink.MAVLink_unknown):
+                # an id outside the dialect has no CRC_EXTRA, so its CRC cannot be checked:
+                # treat it as noise rather than let a false header swallow good packets
+                self._garbage += 1
+                i += 1
+                continue
+            self._end_garbage()
+            i += flen
+            if self.on_packet is not None:
+                self.on_packet(bytes(frame))
+            self._message(msg, out)
+        del buf[:i]
+        return out
+
+    def flush(self) -> list[Item]:
+        """End of stream: leftover bytes are bad data."""
+        self._garbage += len(self._buf)
+        self._buf.clear()
+        self._end_garbage()
+        return []
+
+    def _end_garbage(self) -> None:
+        if self._garbage:
+            self.counters.inc("received")
+            self.counters.reject("bad_data")
+            self.counters.inc("bad_bytes", self._garbage)
+            self._garbage = 0
+
+    # -- messages -------------------------------------------------------------------------------
+    def feed_message(self, msg) -> list[Item]:
+        """An already-parsed pymavlink message (framing and signing are the caller's)."""
+        out: list[Item] = []
+        self._message(msg, out)
+        return out
+
+    def _message(self, msg, out: list[Item]) -> None:
+        cnt = self.counters
+        cnt.inc("received")
+        try:
+            if ((self.source_system is not None and msg.get_srcSystem() != self.source_system)
+                    or (self.source_component is not None
+                        and msg.get_srcComponent() != self.source_component)):
+                cnt.inc("ignored")
+                return
+            h = self._handlers.get(msg.get_type())
+            if h is None:
+                cnt.inc("ignored")
+                return
+            reason = h(msg, out)
+        except Exception:
+            reason = "bad_data"
+        if reason is None:
+            cnt.inc("accepted")
+        elif reason == "ignored":
+            cnt.inc("ignored")
+        else:
+            cnt.reject(reason)
+
+    def _imu_selected(self, name: str, instance: int = 0) -> bool:
+        if self.imu_message is None:
+            self.imu_message = name  # lock onto the first IMU stream seen
+        return name == self.imu_message and (name != "RAW_IMU" or instance == self.imu_instance)
+
+    def _emit_imu(self, out: list[Item], t: float, acc: tuple, gyro: tuple, temp: float,
+                  name: str) -> str | None:
+        a = np.array(acc, dtype=float)
+        g = np.array(gyro, dtype=float)
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(g)) and math.isfinite(t)):
+            return "invalid"
+        if self._mount is not None:
+            a, g = self._mount @ a, self._mount @ g
+        self._imu_count += 1
+        self.counters.inc("samples")
+        out.append(ImuSample(t, a, g, temp, frozenset(), self._imu_count, name))
+        return None
+
+    def _raw_imu(self, m, out):
+        if not self._imu_selected("RAW_IMU", getattr(m, "id", 0)):
+            return "ignored"
+        ka, kg = self._raw_a, self._raw_g
+        temp = getattr(m, "temperature", 0)
+        return self._emit_imu(out, m.time_usec * 1e-6, (m.xacc * ka, m.yacc * ka, m.zacc * ka),
+                              (m.xgyro * kg, m.ygyro * kg, m.zgyro * kg),
+                              temp * 0.01 if temp else math.nan, "RAW_IMU")
+
+    def _scaled_imu(self, m, out):
+        name = m.get_type()
+        if not self._imu_selected(name):
+            return "ignored"
+        ka = 1e-3 * G0_MPS2
+        temp = getattr(m, "temperature", 0)
+        return self._emit_imu(out, m.time_boot_ms * 1e-3,
+                              (m.xacc * ka, m.yacc * ka, m.zacc * ka),
+                              (m.xgyro * 1e-3, m.ygyro * 1e-3, m.zgyro * 1e-3),
+                              temp * 0.01 if temp else math.nan, name)
+
+    def _highres_imu(self, m, out):
+        if not self._imu_selected("HIGHRES_IMU"):
+            return "ignored"
+        if self._require_updated and (m.fields_updated & _HIGHRES_IMU_BITS) != _HIGHRES_IMU_BITS:
+            return "stale"
+        temp = m.temperature if m.fields_updated & 0x1000 else math.nan
+        return self._emit_imu(out, m.time_usec * 1e-6, (m.xacc, m.yacc, m.zacc),
+                              (m.xgyro, m.ygyro, m.zgyro), temp, "HIGHRES_IMU")
+
+    def _gnss(self, out, fix: GnssFix) -> str | None:
+        if not (abs(fix.lat_deg) <= 90 and abs(fix.lon_deg) <= 180
+                and math.isfinite(fix.alt_m) and math.isfinite(fix.t_s)):
+            return "invalid"
+        self.counters.inc("fixes")
+        out.append(fix)
+        return None
+
+    def _gps_raw_int(self, m, out):
+        if m.fix_type < 2:
+            return "no_fix"
+        alt_e = getattr(m, "alt_ellipsoid", 0)
+        alt = (alt_e if alt_e else m.alt) * 1e-3
+        if self._gpi_vel is not None:
+            vel = self._gpi_vel
+            self._gpi_vel = None
+        elif m.vel != 65535 and m.cog != 65535:
+            v, c = m.vel * 0.01, math.radians(m.cog * 0.01)
+            vel = np.array([v * math.cos(c), v * math.sin(c), math.nan])
+        else:
+            vel = np.full(3, math.nan)
+        return self._gnss(out, GnssFix(
+            m.time_usec * 1e-6, m.lat * 1e-7, m.lon * 1e-7, alt, vel,
+            _nan_if(getattr(m, "h_acc", 0), 0) * 1e-3, _nan_if(getattr(m, "v_acc", 0), 0) * 1e-3,
+            _nan_if(getattr(m, "vel_acc", 0), 0) * 1e-3, int(m.fix_type)))
+
+    def _gps_input(self, m, out):
+        if m.fix_type < 2:
+            return "no_fix"
+        ign = m.ignore_flags
+        nan = math.nan
+        vh = not ign & 0x08
+        vv = not ign & 0x10
+        vel = np.array([m.vn if vh else nan, m.ve if vh else nan, m.vd if vv else nan],
+                       dtype=float)
+        return self._gnss(out, GnssFix(
+            m.time_usec * 1e-6, m.lat * 1e-7, m.lon * 1e-7, m.alt if not ign & 0x01 else nan,
+            vel, m.horiz_accuracy if not ign & 0x40 else nan,
+            m.vert_accuracy if not ign & 0x80 else nan,
+            m.speed_accuracy if not ign & 0x20 else nan, int(m.fix_type)))
+
+    def _global_position_int(self, m, out):
+        self._gpi_vel = np.array([m.vx, m.vy, m.vz], dtype=float) * 0.01
+        return None
+
+    def _attitude_quaternion(self, m, out):
+        q = np.array([m.q1, m.q2, m.q3, m.q4], dtype=float)
+        n = float(np.linalg.norm(q))
+        if not math.isfinite(n) or n < 0.5:
+            return "invalid"
+        q = q / n
+        if q[0] < 0:
+            q = -q
+        out.append(AttitudePrior(m.time_boot_ms * 1e-3, q, self.attitude_sigma_rad))
+        return None
+
+
+# ---- .tlog --------------------------------------------------------------------------------------
+
+class TlogWriter:
+    """Writes a .tlog: records of [8-byte big-endian µs wall time][raw packet] (what
+    pymavlink's ``setup_logfile`` would write, had it written anything on UDP links)."""
+
+    def __init__(self, path: str | os.PathLike, *, clock: Callable[[], float] = time.time
+                 ) -> None:
+        self._f = open(path, "wb")
+        self._clock = clock
+
+    def write(self, packet: bytes, t_s: float | None = None) -> None:
+        t = self._clock() if t_s is None else t_s
+        self._f.write(_TLOG_TS.pack(round(t * 1e6)) + packet)
+
+    def close(self) -> None:
+        self._f.close()
+
+    def __enter__(self) -> TlogWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _frame_len(buf: bytes, i: int) -> int | None:
+    """Length of the packet starting at buf[i] from its header, or None if not a header."""
+    if i + 3 > len(buf):
+        return None
+    b = buf[i]
+    if b == _V2:
+        inc = buf[i + 2]
+        if inc & ~0x01:
+            return None
+        return buf[i + 1] + 12 + (13 if inc & 0x01 else 0)
+    if b == _V1:
+        return buf[i + 1] + 8
+    return None
+
+
+def iter_tlog(data: bytes) -> Iterator[tuple[float | None, bytes]]:
+    """Split a .tlog into (log time s, packet bytes). Where the record framing is broken, the
+    bytes up to the next record whose packet passes its CRC come out with time None, so the
+    decoder finds any intact packet inside them and counts the rest as bad data."""
+    checker = mavlink.MAVLink(None, 0, 0)
+    n = len(data)
+    i = 0
+    while i < n:
+        flen = _frame_len(data, i + 8) if i + 8 < n else None
+        if flen is not None and i + 8 + flen <= n:
+            j = i + 8 + flen
+            nxt = _frame_len(data, j + 8) if j + 8 < n else None
+            if j == n or nxt is not None:
+                yield _TLOG_TS.unpack_from(data, i)[0] * 1e-6, data[i + 8:j]
+                i = j
+                continue
+            if _packet_ok(checker, data[i + 8:j]):
+                yield _TLOG_TS.unpack_from(data, i)[0] * 1e-6, data[i + 8:j]
+                i = j
+                continue
+        # resynchronise: the next offset whose record holds a CRC-valid packet
+        k = i + 1
+        while k < n:
+            fl = _frame_len(data, k + 8) if k + 8 < n else None
+            if fl is not None and k + 8 + fl <= n and _packet_ok(checker, data[k + 8:k + 8 + fl]):
+                break
+            k += 1
+        yield None, data[i:k]
+        i = k
+
+
+def _packet_ok(checker, packet: bytes) -> bool:
+    try:
+        checker.decode(bytearray(packet))
+        return True
+    except Exception:
+        return False
+
+
+# ---- live source --------------------------------------------------------------------------------
+
+class MavlinkSource:
+    """MAVLink IMU/GNSS/attitude from any pymavlink connection string: ``udpin:HOST:PORT``,
+    ``udpout:``, ``tcp:``, ``tcpin:``, a serial device (``baud``), or a file (a .tlog, read
+    at full speed; for paced replay use ``ReplaySource``).
+
+    ``poll(timeout_s)`` waits at most ``timeout_s`` for data, then drains what is there.
+    Errors on the link close it and reopen it with exponential back-off (``reconnects``,
+    ``bus_errors``), never raise. ``record_path`` writes every well-framed packet to a .tlog.
+    """
+
+    kind = "mavlink"
+
+    def __init__(self, *, url: str, signing_key: bytes | None = None,
+                 signing_key_file: str | None = None, source_system: int | None = None,
+                 source_component: int | None = None, imu_message: str | None = None,
+                 imu_instance: int = 0, raw_imu_accel_lsb_mps2: float = 1e-3 * G0_MPS2,
+                 raw_imu_gyro_lsb_radps: float = 1e-3, highres_require_updated: bool = True,
+                 mounting: ArrayLike | None = None,
+                 attitude_sigma_rad: float = math.radians(2.0), baud: int = 115200,
+                 record_path: str | None = None, backoff_initial_s: float = 0.1,
+                 backoff_max_s: float = 5.0, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if signing_key is None and signing_key_file:
+            signing_key = read_key_file(signing_key_file)
+        self.url = url
+        self.baud = baud
+        self.record_path = record_path
+        self._recorder: TlogWriter | None = None
+        self.decoder = MavlinkDecoder(
+            signing_key=signing_key, source_system=source_system,
+            source_component=source_component, imu_message=imu_message,
+            imu_instance=imu_instance, raw_imu_accel_lsb_mps2=raw_imu_accel_lsb_mps2,
+            raw_imu_gyro_lsb_radps=raw_imu_gyro_lsb_radps,
+            highres_require_updated=highres_require_updated, mounting=mounting,
+            attitude_sigma_rad=attitude_sigma_rad, on_packet=self._record)
+        self._conn = None
+        self._file_records: Iterator[tuple[float | None, bytes]] | None = None
+        self._backoff0, self._backoff_max = backoff_initial_s, backoff_max_s
+        self._backoff = backoff_initial_s
+        self._retry_at = 0.0
+        self._clock, self._sleep = clock, sleep
+        self._opened_once = False
+        self.eof = False
+
+    @property
+    def counters(self) -> Counters:
+        return self.decoder.counters
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """The bound (host, port) of a udpin/tcpin link (useful with port 0)."""
+        port = getattr(self._conn, "port", None)
+        try:
+            return port.getsockname() if port is not None else None
+        except OSError:
+            return None
+
+    def _is_file(self) -> bool:
+        u = self.url[5:] if self.url.startswith("file:") else self.url
+        return os.path.isfile(u)
+
+    def _record(self, packet: bytes) -> None:
+        if self._recorder is not None:
+            self._recorder.write(packet)
+
+    def open(self) -> None:
+        if self.record_path and self._recorder is None:
+            self._recorder = TlogWriter(self.record_path)
+        self._connect()
+
+    def _connect(self) -> bool:
+        try:
+            if self._is_file():
+                path = self.url[5:] if self.url.startswith("file:") else self.url
+                self._file_records = iter_tlog(Path(path).read_bytes())
+                self._conn = None
+            else:
+                self._conn = mavutil.mavlink_connection(self.url, baud=self.baud,
+                                                        source_system=255, autoreconnect=False)
+            if self._opened_once:
+                self.counters.inc("reconnects")
+            self._opened_once = True
+            self._backoff = self._backoff0
+            return True
+        except Exception:
+            self.counters.inc("bus_errors")
+            self._conn = None
+            self._retry_at = self._clock() + self._backoff
+            self._backoff = min(self._backoff * 2, self._backoff_max)
+            return False
+
+    def poll(self, timeout_s: float = 0.0) -> list[Item]:
+        if self._file_records is not None:
+            out: list[Item] = []
+            for _t, packet in self._file_records:
+                out += self.decoder.feed(packet)
+                if len(out) >= 4096:
+                    return out
+            self._file_records = None
+            self.eof = True
+            out += self.decoder.flush()
+            return out
+        if self._conn is None:
+            if self.eof:
+                return []
+            wait = self._retry_at - self._clock()
+            if wait > 0:
+                self._sleep(min(wait, timeout_s))
+                return []
+            if not self._connect():
+                return []
+            if self._file_records is not None:
+                return self.poll(timeout_s)
+        out = []
+        try:
+            fd = getattr(self._conn, "fd", None)
+            if fd is not None and timeout_s > 0:
+                ready, _, _ = select.select([fd], [], [], timeout_s)
+                if not ready:
+                    return out
+            for _ in range(4096):
+                data = self._read()
+                if not data:
+                    break
+                out += self.decoder.feed(data)
+        except Exception:
+            self.counters.inc("bus_errors")
+            self._drop_link()
+        return out
+
+    def _read(self) -> bytes:
+        conn = self._conn
+        if isinstance(conn, mavutil.mavserial):
+            n = conn.port.in_waiting
+            data = conn.recv(n) if n else b""
+        else:
+            data = conn.recv()
+        if isinstance(data, str):
+            data = data.encode("latin-1")
+        return data
+
+    def _drop_link(self) -> None:
+        try:
+            if self._conn is not None:
+                self._conn.close()
+        except Exception:
+            pass
+        self._conn = None
+        self._retry_at = self._clock() + self._backoff
+        self._backoff = min(self._backoff * 2, self._backoff_max)
+
+    def close(self) -> None:
+        self._drop_link()
+        self.eof = True
+        if self._recorder is not None:
+            self._recorder.close()
+            self._recorder = None

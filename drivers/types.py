@@ -1,0 +1,200 @@
+"""Typed values that sources hand to the runtime, and the counters they keep.
+
+Units are SI (SPEC §1); times are *sensor* time in seconds (the bridge's clock for the CAN
+bridge, the autopilot's ``time_usec``/``time_boot_ms`` for MAVLink), never the host's clock.
+Vectors are body axes (FRD) after the configured mounting rotation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+# Reasons a frame/message is rejected. Each is a counter ``rejected.<reason>``.
+REJECT_REASONS: dict[str, str] = {
+    "crc": "bridge CRC-8/SAE-J1850 mismatch",
+    "dlc": "bridge frame with a length other than 8",
+    "unknown_id": "CAN identifier not in the bridge layout (or extended/remote frame)",
+    "error_frame": "CAN error frame reported by the interface",
+    "unpaired": "IMU half whose other half (same SAMPLE_CTR) never arrived",
+    "partner_rejected": "sound IMU half whose other half was rejected (the sample's fault is "
+                        "counted under that half's reason only)",
+    "stale": "ND = 0 in an IMU word (bridge) or IMU fields not updated (HIGHRES_IMU)",
+    "no_sync": "IMU half before the first IMU_SYNC (no sensor time yet): dropped",
+    "duplicate": "IMU half repeated for a SAMPLE_CTR already paired",
+    "bad_data": "MAVLink garbage, bad CRC or bad length (one count per resynchronisation)",
+    "signature": "MAVLink 2 message unsigned or badly signed while a key is configured",
+    "no_fix": "GNSS message with fix type < 2",
+}
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ImuSample:
+    """One IMU reading in body axes.
+
+    ``t_s`` sensor time (s); ``accel_mps2`` specific force (3,) m/s²; ``gyro_radps`` inertial
+    rate (3,) rad/s; ``temperature_c`` (NaN if unknown); ``flags`` e.g. ``alarm``, ``gap``,
+    ``saturated`` or a bridge flag name; ``sample_index`` the bridge's unwrapped data-ready
+    counter (or a per-stream message count for MAVLink); ``source`` ``"BRIDGE"`` or the MAVLink
+    message name.
+    """
+
+    t_s: float
+    accel_mps2: Array
+    gyro_radps: Array
+    temperature_c: float
+    flags: frozenset[str]
+    sample_index: int
+    source: str
+
+    def to_json(self) -> dict:
+        """The ``sinsd decode --json`` line for this sample."""
+        return {"t": self.t_s, "sample": self.sample_index,
+                "accel_mps2": [float(x) for x in self.accel_mps2],
+                "gyro_radps": [float(x) for x in self.gyro_radps],
+                "flags": sorted(self.flags), "message": self.source}
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class GnssFix:
+    """A GNSS solution: geodetic position (deg, deg, ellipsoid height m), NED velocity m/s (3,),
+    1-σ accuracies in m and m/s (NaN = unknown), MAVLink ``GPS_FIX_TYPE`` (3 = 3-D)."""
+
+    t_s: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    velocity_ned_mps: Array
+    h_acc_m: float
+    v_acc_m: float
+    vel_acc_mps: float
+    fix_type: int
+
+    def to_json(self) -> dict:
+        return {"gnss": {"t": self.t_s, "lat_deg": self.lat_deg, "lon_deg": self.lon_deg,
+                         "alt_m": self.alt_m,
+                         "velocity_ned_mps": [_num(x) for x in self.velocity_ned_mps],
+                         "h_acc_m": _num(self.h_acc_m), "v_acc_m": _num(self.v_acc_m),
+                         "fix_type": self.fix_type}}
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class AttitudePrior:
+    """An external attitude: quaternion body→NED, scalar first (4,), with a 1-σ per axis (rad)."""
+
+    t_s: float
+    quaternion: Array
+    sigma_rad: float
+
+
+Item = ImuSample | GnssFix | AttitudePrior
+
+
+def _num(x: float) -> float | None:
+    """JSON has no NaN: unknown accuracies are written as null."""
+    x = float(x)
+    return None if x != x else x
+
+
+class Counters(Mapping[str, int]):
+    """Counters a source keeps, as a flat mapping of dotted names to ints.
+
+    Top-level: ``received``, ``accepted``, ``ignored`` (valid but unused, e.g. a HEARTBEAT),
+    ``samples``, ``fixes``, ``missing_samples`` (counter gaps: samples of which neither half
+    arrived), ``reconnects``, ``bus_errors``, ``bad_bytes``. Grouped: ``rejected.<reason>``
+    (see ``REJECT_REASONS``), ``flagged.<flag>`` (per emitted sample), ``bridge.<flag>``
+    (rising edges of BRIDGE_FLAGS bits).
+
+    Frame arithmetic, exact at any time for the bridge decoder:
+    ``received == accepted + ignored + sum(rejected) + pending`` (``pending`` = halves still
+    waiting for their partner; zero after ``flush()``).
+    """
+
+    __slots__ = ("_c",)
+
+    def __init__(self) -> None:
+        self._c: dict[str, int] = dict.fromkeys(
+            ("received", "accepted", "ignored", "samples", "fixes", "missing_samples",
+             "reconnects", "bus_errors"), 0)
+
+    def __getitem__(self, key: str) -> int:
+        return self._c[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._c)
+
+    def __len__(self) -> int:
+        return len(self._c)
+
+    def __repr__(self) -> str:
+        return f"Counters({self._c!r})"
+
+    def inc(self, key: str, n: int = 1) -> None:
+        self._c[key] = self._c.get(key, 0) + n
+
+    def reject(self, reason: str, n: int = 1) -> None:
+        self.inc("rejected." + reason, n)
+
+    def flag(self, name: str, n: int = 1) -> None:
+        self.inc("flagged." + name, n)
+
+    def group(self, prefix: str) -> dict[str, int]:
+        """E.g. ``group("rejected")`` -> ``{"crc": 3, ...}``."""
+        p = prefix + "."
+        return {k[len(p):]: v for k, v in self._c.items() if k.startswith(p)}
+
+    @property
+    def received(self) -> int:
+        return self._c["received"]
+
+    @property
+    def accepted(self) -> int:
+        return self._c["accepted"]
+
+    @property
+    def rejected(self) -> dict[str, int]:
+        return self.group("rejected")
+
+    @property
+    def flagged(self) -> dict[str, int]:
+        return self.group("flagged")
+
+    @property
+    def bridge_flags(self) -> dict[str, int]:
+        return self.group("bridge")
+
+    @property
+    def missing_samples(self) -> int:
+        return self._c["missing_samples"]
+
+    @property
+    def reconnects(self) -> int:
+        return self._c["reconnects"]
+
+    def as_dict(self) -> dict[str, int | dict[str, int]]:
+        """Nested, JSON-ready: top-level ints plus ``rejected``/``flagged``/``bridge`` objects."""
+        out: dict[str, int | dict[str, int]] = {}
+        for k, v in self._c.items():
+            if "." in k:
+                g, name = k.split(".", 1)
+                out.setdefault(g, {})[name] = v  # type: ignore[index]
+            else:
+                out[k] = v
+        for g in ("rejected", "flagged", "bridge"):
+            out.setdefault(g, {})
+        return out
+
+    def summary(self) -> dict:
+        """The ``sinsd decode`` summary object."""
+        return {"received": self.received, "accepted": self.accepted,
+                "rejected": self.rejected, "flagged": self.flagged,
+                "missing_samples": self.missing_samples}
+
+    def merge(self, other: Counters) -> None:
+        for k, v in other.items():
+            self.inc(k, v)
