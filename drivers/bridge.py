@@ -21,7 +21,8 @@ Pairing: a sample is IMU_GYRO + IMU_ACCEL with the same SAMPLE_CTR. A half waits
 partner arrives or until a half ``pair_window`` samples newer arrives (or ``flush()``); then it
 is ``unpaired``, or ``partner_rejected`` if its partner arrived but was rejected (the sample's
 fault is counted under that half's reason only; for a CRC failure the partner is found by the
-frame's own, unverified, SAMPLE_CTR byte).
+frame's own, unverified, SAMPLE_CTR byte, and a frame too short to carry one is matched by
+arrival order: it must come within one sample of the orphan).
 """
 
 from __future__ import annotations
@@ -175,6 +176,7 @@ class BridgeDecoder:
         # ctr -> [gyro, accel]; each None (not yet), a 3-tuple of raw words, or a reason str
         self._pending: dict[int, list] = {}
         self._closed: dict[int, None] = {}
+        self._anon: tuple[list[int], list[int]] = ([], [])  # per half: see _note_anonymous_half
 
     # -- public ---------------------------------------------------------------------------------
     @property
@@ -223,8 +225,11 @@ class BridgeDecoder:
             n = len(data)
             if n != 8:
                 cnt.reject("dlc")
-                if n >= 7 and can_id <= ID_ACCEL:
-                    self._note_rejected_half(can_id, data[6], "dlc")
+                if can_id <= ID_ACCEL:
+                    if n >= 7:
+                        self._note_rejected_half(can_id, data[6], "dlc")
+                    else:
+                        self._note_anonymous_half(can_id)
                 return
             t = CRC_TABLE
             c = t[0xFF ^ (can_id & 0xFF)]
@@ -318,6 +323,15 @@ class BridgeDecoder:
             if p[1 - slot] is not None:
                 self._finalise(c)
 
+    def _note_anonymous_half(self, can_id: int) -> None:
+        """A rejected half too short to carry its SAMPLE_CTR: remember when it came (the newest
+        sample seen then); an orphan partner at that sample or the next is attributed to it."""
+        if self._last_seen is not None:
+            anon = self._anon[0 if can_id == ID_GYRO else 1]
+            anon.append(self._last_seen)
+            if len(anon) > 8:
+                del anon[0]
+
     def _close(self, c: int) -> None:
         del self._pending[c]
         self._closed[c] = None
@@ -333,6 +347,13 @@ class BridgeDecoder:
         gv, av = isinstance(g, tuple), isinstance(a, tuple)
         if gv != av:
             other = a if gv else g
+            if other is None:
+                anon = self._anon[1 if gv else 0]
+                for ls in (c - 1, c):
+                    if ls in anon:
+                        anon.remove(ls)
+                        other = "dlc"
+                        break
             self.counters.reject("unpaired" if other is None else "partner_rejected")
         self._gap_at.discard(c)
         self._close(c)

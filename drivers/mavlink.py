@@ -30,7 +30,7 @@ from drivers.types import AttitudePrior, Counters, GnssFix, ImuSample, Item
 # pymavlink chooses MAVLink 1 or 2 from this variable when mavutil is first imported. Set it
 # here, once, before that import: signing and the extension fields need MAVLink 2.
 os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 mavlink = mavutil.mavlink
 if getattr(mavlink, "WIRE_PROTOCOL_VERSION", "2.0") != "2.0":  # pragma: no cover

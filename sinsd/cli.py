@@ -15,6 +15,8 @@ from sinsd import __version__
 # name -> (module, one-line help). Keep sorted by the order a user meets them.
 COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("sinsd.bench", "time the filters' predict+update on the 28-state model"),
+    "decode": ("sinsd.cmd_decode", "decode a bridge CAN log or MAVLink .tlog, one line a sample"),
+    "sim": ("sinsd.cmd_sim", "the simulated bridge/autopilot on a pty, a bus, MAVLink or a log"),
 }
 
 

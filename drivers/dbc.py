@@ -1,0 +1,20 @@
+"""The bridge's DBC (config/adis16354_bridge.dbc, shipped as sinsd/data/adis16354_bridge.dbc)."""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+DBC_NAME = "adis16354_bridge.dbc"
+
+
+def dbc_path() -> Path:
+    """The packaged copy (identical to config/'s; a test checks)."""
+    return Path(str(resources.files("sinsd") / "data" / DBC_NAME))
+
+
+def load_dbc(path: str | Path | None = None):
+    """A cantools database of the bridge layout."""
+    import cantools
+
+    return cantools.database.load_file(str(path or dbc_path()))
