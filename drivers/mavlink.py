@@ -104,6 +104,7 @@ class MavlinkDecoder:
         self._mav = mavlink.MAVLink(None, 0, 0)
         self._mav.signing.secret_key = signing_key
         self._mav.signing.allow_unsigned_callback = None
+        self._checker = mavlink.MAVLink(None, 0, 0)  # CRC-only, no signing state
         self.source_system = source_system
         self.source_component = source_component
         self.imu_message = imu_message
@@ -131,30 +132,35 @@ class MavlinkDecoder:
     # -- bytes ----------------------------------------------------------------------------------
     def feed(self, data: bytes | bytearray) -> list[Item]:
         """Any chunk of a MAVLink byte stream (a datagram, a serial read, a log record)."""
+        self._buf += data
+        return self._scan(final=False)
+
+    def flush(self) -> list[Item]:
+        """End of stream: an incomplete frame left over is rescanned byte by byte (it may be a
+        false header hiding good packets); what cannot be parsed is bad data."""
+        out = self._scan(final=True)
+        self._end_garbage()
+        return out
+
+    def _scan(self, *, final: bool) -> list[Item]:
         out: list[Item] = []
         buf = self._buf
-        buf += data
         i, n = 0, len(buf)
         while i < n:
-            b = buf[i]
-            if b == _V2:
-                if n - i < 3:
-                    break
-                inc = buf[i + 2]
-                if inc & ~0x01:
-                    self._garbage += 1
-                    i += 1
-                    continue
-                flen = buf[i + 1] + 12 + (13 if inc & 0x01 else 0)
-            elif b == _V1:
-                if n - i < 2:
-                    break
-                flen = buf[i + 1] + 8
-            else:
+            flen = _frame_len(buf, i)
+            if flen is None:
+                if buf[i] in (_V1, _V2) and n - i < 3 and not final:
+                    break  # a header still arriving
                 self._garbage += 1
                 i += 1
                 continue
             if n - i < flen:
+                # Incomplete: wait for the rest, unless a complete CRC-valid packet starts
+                # later inside the claimed span, which proves this header false.
+                if final or self._later_packet(buf, i + 1, n):
+                    self._garbage += 1
+                    i += 1
+                    continue
                 break
             frame = buf[i:i + flen]
             try:
@@ -189,12 +195,15 @@ class MavlinkDecoder:
         del buf[:i]
         return out
 
-    def flush(self) -> list[Item]:
-        """End of stream: leftover bytes are bad data."""
-        self._garbage += len(self._buf)
-        self._buf.clear()
-        self._end_garbage()
-        return []
+    def _later_packet(self, buf: bytearray, j: int, n: int) -> bool:
+        while j < n:
+            b = buf[j]
+            if b == _V2 or b == _V1:
+                fl = _frame_len(buf, j)
+                if fl is not None and j + fl <= n and _packet_ok(self._checker, buf[j:j + fl]):
+                    return True
+            j += 1
+        return False
 
     def _end_garbage(self) -> None:
         if self._garbage:
@@ -408,10 +417,9 @@ def iter_tlog(data: bytes) -> Iterator[tuple[float | None, bytes]]:
         i = k
 
 
-def _packet_ok(checker, packet: bytes) -> bool:
+def _packet_ok(checker, packet: bytes | bytearray) -> bool:
     try:
-        checker.decode(bytearray(packet))
-        return True
+        return not isinstance(checker.decode(bytearray(packet)), mavlink.MAVLink_unknown)
     except Exception:
         return False
 

@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
                 t_next = min(args.duration, t_sim + 0.25)
             else:
                 t_next = min(args.duration, (time.monotonic() - t0) * speed)
-                if t_next - t_sim < 0.005:
+                if t_next - t_sim < 0.005 and t_next < args.duration:
                     time.sleep(0.005)
                     continue
             produce(t_next)
