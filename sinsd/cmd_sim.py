@@ -143,6 +143,9 @@ def _can_sink(args):
                 os.read(master, 4096)  # drain the reader's commands
 
         def finish() -> None:
+            import time
+
+            time.sleep(0.3)  # let the reader drain the pty before the hang-up discards it
             os.close(master)
             os.close(slave)
 

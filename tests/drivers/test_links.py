@@ -57,7 +57,7 @@ def test_slcan_over_pty_from_a_second_process(subprocess_env):
             items += src.poll(0.05)
         src.close()
     finally:
-        out, err = _stop(proc)
+        _, err = _stop(proc)
     assert proc.returncode == 0, err
     samples = [s for s in items if isinstance(s, ImuSample)]
     c = src.counters
