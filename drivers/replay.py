@@ -32,19 +32,24 @@ def log_kind(path: str | Path) -> str:
 
 
 def iter_can_log(path: str | Path) -> Iterator:
-    """python-can messages of a log, in file order. A log that stops mid-record ends there
-    (python-can's readers raise on some truncations; the tail is lost, not the run)."""
+    """python-can messages of a log, in file order. Opening errors raise here (OSError,
+    ValueError); a log that stops mid-record ends there (python-can's readers raise on some
+    truncations; the tail is lost, not the run)."""
     import can
 
     reader = can.LogReader(str(path))
-    try:
-        yield from reader
-    except Exception:
-        return
-    finally:
-        stop = getattr(reader, "stop", None)
-        if stop is not None:
-            stop()
+
+    def gen() -> Iterator:
+        try:
+            yield from reader
+        except Exception:
+            return
+        finally:
+            stop = getattr(reader, "stop", None)
+            if stop is not None:
+                stop()
+
+    return gen()
 
 
 class ReplaySource:

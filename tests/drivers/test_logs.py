@@ -1,0 +1,158 @@
+"""Logs: every python-can format and .tlog read back to the live decode; recording a live
+source and replaying it gives the same samples bit for bit; paced replay; ``sinsd decode``."""
+
+from __future__ import annotations
+
+import json
+
+import can
+import numpy as np
+import pytest
+
+from drivers.bridge import BridgeDecoder
+from drivers.can_source import CanBridgeSource
+from drivers.replay import ReplaySource, log_kind
+from drivers.sim import FaultPlan, SimBridge
+from drivers.types import GnssFix, ImuSample
+
+FORMATS = [".asc", ".blf", ".log", ".trc", ".csv", ".asc.gz", ".log.gz"]
+
+
+def sim_msgs(seconds=1.0, faults=None):
+    sb = SimBridge(scenario="accel", seed=2, faults=faults or FaultPlan(crc=0.01, dlc=0.005))
+    return sb.messages_until(seconds)
+
+
+def as_array(samples):
+    return np.array([[s.t_s, s.sample_index, *s.accel_mps2, *s.gyro_radps] for s in samples
+                     if isinstance(s, ImuSample)])
+
+
+def replay_all(path, **kw):
+    src = ReplaySource(path=path, **kw)
+    src.open()
+    out = []
+    while not src.eof:
+        out += src.poll()
+    src.close()
+    return out, src.counters
+
+
+@pytest.mark.parametrize("suffix", FORMATS)
+def test_every_can_log_format_reads_back(tmp_path, suffix):
+    msgs = sim_msgs()
+    path = tmp_path / f"bridge{suffix}"
+    with can.Logger(str(path)) as log:
+        for m in msgs:
+            log(m)
+    live = BridgeDecoder()
+    ref = live.feed_messages(msgs)
+    live.flush()
+    got, counters = replay_all(path)
+    assert as_array(got).tobytes() == as_array(ref).tobytes()
+    assert dict(counters) == dict(live.counters)
+
+
+def test_tlog_reads_back_through_replay(tmp_path, subprocess_env):
+    import subprocess
+    import sys
+
+    path = tmp_path / "sim.tlog"
+    subprocess.run([sys.executable, "-m", "sinsd.cmd_sim", "--out", str(path), "--duration",
+                    "2", "--imu-message", "HIGHRES_IMU"], check=True, env=subprocess_env,
+                   timeout=120)
+    got, counters = replay_all(path)
+    imu = [s for s in got if isinstance(s, ImuSample)]
+    assert len(imu) == 200 and imu[0].source == "HIGHRES_IMU"
+    assert sum(isinstance(f, GnssFix) for f in got) == 20  # GPS_RAW_INT + GPS_INPUT at 5 Hz
+    assert not counters.rejected
+
+
+def test_live_recording_replays_bit_for_bit(tmp_path):
+    msgs = sim_msgs(2.0)
+    rec = tmp_path / "live.blf"
+    tx = can.Bus(interface="virtual", channel="rec-test")
+    rx = can.Bus(interface="virtual", channel="rec-test")
+    src = CanBridgeSource(bus=rx, record_path=str(rec))
+    src.open()
+    live = []
+    for i in range(0, len(msgs), 500):
+        for m in msgs[i:i + 500]:
+            tx.send(m)
+        live += src.poll(0.0)
+    live += src.poll(0.0)
+    src.close()
+    tx.shutdown()
+    rx.shutdown()
+    assert len(live) > 1500
+    replayed, _ = replay_all(rec)
+    n = len(live)  # the replay also flushes (finalises) at its end
+    assert as_array(replayed[:n]).tobytes() == as_array(live).tobytes()
+
+
+def test_paced_replay_follows_recorded_time_with_injected_clock(tmp_path):
+    path = tmp_path / "paced.log"
+    msgs = sim_msgs(1.0, faults=FaultPlan())
+    with can.Logger(str(path)) as log:
+        for m in msgs:
+            log(m)
+    now = [100.0]
+    slept = []
+
+    def sleep(dt):
+        slept.append(dt)
+        now[0] += dt
+
+    src = ReplaySource(path=path, speed=2.0, clock=lambda: now[0], sleep=sleep)
+    src.open()
+    first = src.poll(0.1)  # 0.1 s of wall time at 2x = 0.2 s of log
+    assert 0 < len(first) and all(s.t_s <= 0.2 + 1e-9 for s in first)
+    total = list(first)
+    while not src.eof:
+        total += src.poll(0.1)
+    assert now[0] - 100.0 == pytest.approx(0.5, abs=0.01)
+    assert len(total) == len(BridgeDecoder().feed_messages(msgs))
+
+
+def test_log_kind():
+    assert log_kind("a.BLF") == "can" and log_kind("x.tlog") == "tlog"
+    assert log_kind("x.asc.gz") == "can"
+    with pytest.raises(ValueError, match=r"\.tlog"):
+        log_kind("x.mp4")
+
+
+def test_decode_cli_json_lines(tmp_path, capsys):
+    from sinsd.cmd_decode import main
+
+    path = tmp_path / "d.asc"
+    with can.Logger(str(path)) as log:
+        for m in sim_msgs(0.2, faults=FaultPlan(crc=0.02)):
+            log(m)
+    assert main([str(path), "--json"]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    samples, summary = lines[:-1], lines[-1]
+    assert set(samples[0]) == {"t", "sample", "accel_mps2", "gyro_radps", "flags", "message"}
+    assert samples[0]["message"] == "BRIDGE" and len(samples[0]["accel_mps2"]) == 3
+    s = summary["summary"]
+    assert set(s) == {"received", "accepted", "rejected", "flagged", "missing_samples"}
+    assert s["rejected"]["crc"] > 0 and len(samples) == 164 - s["rejected"]["crc"]
+
+
+def test_decode_cli_tlog_gnss_and_human_output(tmp_path, capsys, subprocess_env):
+    import subprocess
+    import sys
+
+    from sinsd.cmd_decode import main
+
+    path = tmp_path / "g.tlog"
+    subprocess.run([sys.executable, "-m", "sinsd.cmd_sim", "--out", str(path), "--duration",
+                    "1"], check=True, env=subprocess_env, timeout=120)
+    assert main([str(path), "--json"]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    g = [x["gnss"] for x in lines if "gnss" in x]
+    assert g and set(g[0]) == {"t", "lat_deg", "lon_deg", "alt_m", "velocity_ned_mps",
+                               "h_acc_m", "v_acc_m", "fix_type"}
+    assert main([str(path)]) == 0
+    text = capsys.readouterr().out
+    assert "GNSS fix 3" in text and text.splitlines()[-3].startswith("received")
+    assert main([str(tmp_path / "missing.asc")]) == 2
