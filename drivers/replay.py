@@ -31,25 +31,97 @@ def log_kind(path: str | Path) -> str:
                      f"{', '.join(CAN_LOG_SUFFIXES)}")
 
 
-def iter_can_log(path: str | Path) -> Iterator:
+TEXT_SUFFIXES = (".asc", ".log", ".csv")  # readers that iterate their file line by line
+
+
+class _Lines:
+    """A file-like object over a list of lines that remembers how many it has handed out, so
+    a reader that raises on a bad line can be restarted just after it."""
+
+    def __init__(self, lines: list[str]) -> None:
+        self.lines = lines
+        self.pos = 0
+
+    def __iter__(self) -> _Lines:
+        return self
+
+    def __next__(self) -> str:
+        if self.pos >= len(self.lines):
+            raise StopIteration
+        self.pos += 1
+        return self.lines[self.pos - 1]
+
+    def readline(self) -> str:
+        return next(self, "")
+
+    def read(self, n: int = -1) -> str:  # some readers sniff the header with read()
+        rest = "".join(self.lines[self.pos:])
+        self.pos = len(self.lines)
+        return rest
+
+    def close(self) -> None:
+        pass
+
+
+def iter_can_log(path: str | Path, on_bad_record: Callable[[], None] | None = None
+                 ) -> Iterator:
     """python-can messages of a log, in file order. Opening errors raise here (OSError,
-    ValueError); a log that stops mid-record ends there (python-can's readers raise on some
-    truncations; the tail is lost, not the run)."""
+    ValueError). In a text log (.asc .log .csv, optionally .gz) a line python-can cannot parse
+    is skipped (``on_bad_record`` is called) and reading resumes after it, with the file's
+    header replayed to the new reader; a binary log that is corrupt ends where it breaks."""
     import can
 
-    reader = can.LogReader(str(path))
+    name = Path(path).name.lower()
+    base = name[:-3] if name.endswith(".gz") else name
+    if not base.endswith(TEXT_SUFFIXES):
+        reader = can.LogReader(str(path))
 
-    def gen() -> Iterator:
-        try:
-            yield from reader
-        except Exception:
-            return
-        finally:
-            stop = getattr(reader, "stop", None)
-            if stop is not None:
-                stop()
+        def gen_binary() -> Iterator:
+            try:
+                yield from reader
+            except Exception:
+                if on_bad_record is not None:
+                    on_bad_record()
+            finally:
+                reader.stop()
 
-    return gen()
+        return gen_binary()
+
+    if name.endswith(".gz"):
+        import gzip
+
+        text = gzip.decompress(Path(path).read_bytes()).decode("utf-8", "replace")
+    else:
+        text = Path(path).read_text("utf-8", "replace")
+    lines = text.splitlines(keepends=True)
+    suffix = Path(base).suffix
+    cls = {".asc": can.ASCReader, ".log": can.CanutilsLogReader, ".csv": can.CSVReader}[suffix]
+
+    def gen_text() -> Iterator:
+        header: list[str] = []
+        start = 0
+        while start < len(lines):
+            hlen = len(header)
+            src = _Lines(header + lines[start:])
+            reader = cls(src)
+            first = True
+            try:
+                for msg in reader:
+                    if first and not header:
+                        # the lines consumed before the first message are the header
+                        header = lines[:max(0, src.pos - 1)]
+                    first = False
+                    yield msg
+                return
+            except Exception:
+                bad = start + src.pos - hlen - 1  # index of the line that raised
+                if on_bad_record is not None:
+                    on_bad_record()
+                if first and not header:
+                    header = lines[:max(0, bad)]
+                start = max(bad + 1, start + 1)
+
+    return gen_text()
 
 
 class ReplaySource:
@@ -97,7 +169,7 @@ class ReplaySource:
 
     def open(self) -> None:
         if self.format == "can":
-            self._it = ((m.timestamp, m) for m in iter_can_log(self.path))
+            self._it = ((m.timestamp, m) for m in iter_can_log(self.path, self._bad_record))
         else:
             from drivers.mavlink import iter_tlog
 
@@ -107,6 +179,10 @@ class ReplaySource:
 
                 data = gzip.decompress(data)
             self._it = iter_tlog(data)
+
+    def _bad_record(self) -> None:
+        self.counters.inc("received")
+        self.counters.reject("bad_data")
 
     def _feed(self, item) -> list[Item]:
         if self.format == "can":

@@ -156,3 +156,22 @@ def test_decode_cli_tlog_gnss_and_human_output(tmp_path, capsys, subprocess_env)
     text = capsys.readouterr().out
     assert "GNSS fix 3" in text and text.splitlines()[-3].startswith("received")
     assert main([str(tmp_path / "missing.asc")]) == 2
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".log", ".csv", ".trc"])
+def test_corrupt_text_log_loses_only_the_bad_lines(tmp_path, suffix):
+    msgs = sim_msgs(0.5, faults=FaultPlan())
+    path = tmp_path / f"bad{suffix}"
+    with can.Logger(str(path)) as log:
+        for m in msgs:
+            log(m)
+    lines = path.read_text().splitlines(keepends=True)
+    mid = len(lines) // 2
+    lines.insert(mid, "garbage line !!! 0x12 zz\n")
+    lines[mid + 5] = lines[mid + 5][: len(lines[mid + 5]) // 2] + "\n"  # truncated record
+    path.write_text("".join(lines))
+    got, counters = replay_all(path)
+    ref = BridgeDecoder().feed_messages(msgs)
+    assert len(ref) - 1 <= len(got) <= len(ref)  # at most the truncated frame's sample
+    assert counters.received >= len(msgs)
+    assert counters.received == counters.accepted + sum(counters.rejected.values())
