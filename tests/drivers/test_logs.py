@@ -173,5 +173,6 @@ def test_corrupt_text_log_loses_only_the_bad_lines(tmp_path, suffix):
     got, counters = replay_all(path)
     ref = BridgeDecoder().feed_messages(msgs)
     assert len(ref) - 1 <= len(got) <= len(ref)  # at most the truncated frame's sample
-    assert counters.received >= len(msgs)
+    if suffix != ".trc":  # python-can's TRC reader skips bad lines itself (it only logs them)
+        assert counters.received >= len(msgs) and counters.rejected["bad_data"] >= 1
     assert counters.received == counters.accepted + sum(counters.rejected.values())
