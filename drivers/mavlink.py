@@ -477,7 +477,7 @@ class MavlinkSource:
     @property
     def local_address(self) -> tuple[str, int] | None:
         """The bound (host, port) of a udpin/tcpin link (useful with port 0)."""
-        port = getattr(self._conn, "port", None)
+        port = getattr(self._conn, "listen", None) or getattr(self._conn, "port", None)
         try:
             return port.getsockname() if port is not None else None
         except OSError:
@@ -540,15 +540,20 @@ class MavlinkSource:
             if self._file_records is not None:
                 return self.poll(timeout_s)
         out = []
+        conn = self._conn
         try:
-            fd = getattr(self._conn, "fd", None)
-            if fd is not None and timeout_s > 0:
-                ready, _, _ = select.select([fd], [], [], timeout_s)
+            fd = getattr(conn, "fd", None)
+            ready = True
+            if fd is not None:
+                ready = bool(select.select([fd], [], [], max(timeout_s, 0.0))[0])
                 if not ready:
                     return out
-            for _ in range(4096):
+            had_peer = getattr(conn, "port", None) is not None
+            for i in range(4096):
                 data = self._read()
                 if not data:
+                    if i == 0 and ready and had_peer and self._tcp_eof(conn):
+                        return out
                     break
                 out += self.decoder.feed(data)
         except Exception:
@@ -556,11 +561,28 @@ class MavlinkSource:
             self._drop_link()
         return out
 
+    def _tcp_eof(self, conn) -> bool:
+        """Readable but empty on TCP: the peer closed. A tcpin link waits for the next peer;
+        a tcp client reconnects with back-off."""
+        if isinstance(conn, mavutil.mavtcpin):
+            conn.port.close()
+            conn.port = None
+            conn.fd = conn.listen.fileno()
+            self.counters.inc("disconnects")
+            return True
+        if isinstance(conn, mavutil.mavtcp):
+            self.counters.inc("disconnects")
+            self._drop_link()
+            return True
+        return False
+
     def _read(self) -> bytes:
         conn = self._conn
         if isinstance(conn, mavutil.mavserial):
             n = conn.port.in_waiting
             data = conn.recv(n) if n else b""
+        elif isinstance(conn, mavutil.mavtcp | mavutil.mavtcpin):
+            data = conn.recv(65536)  # not pymavlink's bytes_needed(): we frame ourselves
         else:
             data = conn.recv()
         if isinstance(data, str):

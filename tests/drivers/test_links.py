@@ -138,3 +138,24 @@ def test_mavlink_udp_wrong_key_rejected(subprocess_env, tmp_path):
     src, items = _mavlink_run(subprocess_env, tmp_path, sender_key=bytes(32), receiver_key=KEY)
     assert items == []
     assert src.counters.rejected["signature"] >= 150
+
+
+def test_mavlink_tcp_from_a_second_process_and_peer_hangup(subprocess_env):
+    src = MavlinkSource(url="tcpin:127.0.0.1:0")
+    src.open()
+    port = src.local_address[1]
+    proc = _spawn(["--mavlink", f"tcp:127.0.0.1:{port}", "--duration", "1", "--speed", "4"],
+                  subprocess_env)
+    items = []
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            items += src.poll(0.1)
+        for _ in range(5):
+            items += src.poll(0.05)  # the peer has gone: counted, no busy loop, no raise
+    finally:
+        _, err = _stop(proc)
+        src.close()
+    assert proc.returncode == 0, err
+    assert sum(isinstance(s, ImuSample) for s in items) >= 90
+    assert src.counters["disconnects"] == 1 and not src.counters.rejected
