@@ -55,6 +55,7 @@ _WORDS = struct.Struct("<HHHB")
 _STATUS = struct.Struct("<HHBBB")
 _SYNC = struct.Struct("<IHB")  # counter, low 16 bits of time, byte 6 (time high byte)
 _WRAP24 = 1 << 24
+_NO_FLAGS: frozenset[str] = frozenset()
 
 
 def _crc_table() -> tuple[int, ...]:
@@ -214,7 +215,7 @@ class BridgeDecoder:
     def _feed(self, can_id: int, data: bytes | bytearray, extended: bool, remote: bool,
               error: bool, out: list[ImuSample]) -> None:
         cnt = self.counters
-        cnt.inc("received")
+        cnt._c["received"] += 1
         try:
             if error:
                 cnt.reject("error_frame")
@@ -360,43 +361,50 @@ class BridgeDecoder:
 
     def _complete(self, c: int, p: list, out: list[ImuSample]) -> None:
         g, a = p
-        if not (isinstance(g, tuple) and isinstance(a, tuple)):
+        if type(g) is not tuple or type(a) is not tuple:
             self._finalise(c)
             return
         self._close(c)
-        cnt = self.counters
-        gx, gy, gz = (w & 0x3FFF for w in g)
-        ax, ay, az = (w & 0x3FFF for w in a)
-        # two's complement of 14 bits
-        gx -= (gx & 0x2000) << 1
-        gy -= (gy & 0x2000) << 1
-        gz -= (gz & 0x2000) << 1
-        ax -= (ax & 0x2000) << 1
-        ay -= (ay & 0x2000) << 1
-        az -= (az & 0x2000) << 1
-        flags = set(self._bflag_names)
-        if (g[0] | g[1] | g[2] | a[0] | a[1] | a[2]) & EA_BIT:
-            flags.add("alarm")
+        g0, g1, g2 = g
+        a0, a1, a2 = a
+        # 14-bit two's complement, inline: this is the hot path
+        gx = (g0 & 0x3FFF) - ((g0 & 0x2000) << 1)
+        gy = (g1 & 0x3FFF) - ((g1 & 0x2000) << 1)
+        gz = (g2 & 0x3FFF) - ((g2 & 0x2000) << 1)
+        ax = (a0 & 0x3FFF) - ((a0 & 0x2000) << 1)
+        ay = (a1 & 0x3FFF) - ((a1 & 0x2000) << 1)
+        az = (a2 & 0x3FFF) - ((a2 & 0x2000) << 1)
         glim, alim = self._glim, self._alim
-        if (abs(gx) >= glim or abs(gy) >= glim or abs(gz) >= glim or abs(ax) >= alim
-                or abs(ay) >= alim or abs(az) >= alim):
-            flags.add("saturated")
-        if c in self._gap_at:
-            self._gap_at.discard(c)
-            flags.add("gap")
+        alarm = (g0 | g1 | g2 | a0 | a1 | a2) & EA_BIT
+        sat = not (-glim < gx < glim and -glim < gy < glim and -glim < gz < glim
+                   and -alim < ax < alim and -alim < ay < alim and -alim < az < alim)
+        gap = c in self._gap_at
+        cc = self.counters._c
+        if alarm or sat or gap or self._bflag_names:
+            flags = set(self._bflag_names)
+            if alarm:
+                flags.add("alarm")
+            if sat:
+                flags.add("saturated")
+            if gap:
+                self._gap_at.discard(c)
+                flags.add("gap")
+            fl = frozenset(flags)
+            for f in fl:
+                k = "flagged." + f
+                cc[k] = cc.get(k, 0) + 1
+        else:
+            fl = _NO_FLAGS
         kg, ka = self._g, self._a
         gyro = np.array((gx * kg, gy * kg, gz * kg))
         acc = np.array((ax * ka, ay * ka, az * ka))
         if self._mount is not None:
             gyro = self._mount @ gyro
             acc = self._mount @ acc
-        t = self._sync_t_s + (c - self._sync64) / self._rate
-        fl = frozenset(flags)
-        for f in fl:
-            cnt.flag(f)
-        cnt.inc("accepted", 2)
-        cnt.inc("samples")
-        out.append(ImuSample(t, acc, gyro, self._temp_c, fl, c, self.source))
+        cc["accepted"] += 2
+        cc["samples"] += 1
+        out.append(ImuSample(self._sync_t_s + (c - self._sync64) / self._rate, acc, gyro,
+                             self._temp_c, fl, c, self.source))
 
     def _on_sync(self, data: bytes | bytearray) -> None:
         raw, lo, hi, _ = struct.unpack_from("<IHBB", data)
