@@ -20,14 +20,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
     import sys
 
-    from drivers.mavlink import read_key_file
     from drivers.replay import ReplaySource
-    from drivers.types import GnssFix, ImuSample
 
-    key = read_key_file(args.signing_key) if args.signing_key else None
+    key = None
+    if args.signing_key:
+        from drivers.mavlink import read_key_file
+
+        key = read_key_file(args.signing_key)
     try:
         src = ReplaySource(path=args.file, speed=None, signing_key=key,
                            imu_message=args.imu_message)
@@ -35,6 +36,21 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as e:
         print(f"sinsd decode: {e}", file=sys.stderr)
         return 2
+    try:
+        _print(args, src)
+    except BrokenPipeError:  # e.g. piped into head: not an error of ours
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
+
+
+def _print(args: argparse.Namespace, src) -> None:
+    import json
+    import sys
+
+    from drivers.types import GnssFix, ImuSample
+
     write = sys.stdout.write
     while not src.eof:
         lines = []
@@ -73,7 +89,6 @@ def run(args: argparse.Namespace) -> int:
                              or "none") + "\n")
         write("flagged " + (" ".join(f"{k}={v}" for k, v in sorted(summary["flagged"].items()))
                             or "none") + "\n")
-    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
