@@ -432,6 +432,7 @@ class BridgeDecoder:
                 # lost track over a long gap: the SYNC counter tells how many went missing
                 cnt.inc("missing_samples", s64 - max(self._ref, self._last_seen) - 1)
                 self._last_seen = s64 - 1
+                self._gap_at.add(s64)
         self._sync64, self._sync_raw, self._sync_t24, self._sync_t_us = s64, raw, t24, t_us
         self._sync_t_s = t_us * 1e-6
         if s64 > self._ref or self._last_seen is None:

@@ -30,6 +30,7 @@ REJECT_REASONS: dict[str, str] = {
     "bad_data": "MAVLink garbage, bad CRC or bad length (one count per resynchronisation)",
     "signature": "MAVLink 2 message unsigned or badly signed while a key is configured",
     "no_fix": "GNSS message with fix type < 2",
+    "invalid": "MAVLink values out of range (NaN reading, |lat| > 90°, zero quaternion)",
 }
 
 
@@ -104,11 +105,14 @@ def _num(x: float) -> float | None:
 class Counters(Mapping[str, int]):
     """Counters a source keeps, as a flat mapping of dotted names to ints.
 
-    Top-level: ``received``, ``accepted``, ``ignored`` (valid but unused, e.g. a HEARTBEAT),
-    ``samples``, ``fixes``, ``missing_samples`` (counter gaps: samples of which neither half
-    arrived), ``reconnects``, ``bus_errors``, ``bad_bytes``. Grouped: ``rejected.<reason>``
-    (see ``REJECT_REASONS``), ``flagged.<flag>`` (per emitted sample), ``bridge.<flag>``
-    (rising edges of BRIDGE_FLAGS bits).
+    Top-level: ``received``, ``accepted``, ``ignored`` (valid but unused, e.g. a HEARTBEAT or
+    another system's message), ``samples``, ``fixes``, ``missing_samples`` (counter gaps:
+    samples of which neither half arrived), ``reconnects``, ``bus_errors``; when they occur,
+    ``bad_bytes`` (MAVLink), ``disconnects`` (TCP peer hang-ups), ``resyncs`` (the bridge's
+    counter went backwards: a restart). Grouped: ``rejected.<reason>`` (see
+    ``REJECT_REASONS``), ``flagged.<flag>`` (per emitted sample: ``alarm``, ``gap``,
+    ``saturated`` or a bridge flag name), ``bridge.<flag>`` (rising edges of BRIDGE_FLAGS bits),
+    ``diag.<bit>`` (rising edges of DIAG_STAT bits).
 
     Frame arithmetic, exact at any time for the bridge decoder:
     ``received == accepted + ignored + sum(rejected) + pending`` (``pending`` = halves still

@@ -58,6 +58,20 @@ def test_counter_and_clock_wraps():
     assert gap == round(20.0 * RATE) + 1
     assert dec.counters.missing_samples == gap - 1
     assert not dec.counters.rejected
+    after = out[int(np.argmax(np.diff(k))) + 1]
+    assert "gap" in after.flags and dec.counters.flagged == {"gap": 1}
+
+
+def test_bridge_restart_keeps_time_and_index_monotonic():
+    """The bridge's counter restarting from 0 (sensor/bridge reset) re-anchors the index in
+    the next 2^32 block; the time keeps following the bridge clock."""
+    f = sync(5000, 1_000_000) + imu_pair(5000 & 0xFF) + imu_pair(5001 & 0xFF)
+    f += sync(0, 1_200_000) + imu_pair(0) + imu_pair(1)
+    dec, out = decode(f)
+    idx = [s.sample_index for s in out]
+    assert idx[:2] == [5000, 5001] and idx[2:] == [2**32, 2**32 + 1]
+    assert [s.t_s for s in out] == [1.0, 1.0 + 1 / RATE, 1.2, 1.2 + 1 / RATE]
+    assert dec.counters["resyncs"] == 1
 
 
 def test_smpl_prd_sets_rate_and_config_overrides():
