@@ -16,7 +16,8 @@ import argparse
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default="circle", choices=("accel", "circle", "static"))
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--duration", type=float, default=60.0, metavar="S")
+    parser.add_argument("--duration", type=float, default=60.0, metavar="S",
+                        help="sim seconds to send (inf: until interrupted)")
     parser.add_argument("--sensor", default="table1", choices=("table1", "table2"))
     parser.add_argument("--speed", default=None, metavar="1|max",
                         help="real-time factor or 'max' (default: 1 on a link, max to --out)")
