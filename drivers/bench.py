@@ -90,7 +90,8 @@ def bench_mavlink_parse(n_msgs: int = 50_000, *, repeats: int = 5) -> dict:
             for p in packets:
                 dec.feed(p)
             rates.append(n_msgs / (time.perf_counter() - t0))
-            assert dec.counters["samples"] == n_msgs, dec.counters
+            if dec.counters["samples"] != n_msgs:
+                raise RuntimeError(f"MAVLink bench decoded wrongly: {dec.counters}")
         results["signed" if signed else "unsigned"] = _stats(rates)
     return {"messages": n_msgs, "repeats": repeats, "messages_per_s": results}
 

@@ -10,7 +10,8 @@ thread of its own.
 
 Determinism: everything is drawn from ``numpy.random.SeedSequence(seed)`` children (sensor
 errors and noise; faults; GNSS noise) in fixed-size chunks, so the same seed gives the same
-frames however the caller slices time.
+frames however the caller slices time, and injecting faults never changes the values of the
+frames that survive them.
 """
 
 from __future__ import annotations
