@@ -17,6 +17,8 @@ from sinsd import __version__
 COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("sinsd.bench", "time the filters' predict+update on the 28-state model"),
     "echo": ("sinsd.cmd_echo", "subscribe to the daemon's Zenoh keys and print the payloads"),
+    "decode": ("sinsd.cmd_decode", "decode a bridge CAN log or MAVLink .tlog, one line a sample"),
+    "sim": ("sinsd.cmd_sim", "the simulated bridge/autopilot on a pty, a bus, MAVLink or a log"),
 }
 
 

@@ -1,0 +1,227 @@
+"""Log replay: python-can logs (.asc .blf .log .trc .csv, optionally .gz where python-can
+supports it) through ``BridgeDecoder``, MAVLink .tlog through ``MavlinkDecoder`` — the same
+decoders as live, so a replay is bit-for-bit the live run's input."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+from numpy.typing import ArrayLike
+
+from drivers.adis16354 import AdisScale
+from drivers.bridge import BridgeDecoder
+from drivers.types import Counters, Item
+
+CAN_LOG_SUFFIXES = (".asc", ".blf", ".log", ".trc", ".csv")
+
+
+def log_kind(path: str | Path) -> str:
+    """``"can"`` or ``"tlog"`` from the file name (a trailing .gz is looked through)."""
+    name = Path(path).name.lower()
+    if name.endswith(".gz"):
+        name = name[:-3]
+    if name.endswith(".tlog"):
+        return "tlog"
+    if name.endswith(CAN_LOG_SUFFIXES):
+        return "can"
+    raise ValueError(f"{path}: unknown log format; expected .tlog or one of "
+                     f"{', '.join(CAN_LOG_SUFFIXES)}")
+
+
+TEXT_SUFFIXES = (".asc", ".log", ".csv")  # readers that iterate their file line by line
+
+
+class _Lines:
+    """A file-like object over a list of lines that remembers how many it has handed out, so
+    a reader that raises on a bad line can be restarted just after it."""
+
+    def __init__(self, lines: list[str]) -> None:
+        self.lines = lines
+        self.pos = 0
+
+    def __iter__(self) -> _Lines:
+        return self
+
+    def __next__(self) -> str:
+        if self.pos >= len(self.lines):
+            raise StopIteration
+        self.pos += 1
+        return self.lines[self.pos - 1]
+
+    def readline(self) -> str:
+        return next(self, "")
+
+    def read(self, n: int = -1) -> str:  # some readers sniff the header with read()
+        rest = "".join(self.lines[self.pos:])
+        self.pos = len(self.lines)
+        return rest
+
+    def close(self) -> None:
+        pass
+
+
+def iter_can_log(path: str | Path, on_bad_record: Callable[[], None] | None = None
+                 ) -> Iterator:
+    """python-can messages of a log, in file order. Opening errors raise here (OSError,
+    ValueError). In a text log (.asc .log .csv, optionally .gz) a line python-can cannot parse
+    is skipped (``on_bad_record`` is called) and reading resumes after it, with the file's
+    header replayed to the new reader; a binary log that is corrupt ends where it breaks."""
+    import can
+
+    name = Path(path).name.lower()
+    base = name[:-3] if name.endswith(".gz") else name
+    if not base.endswith(TEXT_SUFFIXES):
+        reader = can.LogReader(str(path))
+
+        def gen_binary() -> Iterator:
+            try:
+                yield from reader
+            except Exception:
+                if on_bad_record is not None:
+                    on_bad_record()
+            finally:
+                reader.stop()
+
+        return gen_binary()
+
+    if name.endswith(".gz"):
+        import gzip
+
+        text = gzip.decompress(Path(path).read_bytes()).decode("utf-8", "replace")
+    else:
+        text = Path(path).read_text("utf-8", "replace")
+    lines = text.splitlines(keepends=True)
+    suffix = Path(base).suffix
+    cls = {".asc": can.ASCReader, ".log": can.CanutilsLogReader, ".csv": can.CSVReader}[suffix]
+
+    def gen_text() -> Iterator:
+        header: list[str] = []
+        start = 0
+        while start < len(lines):
+            hlen = len(header)
+            src = _Lines(header + lines[start:])
+            reader = cls(src)
+            first = True
+            try:
+                for msg in reader:
+                    if first and not header:
+                        # the lines consumed before the first message are the header
+                        header = lines[:max(0, src.pos - 1)]
+                    first = False
+                    yield msg
+                return
+            except Exception:
+                bad = start + src.pos - hlen - 1  # index of the line that raised
+                if on_bad_record is not None:
+                    on_bad_record()
+                if first and not header:
+                    header = lines[:max(0, bad)]
+                start = max(bad + 1, start + 1)
+
+    return gen_text()
+
+
+class ReplaySource:
+    """A recorded log as a source. ``speed`` None = as fast as possible (``batch`` frames or
+    packets per poll), else ``speed`` × the recorded timing (clock and sleep injected).
+    ``eof`` becomes True after the last item has been returned. Bridge options (``scale``,
+    ``mounting``, ``sample_rate_sps``) and MAVLink options (``signing_key``, ``imu_message``,
+    ``source_system``, ``source_component``) are those of the live sources."""
+
+    kind = "replay"
+
+    def __init__(self, *, path: str | Path, speed: float | None = None,
+                 scale: AdisScale | None = None, mounting: ArrayLike | None = None,
+                 sample_rate_sps: float | None = None, signing_key: bytes | None = None,
+                 imu_message: str | None = None, source_system: int | None = None,
+                 source_component: int | None = None,
+                 attitude_sigma_rad: float = math.radians(2.0), batch: int = 4096,
+                 clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        self.path = Path(path)
+        self.format = log_kind(self.path)
+        self.speed = speed
+        self.batch = batch
+        self._clock, self._sleep = clock, sleep
+        if self.format == "can":
+            self.decoder = BridgeDecoder(scale=scale, mounting=mounting,
+                                         sample_rate_sps=sample_rate_sps)
+        else:
+            from drivers.mavlink import MavlinkDecoder
+
+            self.decoder = MavlinkDecoder(signing_key=signing_key, imu_message=imu_message,
+                                          source_system=source_system,
+                                          source_component=source_component,
+                                          mounting=mounting,
+                                          attitude_sigma_rad=attitude_sigma_rad)
+        self._it: Iterator | None = None
+        self._held = None  # an item read but not yet due (paced replay)
+        self._t0_wall: float | None = None
+        self._t0_log: float | None = None
+        self.eof = False
+
+    @property
+    def counters(self) -> Counters:
+        return self.decoder.counters
+
+    def open(self) -> None:
+        if self.format == "can":
+            self._it = ((m.timestamp, m) for m in iter_can_log(self.path, self._bad_record))
+        else:
+            from drivers.mavlink import iter_tlog
+
+            data = self.path.read_bytes()
+            if self.path.name.lower().endswith(".gz"):
+                import gzip
+
+                data = gzip.decompress(data)
+            self._it = iter_tlog(data)
+
+    def _bad_record(self) -> None:
+        self.counters.inc("received")
+        self.counters.reject("bad_data")
+
+    def _feed(self, item) -> list[Item]:
+        if self.format == "can":
+            return self.decoder.feed_messages((item,))
+        return self.decoder.feed(item)
+
+    def poll(self, timeout_s: float = 0.0) -> list[Item]:
+        if self._it is None or self.eof:
+            return []
+        out: list[Item] = []
+        deadline = self._clock() + timeout_s
+        n = 0
+        while n < self.batch:
+            if self._held is not None:
+                t, item = self._held
+                self._held = None
+            else:
+                try:
+                    t, item = next(self._it)
+                except StopIteration:
+                    self.eof = True
+                    out += self.decoder.flush()
+                    return out
+            if self.speed is not None and t is not None:
+                if self._t0_wall is None:
+                    self._t0_wall, self._t0_log = self._clock(), t
+                due = self._t0_wall + (t - self._t0_log) / self.speed
+                now = self._clock()
+                if due > now:
+                    if out or due > deadline:
+                        self._held = (t, item)
+                        if not out:
+                            self._sleep(max(0.0, deadline - now))
+                        return out
+                    self._sleep(due - now)
+            out += self._feed(item)
+            n += 1
+        return out
+
+    def close(self) -> None:
+        self._it = None
+        self.eof = True
