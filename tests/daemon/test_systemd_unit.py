@@ -3,6 +3,7 @@ Python stack runs under MemoryDenyWriteExecute."""
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -94,7 +95,9 @@ def test_umask_is_restrictive(service: dict[str, list[str]]) -> None:
     assert int(_one(service, "UMask"), 8) & 0o007 == 0o007
 
 
-needs_analyze = pytest.mark.skipif(shutil.which("systemd-analyze") is None,
+# .ci/run installs systemd-analyze; under CI its absence is a failure, not a skip.
+needs_analyze = pytest.mark.skipif(shutil.which("systemd-analyze") is None
+                                   and not os.environ.get("CI"),
                                    reason="systemd-analyze not installed (apt: systemd)")
 
 

@@ -8,7 +8,6 @@ import subprocess
 import time
 
 import numpy as np
-import pytest
 
 from drivers.bridge import BridgeDecoder
 from drivers.can_source import CanBridgeSource
@@ -36,7 +35,7 @@ def _stop(proc):
 
 
 def test_slcan_over_pty_from_a_second_process(subprocess_env):
-    pytest.importorskip("serial", reason="python-can's slcan needs pyserial")
+    import serial  # noqa: F401 - a dependency (python-can's slcan needs it); fail if absent
     proc = _spawn(["--pty", "--scenario", "circle", "--seed", "4", "--duration", "3",
                    "--speed", "3", "--ctr0", "4294967000", "--faults", "crc=0.002"],
                   subprocess_env)
