@@ -195,8 +195,9 @@ class Counters(Mapping[str, int]):
 
     def summary(self) -> dict:
         """The ``sinsd decode`` summary object."""
+        # "alarm" is always present (0 when none), as the decode contract names it.
         return {"received": self.received, "accepted": self.accepted,
-                "rejected": self.rejected, "flagged": self.flagged,
+                "rejected": self.rejected, "flagged": {"alarm": 0, **self.flagged},
                 "missing_samples": self.missing_samples}
 
     def merge(self, other: Counters) -> None:
