@@ -1,0 +1,71 @@
+"""``sinsd study``: the paper's Monte Carlo comparison (SPEC §4) with intervals, NEES, the CRB
+and plots. Heavy imports happen inside :func:`run`."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def _csv(conv):
+    def parse(text: str):
+        items = [s.strip() for s in text.split(",") if s.strip()]
+        if not items:
+            raise argparse.ArgumentTypeError("empty list")
+        return tuple(conv(s) for s in items)
+    return parse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", default=None,
+                        help="study TOML (default: config/study/paper.toml)")
+    parser.add_argument("--scenarios", type=_csv(str), default=None,
+                        help="comma list, e.g. accel,circle")
+    parser.add_argument("--filters", type=_csv(str), default=None,
+                        help="comma list of registered filters (default: the config's)")
+    parser.add_argument("--particles", type=_csv(int), default=None,
+                        help="N[,N...] for filters that take particles: rows '<name>@<N>'")
+    parser.add_argument("--runs", type=int, default=None, help="Monte Carlo runs")
+    parser.add_argument("--duration", type=float, default=None, help="seconds per run")
+    parser.add_argument("--sensor", choices=("table1", "table2"), default=None,
+                        help="sensor table of the paper (table1: simulation)")
+    parser.add_argument("--seed", type=int, default=None, help="master seed")
+    parser.add_argument("--workers", type=int, default=2, help="worker processes (>= 1)")
+    parser.add_argument("--out", required=True, help="output directory")
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+    import sys
+    import time
+
+    t_start = time.perf_counter()
+    from sinsd.study.config import load_config
+
+    config = load_config(args.config)
+    over = {"scenarios": args.scenarios, "runs": args.runs, "duration_s": args.duration,
+            "sensor": args.sensor, "seed": args.seed}
+    if args.filters is not None:
+        over["filters"] = args.filters
+    config = dataclasses.replace(config, **{k: v for k, v in over.items() if v is not None})
+    if config.runs < 2:
+        print("sinsd study: --runs must be >= 2", file=sys.stderr)
+        return 2
+    try:
+        from sinsd.study.pipeline import run_pipeline
+
+        summary = run_pipeline(config, args.out, workers=args.workers,
+                               particles=args.particles, explicit=args.filters is not None,
+                               t_start=t_start)
+    except ValueError as e:
+        print(f"sinsd study: {e}", file=sys.stderr)
+        return 2
+    print(f"sinsd study: wrote {args.out} in {summary['wall_s']:.1f} s")
+    for name, s in summary["scenarios"].items():
+        for label, row in s["filters"].items():
+            ci = row["ci95_m"]
+            print(f"  {name:7s} {label:10s} RMSE {row['rmse_60s_m'] or float('nan'):9.1f} m "
+                  f"[{ci[0] if ci else float('nan'):.1f}, {ci[1] if ci else float('nan'):.1f}]"
+                  f"  failures {row['failures']}")
+        print(f"  {name:7s} {'CRB':10s}      {s['crb_60s_m']:9.1f} m   observability rank "
+              f"{s['observability_rank']}")
+    return 0

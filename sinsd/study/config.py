@@ -1,0 +1,195 @@
+"""Configuration of the Monte Carlo study (SPEC §4), read from ``config/study/paper.toml``.
+
+Every number the study uses lives in :class:`StudyConfig`; the TOML file says for each value
+whether the paper gives it ("paper") or we chose it ("ours"). The built-in defaults equal the
+shipped file (a test checks it), so the study runs the same with or without ``--config``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sinsd.model import TABLE1, TABLE2, ModelParams, SensorErrors
+from sinsd.sim.scenario import InitialSigmas
+
+# The paper's Table 3 (experiment, 50 runs, position error SD at 60 s, m). Its "MPF" is the
+# particle filter of its Fig. 1.
+PAPER_TABLE3_M: dict[str, float] = {"ekf": 33.9, "ukf": 32.1, "ckf": 28.0, "sckf": 32.5,
+                                    "mpf": 28.5}
+
+DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[2] / "config" / "study" / "paper.toml"
+
+_SENSOR_KEYS = ("accel_noise_sd", "gyro_noise_sd", "accel_scale_mean", "gyro_scale_mean",
+                "accel_bias_mean", "gyro_bias_mean", "accel_scale_sd", "gyro_scale_sd",
+                "accel_bias_sd", "gyro_bias_sd")
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """Everything the study needs; units in the names (SI inside)."""
+
+    scenarios: tuple[str, ...] = ("accel", "circle")
+    # Filters of the default study. Names that are not registered in sinsd.filters.FILTERS
+    # (the particle filters until their branch lands) are skipped and listed in the summary.
+    filters: tuple[str, ...] = ("ekf", "ukf", "ckf", "sckf", "pf", "mpf")
+    # Particle counts per particle filter; an empty tuple means "the filter's default N".
+    particles: dict[str, tuple[int, ...]] = field(
+        default_factory=lambda: {"pf": (100,), "mpf": ()})
+    runs: int = 100
+    duration_s: float = 60.0
+    rate_hz: float = 1.0
+    seed: int = 20110624
+    sensor: str = "table1"
+    tables: dict[str, SensorErrors] = field(
+        default_factory=lambda: {"table1": TABLE1, "table2": TABLE2})
+    tau_scale_s: float = 3 * 3600.0
+    tau_bias_s: float = 3 * 3600.0
+    lat_deg: float = 56.47
+    lon_deg: float = 84.95
+    h_m: float = 150.0
+    ic: InitialSigmas = field(default_factory=InitialSigmas)
+    q_accel: float = 1e-4
+    q_gyro: float = 1e-6
+    q_norm_sd: float = 1e-5
+    earth_rate_in_obs: bool = True
+    max_substep_angle_rad: float = 0.2
+    # A run "diverges" when, at any epoch, its NEES or its 3-D position error passes these.
+    divergence_nees: float = 1e6
+    divergence_pos_m: float = 1e7
+    ci_level: float = 0.95
+    bootstrap_samples: int = 2000
+    # Relative SVD tolerance of the observability rank (σ_i > tol·σ_max); None = numpy's
+    # matrix_rank default, σ_max·max(rows, cols)·eps.
+    obs_rank_rtol: float | None = None
+    paper_table3_m: dict[str, float] = field(default_factory=lambda: dict(PAPER_TABLE3_M))
+
+    def sensor_errors(self) -> SensorErrors:
+        try:
+            table = self.tables[self.sensor]
+        except KeyError:
+            raise ValueError(f"unknown sensor table {self.sensor!r}; expected one of: "
+                             f"{', '.join(self.tables)}") from None
+        return dataclasses.replace(table, tau_scale_s=self.tau_scale_s,
+                                   tau_bias_s=self.tau_bias_s)
+
+    def model_params(self) -> ModelParams:
+        return ModelParams(lat0_rad=math.radians(self.lat_deg), h0_m=self.h_m,
+                           sensor=self.sensor_errors(), q_accel=self.q_accel,
+                           q_gyro=self.q_gyro, q_norm_sd=self.q_norm_sd,
+                           earth_rate_in_obs=self.earth_rate_in_obs,
+                           max_substep_angle_rad=self.max_substep_angle_rad)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (sensor tables and ICs as plain mappings)."""
+        d = dataclasses.asdict(self)
+        d["scenarios"] = list(self.scenarios)
+        d["filters"] = list(self.filters)
+        d["particles"] = {k: list(v) for k, v in self.particles.items()}
+        d["ic"]["pos_sd_m"] = list(self.ic.pos_sd_m)
+        return d
+
+
+def _section(doc: dict, name: str) -> dict:
+    sec = doc.get(name, {})
+    if not isinstance(sec, dict):
+        raise ValueError(f"[{name}] must be a table")
+    return sec
+
+
+def _take(sec: dict, key: str, where: str, conv: Any, default: Any) -> Any:
+    if key not in sec:
+        return default
+    try:
+        return conv(sec.pop(key))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where}.{key}: {e}") from None
+
+
+def load_config(path: str | Path | None = None) -> StudyConfig:
+    """Read a study TOML file; unknown keys are errors that name the key."""
+    if path is None:
+        if not DEFAULT_CONFIG_PATH.exists():
+            return StudyConfig()
+        path = DEFAULT_CONFIG_PATH
+    with open(path, "rb") as fh:
+        doc = tomllib.load(fh)
+    d = StudyConfig()
+    study = _section(doc, "study")
+    kw: dict[str, Any] = {}
+    strs = lambda v: tuple(str(s) for s in v)  # noqa: E731
+    kw["scenarios"] = _take(study, "scenarios", "study", strs, d.scenarios)
+    kw["filters"] = _take(study, "filters", "study", strs, d.filters)
+    kw["runs"] = _take(study, "runs", "study", int, d.runs)
+    kw["duration_s"] = _take(study, "duration_s", "study", float, d.duration_s)
+    kw["rate_hz"] = _take(study, "rate_hz", "study", float, d.rate_hz)
+    kw["seed"] = _take(study, "seed", "study", int, d.seed)
+    parts = _section(study, "particles")
+    kw["particles"] = {str(k): tuple(int(n) for n in v) for k, v in parts.items()} \
+        if "particles" in study else d.particles
+    study.pop("particles", None)
+
+    origin = _section(doc, "origin")
+    kw["lat_deg"] = _take(origin, "lat_deg", "origin", float, d.lat_deg)
+    kw["lon_deg"] = _take(origin, "lon_deg", "origin", float, d.lon_deg)
+    kw["h_m"] = _take(origin, "h_m", "origin", float, d.h_m)
+
+    sensor = _section(doc, "sensor")
+    kw["sensor"] = _take(sensor, "use", "sensor", str, d.sensor)
+    kw["tau_scale_s"] = _take(sensor, "tau_scale_s", "sensor", float, d.tau_scale_s)
+    kw["tau_bias_s"] = _take(sensor, "tau_bias_s", "sensor", float, d.tau_bias_s)
+    tables = dict(d.tables)
+    for tname in [k for k, v in sensor.items() if isinstance(v, dict)]:
+        sec = sensor.pop(tname)
+        vals = {k: _take(sec, k, f"sensor.{tname}", float, getattr(TABLE1, k))
+                for k in _SENSOR_KEYS if k in sec}
+        _no_leftovers(sec, f"sensor.{tname}")
+        tables[tname] = SensorErrors(**vals)
+    kw["tables"] = tables
+
+    ic = _section(doc, "initial")
+    kw["ic"] = InitialSigmas(
+        pos_sd_m=_take(ic, "pos_sd_m", "initial", lambda v: tuple(float(x) for x in v),
+                       d.ic.pos_sd_m),
+        vel_sd_mps=_take(ic, "vel_sd_mps", "initial", float, d.ic.vel_sd_mps),
+        att_sd_deg=_take(ic, "att_sd_deg", "initial", float, d.ic.att_sd_deg),
+        accel_sd_mps2=_take(ic, "accel_sd_mps2", "initial", float, d.ic.accel_sd_mps2),
+        rate_sd_radps=_take(ic, "rate_sd_radps", "initial", float, d.ic.rate_sd_radps))
+
+    tun = _section(doc, "tuning")
+    for key in ("q_accel", "q_gyro", "q_norm_sd", "max_substep_angle_rad"):
+        kw[key] = _take(tun, key, "tuning", float, getattr(d, key))
+    kw["earth_rate_in_obs"] = _take(tun, "earth_rate_in_obs", "tuning", bool,
+                                    d.earth_rate_in_obs)
+
+    ana = _section(doc, "analysis")
+    kw["divergence_nees"] = _take(ana, "divergence_nees", "analysis", float, d.divergence_nees)
+    kw["divergence_pos_m"] = _take(ana, "divergence_pos_m", "analysis", float,
+                                   d.divergence_pos_m)
+    kw["ci_level"] = _take(ana, "ci_level", "analysis", float, d.ci_level)
+    kw["bootstrap_samples"] = _take(ana, "bootstrap_samples", "analysis", int,
+                                    d.bootstrap_samples)
+    kw["obs_rank_rtol"] = _take(ana, "obs_rank_rtol", "analysis",
+                                lambda v: None if v == "numpy" else float(v), d.obs_rank_rtol)
+    paper = _section(doc, "paper")
+    kw["paper_table3_m"] = _take(paper, "table3_m", "paper",
+                                 lambda v: {str(k): float(x) for k, x in v.items()},
+                                 d.paper_table3_m)
+
+    for name, sec in (("study", study), ("origin", origin), ("sensor", sensor),
+                      ("initial", ic), ("tuning", tun), ("analysis", ana),
+                      ("paper", paper)):
+        _no_leftovers(sec, name)
+    extra = set(doc) - {"study", "origin", "sensor", "initial", "tuning", "analysis", "paper"}
+    if extra:
+        raise ValueError(f"unknown section(s): {', '.join(sorted(extra))}")
+    return StudyConfig(**kw)
+
+
+def _no_leftovers(sec: dict, where: str) -> None:
+    if sec:
+        raise ValueError(f"unknown key(s) in [{where}]: {', '.join(sorted(sec))}")

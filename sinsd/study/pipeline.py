@@ -1,0 +1,73 @@
+"""One call from a configuration to the files of issue 3 (summary.json, summary.md, rmse.csv,
+plots). The CLI and the tests both go through :func:`run_pipeline`."""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sinsd import __version__
+from sinsd.study import report
+from sinsd.study.config import StudyConfig
+from sinsd.study.metrics import chi2_band
+from sinsd.study.runner import resolve_filters
+from sinsd.study.study import run_study
+from sinsd.study.summary import summarize
+
+OUTPUT_FILES = ("summary.json", "summary.md", "rmse.csv", "compute_time.png", "pareto.png")
+
+
+def output_files(scenarios: tuple[str, ...]) -> list[str]:
+    return [*OUTPUT_FILES, *(f"rmse_{s}.png" for s in scenarios),
+            *(f"nees_{s}.png" for s in scenarios)]
+
+
+def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
+                 particles: tuple[int, ...] | None = None, explicit: bool = False,
+                 progress: bool | None = None, t_start: float | None = None) -> dict:
+    """Run the study and write every output into ``out``; returns summary.json's content."""
+    t0 = time.perf_counter() if t_start is None else t_start
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    specs, skipped = resolve_filters(config.filters, config.particles, particles,
+                                     explicit=explicit)
+    if not specs:
+        raise ValueError("no filter to run")
+    results = run_study(config, specs, workers=workers, progress=progress)
+    scen_json, series = summarize(config, results)
+    t = {k: r.t for k, r in results.items()}
+    crb = {k: r.crb for k, r in results.items()}
+    report.write_csv(out / "rmse.csv", t, series, crb)
+    for name, rows in series.items():
+        meta = {"filters": scen_json[name]["filters"], "runs": config.runs}
+        report.plot_rmse(out / f"rmse_{name}.png", name, t[name], rows, crb[name], meta)
+        report.plot_nees(out / f"nees_{name}.png", name, t[name], rows,
+                         chi2_band(27, config.runs, config.ci_level), meta)
+    report.plot_compute_time(out / "compute_time.png", scen_json)
+    report.plot_pareto(out / "pareto.png", scen_json)
+    summary = {
+        "config": config.to_dict(),
+        "wall_s": 0.0,
+        "paper_table3_m": dict(config.paper_table3_m),
+        "scenarios": scen_json,
+        "filters_run": [s.label for s in specs],
+        "skipped_filters": skipped,
+        "workers": workers,
+        "ci_method": (f"percentile bootstrap over runs, {config.bootstrap_samples} resamples,"
+                      f" level {config.ci_level}"),
+        "anees_definition": "mean over runs of the 27-dim NEES at the last epoch",
+        "failure_definition": (f"FilterError, non-finite estimate, non-PD covariance, or "
+                               f"NEES > {config.divergence_nees:g} or position error > "
+                               f"{config.divergence_pos_m:g} m at any epoch"),
+        "versions": {"sinsd": __version__, "numpy": np.__version__,
+                     "python": platform.python_version()},
+    }
+    summary["wall_s"] = time.perf_counter() - t0
+    report.write_markdown(out / "summary.md", summary, config)
+    with open(out / "summary.json", "w") as fh:
+        json.dump(summary, fh, indent=2, allow_nan=False)
+    return summary

@@ -1,0 +1,332 @@
+"""Files of a study: rmse.csv, the plots, summary.md (numbers and generated interpretation).
+
+Every sentence of summary.md that makes a claim is computed from the summary's numbers;
+nothing is canned except definitions.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from sinsd.study.config import StudyConfig
+from sinsd.study.summary import BASELINE, Series
+
+G_NOMINAL = 9.81  # m/s², only for the order-of-magnitude dead-reckoning estimate in the text
+
+
+# ------------------------------------------------------------------ csv
+def write_csv(path: Path, t: dict[str, np.ndarray], series: dict[str, dict[str, Series]],
+              crb: dict[str, np.ndarray]) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_s", "scenario", "filter", "rmse_m", "crb_m"])
+        for scen, rows in series.items():
+            for label, s in rows.items():
+                for k, tk in enumerate(t[scen]):
+                    w.writerow([f"{tk:g}", scen, label, f"{s.rmse[k]:.6g}",
+                                f"{crb[scen][k]:.6g}"])
+
+
+# ------------------------------------------------------------------ plots
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+_STYLES = {"ekf": ("C0", "-"), "ukf": ("C1", "-"), "ckf": ("C2", "-"), "sckf": ("C3", "--"),
+           BASELINE: ("0.35", "-.")}
+
+
+def _style(label: str, i: int) -> tuple[str, str]:
+    return _STYLES.get(label, (f"C{4 + i % 6}", "-"))
+
+
+def plot_rmse(path: Path, scen: str, t: np.ndarray, rows: dict[str, Series], crb: np.ndarray,
+              meta: dict) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for i, (label, s) in enumerate(rows.items()):
+        c, ls = _style(label, i)
+        f = meta["filters"][label]["failures"]
+        tag = f"{label} (n={s.nees_runs}, failures {f})" if label != BASELINE else \
+            "baseline: direct integration"
+        ax.plot(t, s.rmse, color=c, ls=ls, lw=1.6, label=tag)
+    ax.plot(t, crb, color="k", ls=":", lw=2.0, label="posterior CRB")
+    ax.set_yscale("log")
+    ax.set_xlabel("time, s")
+    ax.set_ylabel("3-D position RMSE, m (log)")
+    ax.set_title(f"Position RMSE vs time, scenario '{scen}'")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_nees(path: Path, scen: str, t: np.ndarray, rows: dict[str, Series],
+              band: tuple[float, float] | None, meta: dict) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for i, (label, s) in enumerate(rows.items()):
+        if s.nees is None:
+            continue
+        c, ls = _style(label, i)
+        ax.plot(t, s.nees, color=c, ls=ls, lw=1.6, label=f"{label} (n={s.nees_runs})")
+    if band is not None:
+        ax.axhspan(band[0], band[1], color="g", alpha=0.2,
+                   label=f"95% chi² band, 27 dof, {meta['runs']} runs")
+    ax.axhline(27, color="g", lw=0.8)
+    ax.set_yscale("log")
+    ax.set_xlabel("time, s")
+    ax.set_ylabel("NEES (27-dim), mean over runs (log)")
+    ax.set_title(f"Filter consistency, scenario '{scen}'")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _step_ms(scen_json: dict) -> dict[str, float]:
+    """Median step time per row, pooled over scenarios (median of the scenario medians)."""
+    out: dict[str, list[float]] = {}
+    for s in scen_json.values():
+        for label, row in s["filters"].items():
+            if row["step_ms_median"] is not None:
+                out.setdefault(label, []).append(row["step_ms_median"])
+    return {k: float(np.median(v)) for k, v in out.items()}
+
+
+def plot_compute_time(path: Path, scen_json: dict) -> None:
+    plt = _plt()
+    ms = _step_ms(scen_json)
+    labels = list(ms)
+    ref = max(ms[k] for k in labels if k != BASELINE) if len(labels) > 1 else max(ms.values())
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    vals = [ms[k] / ref for k in labels]
+    bars = ax.bar(labels, vals, color=[_style(k, i)[0] for i, k in enumerate(labels)])
+    for b, k in zip(bars, labels, strict=True):
+        ax.text(b.get_x() + b.get_width() / 2, b.get_height(), f"{ms[k]:.2f} ms",
+                ha="center", va="bottom", fontsize=8)
+    ax.set_ylabel("per-step time / most expensive filter")
+    ax.set_title("Compute time per 1-s step (median, normalised like the paper's Fig. 1)")
+    ax.set_ylim(0, max(vals) * 1.15)
+    ax.grid(True, axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_pareto(path: Path, scen_json: dict) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 5))
+    markers = {"accel": "o", "circle": "s"}
+    for j, (scen, s) in enumerate(scen_json.items()):
+        for i, (label, row) in enumerate(s["filters"].items()):
+            if row["rmse_60s_m"] is None or row["step_ms_median"] is None:
+                continue
+            lo, hi = row["ci95_m"]
+            y = row["rmse_60s_m"]
+            ax.errorbar(row["step_ms_median"], y, yerr=[[y - lo], [hi - y]],
+                        fmt=markers.get(scen, "^"), color=_style(label, i)[0], capsize=3,
+                        label=f"{label}" if j == 0 else None)
+            ax.annotate(label, (row["step_ms_median"], y), fontsize=7,
+                        xytext=(4, 3), textcoords="offset points")
+        ax.axhline(s["crb_60s_m"], color="k", ls=":", lw=1)
+        ax.annotate(f"CRB {scen}", (ax.get_xlim()[0], s["crb_60s_m"]), fontsize=7,
+                    xytext=(2, 2), textcoords="offset points")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("per-step compute time, ms (median, log)")
+    ax.set_ylabel("position RMSE at end, m (log; bars: 95% CI)")
+    ax.set_title("Accuracy vs cost (o: accel, s: circle; dotted: CRB)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------ markdown
+def _f(x: float | None, nd: int = 1) -> str:
+    return "—" if x is None or (isinstance(x, float) and not math.isfinite(x)) else \
+        f"{x:.{nd}f}"
+
+
+def _pct(r: float) -> str:
+    return f"{(r - 1.0) * 100:+.1f} %"
+
+
+def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
+    sc = summary["scenarios"]
+    paper = summary["paper_table3_m"]
+    T = config.duration_s
+    L: list[str] = []
+    L.append("# sinsd study — Monte Carlo comparison of the paper's filters\n")
+    L.append(f"{config.runs} runs per scenario, {T:g} s at {config.rate_hz:g} Hz, sensor "
+             f"`{config.sensor}`, seed {config.seed}, workers {summary['workers']}; "
+             f"wall time {summary['wall_s']:.1f} s. Every filter and the baseline see the "
+             "same truths, sensor errors, noises and initial conditions in a run (common "
+             "random numbers).\n")
+    if summary.get("skipped_filters"):
+        L.append("Not registered in `sinsd.filters` and therefore not run: "
+                 + ", ".join(f"`{n}`" for n in summary["skipped_filters"]) + ".\n")
+    L.append("**Definitions.** RMSE = sqrt(mean over the runs of |r̂ − r|²), 3-D, at the "
+             f"last epoch (t = {T:g} s; the JSON key is `rmse_60s_m`). The paper's Table 3 "
+             "reports the *experiment* (Table 2 sensor, 50 runs), not its simulation. "
+             f"95 % intervals: percentile bootstrap over runs ({config.bootstrap_samples} "
+             "resamples, generator seeded from the study seed); ratios vs the baseline are "
+             "paired (same runs resampled). A run *fails* on a FilterError, a non-finite "
+             f"estimate, a covariance that is not PD, or divergence (27-dim NEES > "
+             f"{config.divergence_nees:g} or position error > {config.divergence_pos_m:g} m "
+             "at any epoch); failed runs are left out of that filter's RMSE and NEES and "
+             "counted in the `fail` column. ANEES = mean over runs of the 27-dim NEES at the "
+             "last epoch; band = two-sided 95 % chi² band for that mean.\n")
+    for name, s in sc.items():
+        L.append(f"## Scenario `{name}`\n")
+        L.append("| filter | RMSE, m | 95 % CI, m | fail | paper Table 3, m | vs baseline "
+                 "(paired 95 % CI) | RMSE / CRB | ANEES [band] | step, ms |")
+        L.append("|---|---|---|---|---|---|---|---|---|")
+        for label, row in s["filters"].items():
+            base = label.split("@")[0]
+            pap = paper.get(base)
+            if base == "pf" and pap is None:
+                pap = paper.get("mpf")
+            ci = row["ci95_m"]
+            vb = row.get("vs_baseline")
+            vbs = "—" if not vb else (f"{_pct(vb['rmse_ratio'])} "
+                                      f"[{_pct(vb['ci95'][0])}, {_pct(vb['ci95'][1])}]")
+            an = "—" if row["anees"] is None else \
+                f"{row['anees']:.1f} [{row['anees_band'][0]:.1f}, {row['anees_band'][1]:.1f}]"
+            L.append(f"| {label} | {_f(row['rmse_60s_m'])} | "
+                     f"{'—' if ci is None else f'{ci[0]:.1f} – {ci[1]:.1f}'} | "
+                     f"{row['failures']}/{row['failures'] + row['runs_used']} | "
+                     f"{_f(pap)} | {vbs} | {_f(row.get('crb_ratio'), 3)} | {an} | "
+                     f"{_f(row['step_ms_median'], 3)} |")
+        L.append(f"| CRB | {s['crb_60s_m']:.1f} | | | | | 1 | | |\n")
+        obs = s["observability"]
+        L.append(f"Observability (linearised, at the truth, over the run): rank "
+                 f"**{s['observability_rank']} of {obs['n_states']}** (SVD of the "
+                 "R-whitened, prior-SD-scaled observability matrix; tolerance "
+                 f"{obs['tol_rule']} = {obs['tol']:.2g}). Only "
+                 f"{obs['rank_information_ge_prior']} directions carry at least as much "
+                 "information as the prior (σ ≥ 1). Null space by block (dimensions): "
+                 + ", ".join(f"{k} {v:g}" for k, v in obs["null_space_by_block"].items()
+                             if v >= 0.05) + ".\n")
+        L.extend(_interpret(name, s, config))
+    L.extend(_interpret_global(sc, paper, config))
+    L.append("## What the paper does not state, and what we chose\n")
+    L.append("Initial-condition SDs, process-noise tuning, Gauss–Markov time constants "
+             "(\"several hours\"), the origin and the seed are ours; each value is marked in "
+             "`config/study/paper.toml`. The paper's Table 3 comes from its experiment; its "
+             "simulation numbers are only in a figure we cannot read off precisely.\n")
+    path.write_text("\n".join(L) + "\n")
+
+
+def _kf_rows(s: dict) -> dict[str, dict]:
+    return {k: v for k, v in s["filters"].items()
+            if k != BASELINE and v["rmse_60s_m"] is not None}
+
+
+def _interpret(name: str, s: dict, config: StudyConfig) -> list[str]:
+    out: list[str] = []
+    rows = _kf_rows(s)
+    base = s["filters"][BASELINE]
+    if not rows:
+        return ["No filter produced a usable run in this scenario.\n"]
+    rm = {k: v["rmse_60s_m"] for k, v in rows.items()}
+    best = min(rm, key=rm.get)
+    worst = max(rm, key=rm.get)
+    spread = rm[worst] / rm[best] - 1.0
+    overlap = max(v["ci95_m"][0] for v in rows.values()) <= \
+        min(v["ci95_m"][1] for v in rows.values())
+    out.append(f"*Interpretation ({name}).* The filters' RMSE at {s['t_end_s']:g} s ranges "
+               f"{rm[best]:.0f} m ({best}) – {rm[worst]:.0f} m ({worst}), a spread of "
+               f"{spread * 100:.1f} %; their 95 % intervals "
+               + ("all overlap, so these runs do not rank them." if overlap else
+                  "do not all overlap.")
+               + f" The CRB is {s['crb_60s_m']:.0f} m: the best filter is at "
+               f"{rows[best]['crb_ratio']:.2f}× the bound and direct integration at "
+               f"{base['crb_ratio']:.2f}×.")
+    vb = rows[best]["vs_baseline"]
+    lo, hi = vb["ci95"]
+    if hi < 1.0:
+        verdict = f"lower than direct integration by {(1 - vb['rmse_ratio']) * 100:.0f} %"
+    elif lo > 1.0:
+        verdict = f"higher than direct integration by {(vb['rmse_ratio'] - 1) * 100:.0f} %"
+    else:
+        verdict = "not distinguishable from direct integration"
+    out.append(f" The paper's claim that filtering cuts the position RMSE by ~20 % against "
+               f"direct integration: here even the best filter's RMSE is {verdict} "
+               f"(ratio {vb['rmse_ratio']:.3f}, paired 95 % CI {lo:.3f}–{hi:.3f}); the claim "
+               + ("is reproduced." if hi < 0.9 else "is not reproduced."))
+    band = None
+    bad = []
+    for k, v in rows.items():
+        band = v["anees_band"]
+        if not (band[0] <= v["anees"] <= band[1]):
+            bad.append(f"{k} {v['anees']:.0f}")
+    if band is not None:
+        if bad:
+            blocks = {}
+            for k, v in rows.items():
+                nb = v.get("nees_blocks_60s") or {}
+                if nb:
+                    top = max(nb, key=nb.get)
+                    blocks[k] = f"{top} {nb[top]:.0f}"
+            out.append(f" Consistency: ANEES outside the 95 % band [{band[0]:.1f}, "
+                       f"{band[1]:.1f}] for " + ", ".join(bad) + " — the filters' covariance "
+                       "understates the error. The largest per-block NEES (3 dof, expected "
+                       "3) is " + ", ".join(f"{k}: {b}" for k, b in blocks.items()) + ".")
+        else:
+            out.append(" Consistency: every filter's ANEES lies inside the 95 % band.")
+    fails = {k: v["failures"] for k, v in s["filters"].items() if v["failures"]}
+    out.append(" Failures: " + (", ".join(f"{k} {n}" for k, n in fails.items())
+                                if fails else "none") + ".\n")
+    return out
+
+
+def _interpret_global(sc: dict, paper: dict, config: StudyConfig) -> list[str]:
+    out = ["## Against the paper\n"]
+    T = config.duration_s
+    sens = config.sensor_errors()
+    sb = sens.gyro_bias_sd
+    tilt = sb * T
+    # Level, non-rotating vehicle: a tilt growing as σ_b t leaks g σ_b t into each
+    # horizontal channel; integrated twice, σ_r ≈ g σ_b T³/6 per axis.
+    pred = math.sqrt(2.0) * G_NOMINAL * sb * T**3 / 6.0
+    pap = [v for v in paper.values()]
+    lo_p, hi_p = min(pap), max(pap)
+    for name, s in sc.items():
+        rows = _kf_rows(s)
+        if not rows:
+            continue
+        vals = [v["rmse_60s_m"] for v in rows.values()]
+        out.append(f"- `{name}`: our filters' RMSE {min(vals):.0f}–{max(vals):.0f} m is "
+                   f"{min(vals) / hi_p:.0f}–{max(vals) / lo_p:.0f}× the paper's Table 3 "
+                   f"({lo_p:g}–{hi_p:g} m); the CRB is {s['crb_60s_m']:.0f} m.")
+    needed = sb * (0.5 * (lo_p + hi_p)) / pred
+    out.append(f"\nWhy: with only IMU observations the gyro bias (prior SD {sb:g} rad/s, "
+               f"`{config.sensor}`) is not separable from the angular rate, so the attitude "
+               f"error grows as σ_b·t ({tilt:.2f} rad after {T:g} s) and tilts gravity into "
+               f"the horizontal channels. For a level, non-rotating vehicle that alone gives "
+               f"≈ √2·g·σ_b·T³/6 = {pred:.0f} m of horizontal position error at {T:g} s, the "
+               f"order of the `accel` RMSE; in `circle` the yaw rotation turns the body-x/y "
+               f"bias around in the nav frame and partly averages it out. No estimator can "
+               f"beat the CRB, which says the same. The paper's ~{0.5 * (lo_p + hi_p):.0f} m "
+               f"would need a gyro-bias SD of about {needed:.1g} rad/s, i.e. a calibrated "
+               f"gyro or aiding the paper does not state; we do not tune to match. Its text "
+               f"itself attributes the low accuracy to the gyro not being calibrated.\n")
+    out.append("The vertical channel is where the Gaussian filters are inconsistent: any "
+               "tilt θ makes the level vehicle's estimate fall by g(1 − cos θ), a one-sided, "
+               "non-Gaussian error that a mean-and-covariance filter cannot represent; "
+               "see the per-block NEES in summary.json and nees_<scenario>.png.\n")
+    return out

@@ -1,0 +1,271 @@
+"""One filter over Monte Carlo runs: seeds, filter specs, failure detection, worker tasks.
+
+Seeds: run j of scenario s comes from ``SeedSequence([seed, crc32(s)]).spawn(runs)[j]``;
+that child spawns (truth/noise, filter) streams. A particle filter's generator for run j is
+keyed by its label, so results do not depend on which worker ran which run, nor on which
+other filters or scenarios were selected. Worker functions are module-level (spawn-safe).
+"""
+
+from __future__ import annotations
+
+import functools
+import inspect
+import time
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sinsd import quat
+from sinsd.model import ModelParams, SinsModel
+from sinsd.sim.scenario import MonteCarloRun, make_run
+from sinsd.study.config import StudyConfig
+from sinsd.study.metrics import state_error
+
+Array = NDArray[np.float64]
+
+# 27-dim error blocks (attitude as a rotation vector), for the per-block NEES breakdown.
+ERROR_BLOCKS: dict[str, slice] = {
+    "r": slice(0, 3), "v": slice(3, 6), "att": slice(6, 9), "a": slice(9, 12),
+    "w": slice(12, 15), "s_a": slice(15, 18), "s_w": slice(18, 21), "b_a": slice(21, 24),
+    "b_w": slice(24, 27),
+}
+
+
+def key32(text: str) -> int:
+    """Stable 32-bit key of a name (for seed derivation)."""
+    return zlib.crc32(text.encode())
+
+
+# ------------------------------------------------------------------ filter specs
+@dataclass(frozen=True)
+class FilterSpec:
+    """A row of the study: a registered filter and, for particle filters, its N."""
+
+    label: str  # "ekf", "pf@100"
+    name: str
+    particles: int | None = None
+
+
+def takes_particles(name: str) -> bool:
+    """Whether filter ``name`` is built with a particle count (``particles=`` keyword)."""
+    from sinsd.filters import FILTERS
+
+    try:
+        return "particles" in inspect.signature(FILTERS[name]).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+def default_particles(name: str) -> int | None:
+    """The particle filter's own default N (its ``particles`` keyword default)."""
+    from sinsd.filters import FILTERS
+
+    p = inspect.signature(FILTERS[name]).parameters.get("particles")
+    if p is not None and isinstance(p.default, int):
+        return p.default
+    for attr in ("default_particles", "particles"):
+        v = getattr(FILTERS[name], attr, None)
+        if isinstance(v, int):
+            return v
+    return None
+
+
+def resolve_filters(names: tuple[str, ...], config_particles: dict[str, tuple[int, ...]],
+                    particles_override: tuple[int, ...] | None, *, explicit: bool
+                    ) -> tuple[list[FilterSpec], list[str]]:
+    """Study rows for ``names``; returns (specs, skipped names).
+
+    An unregistered name is an error when the user named it (``explicit``) and is skipped
+    (and reported) when it comes from the default configuration.
+    """
+    from sinsd.filters import FILTERS
+
+    specs: list[FilterSpec] = []
+    skipped: list[str] = []
+    for name in names:
+        if name not in FILTERS:
+            if explicit:
+                raise ValueError(f"unknown filter {name!r}; registered: {', '.join(FILTERS)}")
+            skipped.append(name)
+            continue
+        if not takes_particles(name):
+            specs.append(FilterSpec(name, name))
+            continue
+        counts = particles_override or config_particles.get(name) or ()
+        if not counts:
+            n = default_particles(name)
+            if n is None:
+                raise ValueError(f"filter {name!r} takes particles and has no default N; "
+                                 "give --particles")
+            counts = (n,)
+        specs.extend(FilterSpec(f"{name}@{n}", name, int(n)) for n in counts)
+    return specs, skipped
+
+
+def build_filter(spec: FilterSpec, model: SinsModel):
+    from sinsd.filters import make_filter
+
+    if spec.particles is None:
+        return make_filter(spec.name, model)
+    return make_filter(spec.name, model, particles=spec.particles)
+
+
+# ------------------------------------------------------------------ runs and seeds
+def run_seeds(config: StudyConfig, scenario: str) -> list[np.random.SeedSequence]:
+    return np.random.SeedSequence([config.seed, key32(scenario)]).spawn(config.runs)
+
+
+def make_runs(config: StudyConfig, model: SinsModel, scenario: str) -> list[MonteCarloRun]:
+    """The scenario's runs; every filter and the baseline get these same objects (CRN)."""
+    out = []
+    for ss in run_seeds(config, scenario):
+        sim_ss = ss.spawn(1)[0]
+        out.append(make_run(model, scenario, np.random.default_rng(sim_ss),
+                            duration_s=config.duration_s, rate_hz=config.rate_hz,
+                            ic=config.ic))
+    return out
+
+
+def filter_rng(config: StudyConfig, scenario: str, run: int, label: str
+               ) -> np.random.Generator:
+    ss = np.random.SeedSequence(entropy=[config.seed, key32(scenario)],
+                                spawn_key=(run, 1, key32(label)))
+    return np.random.default_rng(ss)
+
+
+# ------------------------------------------------------------------ one run
+@dataclass
+class RunResult:
+    """What one filter produced on one run. Arrays cover epochs 0..K−1; after a failure the
+    remaining epochs are NaN."""
+
+    run: int
+    pos_err: Array  # (K, 3) estimate − truth, m
+    nees: Array  # (K,) 27-dim NEES
+    nees_blocks: Array  # (K, 9) NEES of each ERROR_BLOCKS block
+    step_s: Array  # (K−1,) wall time of each predict+update, s
+    failure: str | None = None  # "FilterError", "non-finite", "non-PD", "divergence"
+    failed_at: int | None = None  # epoch index
+    repairs: int = 0
+
+
+def nees_batch(X: Array, P: Array, X_true: Array) -> tuple[Array, Array]:
+    """27-dim NEES and per-block NEES for K epochs at once: ``(K,)``, ``(K, 9)``.
+
+    Same definition as :func:`sinsd.study.metrics.nees` (attitude as a rotation vector,
+    computed on the correlation matrix for conditioning). Raises LinAlgError if any J P Jᵀ
+    is not positive definite.
+    """
+    K = X.shape[0]
+    J = np.zeros((K, 27, 28))
+    J[:, :6, :6] = np.eye(6)
+    J[:, 6:9, 6:10] = 2.0 * np.swapaxes(quat.xi_matrix(X[:, 6:10]), -1, -2)
+    J[:, 9:, 10:] = np.eye(18)
+    e = state_error(X, X_true)
+    Pe = J @ P @ np.swapaxes(J, -1, -2)
+    d2 = np.diagonal(Pe, axis1=-2, axis2=-1)
+    if not np.all(d2 > 0):
+        raise np.linalg.LinAlgError("non-positive variance")
+    d = np.sqrt(d2)
+    C = Pe / (d[:, :, None] * d[:, None, :])
+    z = e / d
+    L = np.linalg.cholesky(C)
+    w = np.linalg.solve(L, z[..., None])[..., 0]
+    idx = np.arange(27).reshape(9, 3)
+    Cb = C[:, idx[:, :, None], idx[:, None, :]]  # (K, 9, 3, 3)
+    Lb = np.linalg.cholesky(Cb)
+    wb = np.linalg.solve(Lb, z.reshape(K, 9, 3, 1))[..., 0]
+    return np.sum(w * w, axis=-1), np.sum(wb * wb, axis=-1)
+
+
+def _first_non_pd(X: Array, P: Array, X_true: Array) -> int:
+    for k in range(X.shape[0]):
+        try:
+            nees_batch(X[k:k + 1], P[k:k + 1], X_true[k:k + 1])
+        except np.linalg.LinAlgError:
+            return k
+    return X.shape[0]
+
+
+def run_filter(filt, run: MonteCarloRun, run_index: int, config: StudyConfig,
+               rng: np.random.Generator | None) -> RunResult:
+    """Run ``filt`` over ``run`` (update at t0, then step per epoch); never raises for a
+    filter failure — it is recorded in the result. Epochs after a failure stay NaN."""
+    from sinsd.filters import FilterError
+
+    K = run.t.size
+    res = RunResult(run_index, np.full((K, 3), np.nan), np.full(K, np.nan),
+                    np.full((K, len(ERROR_BLOCKS)), np.nan), np.full(K - 1, np.nan))
+    Xs = np.empty((K, run.x0.size))
+    Ps = np.empty((K, run.x0.size, run.x0.size))
+    n_ok = 0  # epochs with a finite estimate
+    k = 0
+    try:
+        b = filt.initialize(run.x0, run.P0, rng=rng)
+        b, d = filt.update(b, run.y[0], run.R, rng=rng)
+        res.repairs += sum(d.repairs.values())
+        for k in range(K):
+            if k > 0:
+                t0 = time.perf_counter()
+                b, d = filt.step(b, float(run.t[k] - run.t[k - 1]), run.y[k], run.R, rng=rng)
+                res.step_s[k - 1] = time.perf_counter() - t0
+                res.repairs += sum(d.repairs.values())
+            x, P = filt.mean_cov(b)
+            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+                res.failure, res.failed_at = "non-finite", k
+                break
+            Xs[k], Ps[k] = x, P
+            n_ok = k + 1
+    except (FilterError, np.linalg.LinAlgError, FloatingPointError, ValueError) as e:
+        res.failure, res.failed_at = type(e).__name__, k
+    if n_ok == 0:
+        return res
+    X, P, T = Xs[:n_ok], Ps[:n_ok], run.x_true[:n_ok]
+    try:
+        n, nb = nees_batch(X, P, T)
+    except np.linalg.LinAlgError:
+        n_ok = _first_non_pd(X, P, T)
+        res.failure, res.failed_at = "non-PD", n_ok
+        if n_ok == 0:
+            return res
+        X, P, T = X[:n_ok], P[:n_ok], T[:n_ok]
+        n, nb = nees_batch(X, P, T)
+    err = X[:, :3] - T[:, :3]
+    bad = (n > config.divergence_nees) | ~np.isfinite(n) | \
+        (np.linalg.norm(err, axis=-1) > config.divergence_pos_m)
+    if np.any(bad):
+        n_ok = int(np.argmax(bad))
+        res.failure, res.failed_at = "divergence", n_ok
+    res.pos_err[:n_ok], res.nees[:n_ok], res.nees_blocks[:n_ok] = \
+        err[:n_ok], n[:n_ok], nb[:n_ok]
+    return res
+
+
+# ------------------------------------------------------------------ worker task
+@dataclass(frozen=True)
+class FilterTask:
+    config: StudyConfig
+    spec: FilterSpec
+    scenario: str
+    run_indices: tuple[int, ...]
+    runs: tuple[MonteCarloRun, ...]
+
+
+@functools.lru_cache(maxsize=8)
+def _model(params: ModelParams) -> SinsModel:
+    return SinsModel(params)
+
+
+def run_task(task: FilterTask) -> tuple[str, str, list[RunResult]]:
+    """Worker entry point: one filter over a chunk of one scenario's runs."""
+    model = _model(task.config.model_params())
+    filt = build_filter(task.spec, model)
+    out = []
+    with np.errstate(all="ignore"):
+        for j, run in zip(task.run_indices, task.runs, strict=True):
+            rng = filter_rng(task.config, task.scenario, j, task.spec.label)
+            out.append(run_filter(filt, run, j, task.config, rng))
+    return task.scenario, task.spec.label, out
+

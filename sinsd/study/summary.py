@@ -1,0 +1,131 @@
+"""Statistics of a study: RMSE with bootstrap intervals, NEES, failures, paired comparisons.
+
+RMSE at epoch k over the runs that did not fail: sqrt(mean_j |r̂_jk − r_jk|²) (3-D, m).
+Its 95 % interval is a percentile bootstrap over runs (B resamples, generator seeded from the
+study seed, the scenario and the filter), which needs no assumption about the shape of the
+error distribution — the vertical error here is one-sided and far from Gaussian.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sinsd.state import N_ERROR
+from sinsd.study.config import StudyConfig
+from sinsd.study.metrics import chi2_band
+from sinsd.study.runner import ERROR_BLOCKS, RunResult, key32
+from sinsd.study.study import ScenarioResult
+
+Array = NDArray[np.float64]
+
+BASELINE = "baseline"
+
+
+@dataclass
+class Series:
+    """Per-epoch curves of one row (filter or baseline) for csv and plots."""
+
+    rmse: Array  # (K,) m
+    nees: Array | None  # (K,) mean over runs, 27-dim
+    nees_runs: int
+
+
+def _boot_rng(config: StudyConfig, scenario: str, label: str) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(
+        [config.seed, key32(scenario), key32(label), key32("bootstrap")]))
+
+
+def _rmse_ci(sq: Array, rng: np.random.Generator, config: StudyConfig) -> list[float]:
+    """Percentile-bootstrap interval of sqrt(mean(sq))."""
+    m = sq.size
+    idx = rng.integers(0, m, size=(config.bootstrap_samples, m))
+    boot = np.sqrt(sq[idx].mean(axis=1))
+    a = (1.0 - config.ci_level) / 2.0
+    return [float(np.quantile(boot, a)), float(np.quantile(boot, 1.0 - a))]
+
+
+def _ratio_ci(sq_f: Array, sq_b: Array, rng: np.random.Generator, config: StudyConfig
+              ) -> tuple[float, list[float]]:
+    """Paired ratio RMSE_f / RMSE_b over the same runs, percentile-bootstrap interval."""
+    m = sq_f.size
+    idx = rng.integers(0, m, size=(config.bootstrap_samples, m))
+    boot = np.sqrt(sq_f[idx].mean(axis=1) / sq_b[idx].mean(axis=1))
+    a = (1.0 - config.ci_level) / 2.0
+    ratio = math.sqrt(sq_f.mean() / sq_b.mean())
+    return ratio, [float(np.quantile(boot, a)), float(np.quantile(boot, 1.0 - a))]
+
+
+def _filter_row(config: StudyConfig, scen: ScenarioResult, label: str,
+                runs: list[RunResult]) -> tuple[dict, Series]:
+    ok = [r for r in runs if r.failure is None]
+    reasons: dict[str, int] = {}
+    for r in runs:
+        if r.failure is not None:
+            reasons[r.failure] = reasons.get(r.failure, 0) + 1
+    steps = np.concatenate([r.step_s for r in runs])
+    steps = steps[np.isfinite(steps)]
+    row: dict = {"rmse_60s_m": None, "ci95_m": None, "anees": None, "anees_band": None,
+                 "step_ms_median": float(np.median(steps) * 1e3) if steps.size else None,
+                 "failures": len(runs) - len(ok), "failure_reasons": reasons,
+                 "runs_used": len(ok), "repairs_total": int(sum(r.repairs for r in runs))}
+    K = scen.t.size
+    if not ok:
+        return row, Series(np.full(K, np.nan), np.full(K, np.nan), 0)
+    okidx = np.array([r.run for r in ok])
+    sq = np.stack([np.sum(r.pos_err**2, axis=-1) for r in ok])  # (M_ok, K)
+    rmse = np.sqrt(sq.mean(axis=0))
+    nees = np.stack([r.nees for r in ok])
+    blocks = np.stack([r.nees_blocks[-1] for r in ok])
+    rng = _boot_rng(config, scen.name, label)
+    row["rmse_60s_m"] = float(rmse[-1])
+    row["ci95_m"] = _rmse_ci(sq[:, -1], rng, config)
+    row["anees"] = float(nees[:, -1].mean())
+    row["anees_band"] = list(chi2_band(N_ERROR, len(ok), config.ci_level))
+    row["nees_time_mean"] = float(nees.mean())
+    row["nees_blocks_60s"] = {name: float(v) for name, v in
+                              zip(ERROR_BLOCKS, blocks.mean(axis=0), strict=True)}
+    row["nees_blocks_band"] = list(chi2_band(3, len(ok), config.ci_level))
+    sq_b = np.sum(scen.baseline_err[okidx, -1] ** 2, axis=-1)
+    ratio, rci = _ratio_ci(sq[:, -1], sq_b, rng, config)
+    row["vs_baseline"] = {"rmse_ratio": ratio, "ci95": rci, "runs": len(ok)}
+    row["crb_ratio"] = float(rmse[-1] / scen.crb[-1])
+    return row, Series(rmse, nees.mean(axis=0), len(ok))
+
+
+def summarize(config: StudyConfig, results: dict[str, ScenarioResult]
+              ) -> tuple[dict, dict[str, dict[str, Series]]]:
+    """(the "scenarios" part of summary.json, per-scenario per-row series)."""
+    out: dict = {}
+    series: dict[str, dict[str, Series]] = {}
+    for name, scen in results.items():
+        rows: dict = {}
+        ser: dict[str, Series] = {}
+        for label, runs in scen.filters.items():
+            rows[label], ser[label] = _filter_row(config, scen, label, runs)
+        sq = np.sum(scen.baseline_err**2, axis=-1)  # (M, K)
+        brm = np.sqrt(sq.mean(axis=0))
+        steps = scen.baseline_step_s
+        rows[BASELINE] = {
+            "rmse_60s_m": float(brm[-1]),
+            "ci95_m": _rmse_ci(sq[:, -1], _boot_rng(config, name, BASELINE), config),
+            "anees": None, "anees_band": None,  # no covariance: direct integration
+            "step_ms_median": float(np.median(steps) * 1e3), "failures": 0,
+            "failure_reasons": {}, "runs_used": int(sq.shape[0]),
+            "crb_ratio": float(brm[-1] / scen.crb[-1])}
+        ser[BASELINE] = Series(brm, None, int(sq.shape[0]))
+        obs = scen.observability
+        practical = int(np.sum(np.asarray(obs["singular_values"]) >= 1.0))
+        out[name] = {
+            "crb_60s_m": float(scen.crb[-1]),
+            "observability_rank": int(obs["rank"]),
+            "observability": {**obs, "rank_information_ge_prior": practical},
+            "crb_info": scen.crb_info,
+            "t_end_s": float(scen.t[-1]),
+            "filters": rows,
+        }
+        series[name] = ser
+    return out, series
