@@ -51,21 +51,28 @@ def _style(label: str, i: int) -> tuple[str, str]:
 
 def plot_rmse(path: Path, scen: str, t: np.ndarray, rows: dict[str, Series], crb: np.ndarray,
               meta: dict) -> None:
+    """Top: RMSE vs time (log). Bottom: RMSE / CRB, where filters that overlap on a log
+    axis can be told apart."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(8, 5))
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8, 7), sharex=True,
+                                  gridspec_kw={"height_ratios": [2.2, 1]})
     for i, (label, s) in enumerate(rows.items()):
         c, ls = _style(label, i)
         f = meta["filters"][label]["failures"]
-        tag = f"{label} (n={s.nees_runs}, failures {f})" if label != BASELINE else \
+        tag = f"{label} (runs {s.nees_runs}, failures {f})" if label != BASELINE else \
             "baseline: direct integration"
         ax.plot(t, s.rmse, color=c, ls=ls, lw=1.6, label=tag)
+        ax2.plot(t, s.rmse / crb, color=c, ls=ls, lw=1.4)
     ax.plot(t, crb, color="k", ls=":", lw=2.0, label="posterior CRB")
+    ax2.axhline(1.0, color="k", ls=":", lw=1.5)
     ax.set_yscale("log")
-    ax.set_xlabel("time, s")
     ax.set_ylabel("3-D position RMSE, m (log)")
-    ax.set_title(f"Position RMSE vs time, scenario '{scen}'")
+    ax.set_title(f"Position RMSE vs time, scenario '{scen}', {meta['runs']} runs")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
+    ax2.set_xlabel("time, s")
+    ax2.set_ylabel("RMSE / CRB")
+    ax2.grid(True, alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -116,8 +123,10 @@ def plot_compute_time(path: Path, scen_json: dict) -> None:
     for b, k in zip(bars, labels, strict=True):
         ax.text(b.get_x() + b.get_width() / 2, b.get_height(), f"{ms[k]:.2f} ms",
                 ha="center", va="bottom", fontsize=8)
-    ax.set_ylabel("per-step time / most expensive filter")
-    ax.set_title("Compute time per 1-s step (median, normalised like the paper's Fig. 1)")
+    top = max((k for k in labels if k != BASELINE), key=ms.get, default=labels[0])
+    ax.set_ylabel(f"per-step time / {top} (most expensive)")
+    ax.set_xlabel("filter (label: median ms per predict+update)")
+    ax.set_title("Compute time per 1-s step, normalised like the paper's Fig. 1")
     ax.set_ylim(0, max(vals) * 1.15)
     ax.grid(True, axis="y", alpha=0.3)
     fig.tight_layout()
@@ -126,30 +135,32 @@ def plot_compute_time(path: Path, scen_json: dict) -> None:
 
 
 def plot_pareto(path: Path, scen_json: dict) -> None:
+    """RMSE at the end (95 % CI bars) against per-step time, one panel per scenario; the
+    paper's criterion is the least RMSE at a given compute time."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(8, 5))
-    markers = {"accel": "o", "circle": "s"}
-    for j, (scen, s) in enumerate(scen_json.items()):
+    from matplotlib import ticker
+
+    n = len(scen_json)
+    fig, axes = plt.subplots(1, n, figsize=(6 * n, 4.8), squeeze=False)
+    for ax, (scen, s) in zip(axes[0], scen_json.items(), strict=True):
         for i, (label, row) in enumerate(s["filters"].items()):
             if row["rmse_60s_m"] is None or row["step_ms_median"] is None:
                 continue
             lo, hi = row["ci95_m"]
             y = row["rmse_60s_m"]
-            ax.errorbar(row["step_ms_median"], y, yerr=[[y - lo], [hi - y]],
-                        fmt=markers.get(scen, "^"), color=_style(label, i)[0], capsize=3,
-                        label=f"{label}" if j == 0 else None)
-            ax.annotate(label, (row["step_ms_median"], y), fontsize=7,
-                        xytext=(4, 3), textcoords="offset points")
-        ax.axhline(s["crb_60s_m"], color="k", ls=":", lw=1)
-        ax.annotate(f"CRB {scen}", (ax.get_xlim()[0], s["crb_60s_m"]), fontsize=7,
-                    xytext=(2, 2), textcoords="offset points")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("per-step compute time, ms (median, log)")
-    ax.set_ylabel("position RMSE at end, m (log; bars: 95% CI)")
-    ax.set_title("Accuracy vs cost (o: accel, s: circle; dotted: CRB)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+            ax.errorbar(row["step_ms_median"], y, yerr=[[y - lo], [hi - y]], fmt="o",
+                        color=_style(label, i)[0], capsize=3,
+                        label=f"{label} ({row['failures']} failed)")
+        ax.axhline(s["crb_60s_m"], color="k", ls=":", lw=1.5, label="CRB")
+        ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(ticker.FormatStrFormatter("%g"))
+        ax.xaxis.set_minor_formatter(ticker.FormatStrFormatter("%g"))
+        ax.tick_params(axis="x", which="minor", labelsize=7)
+        ax.set_xlabel("per-step compute time, ms (median, log)")
+        ax.set_ylabel(f"position RMSE at {s['t_end_s']:g} s, m (bars: 95% CI)")
+        ax.set_title(f"Accuracy vs cost, '{scen}'")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -105,11 +105,15 @@ def resolve_filters(names: tuple[str, ...], config_particles: dict[str, tuple[in
 
 
 def build_filter(spec: FilterSpec, model: SinsModel):
-    from sinsd.filters import make_filter
+    """The filter of ``spec``; a particle count goes through ``make_filter(..., particles=N)``
+    (or the class itself while ``make_filter`` does not take the keyword yet)."""
+    from sinsd.filters import FILTERS, make_filter
 
     if spec.particles is None:
         return make_filter(spec.name, model)
-    return make_filter(spec.name, model, particles=spec.particles)
+    if "particles" in inspect.signature(make_filter).parameters:
+        return make_filter(spec.name, model, particles=spec.particles)
+    return FILTERS[spec.name](model, particles=spec.particles)
 
 
 # ------------------------------------------------------------------ runs and seeds
