@@ -4,6 +4,7 @@ plots). The CLI and the tests both go through :func:`run_pipeline`."""
 from __future__ import annotations
 
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -33,11 +34,14 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
     t0 = time.perf_counter() if t_start is None else t_start
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    load0 = os.getloadavg()
     specs, skipped = resolve_filters(config.filters, config.particles, particles,
                                      explicit=explicit)
     if not specs:
         raise ValueError("no filter to run")
+    t1 = time.perf_counter()
     results = run_study(config, specs, workers=workers, progress=progress)
+    t2 = time.perf_counter()
     scen_json, series = summarize(config, results)
     t = {k: r.t for k, r in results.items()}
     crb = {k: r.crb for k, r in results.items()}
@@ -49,6 +53,7 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
                          chi2_band(27, config.runs, config.ci_level), meta)
     report.plot_compute_time(out / "compute_time.png", scen_json)
     report.plot_pareto(out / "pareto.png", scen_json)
+    t3 = time.perf_counter()
     summary = {
         "config": config.to_dict(),
         "wall_s": 0.0,
@@ -57,6 +62,9 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
         "filters_run": [s.label for s in specs],
         "skipped_filters": skipped,
         "workers": workers,
+        "load_average": [float(v) for v in load0],
+        "timing_s": {"setup": t1 - t0, "runs_filters_references": t2 - t1,
+                     "summary_and_plots": t3 - t2},
         "ci_method": (f"percentile bootstrap over runs, {config.bootstrap_samples} resamples,"
                       f" level {config.ci_level}"),
         "anees_definition": "mean over runs of the 27-dim NEES at the last epoch",

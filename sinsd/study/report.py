@@ -184,7 +184,9 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
     L.append("# sinsd study — Monte Carlo comparison of the paper's filters\n")
     L.append(f"{config.runs} runs per scenario, {T:g} s at {config.rate_hz:g} Hz, sensor "
              f"`{config.sensor}`, seed {config.seed}, workers {summary['workers']}; "
-             f"wall time {summary['wall_s']:.1f} s. Every filter and the baseline see the "
+             f"wall time {summary['wall_s']:.1f} s (machine load average "
+             f"{summary['load_average'][0]:.1f} at the start: the host is shared, so timings "
+             "are medians and ratios). Every filter and the baseline see the "
              "same truths, sensor errors, noises and initial conditions in a run (common "
              "random numbers).\n")
     if summary.get("skipped_filters"):
@@ -237,8 +239,11 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
     L.append("## What the paper does not state, and what we chose\n")
     L.append("Initial-condition SDs, process-noise tuning, Gauss–Markov time constants "
              "(\"several hours\"), the origin and the seed are ours; each value is marked in "
-             "`config/study/paper.toml`. The paper's Table 3 comes from its experiment; its "
-             "simulation numbers are only in a figure we cannot read off precisely.\n")
+             "`config/study/paper.toml`. The paper's Table 3 comes from its experiment (Table 2 "
+             "sensor, 50 runs); its simulation results are only in its Fig. 1b, which the "
+             "source text does not reproduce, so Table 3 is the only number to compare "
+             "with. Compute times are medians on a shared 2-core host; Fig. 1 of the paper "
+             "normalises to its particle filter, ours to the most expensive row run.\n")
     path.write_text("\n".join(L) + "\n")
 
 
@@ -265,8 +270,35 @@ def _interpret(name: str, s: dict, config: StudyConfig) -> list[str]:
                + ("all overlap, so these runs do not rank them." if overlap else
                   "do not all overlap.")
                + f" The CRB is {s['crb_60s_m']:.0f} m: the best filter is at "
-               f"{rows[best]['crb_ratio']:.2f}× the bound and direct integration at "
-               f"{base['crb_ratio']:.2f}×.")
+               f"{rows[best]['crb_ratio']:.2f}× the bound (95 % CI "
+               f"{rows[best]['crb_ratio_ci95'][0]:.2f}–{rows[best]['crb_ratio_ci95'][1]:.2f}) "
+               f"and direct integration at {base['crb_ratio']:.2f}×.")
+    below = [k for k, v in rows.items() if v["crb_ratio_ci95"][1] < 1.0]
+    if below:
+        out.append(f" The 95 % interval of {', '.join(below)} lies *below* the bound. The "
+                   "filters share these runs (common random numbers), so that is one "
+                   "Monte Carlo fluctuation, not several; it can also mean the bound does "
+                   "not apply exactly to the simulated truth, whose a and ω are constant "
+                   "while the filters' model — and the bound — give them random walks.")
+    cheap = min((k for k, v in rows.items() if v["ci95_m"][0] <= rows[best]["ci95_m"][1]
+                 and v["step_ms_median"] is not None),
+                key=lambda k: rows[k]["step_ms_median"], default=best)
+    out.append(f" By the paper's criterion (least RMSE at a given per-step time) the "
+               f"cheapest filter statistically tied with the best is **{cheap}** "
+               f"({rows[cheap]['step_ms_median']:.2f} ms per step).")
+    dn = rows[best]["mean_err_ned_60s_m"][2]
+    dr = rows[best]["rmse_ned_60s_m"][2]
+    bd = base["mean_err_ned_60s_m"][2]
+    m = rows[best]["runs_used"]
+    tstat = dn / max(math.sqrt(max(dr**2 - dn**2, 0.0) / m), 1e-12)
+    sb = config.sensor_errors().gyro_bias_sd
+    fall = G_NOMINAL * sb**2 * s["t_end_s"] ** 4 / 12.0
+    out.append(f" Vertical channel ({best}): mean down error {dn:+.0f} m (t = {tstat:.1f}) "
+               f"against an RMSE of {dr:.0f} m; baseline mean {bd:+.0f} m. "
+               + ("A positive, significant mean is the one-sided fall g(1 − cos θ) of a "
+                  "tilted level vehicle; for a tilt growing as σ_b·t about both level axes "
+                  f"its expectation is g·σ_b²·T⁴/12 = {fall:.0f} m."
+                  if tstat > 2.0 else "No significant one-sided vertical error here."))
     vb = rows[best]["vs_baseline"]
     lo, hi = vb["ci95"]
     if hi < 1.0:
@@ -287,16 +319,21 @@ def _interpret(name: str, s: dict, config: StudyConfig) -> list[str]:
             bad.append(f"{k} {v['anees']:.0f}")
     if band is not None:
         if bad:
-            blocks = {}
+            parts = []
             for k, v in rows.items():
                 nb = v.get("nees_blocks_60s") or {}
                 if nb:
                     top = max(nb, key=nb.get)
-                    blocks[k] = f"{top} {nb[top]:.0f}"
+                    parts.append(f"{k}: {top} {nb[top]:.1f} (blocks sum {sum(nb.values()):.0f}"
+                                 f" vs 27-dim {v['anees']:.0f})")
             out.append(f" Consistency: ANEES outside the 95 % band [{band[0]:.1f}, "
-                       f"{band[1]:.1f}] for " + ", ".join(bad) + " — the filters' covariance "
-                       "understates the error. The largest per-block NEES (3 dof, expected "
-                       "3) is " + ", ".join(f"{k}: {b}" for k, b in blocks.items()) + ".")
+                       f"{band[1]:.1f}] for " + ", ".join(bad) + " — the covariance "
+                       "understates the error. Largest per-block NEES (3 dof, expected 3; "
+                       "band [{:.2f}, {:.2f}]): ".format(*next(iter(rows.values()))
+                                                          ["nees_blocks_band"])
+                       + "; ".join(parts) + ". Where the 27-dim value far exceeds the sum "
+                       "of the blocks, the excess lies in cross-block correlations the "
+                       "filter's covariance claims and the errors do not have.")
         else:
             out.append(" Consistency: every filter's ANEES lies inside the 95 % band.")
     fails = {k: v["failures"] for k, v in s["filters"].items() if v["failures"]}

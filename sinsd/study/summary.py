@@ -93,7 +93,17 @@ def _filter_row(config: StudyConfig, scen: ScenarioResult, label: str,
     ratio, rci = _ratio_ci(sq[:, -1], sq_b, rng, config)
     row["vs_baseline"] = {"rmse_ratio": ratio, "ci95": rci, "runs": len(ok)}
     row["crb_ratio"] = float(rmse[-1] / scen.crb[-1])
+    row["crb_ratio_ci95"] = [c / float(scen.crb[-1]) for c in row["ci95_m"]]
+    e_end = np.stack([r.pos_err[-1] for r in ok])
+    row.update(_axis_stats(e_end))
     return row, Series(rmse, nees.mean(axis=0), len(ok))
+
+
+def _axis_stats(e: Array) -> dict:
+    """Per-axis (N, E, D) RMSE and mean error at the last epoch: the mean shows one-sided
+    errors (the vertical "fall" of a tilted level vehicle)."""
+    return {"rmse_ned_60s_m": [float(v) for v in np.sqrt(np.mean(e**2, axis=0))],
+            "mean_err_ned_60s_m": [float(v) for v in e.mean(axis=0)]}
 
 
 def summarize(config: StudyConfig, results: dict[str, ScenarioResult]
@@ -115,7 +125,8 @@ def summarize(config: StudyConfig, results: dict[str, ScenarioResult]
             "anees": None, "anees_band": None,  # no covariance: direct integration
             "step_ms_median": float(np.median(steps) * 1e3), "failures": 0,
             "failure_reasons": {}, "runs_used": int(sq.shape[0]),
-            "crb_ratio": float(brm[-1] / scen.crb[-1])}
+            "crb_ratio": float(brm[-1] / scen.crb[-1]),
+            **_axis_stats(scen.baseline_err[:, -1])}
         ser[BASELINE] = Series(brm, None, int(sq.shape[0]))
         obs = scen.observability
         practical = int(np.sum(np.asarray(obs["singular_values"]) >= 1.0))
