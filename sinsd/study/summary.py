@@ -2,8 +2,8 @@
 
 RMSE at epoch k over the runs that did not fail: sqrt(mean_j |r̂_jk − r_jk|²) (3-D, m).
 Its 95 % interval is a percentile bootstrap over runs (B resamples, generator seeded from the
-study seed, the scenario and the filter), which needs no assumption about the shape of the
-error distribution — the vertical error here is one-sided and far from Gaussian.
+study seed, the scenario and the number of runs used), which needs no assumption about the
+shape of the error distribution — the vertical error here is one-sided and far from Gaussian.
 """
 
 from __future__ import annotations
@@ -34,9 +34,11 @@ class Series:
     nees_runs: int
 
 
-def _boot_rng(config: StudyConfig, scenario: str, label: str) -> np.random.Generator:
+def _boot_rng(config: StudyConfig, scenario: str, n: int) -> np.random.Generator:
+    """Bootstrap generator keyed by scenario and sample size, not by filter: rows with the
+    same runs get the same resamples (common random numbers extend to the intervals)."""
     return np.random.default_rng(np.random.SeedSequence(
-        [config.seed, key32(scenario), key32(label), key32("bootstrap")]))
+        [config.seed, key32(scenario), n, key32("bootstrap")]))
 
 
 def _rmse_ci(sq: Array, rng: np.random.Generator, config: StudyConfig) -> list[float]:
@@ -80,7 +82,7 @@ def _filter_row(config: StudyConfig, scen: ScenarioResult, label: str,
     rmse = np.sqrt(sq.mean(axis=0))
     nees = np.stack([r.nees for r in ok])
     blocks = np.stack([r.nees_blocks[-1] for r in ok])
-    rng = _boot_rng(config, scen.name, label)
+    rng = _boot_rng(config, scen.name, len(ok))
     row["rmse_60s_m"] = float(rmse[-1])
     row["ci95_m"] = _rmse_ci(sq[:, -1], rng, config)
     row["anees"] = float(nees[:, -1].mean())
@@ -121,7 +123,7 @@ def summarize(config: StudyConfig, results: dict[str, ScenarioResult]
         steps = scen.baseline_step_s
         rows[BASELINE] = {
             "rmse_60s_m": float(brm[-1]),
-            "ci95_m": _rmse_ci(sq[:, -1], _boot_rng(config, name, BASELINE), config),
+            "ci95_m": _rmse_ci(sq[:, -1], _boot_rng(config, name, sq.shape[0]), config),
             "anees": None, "anees_band": None,  # no covariance: direct integration
             "step_ms_median": float(np.median(steps) * 1e3), "failures": 0,
             "failure_reasons": {}, "runs_used": int(sq.shape[0]),
