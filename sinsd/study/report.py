@@ -80,23 +80,51 @@ def plot_rmse(path: Path, scen: str, t: np.ndarray, rows: dict[str, Series], crb
 
 def plot_nees(path: Path, scen: str, t: np.ndarray, rows: dict[str, Series],
               band: tuple[float, float] | None, meta: dict) -> None:
+    """Top: 27-dim NEES (mean over runs) vs time with the chi² band. Bottom: per-block NEES
+    at the last epoch (3 dof each), which shows where an excess sits."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(8, 5))
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8, 8), gridspec_kw={"height_ratios": [1.4, 1]})
+    vals = []
     for i, (label, s) in enumerate(rows.items()):
         if s.nees is None:
             continue
         c, ls = _style(label, i)
-        ax.plot(t, s.nees, color=c, ls=ls, lw=1.6, label=f"{label} (n={s.nees_runs})")
+        ax.plot(t, s.nees, color=c, ls=ls, lw=1.6, label=f"{label} (runs {s.nees_runs})")
+        vals.append(s.nees[np.isfinite(s.nees)])
     if band is not None:
         ax.axhspan(band[0], band[1], color="g", alpha=0.2,
                    label=f"95% chi² band, 27 dof, {meta['runs']} runs")
     ax.axhline(27, color="g", lw=0.8)
-    ax.set_yscale("log")
+    v = np.concatenate(vals) if vals else np.array([27.0])
+    wide = v.size and np.nanmax(v) / max(np.nanmin(v), 1e-9) > 20
+    if wide:
+        ax.set_yscale("log")
     ax.set_xlabel("time, s")
-    ax.set_ylabel("NEES (27-dim), mean over runs (log)")
+    ax.set_ylabel("NEES (27-dim), mean over runs" + (" (log)" if wide else ""))
     ax.set_title(f"Filter consistency, scenario '{scen}'")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
+    blocks = [(k, r["nees_blocks_60s"]) for k, r in meta["filters"].items()
+              if r.get("nees_blocks_60s")]
+    if blocks:
+        names = list(blocks[0][1])
+        x = np.arange(len(names))
+        w = 0.8 / len(blocks)
+        top = 0.0
+        for i, (label, nb) in enumerate(blocks):
+            y = [nb[n] for n in names]
+            top = max(top, max(y))
+            ax2.bar(x + (i - (len(blocks) - 1) / 2) * w, y, width=w,
+                    color=_style(label, i)[0], label=label, zorder=2)
+        lo, hi = meta["filters"][blocks[0][0]]["nees_blocks_band"]
+        ax2.axhspan(lo, hi, color="g", alpha=0.2, label="95% band, 3 dof", zorder=0)
+        ax2.set_xticks(x, names)
+        if top > 30:
+            ax2.set_yscale("log")
+        ax2.set_xlabel("error block (att: attitude as rotation vector)")
+        ax2.set_ylabel(f"NEES per block at {t[-1]:g} s")
+        ax2.grid(True, axis="y", which="both", alpha=0.3)
+        ax2.legend(fontsize=7, ncol=3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
