@@ -112,3 +112,27 @@ def test_config_dict_is_json_ready():
     json.dumps(d, allow_nan=False)
     assert d["tables"]["table1"]["gyro_bias_sd"] == 0.003
     assert np.isclose(d["lat_deg"], 56.47)
+
+
+def test_particle_filter_runs_through_the_worker_task(with_fake_pf):
+    """The worker entry point builds a '<name>@<N>' row and hands it a per-run generator."""
+    import dataclasses
+
+    from sinsd.model import SinsModel
+    from sinsd.study.runner import FilterSpec, FilterTask, make_runs, run_task
+
+    config = dataclasses.replace(StudyConfig(), runs=2, duration_s=3.0)
+    runs = make_runs(config, SinsModel(config.model_params()), "accel")
+    seen = []
+
+    class Probe(FakePF):
+        def step(self, b, dt, y, R, *, rng=None):
+            seen.append(rng)
+            return super().step(b, dt, y, R, rng=rng)
+
+    filters.FILTERS["fakepf"] = Probe
+    spec = FilterSpec("fakepf@7", "fakepf", 7)
+    scen, label, res = run_task(FilterTask(config, spec, "accel", (0, 1), tuple(runs)))
+    assert (scen, label) == ("accel", "fakepf@7")
+    assert [r.failure for r in res] == [None, None]
+    assert all(isinstance(g, np.random.Generator) for g in seen)

@@ -103,3 +103,12 @@ def test_unknown_filter_named_by_user_is_an_error(tmp_path, capsys):
                "--out", str(tmp_path)])
     assert rc == 2
     assert "nosuch" in capsys.readouterr().err
+
+
+def test_sensor_table2_and_one_scenario(tmp_path):
+    rc = main(["study", "--runs", "2", "--duration", "2", "--filters", "ekf", "--scenarios",
+               "circle", "--sensor", "table2", "--workers", "1", "--out", str(tmp_path)])
+    assert rc == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["config"]["sensor"] == "table2" and list(s["scenarios"]) == ["circle"]
+    assert (tmp_path / "rmse_circle.png").exists() and not (tmp_path / "rmse_accel.png").exists()

@@ -13,8 +13,8 @@ from sinsd.model import ModelParams, SensorErrors, SinsModel
 from sinsd.sim.scenario import make_run
 from sinsd.study import bounds
 from sinsd.study.config import StudyConfig
-from sinsd.study.runner import FilterSpec, make_runs, nees_batch, run_filter
-from sinsd.study.study import ScenarioResult
+from sinsd.study.runner import FilterSpec, make_runs, nees_batch, resolve_filters, run_filter
+from sinsd.study.study import ScenarioResult, run_study
 from sinsd.study.summary import _filter_row
 
 M = 40  # runs
@@ -23,19 +23,16 @@ T = 30.0  # s
 
 @pytest.fixture(scope="module")
 def study():
-    """40 runs × 30 s of each consistent filter in both scenarios, with the references."""
-    config = dataclasses.replace(StudyConfig(), runs=M, duration_s=T, seed=11)
+    """40 runs × 30 s of each consistent filter in both scenarios, with the references
+    (filters in two worker processes, as the study runs them)."""
+    config = dataclasses.replace(StudyConfig(), runs=M, duration_s=T, seed=11,
+                                 filters=("ukf", "ckf", "sckf"))
     model = SinsModel(config.model_params())
+    specs, _ = resolve_filters(config.filters, {}, None, explicit=True)
+    results = run_study(config, specs, workers=2, progress=False)
     out = {}
-    for scen in ("accel", "circle"):
-        runs = make_runs(config, model, scen)
-        err, _ = bounds.baseline(model, runs)
-        crb, _ = bounds.crb(model, runs)
-        res = {}
-        for name in ("ukf", "ckf", "sckf"):
-            f = make_filter(name, model)
-            res[name] = [run_filter(f, r, j, config, None) for j, r in enumerate(runs)]
-        out[scen] = (runs, err, crb, res)
+    for scen, r in results.items():
+        out[scen] = (make_runs(config, model, scen), r.baseline_err, r.crb, r.filters)
     return config, model, out
 
 
