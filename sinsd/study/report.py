@@ -324,8 +324,9 @@ def _interpret(name: str, s: dict, config: StudyConfig) -> list[str]:
     out.append(f" Vertical channel ({best}): mean down error {dn:+.0f} m (t = {tstat:.1f}) "
                f"against an RMSE of {dr:.0f} m; baseline mean {bd:+.0f} m. "
                + ("A positive, significant mean is the one-sided fall g(1 − cos θ) of a "
-                  "tilted level vehicle; for a tilt growing as σ_b·t about both level axes "
-                  f"its expectation is g·σ_b²·T⁴/12 = {fall:.0f} m."
+                  "tilted level vehicle. For reference, a non-rotating vehicle whose tilt "
+                  "grows as σ_b·t about both level axes falls on average by "
+                  f"g·σ_b²·T⁴/12 = {fall:.0f} m."
                   if tstat > 2.0 else "No significant one-sided vertical error here."))
     vb = rows[best]["vs_baseline"]
     lo, hi = vb["ci95"]
@@ -401,8 +402,24 @@ def _interpret_global(sc: dict, paper: dict, config: StudyConfig) -> list[str]:
                f"would need a gyro-bias SD of about {needed:.1g} rad/s, i.e. a calibrated "
                f"gyro or aiding the paper does not state; we do not tune to match. Its text "
                f"itself attributes the low accuracy to the gyro not being calibrated.\n")
-    out.append("The vertical channel is where the Gaussian filters are inconsistent: any "
-               "tilt θ makes the level vehicle's estimate fall by g(1 − cos θ), a one-sided, "
-               "non-Gaussian error that a mean-and-covariance filter cannot represent; "
-               "see the per-block NEES in summary.json and nees_<scenario>.png.\n")
+    hot = []
+    for name, s in sc.items():
+        for k, v in _kf_rows(s).items():
+            nb = v.get("nees_blocks_60s") or {}
+            hi = v.get("nees_blocks_band", [0, math.inf])[1]
+            nav = {b: nb[b] for b in ("r", "v") if b in nb and nb[b] > hi}
+            if nav:
+                hot.append(f"{name}/{k}: " + ", ".join(f"{b} {x:.1f}" for b, x in
+                                                       nav.items()))
+    if hot:
+        out.append("Where the covariance is too small: the position/velocity blocks' NEES "
+                   "exceed their 3-dof band in " + "; ".join(hot) + ". Those are the "
+                   "dead-reckoned channels: any tilt θ makes the level vehicle's estimate "
+                   "fall by g(1 − cos θ), a one-sided, non-Gaussian error that a "
+                   "mean-and-covariance filter cannot represent (the mean down errors above "
+                   "show it). See "
+                   "nees_<scenario>.png.\n")
+    else:
+        out.append("Every filter's position and velocity NEES blocks lie within their "
+                   "3-dof bands.\n")
     return out
