@@ -32,6 +32,7 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
                  progress: bool | None = None, t_start: float | None = None) -> dict:
     """Run the study and write every output into ``out``; returns summary.json's content."""
     t0 = time.perf_counter() if t_start is None else t_start
+    cpu0 = time.process_time()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()
@@ -66,6 +67,11 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
         "load_average": [float(v) for v in load0],
         "timing_s": {"setup": t1 - t0, "runs_filters_references": t2 - t1,
                      "summary_and_plots": t3 - t2},
+        # CPU seconds: the parent (runs, baseline, CRB, summary, plots) and the workers'
+        # filter runs. On an idle host wall_s ≈ parent + workers/number of workers.
+        "cpu_s": {"parent": time.process_time() - cpu0,
+                  "workers_filters": float(sum(r.filter_cpu_s.get(s.label, 0.0)
+                                               for r in results.values() for s in specs))},
         "ci_method": (f"percentile bootstrap over runs, {config.bootstrap_samples} resamples,"
                       f" level {config.ci_level}"),
         "anees_definition": "mean over runs of the 27-dim NEES at the last epoch",

@@ -214,9 +214,10 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
              f"`{config.sensor}`, seed {config.seed}, workers {summary['workers']}; "
              f"wall time {summary['wall_s']:.1f} s (machine load average "
              f"{summary['load_average'][0]:.1f} at the start: the host is shared, so timings "
-             "are medians and ratios). Every filter and the baseline see the "
-             "same truths, sensor errors, noises and initial conditions in a run (common "
-             "random numbers).\n")
+             f"are medians and ratios; CPU: filters {summary['cpu_s']['workers_filters']:.1f} s "
+             f"in the workers, parent {summary['cpu_s']['parent']:.1f} s). Every filter and "
+             "the baseline see the same truths, sensor errors, noises and initial "
+             "conditions in a run (common random numbers).\n")
     if summary.get("skipped_filters"):
         L.append("Not registered in `sinsd.filters` and therefore not run: "
                  + ", ".join(f"`{n}`" for n in summary["skipped_filters"]) + ".\n")

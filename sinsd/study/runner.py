@@ -262,8 +262,10 @@ def _model(params: ModelParams) -> SinsModel:
     return SinsModel(params)
 
 
-def run_task(task: FilterTask) -> tuple[str, str, list[RunResult]]:
-    """Worker entry point: one filter over a chunk of one scenario's runs."""
+def run_task(task: FilterTask) -> tuple[str, str, list[RunResult], float]:
+    """Worker entry point: one filter over a chunk of one scenario's runs; also returns the
+    CPU seconds it used (so contention on a shared host can be told from cost)."""
+    cpu0 = time.process_time()
     model = _model(task.config.model_params())
     filt = build_filter(task.spec, model)
     out = []
@@ -271,5 +273,5 @@ def run_task(task: FilterTask) -> tuple[str, str, list[RunResult]]:
         for j, run in zip(task.run_indices, task.runs, strict=True):
             rng = filter_rng(task.config, task.scenario, j, task.spec.label)
             out.append(run_filter(filt, run, j, task.config, rng))
-    return task.scenario, task.spec.label, out
+    return task.scenario, task.spec.label, out, time.process_time() - cpu0
 

@@ -41,6 +41,7 @@ class ScenarioResult:
     crb_info: dict
     observability: dict
     filters: dict[str, list[RunResult]] = field(default_factory=dict)
+    filter_cpu_s: dict[str, float] = field(default_factory=dict)  # worker CPU per row
 
 
 @contextlib.contextmanager
@@ -87,6 +88,7 @@ def run_study(config: StudyConfig, specs: list[FilterSpec], *, workers: int = 2,
     # Particle filters first: they are the long tasks, so the pool ends balanced.
     tasks.sort(key=lambda t: t.spec.particles is None)
     collected: dict[tuple[str, str], list[RunResult]] = {}
+    cpu: dict[tuple[str, str], float] = {}
     total = sum(len(t.run_indices) for t in tasks)
 
     from tqdm import tqdm
@@ -103,12 +105,14 @@ def run_study(config: StudyConfig, specs: list[FilterSpec], *, workers: int = 2,
             obs = bounds.observability(model, runs[0], config.obs_rank_rtol)
             results[scen] = ScenarioResult(scen, runs[0].t, err, step, crb, info, obs)
         for fut in as_completed(futures):
-            scen, label, res = fut.result()
+            scen, label, res, cpu_s = fut.result()
             collected.setdefault((scen, label), []).extend(res)
+            cpu[(scen, label)] = cpu.get((scen, label), 0.0) + cpu_s
             bar.update(len(res))
     bar.close()
     for scen in config.scenarios:
         for spec in specs:
             rs = sorted(collected[(scen, spec.label)], key=lambda r: r.run)
             results[scen].filters[spec.label] = rs
+            results[scen].filter_cpu_s[spec.label] = cpu[(scen, spec.label)]
     return results

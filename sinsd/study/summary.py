@@ -118,6 +118,7 @@ def summarize(config: StudyConfig, results: dict[str, ScenarioResult]
         ser: dict[str, Series] = {}
         for label, runs in scen.filters.items():
             rows[label], ser[label] = _filter_row(config, scen, label, runs)
+            rows[label]["cpu_s"] = scen.filter_cpu_s.get(label)
         sq = np.sum(scen.baseline_err**2, axis=-1)  # (M, K)
         brm = np.sqrt(sq.mean(axis=0))
         steps = scen.baseline_step_s

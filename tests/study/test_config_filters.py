@@ -132,7 +132,7 @@ def test_particle_filter_runs_through_the_worker_task(with_fake_pf):
 
     filters.FILTERS["fakepf"] = Probe
     spec = FilterSpec("fakepf@7", "fakepf", 7)
-    scen, label, res = run_task(FilterTask(config, spec, "accel", (0, 1), tuple(runs)))
+    scen, label, res, _ = run_task(FilterTask(config, spec, "accel", (0, 1), tuple(runs)))
     assert (scen, label) == ("accel", "fakepf@7")
     assert [r.failure for r in res] == [None, None]
     assert all(isinstance(g, np.random.Generator) for g in seen)

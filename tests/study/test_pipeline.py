@@ -22,11 +22,12 @@ ROW_FIELDS = {"rmse_60s_m", "ci95_m", "anees", "anees_band", "step_ms_median", "
 def _numbers(summary: dict) -> dict:
     """The summary without wall-clock quantities (timings, wall_s, worker count)."""
     s = json.loads(json.dumps(summary))
-    for key in ("wall_s", "workers", "load_average", "timing_s"):
+    for key in ("wall_s", "workers", "load_average", "timing_s", "cpu_s"):
         s.pop(key)
     for scen in s["scenarios"].values():
         for row in scen["filters"].values():
             row.pop("step_ms_median")
+            row.pop("cpu_s", None)
     return s
 
 
