@@ -39,7 +39,7 @@ class StudyConfig:
     filters: tuple[str, ...] = ("ekf", "ukf", "ckf", "sckf", "pf", "mpf")
     # Particle counts per particle filter; an empty tuple means "the filter's default N".
     particles: dict[str, tuple[int, ...]] = field(
-        default_factory=lambda: {"pf": (100,), "mpf": ()})
+        default_factory=lambda: {"pf": (100,), "mpf": (100,)})
     runs: int = 100
     duration_s: float = 60.0
     rate_hz: float = 1.0

@@ -248,7 +248,10 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
                                       f"[{_pct(vb['ci95'][0])}, {_pct(vb['ci95'][1])}]")
             an = "—" if row["anees"] is None else \
                 f"{row['anees']:.1f} [{row['anees_band'][0]:.1f}, {row['anees_band'][1]:.1f}]"
-            L.append(f"| {label} | {_f(row['rmse_60s_m'])} | "
+            rm = _f(row["rmse_60s_m"])
+            if row["failures"] and row.get("rmse_60s_all_m") is not None:
+                rm += f" (all runs: {row['rmse_60s_all_m']:.1f})"
+            L.append(f"| {label} | {rm} | "
                      f"{'—' if ci is None else f'{ci[0]:.1f} – {ci[1]:.1f}'} | "
                      f"{row['failures']}/{row['failures'] + row['runs_used']} | "
                      f"{_f(pap)} | {vbs} | {_f(row.get('crb_ratio'), 3)} | {an} | "
@@ -368,7 +371,21 @@ def _interpret(name: str, s: dict, config: StudyConfig) -> list[str]:
             out.append(" Consistency: every filter's ANEES lies inside the 95 % band.")
     fails = {k: v["failures"] for k, v in s["filters"].items() if v["failures"]}
     out.append(" Failures: " + (", ".join(f"{k} {n}" for k, n in fails.items())
-                                if fails else "none") + ".\n")
+                                if fails else "none") + ".")
+    for k in fails:
+        v = s["filters"][k]
+        if v.get("rmse_60s_all_m") is not None:
+            out.append(f" {k}'s failed runs still carry a finite estimate: over all "
+                       f"{v['runs_all']} runs its RMSE is {v['rmse_60s_all_m']:.1f} m "
+                       "(`rmse_60s_all_m`).")
+    for k, v in s["filters"].items():
+        if v.get("ess"):
+            e = v["ess"]
+            out.append(f" {k}: ESS before resampling, median {e['median']:.1f}, mean "
+                       f"{e['mean']:.1f}; below 2 at {100 * e['frac_below_2']:.0f} % of the "
+                       "steps" + (" — the particle cloud collapses." if e["median"] < 2 else
+                                  "."))
+    out.append("\n")
     return out
 
 

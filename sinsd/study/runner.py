@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+import sys
 import time
 import zlib
 from dataclasses import dataclass
@@ -69,7 +70,8 @@ def default_particles(name: str) -> int | None:
         v = getattr(FILTERS[name], attr, None)
         if isinstance(v, int):
             return v
-    return None
+    v = getattr(sys.modules.get(FILTERS[name].__module__), "DEFAULT_PARTICLES", None)
+    return v if isinstance(v, int) else None
 
 
 def resolve_filters(names: tuple[str, ...], config_particles: dict[str, tuple[int, ...]],
@@ -107,13 +109,13 @@ def resolve_filters(names: tuple[str, ...], config_particles: dict[str, tuple[in
 def build_filter(spec: FilterSpec, model: SinsModel):
     """The filter of ``spec``; a particle count goes through ``make_filter(..., particles=N)``
     (or the class itself while ``make_filter`` does not take the keyword yet)."""
-    from sinsd.filters import FILTERS, make_filter
+    from sinsd.filters import FILTERS, PARTICLE_FILTERS, make_filter
 
     if spec.particles is None:
         return make_filter(spec.name, model)
-    if "particles" in inspect.signature(make_filter).parameters:
+    if spec.name in PARTICLE_FILTERS:
         return make_filter(spec.name, model, particles=spec.particles)
-    return FILTERS[spec.name](model, particles=spec.particles)
+    return FILTERS[spec.name](model, particles=spec.particles)  # another registered kind
 
 
 # ------------------------------------------------------------------ runs and seeds
@@ -153,6 +155,10 @@ class RunResult:
     failure: str | None = None  # "FilterError", "non-finite", "non-PD", "divergence"
     failed_at: int | None = None  # epoch index
     repairs: int = 0
+    # Position error at every epoch with a finite estimate, whether or not the run later
+    # counts as failed: a collapsed particle filter still has an estimate worth scoring.
+    pos_err_any: Array | None = None
+    ess: Array | None = None  # particle filters: ESS before resampling at each step
 
 
 def nees_batch(X: Array, P: Array, X_true: Array) -> tuple[Array, Array]:
@@ -206,6 +212,7 @@ def run_filter(filt, run: MonteCarloRun, run_index: int, config: StudyConfig,
     Ps = np.empty((K, run.x0.size, run.x0.size))
     n_ok = 0  # epochs with a finite estimate
     k = 0
+    ess = np.full(K, np.nan)
     try:
         b = filt.initialize(run.x0, run.P0, rng=rng)
         b, d = filt.update(b, run.y[0], run.R, rng=rng)
@@ -216,6 +223,8 @@ def run_filter(filt, run: MonteCarloRun, run_index: int, config: StudyConfig,
                 b, d = filt.step(b, float(run.t[k] - run.t[k - 1]), run.y[k], run.R, rng=rng)
                 res.step_s[k - 1] = time.perf_counter() - t0
                 res.repairs += sum(d.repairs.values())
+            if d.ess is not None:
+                ess[k] = d.ess
             x, P = filt.mean_cov(b)
             if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
                 res.failure, res.failed_at = "non-finite", k
@@ -224,8 +233,12 @@ def run_filter(filt, run: MonteCarloRun, run_index: int, config: StudyConfig,
             n_ok = k + 1
     except (FilterError, np.linalg.LinAlgError, FloatingPointError, ValueError) as e:
         res.failure, res.failed_at = type(e).__name__, k
+    if np.any(np.isfinite(ess)):
+        res.ess = ess
     if n_ok == 0:
         return res
+    res.pos_err_any = np.full((K, 3), np.nan)
+    res.pos_err_any[:n_ok] = Xs[:n_ok, :3] - run.x_true[:n_ok, :3]
     X, P, T = Xs[:n_ok], Ps[:n_ok], run.x_true[:n_ok]
     try:
         n, nb = nees_batch(X, P, T)

@@ -75,6 +75,19 @@ def _filter_row(config: StudyConfig, scen: ScenarioResult, label: str,
                  "failures": len(runs) - len(ok), "failure_reasons": reasons,
                  "runs_used": len(ok), "repairs_total": int(sum(r.repairs for r in runs))}
     K = scen.t.size
+    # RMSE over every run with a finite final estimate, failed ones included: what a
+    # collapsed (non-PD) particle filter actually delivers, shown beside the strict RMSE.
+    anyf = [r.pos_err_any[-1] for r in runs
+            if r.pos_err_any is not None and np.all(np.isfinite(r.pos_err_any[-1]))]
+    row["rmse_60s_all_m"] = (float(np.sqrt(np.mean(np.sum(np.square(anyf), axis=-1))))
+                             if anyf else None)
+    row["runs_all"] = len(anyf)
+    ess = [r.ess[1:] for r in runs if r.ess is not None]
+    if ess:
+        e = np.concatenate(ess)
+        e = e[np.isfinite(e)]
+        row["ess"] = {"median": float(np.median(e)), "mean": float(np.mean(e)),
+                      "frac_below_2": float(np.mean(e < 2.0))}
     if not ok:
         return row, Series(np.full(K, np.nan), np.full(K, np.nan), 0)
     okidx = np.array([r.run for r in ok])
