@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -332,13 +333,7 @@ class SinsModel:
             zl = zs.tolist()
             return np.array(f(zl, a, w)), jac(zl, a, w) @ E
 
-        for _ in range(m):
-            k1, d1 = stage(z, S)
-            k2, d2 = stage(z + 0.5 * h * k1, S + 0.5 * h * d1)
-            k3, d3 = stage(z + 0.5 * h * k2, S + 0.5 * h * d2)
-            k4, d4 = stage(z + h * k3, S + h * d3)
-            z = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            S = S + (h / 6.0) * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+        z, S = _rk4_tangent(z, S, stage, h, m)
         out = x.copy()
         out[:10] = z
         phi = np.exp(-abs(dt) / self._gm_tau)
@@ -601,13 +596,7 @@ class SinsModel:
             d[..., 10:] += J[..., 10:]
             return self._f(zs, a, w), d
 
-        for _ in range(m):
-            k1, d1 = stage(z, S)
-            k2, d2 = stage(z + 0.5 * h * k1, S + 0.5 * h * d1)
-            k3, d3 = stage(z + 0.5 * h * k2, S + 0.5 * h * d2)
-            k4, d4 = stage(z + h * k3, S + h * d3)
-            z = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            S = S + (h / 6.0) * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+        z, S = _rk4_tangent(z, S, stage, h, m)
         out = X.copy()
         out[:, :10] = z
         phi = np.exp(-abs(dt) / self._gm_tau)
@@ -657,6 +646,21 @@ class SinsModel:
         idx = np.arange(16, 28)
         P[idx, idx] = self._gm_sd**2
         return P
+
+
+def _rk4_tangent(z: Array, S: Array, stage: Callable[[Array, Array], tuple[Array, Array]],
+                 h: float, m: int
+                 ) -> tuple[Array, Array]:
+    """m classical RK4 steps of ż = f(z) together with the sensitivity S = ∂z/∂(z₀, a, ω):
+    ``stage(z, S) -> (f(z), ∂f/∂(z₀, a, ω))`` gives each stage's slope and its derivative."""
+    for _ in range(m):
+        k1, d1 = stage(z, S)
+        k2, d2 = stage(z + 0.5 * h * k1, S + 0.5 * h * d1)
+        k3, d3 = stage(z + 0.5 * h * k2, S + 0.5 * h * d2)
+        k4, d4 = stage(z + h * k3, S + h * d3)
+        z = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        S = S + (h / 6.0) * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+    return z, S
 
 
 def _dcm_rows(q0: float, q1: float, q2: float, q3: float) -> list[list[float]]:
