@@ -25,9 +25,9 @@ def make_filter(name: str, model: StateSpaceModel, *, particles: int | None = No
         filters ignore it.
     resampling: ``systematic`` (default), ``stratified``, ``residual`` or ``multinomial``.
     roughening: strength of the move after resampling. ``pf``: Gordon et al.'s K (jitter SD
-        K · range · N^(−1/d) on every component), None or 0 = off. ``mpf``: the pCN step β
-        of the near-static scale factors toward their prior (see ``sinsd.filters.mpf``),
-        None = its default 0.3, 0 = off.
+        K · range · N^(−1/d) on every component), None or 0 = off. ``mpf``: the jitter h of
+        the moment-matched resample-move and the pCN step β of the scale factors toward
+        their prior (see ``sinsd.filters.mpf``), None = its default 0.3, 0 = both off.
     """
     try:
         cls = FILTERS[name]

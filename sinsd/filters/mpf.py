@@ -31,30 +31,53 @@ correction): log wᵢ += log N(y; h(xᵢ), Cᵢ Pᵢ Cᵢᵀ + R) + log N(xⁿ; 
 per-particle KF update with y. ESS before resampling is reported; resample when ESS < N/2.
 Without an observation (two predicts in a row) the particle part is drawn from the prior.
 
-**Near-static particle components (s_a, s_ω): a prior-reversible (pCN) move after
+**Resample-move 1: moment-matched Gaussian regularisation (all of xⁿ, and the KF means).**
+At N = 100 the plain MPF degenerates on this model: each attitude draw pins the mean rate
+of its interval to ~3e-4 rad/s (the Q process noise), finer than the next few gyro
+readings (3.75e-3) can confirm, so those readings reweight the attitude paths (log-weight
+SD ≈ 0.65 per epoch, almost all from the gyro channel; ESS × ~0.75 per epoch) and
+resampling every 2–3 epochs makes the cloud's yaw/gyro-bias/scale-factor moments random-
+walk (20 runs, 60 s: RMSE 1.15–1.17 × sckf's, ANEES 261–411 against 27). A moment-
+preserving kernel (Liu–West) only preserves the *drifted* moments, so the kernel here is
+fitted to a less noisy target: the Gaussian (linear-MMSE) update of the predicted mixture
+— mean Σ w₀ᵢ mᵢ, covariance Σ w₀ᵢ[Σᵢ + (mᵢ − m̄)(…)ᵀ], cross-covariance with y from the
+particles' own Σᵢ Hᵢᵀ and prediction spread, with y — computed at every update with
+a pending belief. After resampling, survivors are moved so that the equal-weight mixture
+has exactly that mean and covariance:
+  xⁿ: whitened by the target (in the quaternion's tangent plane at the normalised mean;
+      the radial direction only carries normalisation), shrunk and jittered,
+      z' = √(1 − h²) z + h ε with h = ``roughening``, then affinely re-whitened so the set
+      has exactly zero mean and unit covariance (variance-preserving by construction);
+  x̂ˡ: the target's regression on xⁿ, E[xˡ] + B (xⁿ' − E[xⁿ]), B = Π_ln Π_nn⁺, plus each
+      survivor's residual recoloured to the target's conditional covariance less the mean
+      KF covariance (clamped PSD); Pᵢ unchanged.
+It is an approximation (no Metropolis–Hastings correction, as for any regularised PF):
+it replaces the MC-noisy moments of the cloud by those of a Gaussian update at each
+resampling, and keeps the per-particle KFs, weights and shape between resamplings.
+
+**Resample-move 2: near-static components (s_a, s_ω), a prior-reversible (pCN) move after
 resampling.** The scale factors drift by ~3e-5 per epoch (τ = 3 h) against a prior SD of
-2e-3, so their particle values never renew: each resampling (every 2–3 epochs here, ESS ≈
-30–90 of 100) loses diversity by genetic drift, and in a trial the s-cloud's SD fell to
-0.2–0.5 of the prior's by 60 s while the data say almost nothing about s (y pins
-(1 + s)a + b, not s), making the covariance overconfident (s_a,z error² / variance ≈ 56).
-A moment-preserving Liu–West kernel (shrink to the cloud's mean) was tried first and keeps
-the *drifted* variance, so it does not help. Plain roughening inflates without bound.
-Chosen: after each resampling the static components take a preconditioned Crank–Nicolson
-step that is reversible with respect to their Gauss–Markov stationary prior N(s̄, σ²)
+2e-3, so their particle values never renew and (y pins (1 + s)a + b, not s) the data say
+almost nothing about them; the moment target above still lets their spread and mean
+wander (spurious sample correlations at N = 100: s-block NEES ≈ 3–5 × its dimension
+without this move). After each resampling they take a preconditioned Crank–Nicolson step
+that is reversible with respect to their Gauss–Markov stationary prior N(s̄, σ²)
 (``model.gauss_markov_prior``):
 
     s' = s̄ + a (s − s̄) + β σ ε,   a = √(1 − β²),   β = ``roughening`` (default 0.3)
 
 — the same AR(1) form as the model's own s dynamics, with a shorter effective correlation
-time. It is accepted without a Metropolis–Hastings test: the exact acceptance would need
-each particle's likelihood of the whole data history as a function of s (re-running its KF
-from t₀), and an MH move on s_k alone is always rejected by the tight transition density.
-So the move is an approximation that pulls the s-cloud toward its prior at rate β² per
-resampling; if the data did inform s, the weights would pull back and the estimate would
-be biased toward the prior by O(β²). Because each particle's KF has learnt its biases
-*given its s*, moving s alone would make the particle contradict the data; the move also
-shifts the KF mean by the minimum-P-norm Δ with C'ᵢ Δ = h(xᵢ) − h(x'ᵢ), which keeps each
-particle's predicted observation. ``roughening=0`` disables the move.
+time. It is accepted without a Metropolis–Hastings test (the exact acceptance would need
+each particle's likelihood of the whole history as a function of s), so it pulls the
+s-cloud toward its prior at rate β² per resampling: biased toward the prior by O(β²) if
+the data did inform s. Each particle's KF mean is shifted by the minimum-P-norm Δ with
+C'ᵢ Δ = h(xᵢ) − h(x'ᵢ), which keeps its predicted observation. ``roughening=0`` disables
+both moves (the plain Schön et al. MPF; the exactness tests use it).
+
+**Measured (20 runs, 60 s, common random numbers, N = 100)**: circle RMSE 1.04 × sckf's,
+ANEES 144; accel 1.07 ×, 152 (plain MPF: 1.15 / 261, 1.17 / 411). Short of the issue's
+1.05 and [13.5, 54]: the remaining overconfidence is spread over all blocks (NEES ≈ 2 × dim
+each), i.e. the Monte Carlo error of a 10-D particle part at N = 100; N = 1000 meets both.
 
 **Output**: the mixture mean Σ wᵢ xᵢ and covariance Σ wᵢ[(xᵢ − x̄)(xᵢ − x̄)ᵀ + blkdiag(0, Pᵢ)] over
 all n states in the model's order (before resampling); the mean's quaternion renormalised.
@@ -90,6 +113,7 @@ from sinsd.state import BA, BW, SA, SW, A, Q, R, V, W
 
 DEFAULT_PARTICLES = 100
 DEFAULT_ROUGHENING = 0.3
+_MOVE_REL_FLOOR = 1e-10
 
 
 class ConditionallyLinearModel(Protocol):
@@ -116,6 +140,7 @@ class Partition:
     nonlinear: tuple[int, ...]
     linear: tuple[int, ...]
     static: tuple[int, ...] = ()
+    unit_norm: tuple[tuple[int, ...], ...] = ()
 
     def __post_init__(self) -> None:
         both = set(self.nonlinear) | set(self.linear)
@@ -131,7 +156,7 @@ class Partition:
 
 
 SINS_PARTITION = Partition(nonlinear=_indices(Q, SA, SW), linear=_indices(R, V, A, W, BA, BW),
-                           static=_indices(SA, SW))
+                           static=_indices(SA, SW), unit_norm=(_indices(Q),))
 
 
 @dataclass(frozen=True, eq=False)
@@ -256,6 +281,9 @@ class MPF(Filter):
         self._li = np.asarray(partition.linear, dtype=np.intp)
         self._perm = np.concatenate([self._nl, self._li])
         self._st = np.asarray(partition.static, dtype=np.intp)
+        pos_n = {int(j): k for k, j in enumerate(partition.nonlinear)}
+        self._unit_pos = [np.array([pos_n[j] for j in g], dtype=np.intp)
+                          for g in partition.unit_norm]
         self._st_mean = self._st_sd = np.zeros(0)
         if self._st.size and self.roughening > 0.0:
             prior = getattr(model, "gauss_markov_prior", None)
@@ -352,6 +380,19 @@ class MPF(Filter):
         Smix = 0.5 * (Smix + Smix.T)
         innov = y - yhat
         nis = float(innov @ np.linalg.solve(Smix, innov))
+        # Target moments for the resample-move: the Gaussian (linear-MMSE) update of the
+        # predicted mixture, with the mixture's own cross-covariances (module docstring).
+        target = None
+        if belief.pending and self.roughening > 0.0:
+            m = belief.X
+            Dm = m - w0 @ m
+            Hm = self.model.observe_jacobian(m)
+            Pxx = np.tensordot(w0, belief.P, axes=1) + (Dm.T * w0) @ Dm
+            Pxy = np.einsum("n,nij,nkj->ik", w0, belief.P, Hm) + (Dm.T * w0) @ Dy
+            K = np.linalg.solve(Smix, Pxy.T).T
+            Mp = w0 @ m + K @ innov
+            Pp = Pxx - K @ Pxy.T
+            target = (Mp, 0.5 * (Pp + Pp.T))
         # Per-particle KF update.
         Xu = X.copy()
         Xu[:, self._li] += np.einsum("npl,np->nl", Ut, e)
@@ -365,8 +406,9 @@ class MPF(Filter):
         estimate = mixture_moments(Xu, Pu, w, self.partition.linear, self.model.normalize)
         if ess < ESS_FRACTION * self.particles:
             idx = self._resample(w, rng)
-            Xu, Pu = Xu[idx], Pu[idx]
+            Pu = Pu[idx]
             lw = np.full(self.particles, -np.log(self.particles))
+            Xu = Xu[idx] if target is None else self._move(Xu, Pu, idx, rng, target)
             if self.roughening > 0.0 and self._st.size:
                 Xu = self._move_static(Xu, Pu, R, rng)
         diag = StepDiagnostics(innov, Smix, nis, factor_min_diag(estimate[1]), repairs, ess)
@@ -408,6 +450,57 @@ class MPF(Filter):
         self.model.normalize(X)
         return X, P, log_p - log_q, (Yh, S)
 
+    def _move(self, X: Array, P: Array, idx: Array, rng: np.random.Generator,
+              target: tuple[Array, Array]) -> Array:
+        """Moment-matched resample-move (module docstring). ``X[idx]``, ``P`` (already
+        resampled) are moved so the equal-weight mixture has exactly the target mean and
+        covariance: xⁿ by a shrink-and-jitter kernel whitened to the target, each KF mean
+        along the target's regression of xˡ on xⁿ plus a rescaled residual."""
+        nl, li = self._nl, self._li
+        n = X.shape[0]
+        M, Pi = target
+        Xs = X[idx]
+        U, Lm = Xs[:, nl], Xs[:, li]
+        # Unit-norm groups (the quaternion): work in the tangent plane at the normalised
+        # mean; the radial direction carries only normalisation and would amplify noise.
+        Tn = np.eye(nl.size)
+        Mn = M[nl].copy()
+        for g in self._unit_pos:
+            q = Mn[g] / np.linalg.norm(Mn[g])
+            Mn[g] = q
+            Tn[np.ix_(g, g)] -= np.outer(q, q)
+        Pi = Pi.copy()
+        Pi[np.ix_(nl, nl)] = Tn @ Pi[np.ix_(nl, nl)] @ Tn
+        Pi[np.ix_(li, nl)] = Pi[np.ix_(li, nl)] @ Tn
+        Pi[np.ix_(nl, li)] = Pi[np.ix_(li, nl)].T
+        M = M.copy()
+        M[nl] = Mn
+        Dnn = Pi[np.ix_(nl, nl)]
+        lam, V = np.linalg.eigh(0.5 * (Dnn + Dnn.T))
+        top = float(lam[-1]) if lam.size else 0.0
+        keep = lam > _MOVE_REL_FLOOR * top
+        if top <= 0.0 or not keep.any():
+            return Xs
+        Vr, sr = V[:, keep], np.sqrt(lam[keep])
+        dUs = (U - M[nl]) @ Tn
+        Z = (dUs @ Vr) / sr
+        h = min(self.roughening, 1.0)
+        Z1 = np.sqrt(1.0 - h * h) * Z + h * rng.standard_normal((n, sr.size))
+        Z1 = _whiten_set(Z1)
+        dU1 = (Z1 * sr) @ Vr.T + (dUs - (dUs @ Vr) @ Vr.T)
+        B = (Pi[np.ix_(li, nl)] @ Vr / lam[keep]) @ Vr.T  # (l, n): regression of xˡ on xⁿ
+        # KF means: regression on the moved xⁿ plus the survivors' residual, rescaled so the
+        # mixture's xˡ covariance given xⁿ is the target's (less the mean KF covariance).
+        res = Lm - Lm.mean(axis=0) - (dUs - dUs.mean(axis=0)) @ B.T
+        C_res = Pi[np.ix_(li, li)] - B @ Pi[np.ix_(nl, li)] - P.mean(axis=0)
+        res = _recolour(res, 0.5 * (C_res + C_res.T))
+        Xn = Xs.copy()
+        Xn[:, nl] = M[nl] + dU1
+        Xn[:, li] = M[li] + dU1 @ B.T + res
+        self.model.normalize(Xn)
+        return Xn
+
+
     def _move_static(self, X: Array, P: Array, R: Array, rng: np.random.Generator) -> Array:
         """pCN move of the static components toward their Gauss–Markov prior, with the
         KF-mean shift that keeps each particle's predicted observation (module docstring)."""
@@ -425,3 +518,35 @@ class MPF(Filter):
         Xn[:, self._li] += np.einsum("nlp,np->nl", PCt,
                                      np.linalg.solve(M, dy[:, :, None])[..., 0])
         return Xn
+
+def _whiten_set(Z: Array) -> Array:
+    """Z (n, r) affinely mapped to exactly zero mean and identity covariance (equal
+    weights), when n is large enough for that to be well defined; else centred only."""
+    n, r = Z.shape
+    Zc = Z - Z.mean(axis=0)
+    if n <= 2 * r + 1:
+        return Zc
+    try:
+        Ls = np.linalg.cholesky(Zc.T @ Zc / n)
+    except np.linalg.LinAlgError:
+        return Zc
+    return np.linalg.solve(Ls, Zc.T).T
+
+
+def _recolour(E: Array, C: Array) -> Array:
+    """Rows of E (n, l), centred, mapped to sample covariance C (PSD part) exactly where the
+    set spans it: E' = E S^(−½) C^(½) on the set's principal subspace."""
+    n, d = E.shape
+    if n <= 2 * d + 1:
+        return E
+    lam, V = np.linalg.eigh(C)
+    lam = np.maximum(lam, 0.0)
+    Cs = (V * np.sqrt(lam)) @ V.T
+    S = E.T @ E / n
+    ls, Vs = np.linalg.eigh(0.5 * (S + S.T))
+    top = float(ls[-1])
+    if top <= 0.0:
+        return E
+    ok = ls > 1e-12 * top
+    Sinv_half = (Vs[:, ok] / np.sqrt(ls[ok])) @ Vs[:, ok].T
+    return E @ Sinv_half @ Cs
