@@ -26,6 +26,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--particles", default="",
                    help="particle counts for particle filters, e.g. 100,1000 (keys name@N)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--io", action="store_true",
+                   help="also time the inputs and outputs: bridge frame decoding and MAVLink "
+                        "parsing on one core, and Zenoh pose latency over loopback")
+    p.add_argument("--no-filters", action="store_true", help="with --io: skip the filters")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -80,6 +84,12 @@ def _takes_particles(name: str) -> bool:
 def run(args: argparse.Namespace) -> int:
     if args.steps < 200:
         raise SystemExit("sinsd bench: --steps must be >= 200")
+    io = run_io() if args.io else None
+    if args.no_filters:
+        if io is None:
+            raise SystemExit("sinsd bench: --no-filters goes with --io")
+        print(json.dumps({"io": io, "machine": machine_info()}) if args.json else format_io(io))
+        return 0
     names = [n.strip() for n in args.filters.split(",") if n.strip()]
     counts = [int(c) for c in args.particles.split(",") if c.strip()] if args.particles else []
     results: dict[str, dict[str, float]] = {}
@@ -93,9 +103,38 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         contract = {k: {"median_ms": r["median_ms"], "p99_ms": r["p99_ms"]}
                     for k, r in results.items()}
-        print(json.dumps({"filters": contract, "machine": machine_info()}))
+        out: dict[str, object] = {"filters": contract, "machine": machine_info()}
+        if io is not None:
+            out["io"] = io
+        print(json.dumps(out))
     else:
+        if io is not None:
+            print(format_io(io))
         print(f"{'filter':<14}{'median ms':>11}{'p99 ms':>10}{'IQR ms':>10}")
         for key, r in results.items():
             print(f"{key:<14}{r['median_ms']:>11.3f}{r['p99_ms']:>10.3f}{r['iqr_ms']:>10.3f}")
     return 0
+
+
+def run_io() -> dict[str, object]:
+    """Input/output benchmarks: bridge decode and MAVLink parse rates (one core, medians over
+    repeats), and epoch-close → subscriber latency of the pose over loopback Zenoh."""
+    from drivers.bench import bench_bridge_decode, bench_mavlink_parse
+    from sinsd.publish.bench import measure_latency
+
+    return {"bridge_decode": bench_bridge_decode(200_000, repeats=5, with_cantools=False),
+            "mavlink_parse": bench_mavlink_parse(50_000, repeats=5),
+            "zenoh_pose_latency": measure_latency(1000, rate_hz=100.0)}
+
+
+def format_io(io: dict) -> str:
+    b, m, z = io["bridge_decode"], io["mavlink_parse"], io["zenoh_pose_latency"]
+    fb = b["frames_per_s"]
+    lines = [f"bridge decode   {fb['median']:>10.0f} frames/s median "
+             f"(min {fb['min']:.0f}, max {fb['max']:.0f}; target 100000)"]
+    for key, val in m["messages_per_s"].items():
+        lines.append(f"mavlink {key:<8}{val['median']:>10.0f} msg/s median "
+                     f"(min {val['min']:.0f}, max {val['max']:.0f})")
+    lines.append(f"zenoh latency   p50 {z['p50_ms']:.3f} ms, p99 {z['p99_ms']:.3f} ms, "
+                 f"max {z['max_ms']:.3f} ms over {z['received']}/{z['n']} messages")
+    return "\n".join(lines)

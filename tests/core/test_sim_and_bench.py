@@ -103,3 +103,12 @@ def test_bench_json_contract(capsys):
 def test_bench_rejects_unknown_filter():
     with pytest.raises(SystemExit, match="unknown filter"):
         cli.main(["bench", "--filters", "nope", "--steps", "200"])
+
+
+def test_bench_io_json(capsys):
+    assert cli.main(["bench", "--io", "--no-filters", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    io = out["io"]
+    assert io["bridge_decode"]["frames_per_s"]["median"] > 0
+    assert io["mavlink_parse"]["messages_per_s"]["signed"]["median"] > 0
+    assert io["zenoh_pose_latency"]["received"] > 0
