@@ -74,8 +74,10 @@ the data did inform s. Each particle's KF mean is shifted by the minimum-P-norm 
 C'ᵢ Δ = h(xᵢ) − h(x'ᵢ), which keeps its predicted observation. ``roughening=0`` disables
 both moves (the plain Schön et al. MPF; the exactness tests use it).
 
-**Measured (20 runs, 60 s, common random numbers, N = 100)**: circle RMSE 1.04 × sckf's,
-ANEES 144; accel 1.07 ×, 152 (plain MPF: 1.15 / 261, 1.17 / 411). Short of the issue's
+**Measured (20 runs, 60 s, common random numbers, N = 100)**: circle RMSE 1.03 × sckf's,
+ANEES 126; accel 1.30 ×, 182 (plain MPF: 1.15 / 261, 1.17 / 411). These are one draw of a
+noisy statistic: with the eigenvector signs left to LAPACK the same code gave 1.04 / 144 and
+1.07 / 152, and a rounding-level change gave 1.09 / 1.13. Short of the issue's
 1.05 and [13.5, 54]: the remaining overconfidence is spread over all blocks (NEES ≈ 2 × dim
 each), i.e. the Monte Carlo error of a 10-D particle part at N = 100; N = 1000 meets both.
 
@@ -479,6 +481,10 @@ class MPF(Filter):
         M[nl] = Mn
         Dnn = Pi[np.ix_(nl, nl)]
         lam, V = np.linalg.eigh(0.5 * (Dnn + Dnn.T))
+        # The jitter is drawn in this eigenbasis, so fix each vector's sign (largest entry
+        # positive): LAPACK's sign is arbitrary and flipped under rounding-level changes of
+        # Dnn, which made a run's path depend on BLAS rounding.
+        V = V * np.sign(V[np.abs(V).argmax(axis=0), np.arange(V.shape[1])])
         top = float(lam[-1]) if lam.size else 0.0
         keep = lam > _MOVE_REL_FLOOR * top
         if top <= 0.0 or not keep.any():
