@@ -629,6 +629,87 @@ class SinsModel:
                        * q / np.linalg.norm(q, axis=-1, keepdims=True))
         return G
 
+    def process_noise_terms(self, dt: float) -> tuple[Array, Array, Array, Array, float]:
+        """The pieces :meth:`process_noise_factor` is built from, for a structured filter:
+        (la (3, 3), lw (2, 2) the chain factors, φ (12,) and the discrete SD (12,) of the
+        Gauss–Markov states x[16:28], the quaternion-norm SD over dt)."""
+        la, lw = self._chain_factors(dt)
+        phi = np.exp(-abs(dt) / self._gm_tau)
+        gm = self._gm_sd * np.sqrt(-np.expm1(-2.0 * abs(dt) / self._gm_tau))
+        return la, lw, phi, gm, self.params.q_norm_sd * math.sqrt(abs(dt))
+
+    def propagate_tangent_blocks(self, X: Array, dt: float) -> tuple[Array, Array, Array]:
+        """The blocks of :meth:`propagate_jacobian_batch`'s F that are neither identity, zero
+        nor diagonal, without forming F: X (N, 28) → (X⁺, T (N, 6, 12), J_Qω (N, 4, 3)).
+
+        T = ∂(r, v)⁺/∂(r, v, a, ω), J_Qω = ∂Q⁺/∂ω. The rest of F is structure: ∂Q⁺/∂(r, v, a)
+        = 0 (Q̇ depends on Q and ω only), a and ω are held (identity), the Gauss–Markov states
+        decay by φ (diagonal); the Q columns ∂(r, v, Q)⁺/∂Q are not computed. The same
+        tangent-linear RK4 along the same stages, written on the blocks (the sensitivity's
+        Q rows stay zero in the r, v, a columns), so X⁺ equals :meth:`propagate` and the
+        blocks equal F's to rounding.
+        """
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        n = X.shape[0]
+        a, w = X[:, A], X[:, W]
+        half_omega = 0.5 * quat.omega_matrix(w)  # ∂Q̇/∂Q, constant over the epoch
+        wn, wd = float(self._w_ie[0]), float(self._w_ie[2])
+        _, c1, c2 = self._g_poly
+        lo, hi = self._rd_range
+        a_col = a[:, :, None]
+        i6 = np.arange(6)
+
+        def stage(zs: Array, T: Array, SQ: Array) -> tuple[Array, Array, Array]:
+            q = zs[:, 6:10]
+            nq = np.sum(q * q, axis=-1)[:, None, None]
+            C = quat.dcm(q)
+            Mq = _d_rotate_dq(q, a) / nq - 2.0 * (C @ a_col) * q[:, None, :] / nq**2
+            rd = zs[:, 2]
+            dg = np.where((rd > lo) & (rd < hi), c1 + 2.0 * c2 * rd, 0.0)
+            Sv = T[:, 3:6]
+            dT = np.empty_like(T)
+            dT[:, 0:3] = Sv
+            dT[:, 3] = (2.0 * wd) * Sv[:, 1]
+            dT[:, 4] = (-2.0 * wd) * Sv[:, 0] + (2.0 * wn) * Sv[:, 2]
+            dT[:, 5] = (-2.0 * wn) * Sv[:, 1] + dg[:, None] * T[:, 2]
+            dT[:, 3:6, 6:9] += C / nq
+            dT[:, 3:6, 9:12] += Mq @ SQ
+            dSQ = half_omega @ SQ + 0.5 * quat.xi_matrix(q)
+            return self._f(zs, a, w), dT, dSQ
+
+        z = X[:, :10]
+        T = np.zeros((n, 6, 12))
+        T[:, i6, i6] = 1.0
+        SQ = np.zeros((n, 4, 3))
+        m = self.substeps(X, dt)
+        h = dt / m
+        for _ in range(m):
+            k1, d1, e1 = stage(z, T, SQ)
+            k2, d2, e2 = stage(z + 0.5 * h * k1, T + 0.5 * h * d1, SQ + 0.5 * h * e1)
+            k3, d3, e3 = stage(z + 0.5 * h * k2, T + 0.5 * h * d2, SQ + 0.5 * h * e2)
+            k4, d4, e4 = stage(z + h * k3, T + h * d3, SQ + h * e3)
+            z = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            T = T + (h / 6.0) * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+            SQ = SQ + (h / 6.0) * (e1 + 2.0 * e2 + 2.0 * e3 + e4)
+        out = X.copy()
+        out[:, :10] = z
+        phi = np.exp(-abs(dt) / self._gm_tau)
+        out[:, 16:] = self._gm_mean + phi * (X[:, 16:] - self._gm_mean)
+        return out, T, SQ
+
+    def observe_blocks(self, X: Array) -> tuple[Array, Array, Array, Array, Array]:
+        """The non-zero entries of :meth:`observe_jacobian` for a batch X (N, 28): (1 + s_a,
+        a, 1 + s_ω, ω_ib, ∂y_ω/∂Q (N, 3, 4)), each (N, 3) but the last. H is diagonal in
+        a, s_a, ω, s_ω, identity in b_a, b_ω, and Q enters the gyro rows only."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        dw = 1.0 + X[:, SW]
+        if self.params.earth_rate_in_obs:
+            u = np.broadcast_to(self._w_ie, (X.shape[0], 3))
+            Hq = dw[:, :, None] * _d_rotate_t_dq(X[:, Q], u)
+        else:
+            Hq = np.zeros((X.shape[0], 3, 4))
+        return 1.0 + X[:, SA], X[:, A], dw, self._w_ib(X), Hq
+
     # ------------------------------------------------------------------ initial belief
     def initial_covariance(self, q: Array, *, pos_sd: Array, vel_sd: Array, att_sd_rad: Array,
                            accel_sd: float, rate_sd: float) -> Array:

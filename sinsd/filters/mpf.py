@@ -97,6 +97,7 @@ from typing import Protocol
 
 import numpy as np
 
+from sinsd import quat
 from sinsd.filters.base import Array, Filter, FilterError, StepDiagnostics
 from sinsd.filters.linalg import EIG_FLOOR, symmetrize
 from sinsd.filters.pf import (
@@ -172,12 +173,22 @@ class MixtureBelief:
     """
 
     X: Array
-    P: Array
+    P_: Array | None
     log_weights: Array
     linear: tuple[int, ...]
     pending: bool = False
     estimate: tuple[Array, Array] | None = field(default=None, repr=False)
     normalize: Callable[[Array], Array] | None = field(default=None, repr=False)
+    joint: SinsJoint | None = field(default=None, repr=False)
+
+    @cached_property
+    def P(self) -> Array:
+        """(N, l, l) KF covariances, or (N, n, n) joint covariances when pending (formed
+        from ``joint`` on first use if the structured path left them in blocks)."""
+        if self.P_ is not None:
+            return self.P_
+        assert self.joint is not None
+        return self.joint.full()
 
     @property
     def weights(self) -> Array:
@@ -197,6 +208,81 @@ class MixtureBelief:
     @property
     def cov(self) -> Array:
         return self._moments[1]
+
+
+# Positions inside xˡ = (r, v, a, ω, b_a, b_ω) and xⁿ = (Q, s_a, s_ω) of SINS_PARTITION.
+_LA, _LW, _LBA, _LBW = slice(6, 9), slice(9, 12), slice(12, 15), slice(15, 18)
+
+
+@dataclass(frozen=True, eq=False)
+class SinsJoint:
+    """The predicted joint covariance Σ of each particle on the 28-state model with
+    SINS_PARTITION, in blocks: [[Σ_QQ, 0, Σ_Qℓ], [0, diag(σ²_s), 0], [Σ_ℓQ, 0, Σ_ℓℓ]] over
+    (Q, s, xˡ). The zeros are structure: in one epoch s is touched only by its own
+    Gauss–Markov noise (F and G have no s–other entries), and xˡ is what J multiplies."""
+
+    SQQ: Array  # (N, 4, 4)
+    SlQ: Array  # (N, 18, 4)
+    Sll: Array  # (N, 18, 18)
+    s_var: Array  # (6,)
+    nl: Array
+    li: Array
+    n: int
+
+    def full(self) -> Array:
+        """Σ (N, n, n) in the model's order."""
+        N = self.Sll.shape[0]
+        out = np.zeros((N, self.n, self.n))
+        q, s, li = self.nl[:4], self.nl[4:], self.li
+        out[:, q[:, None], q] = self.SQQ
+        out[:, li[:, None], q] = self.SlQ
+        out[:, q[:, None], li] = np.swapaxes(self.SlQ, -1, -2)
+        out[:, li[:, None], li] = self.Sll
+        out[:, s, s] = self.s_var
+        return out
+
+    def weighted(self, w: Array) -> Array:
+        """Σ wᵢ Σᵢ (n, n) in the model's order."""
+        out = np.zeros((self.n, self.n))
+        q, s, li = self.nl[:4], self.nl[4:], self.li
+        lq = np.tensordot(w, self.SlQ, axes=1)
+        out[np.ix_(q, q)] = np.tensordot(w, self.SQQ, axes=1)
+        out[np.ix_(li, q)] = lq
+        out[np.ix_(q, li)] = lq.T
+        out[np.ix_(li, li)] = np.tensordot(w, self.Sll, axes=1)
+        out[s, s] = self.s_var * w.sum()
+        return out
+
+
+def _forward(L: Array, B: Array) -> Array:
+    """L⁻¹ B for batched lower-triangular L (N, k, k) and B (N, k, m), by forward
+    substitution written over the k rows (numpy has no batched triangular solve, and
+    ``np.linalg.solve``'s LU costs ~5× more at k = 6)."""
+    k = L.shape[-1]
+    Z = np.empty_like(B)
+    for i in range(k):
+        r = B[:, i]
+        if i:
+            r = r - np.matmul(L[:, i:i + 1, :i], Z[:, :i])[:, 0]
+        Z[:, i] = r / L[:, i, i, None]
+    return Z
+
+
+def _ht(M: Array, da: Array, dw: Array) -> Array:
+    """M Cᵀ for M (N, k, 18) over xˡ and C = ∂h/∂xˡ of the SINS model (diagonal in a, ω
+    with 1 + s, identity in b_a, b_ω): (N, k, 6)."""
+    out = np.empty((*M.shape[:-1], 6))
+    out[..., :3] = M[..., _LA] * da[:, None, :] + M[..., _LBA]
+    out[..., 3:] = M[..., _LW] * dw[:, None, :] + M[..., _LBW]
+    return out
+
+
+def _h(M: Array, da: Array, dw: Array) -> Array:
+    """C M for M (N, 18, k): (N, 6, k)."""
+    out = np.empty((M.shape[0], 6, M.shape[-1]))
+    out[:, :3] = M[:, _LA] * da[:, :, None] + M[:, _LBA]
+    out[:, 3:] = M[:, _LW] * dw[:, :, None] + M[:, _LBW]
+    return out
 
 
 def mixture_moments(X: Array, P: Array, w: Array, linear: tuple[int, ...] | None,
@@ -298,11 +384,17 @@ class MPF(Filter):
                 raise ValueError("mpf: static indices must be Gauss–Markov states")
             sel = np.array([pos[int(j)] for j in self._st])
             self._st_mean, self._st_sd = mean[sel], sd[sel]
+        # The structured path (SinsJoint blocks, sparse C, triangular solves written out)
+        # when the model is the SINS model with its partition; the general one otherwise.
+        self._structured = partition == SINS_PARTITION and all(
+            hasattr(model, a) for a in ("propagate_tangent_blocks", "observe_blocks",
+                                        "process_noise_terms"))
 
-    def _belief(self, X: Array, P: Array, lw: Array, *, pending: bool = False,
-                estimate: tuple[Array, Array] | None = None) -> MixtureBelief:
+    def _belief(self, X: Array, P: Array | None, lw: Array, *, pending: bool = False,
+                estimate: tuple[Array, Array] | None = None,
+                joint: SinsJoint | None = None) -> MixtureBelief:
         return MixtureBelief(X, P, lw, self.partition.linear, pending, estimate,
-                             self.model.normalize)
+                             self.model.normalize, joint)
 
     def _permuted(self, S: Array) -> Array:
         return S[:, self._perm][:, :, self._perm]
@@ -341,6 +433,10 @@ class MPF(Filter):
                 rng: np.random.Generator | None = None) -> MixtureBelief:
         rng = require_rng(rng, self.name)
         belief = self._resolve(belief, rng)  # two predicts in a row: draw without y
+        if self._structured:
+            out = self._predict_sins(belief, dt)
+            if out is not None:
+                return out
         X = belief.X
         Xp, F = self.model.propagate_jacobian_batch(X, dt)
         J = F[:, :, self._li]  # (N, n, l): the map linearised in xˡ only
@@ -357,19 +453,33 @@ class MPF(Filter):
         R = np.asarray(R, float)
         lw = belief.log_weights
         w0 = np.exp(lw)
+        sht = None  # Σ Hᵀ per particle, [n, l] order, from the structured proposal
         if belief.pending:
-            X, P, log_ratio, (Yh0, S0) = self._propose(belief, y, R, rng, repairs)
+            out = (self._propose_sins(belief, y, R, rng, repairs) if belief.joint is not None
+                   else None)
+            if out is None:
+                X, P, log_ratio, (Yh0, S0) = self._propose(belief, y, R, rng, repairs)
+            else:
+                X, P, log_ratio, (Yh0, S0), sht = out
         else:
             X, P, log_ratio, (Yh0, S0) = belief.X, belief.P, 0.0, (None, None)
         Yh = self.model.observe(X)  # (N, p)
-        C = self.model.observe_jacobian(X)[:, :, self._li]  # (N, p, l), exact: h affine in xˡ
-        PCt = P @ np.swapaxes(C, -1, -2)  # (N, l, p)
-        S = C @ PCt + R
-        LS = np.linalg.cholesky(S)
         nu = y - Yh
-        # One batched solve gives the whitened innovation and Uᵀ = L_S⁻¹ C P.
-        Wt = np.linalg.solve(LS, np.concatenate([nu[:, :, None], np.swapaxes(PCt, -1, -2)],
-                                                axis=2))
+        if self._structured:
+            da, dw = 1.0 + X[:, SA], 1.0 + X[:, SW]
+            PCt = _ht(P, da, dw)
+            S = _h(PCt, da, dw) + R
+            LS = np.linalg.cholesky(S)
+            Wt = _forward(LS, np.concatenate([nu[:, :, None], np.swapaxes(PCt, -1, -2)],
+                                             axis=2))
+        else:
+            C = self.model.observe_jacobian(X)[:, :, self._li]  # (N, p, l), exact: affine
+            PCt = P @ np.swapaxes(C, -1, -2)  # (N, l, p)
+            S = C @ PCt + R
+            LS = np.linalg.cholesky(S)
+            # One batched solve gives the whitened innovation and Uᵀ = L_S⁻¹ C P.
+            Wt = np.linalg.solve(LS, np.concatenate([nu[:, :, None],
+                                                     np.swapaxes(PCt, -1, -2)], axis=2))
         e, Ut = Wt[:, :, 0], Wt[:, :, 1:]
         loglik = -0.5 * np.einsum("ni,ni->n", e, e) - np.log(
             np.diagonal(LS, axis1=-2, axis2=-1)).sum(axis=-1)
@@ -388,11 +498,18 @@ class MPF(Filter):
         if belief.pending and self.roughening > 0.0:
             m = belief.X
             Dm = m - w0 @ m
-            Hm = self.model.observe_jacobian(m)
-            Pxx = np.tensordot(w0, belief.P, axes=1) + (Dm.T * w0) @ Dm
-            # (a 3-operand einsum here is ~5× slower than the batched matmul at N = 1000)
-            Pxy = (np.tensordot(w0, belief.P @ np.swapaxes(Hm, -1, -2), axes=1)
-                   + (Dm.T * w0) @ Dy)
+            if sht is not None:
+                assert belief.joint is not None
+                Pxx = belief.joint.weighted(w0) + (Dm.T * w0) @ Dm
+                sh = np.empty((m.shape[1], sht.shape[2]))
+                sh[self._perm] = np.tensordot(w0, sht, axes=1)
+                Pxy = sh + (Dm.T * w0) @ Dy
+            else:
+                Hm = self.model.observe_jacobian(m)
+                Pxx = np.tensordot(w0, belief.P, axes=1) + (Dm.T * w0) @ Dm
+                # (a 3-operand einsum here is ~5× slower than the batched matmul at N = 1000)
+                Pxy = (np.tensordot(w0, belief.P @ np.swapaxes(Hm, -1, -2), axes=1)
+                       + (Dm.T * w0) @ Dy)
             K = np.linalg.solve(Smix, Pxy.T).T
             Mp = w0 @ m + K @ innov
             Pp = Pxx - K @ Pxy.T
@@ -453,6 +570,117 @@ class MPF(Filter):
         X, P, _ = self._draw(m, L, z)
         self.model.normalize(X)
         return X, P, log_p - log_q, (Yh, S)
+
+    def _predict_sins(self, belief: MixtureBelief, dt: float) -> MixtureBelief | None:
+        """:meth:`predict` on the SINS model's structure (equal to the general path to
+        rounding). With J = ∂f/∂xˡ in blocks (xˡ = (rv, aω, b)): J_ℓ = [[T, 0], [0, I, 0],
+        [0, 0, Φ_b]], J_Q = J_Qω in the ω columns, J_s = 0; G Gᵀ from the chain factors
+        (the a-chain rotated by C(Q), the ω-chain by ½Ξ(Q)). None if a Gauss–Markov SD is
+        zero (dt = 0): the general path handles deterministic components."""
+        la, lw, phi, gm, qn = self.model.process_noise_terms(dt)  # type: ignore[attr-defined]
+        if not np.all(gm[:6] > 0.0):
+            return None
+        X, P = belief.X, belief.P
+        Xp, T, Jq = self.model.propagate_tangent_blocks(X, dt)  # type: ignore[attr-defined]
+        phib = phi[6:]
+        M = np.empty_like(P)  # J_ℓ P
+        M[:, :6] = T @ P[:, :12]
+        M[:, 6:12] = P[:, 6:12]
+        M[:, 12:] = phib[:, None] * P[:, 12:]
+        Sll = np.empty_like(P)  # J_ℓ P J_ℓᵀ
+        Sll[:, :, :6] = M[:, :, :12] @ np.swapaxes(T, -1, -2)
+        Sll[:, :, 6:12] = M[:, :, 6:12]
+        Sll[:, :, 12:] = M[:, :, 12:] * phib
+        SlQ = M[:, :, 9:12] @ np.swapaxes(Jq, -1, -2)  # J_ℓ P J_Qᵀ
+        SQQ = Jq @ SlQ[:, 9:12]  # J_Q P J_Qᵀ (rows ω of J_ℓ P are P's)
+        q = X[:, Q]
+        C = quat.dcm(q)
+        Ct = np.swapaxes(C, -1, -2)
+        CC = C @ Ct
+        ka, kw = la @ la.T, lw @ lw.T  # products of the chain factors' rows
+        Sll[:, 0:3, 0:3] += ka[2, 2] * CC
+        Sll[:, 0:3, 3:6] += ka[2, 1] * CC
+        Sll[:, 3:6, 0:3] += ka[1, 2] * CC
+        Sll[:, 3:6, 3:6] += ka[1, 1] * CC
+        Sll[:, 0:3, 6:9] += ka[2, 0] * C
+        Sll[:, 6:9, 0:3] += ka[0, 2] * Ct
+        Sll[:, 3:6, 6:9] += ka[1, 0] * C
+        Sll[:, 6:9, 3:6] += ka[0, 1] * Ct
+        i3, i6 = np.arange(3), np.arange(6)
+        Sll[:, 6 + i3, 6 + i3] += ka[0, 0]
+        Sll[:, 9 + i3, 9 + i3] += kw[0, 0]
+        Sll[:, 12 + i6, 12 + i6] += gm[6:] ** 2
+        Xi = 0.5 * quat.xi_matrix(q)
+        SlQ[:, 9:12] += kw[0, 1] * np.swapaxes(Xi, -1, -2)
+        qh = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        SQQ += kw[1, 1] * (Xi @ np.swapaxes(Xi, -1, -2)) + qn**2 * (qh[:, :, None]
+                                                                    * qh[:, None, :])
+        joint = SinsJoint(SQQ, SlQ, Sll, gm[:6] ** 2, self._nl, self._li, self.model.n)
+        return self._belief(Xp, None, belief.log_weights, pending=True, joint=joint)
+
+    def _propose_sins(self, belief: MixtureBelief, y: Array, R: Array,
+                      rng: np.random.Generator, repairs: dict[str, int]
+                      ) -> tuple[Array, Array, Array, tuple[Array, Array], Array] | None:
+        """:meth:`_propose` on the blocks of :class:`SinsJoint` and the sparse H (equal to
+        the general path to rounding; also returns Σ Hᵀ). The factor of Σ_nn is
+        blkdiag(chol Σ_QQ, σ_s), L_ℓQ = Σ_ℓQ L_QQ⁻ᵀ, and P = Σ_ℓℓ − L_ℓQ L_ℓQᵀ is the Schur
+        complement formed directly (L_ℓℓ is never needed). None if Σ_QQ needs a repair: the
+        general path then repairs the whole joint."""
+        jt = belief.joint
+        assert jt is not None
+        m = belief.X
+        n, k = m.shape[0], self._nl.size
+        local: dict[str, int] = {}
+        LQ = batched_factor(jt.SQQ, local)
+        dQ = np.diagonal(LQ, axis1=-2, axis2=-1)
+        if local or np.any(dQ == 0.0):
+            return None
+        gs = np.sqrt(jt.s_var)
+        da, a, dw, wib, Hq = self.model.observe_blocks(m)  # type: ignore[attr-defined]
+        Yh = self.model.observe(m)
+        SQl = np.swapaxes(jt.SlQ, -1, -2)
+        HqT = np.swapaxes(Hq, -1, -2)
+        i3 = np.arange(3)
+        SHt = np.zeros((n, self.model.n, 6))  # Σ Hᵀ, [n, l] order
+        SHt[:, :4] = _ht(SQl, da, dw)
+        SHt[:, :4, 3:] += jt.SQQ @ HqT
+        SHt[:, 4 + i3, i3] = jt.s_var[:3] * a
+        SHt[:, 7 + i3, 3 + i3] = jt.s_var[3:] * wib
+        SHl = _ht(jt.Sll, da, dw)
+        SHl[:, :, 3:] += jt.SlQ @ HqT
+        SHt[:, k:] = SHl
+        S = _h(SHl, da, dw) + R
+        S[:, :3] += a[:, :, None] * SHt[:, 4:7]
+        S[:, 3:] += Hq @ SHt[:, :4] + wib[:, :, None] * SHt[:, 7:10]
+        LS = np.linalg.cholesky(S)
+        Bt = _forward(LS, np.concatenate([(y - Yh)[:, :, None],
+                                          np.swapaxes(SHt[:, :k], -1, -2)], axis=2))
+        e, Bn = Bt[:, :, 0], Bt[:, :, 1:]
+        mq = m[:, self._nl] + np.einsum("npk,np->nk", Bn, e)
+        Sq = -(np.swapaxes(Bn, -1, -2) @ Bn)
+        Sq[:, :4, :4] += jt.SQQ
+        Sq[:, 4 + np.arange(6), 4 + np.arange(6)] += jt.s_var
+        Lq = batched_factor(0.5 * (Sq + np.swapaxes(Sq, -1, -2)), repairs)
+        eps = rng.standard_normal((n, k))
+        xn = mq + np.einsum("nij,nj->ni", Lq, eps)
+        dq = np.diagonal(Lq, axis1=-2, axis2=-1)
+        zero = dq == 0.0  # deterministic components: _whiten's convention
+        zq = np.where(zero, 0.0, eps)
+        log_q = -0.5 * np.einsum("ni,ni->n", zq, zq) - np.log(np.where(zero, 1.0, dq)).sum(-1)
+        dx = xn - m[:, self._nl]
+        ZW = _forward(LQ, np.concatenate([dx[:, :4, None], SQl], axis=2))
+        zQ, W = ZW[:, :, 0], ZW[:, :, 1:]  # W = L_QQ⁻¹ Σ_Qℓ = L_ℓQᵀ
+        zs = dx[:, 4:] / gs
+        log_p = (-0.5 * (np.einsum("ni,ni->n", zQ, zQ) + np.einsum("ni,ni->n", zs, zs))
+                 - np.log(dQ).sum(-1) - np.log(gs).sum())
+        X = m.copy()
+        X[:, self._nl[:4]] += np.einsum("nij,nj->ni", LQ, zQ)
+        X[:, self._nl[4:]] += gs * zs
+        X[:, self._li] += np.einsum("nkl,nk->nl", W, zQ)
+        P = jt.Sll - np.swapaxes(W, -1, -2) @ W
+        P = 0.5 * (P + np.swapaxes(P, -1, -2))
+        self.model.normalize(X)
+        return X, P, log_p - log_q, (Yh, S), SHt
 
     def _move(self, X: Array, P: Array, idx: Array, rng: np.random.Generator,
               target: tuple[Array, Array]) -> Array:

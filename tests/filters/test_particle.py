@@ -390,3 +390,48 @@ def test_mpf_100_against_sckf(scenario: str) -> None:
     assert ratio <= ratio_meas + 0.02, ratio
     assert 0.5 * N_ERROR <= anees <= 1.1 * anees_meas, anees
     assert anees > 2.0 * N_ERROR  # still short of the issue's band: update MEASURED if fixed
+
+
+class _GeneralModel:
+    """The SINS model without its structure hooks: the MPF then takes its general path
+    (full F, G, H and LU solves), the reference for the structured one."""
+
+    def __init__(self, model: SinsModel) -> None:
+        self._m = model
+        self.n = model.n
+
+    def __getattr__(self, name: str):
+        if name in ("propagate_tangent_blocks", "observe_blocks", "process_noise_terms"):
+            raise AttributeError(name)
+        return getattr(self._m, name)
+
+
+def test_mpf_structured_path_equals_general_path() -> None:
+    """The structured predict/propose/update (block Jacobians, sparse H, written-out
+    triangular solves) changes nothing but rounding: same draws, weights, resamplings."""
+    m = SinsModel()
+    run = make_run(m, "circle", np.random.default_rng(3), duration_s=14)
+    fast, ref = MPF(m, particles=60), MPF(_GeneralModel(m), particles=60)  # type: ignore[arg-type]
+    assert fast._structured and not ref._structured
+    out = []
+    for f in (fast, ref):
+        g = np.random.default_rng(5)
+        b = f.initialize(run.x0, run.P0, rng=g)
+        b, _ = f.update(b, run.y[0], run.R, rng=g)
+        rec = []
+        for k in range(1, run.t.size):
+            if k == 6:  # two predicts in a row: the pending blocks are drawn without y
+                b = f.predict(b, 0.5, rng=g)
+                rec.append((b.mean, b.cov))
+                b = f.predict(b, 0.5, rng=g)
+                b, d = f.update(b, run.y[k], run.R, rng=g)
+            else:
+                b, d = f.step(b, 1.0, run.y[k], run.R, rng=g)
+            rec.append((b.X, b.P, b.log_weights, b.mean, b.cov, np.array([d.ess, d.nis])))
+        out.append(rec)
+    resampled = 0
+    for a, r in zip(*out, strict=True):
+        for u, v in zip(a, r, strict=True):
+            np.testing.assert_allclose(u, v, rtol=1e-9, atol=1e-9 * np.abs(v).max())
+        resampled += len(a) > 2 and bool(np.all(a[2] == a[2][0]))
+    assert resampled >= 2
