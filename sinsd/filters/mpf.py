@@ -467,11 +467,10 @@ class MPF(Filter):
         nu = y - Yh
         if self._structured:
             da, dw = 1.0 + X[:, SA], 1.0 + X[:, SW]
-            PCt = _ht(P, da, dw)
-            S = _h(PCt, da, dw) + R
+            CP = _h(P, da, dw)  # = (P Cᵀ)ᵀ, P symmetric
+            S = _ht(CP, da, dw) + R
             LS = np.linalg.cholesky(S)
-            Wt = _forward(LS, np.concatenate([nu[:, :, None], np.swapaxes(PCt, -1, -2)],
-                                             axis=2))
+            Wt = _forward(LS, np.concatenate([nu[:, :, None], CP], axis=2))
         else:
             C = self.model.observe_jacobian(X)[:, :, self._li]  # (N, p, l), exact: affine
             PCt = P @ np.swapaxes(C, -1, -2)  # (N, l, p)
@@ -639,22 +638,20 @@ class MPF(Filter):
         da, a, dw, wib, Hq = self.model.observe_blocks(m)  # type: ignore[attr-defined]
         Yh = self.model.observe(m)
         SQl = np.swapaxes(jt.SlQ, -1, -2)
-        HqT = np.swapaxes(Hq, -1, -2)
         i3 = np.arange(3)
-        SHt = np.zeros((n, self.model.n, 6))  # Σ Hᵀ, [n, l] order
-        SHt[:, :4] = _ht(SQl, da, dw)
-        SHt[:, :4, 3:] += jt.SQQ @ HqT
-        SHt[:, 4 + i3, i3] = jt.s_var[:3] * a
-        SHt[:, 7 + i3, 3 + i3] = jt.s_var[3:] * wib
-        SHl = _ht(jt.Sll, da, dw)
-        SHl[:, :, 3:] += jt.SlQ @ HqT
-        SHt[:, k:] = SHl
-        S = _h(SHl, da, dw) + R
-        S[:, :3] += a[:, :, None] * SHt[:, 4:7]
-        S[:, 3:] += Hq @ SHt[:, :4] + wib[:, :, None] * SHt[:, 7:10]
+        # H Σ (N, 6, n), [n, l] column order; built from rows of Σ (contiguous slices).
+        HS = np.zeros((n, 6, self.model.n))
+        HS[:, :, :4] = _h(jt.SlQ, da, dw)
+        HS[:, 3:, :4] += Hq @ jt.SQQ
+        HS[:, i3, 4 + i3] = jt.s_var[:3] * a
+        HS[:, 3 + i3, 7 + i3] = jt.s_var[3:] * wib
+        HS[:, :, k:] = _h(jt.Sll, da, dw)
+        HS[:, 3:, k:] += Hq @ SQl
+        S = _ht(HS[:, :, k:], da, dw) + R  # H Σ Hᵀ
+        S[:, :, :3] += HS[:, :, 4:7] * a[:, None, :]
+        S[:, :, 3:] += HS[:, :, :4] @ np.swapaxes(Hq, -1, -2) + HS[:, :, 7:10] * wib[:, None, :]
         LS = np.linalg.cholesky(S)
-        Bt = _forward(LS, np.concatenate([(y - Yh)[:, :, None],
-                                          np.swapaxes(SHt[:, :k], -1, -2)], axis=2))
+        Bt = _forward(LS, np.concatenate([(y - Yh)[:, :, None], HS[:, :, :k]], axis=2))
         e, Bn = Bt[:, :, 0], Bt[:, :, 1:]
         mq = m[:, self._nl] + np.einsum("npk,np->nk", Bn, e)
         Sq = -(np.swapaxes(Bn, -1, -2) @ Bn)
@@ -680,7 +677,7 @@ class MPF(Filter):
         P = jt.Sll - np.swapaxes(W, -1, -2) @ W
         P = 0.5 * (P + np.swapaxes(P, -1, -2))
         self.model.normalize(X)
-        return X, P, log_p - log_q, (Yh, S), SHt
+        return X, P, log_p - log_q, (Yh, S), np.swapaxes(HS, -1, -2)
 
     def _move(self, X: Array, P: Array, idx: Array, rng: np.random.Generator,
               target: tuple[Array, Array]) -> Array:
