@@ -14,6 +14,8 @@ from sinsd import __version__
 
 # name -> (module, one-line help). Keep sorted by the order a user meets them.
 COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("sinsd.cmd_run", "run the navigation daemon (default: the embedded SITL config)"),
+    "replay": ("sinsd.cmd_replay", "run the daemon's pipeline over a recorded log"),
     "bench": ("sinsd.bench", "time the filters' predict+update on the 28-state model"),
     "decode": ("sinsd.cmd_decode", "decode a bridge CAN log or MAVLink .tlog, one line a sample"),
     "echo": ("sinsd.cmd_echo", "subscribe to the daemon's Zenoh keys and print the payloads"),

@@ -283,7 +283,8 @@ class FilterConfig(_Section):
     step. ``on_overrun``: what an overrun does (SPEC §6.1). ``q_accel`` (m/s²)²/s and
     ``q_gyro`` (rad/s)²/s: PSDs of the specific-force and rate random walks.
     ``obs_floor_accel_mps2``/``obs_floor_gyro_radps``: lower bound on the SD of an epoch's
-    mean observation (per-sample SD / √count is floored at this)."""
+    mean observation (per-sample SD / √count is floored at this). ``seed``: the filter's
+    random generator (particle filters), so runs and replays are reproducible."""
 
     kind: FilterKind = "sckf"
     rate_hz: PosFloat = 1.0
@@ -291,6 +292,7 @@ class FilterConfig(_Section):
     on_overrun: OverrunPolicy = "warn"
     fallback: FilterKind = "ekf"
     particles: Annotated[int, Field(ge=1)] = 100
+    seed: Annotated[int, Field(ge=0)] = 0
     q_accel: NonNegFloat = 1e-4
     q_gyro: NonNegFloat = 1e-6
     obs_floor_accel_mps2: NonNegFloat = 5e-5

@@ -1,0 +1,173 @@
+"""Epochs on sensor time (SPEC §6.1): samples in, closed epochs out. No I/O, no clock of its own.
+
+Epoch ``k`` covers sensor time ``[k/rate, (k+1)/rate)``. It closes when the first sample at or
+after its end arrives; its observation is the mean of its valid samples, ``y = [accel (3)
+m/s², gyro (3) rad/s]``. A sample is anything with ``t_s``, ``accel_mps2``, ``gyro_radps`` and
+``flags`` (``drivers.types.ImuSample``, or a test's stand-in).
+
+Bad input is counted, never raised:
+
+=====================  =============================================================
+counter                what
+=====================  =============================================================
+``samples``            samples offered
+``rejected.nonfinite`` a NaN/inf time or reading: dropped
+``rejected.flagged``   a sample carrying one of ``invalid_flags`` (alarm, saturated)
+``time_backwards``     a sample older than the newest one seen: dropped
+``time_resets``        after ``reanchor_after`` consecutive backwards samples the grid is
+                       re-anchored on the new time base (a sensor/autopilot restart)
+``time_jumps``         a forward jump longer than ``max_jump_s``: the grid restarts there
+``gaps``               two consecutive samples further apart than ``gap_s``
+=====================  =============================================================
+
+Per-sample work is kept to a comparison and two appends (819.2 SPS for an hour replays in
+seconds); the mean and the finiteness check are vectorised at the epoch's close.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+INVALID_FLAGS = frozenset({"alarm", "saturated"})
+
+
+@dataclass(frozen=True, slots=True)
+class Epoch:
+    """One closed epoch. ``y`` is None when no sample in it was valid.
+
+    ``index``: grid index k (sensor time ``t_end = (k+1)/rate``); ``count``: valid samples;
+    ``rejected``: samples of this epoch dropped as invalid; ``partial``: the epoch did not
+    start with a sample near its start (first epoch, after a gap or a restart of the grid);
+    ``restart``: the time base changed before this epoch (reset or jump) — the estimate's
+    previous time does not apply; ``gap``: a gap between samples ended in it;
+    ``closed_at``: monotonic time of the close (s)."""
+
+    index: int
+    t_start: float
+    t_end: float
+    y: Array | None
+    count: int
+    rejected: int
+    partial: bool
+    restart: bool
+    gap: bool
+    closed_at: float
+
+
+@dataclass
+class _Open:
+    index: int
+    first_t: float
+    restart: bool
+    acc: list = field(default_factory=list)
+    gyr: list = field(default_factory=list)
+    rejected: int = 0
+    gap: bool = False
+
+
+class EpochBuilder:
+    """Groups samples into epochs of ``1/rate_hz`` seconds of sensor time."""
+
+    def __init__(self, rate_hz: float, *, invalid_flags: frozenset[str] = INVALID_FLAGS,
+                 gap_s: float = 0.05, max_jump_s: float = 60.0, reanchor_after: int = 50
+                 ) -> None:
+        if not rate_hz > 0:
+            raise ValueError("rate_hz must be > 0")
+        self.rate_hz = float(rate_hz)
+        self.invalid_flags = invalid_flags
+        self.gap_s, self.max_jump_s, self.reanchor_after = gap_s, max_jump_s, reanchor_after
+        self.counters: dict[str, int] = dict.fromkeys(
+            ("samples", "rejected.nonfinite", "rejected.flagged", "time_backwards",
+             "time_resets", "time_jumps", "gaps"), 0)
+        self._open: _Open | None = None
+        self._last_t: float | None = None
+        self._backwards_run = 0
+        self._restart_next = False
+        self.last_sample_at: float | None = None  # monotonic time of the newest valid sample
+
+    def _index(self, t: float) -> int:
+        return math.floor(t * self.rate_hz)
+
+    def add(self, samples: Iterable, now: float) -> list[Epoch]:
+        """Offer samples (in arrival order) received at monotonic time ``now``; returns the
+        epochs they close, oldest first."""
+        out: list[Epoch] = []
+        c = self.counters
+        bad_flags = self.invalid_flags
+        placed = False
+        for s in samples:
+            c["samples"] += 1
+            t = s.t_s
+            if not (t == t and abs(t) != math.inf):  # NaN or inf time: cannot be placed
+                c["rejected.nonfinite"] += 1
+                continue
+            last = self._last_t
+            if last is not None and t < last:
+                c["time_backwards"] += 1
+                self._backwards_run += 1
+                if self._backwards_run < self.reanchor_after:
+                    continue
+                c["time_resets"] += 1
+                self._restart(t)
+            gap = False
+            if last is not None and t - last > self.gap_s:
+                if t - last > self.max_jump_s:
+                    c["time_jumps"] += 1
+                    self._restart(t)
+                else:
+                    c["gaps"] += 1
+                    gap = True
+            self._backwards_run = 0
+            self._last_t = t
+            placed = True
+            op = self._open
+            k = self._index(t)
+            if op is None or k != op.index:
+                if op is not None:
+                    out.append(self._close(op, now))
+                op = self._open = _Open(k, t, self._restart_next)
+                self._restart_next = False
+            if gap:
+                op.gap = True
+            if s.flags and not bad_flags.isdisjoint(s.flags):
+                c["rejected.flagged"] += 1
+                op.rejected += 1
+                continue
+            op.acc.append(s.accel_mps2)
+            op.gyr.append(s.gyro_radps)
+        if placed:
+            self.last_sample_at = now
+        return out
+
+    def _restart(self, t: float) -> None:
+        """Drop the open epoch: its samples belong to a time base that no longer holds."""
+        self._open = None
+        self._restart_next = True
+        self._last_t = t
+
+    def _close(self, op: _Open, now: float) -> Epoch:
+        rejected = op.rejected
+        y = None
+        count = 0
+        if op.acc:
+            Y = np.hstack([np.asarray(op.acc, dtype=float), np.asarray(op.gyr, dtype=float)])
+            ok = np.isfinite(Y).all(axis=1)
+            count = int(ok.sum())
+            bad = len(ok) - count
+            if bad:
+                self.counters["rejected.nonfinite"] += bad
+                rejected += bad
+                Y = Y[ok]
+            if count:
+                y = Y.mean(axis=0)
+        t_start = op.index / self.rate_hz
+        partial = op.first_t - t_start > self.gap_s
+        return Epoch(op.index, t_start, (op.index + 1) / self.rate_hz, y, count, rejected,
+                     partial, op.restart, op.gap, now)

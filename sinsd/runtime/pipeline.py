@@ -1,0 +1,435 @@
+"""The runtime pipeline: items in, one output per closed epoch out (SPEC §6.1). No I/O.
+
+``Runtime.feed(items, now)`` takes what the sources polled (IMU samples, GNSS fixes, attitude
+priors, duck-typed, in stream order) and returns an :class:`Output` for every epoch they
+close; ``Runtime.tick(now)`` returns a health-only output while the sensor is silent (STALE).
+``now`` is the injected monotonic clock; the filter's step is timed with the same clock.
+
+Per epoch:
+
+1. WAIT_INIT until :class:`~sinsd.runtime.init.Initializer` has conditions and the epoch has
+   a valid observation; then ``initial_state`` with the epoch's mean reading as y0 and a first
+   update with it (the NED origin is the initial fix).
+2. Otherwise predict over the sensor time since the last step and update with the epoch's
+   mean (R = per-sample noise / count, floored). An epoch without valid samples predicts only.
+3. The deadline monitor times the step. Overrun policy: ``warn`` keeps the result; ``skip``
+   skips the update of the next epoch (and of this one, if its prediction alone used the
+   budget) — a prediction is published; ``fallback`` switches to ``settings.fallback``,
+   converting the belief through its mean and covariance.
+4. The guard: a step that raises or leaves a non-finite or non-PD estimate re-initialises the
+   filter from the last good estimate with the covariance × ``reinit_inflation``.
+5. Health: DEGRADED for an epoch with an overrun, a skipped update, a re-initialisation,
+   covariance repairs, rejected samples, source rejections, a gap, or fewer valid samples
+   than ``min_sample_fraction`` of the recent nominal count; else RUNNING. STALE while no
+   sample arrived for ``stale_timeout_s`` (host time), until samples return.
+
+Determinism: given the same items in the same order the outputs are identical (the
+particle filters' generator is seeded from ``settings.seed`` at initialisation), except for
+decisions taken on measured compute time (overruns), which depend on the machine.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sinsd.filters.base import Filter, FilterError
+from sinsd.model import ModelParams, SensorErrors, SinsModel, initial_state
+from sinsd.runtime.deadline import DeadlineMonitor
+from sinsd.runtime.epochs import Epoch, EpochBuilder
+from sinsd.runtime.guard import belief_problem, inflated
+from sinsd.runtime.init import InitialConditions, Initializer
+
+Array = NDArray[np.float64]
+log = logging.getLogger(__name__)
+
+WAIT_INIT, RUNNING, DEGRADED, STALE = "WAIT_INIT", "RUNNING", "DEGRADED", "STALE"
+STATES = (WAIT_INIT, RUNNING, DEGRADED, STALE)
+PARTICLE_FILTERS = ("pf", "mpf")
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What the runtime needs of the configuration (see :func:`settings_from_config`)."""
+
+    kind: str = "sckf"
+    fallback: str = "ekf"
+    on_overrun: str = "warn"
+    budget_ms: float = 200.0
+    rate_hz: float = 1.0
+    particles: int = 100
+    seed: int = 0
+    sensor: SensorErrors = field(default_factory=SensorErrors)
+    q_accel: float = 1e-4
+    q_gyro: float = 1e-6
+    obs_floor: tuple[float, ...] = (5e-5,) * 3 + (5e-5,) * 3  # SD floor [accel, gyro]
+    init_mode: str = "config"
+    config_ic: InitialConditions = field(default_factory=lambda: InitialConditions(
+        56.47, 84.95, 150.0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (3.0, 3.0, 5.0),
+        (0.1, 0.1, 0.1), (math.radians(1.0),) * 3))
+    min_accuracy_m: float = 5.0
+    max_velocity_accuracy_mps: float = 0.5
+    accel_sd_init: float = 1.0  # vague prior on the specific-force state, m/s²
+    rate_sd_init: float = 0.1  # vague prior on the rate state, rad/s
+    stale_timeout_s: float = 2.0
+    min_sample_fraction: float = 0.9
+    reinit_inflation: float = 10.0
+
+
+FilterFactory = Callable[[str, SinsModel, Settings], Filter]
+
+
+def default_filter_factory(name: str, model: SinsModel, settings: Settings) -> Filter:
+    """``make_filter`` from the registry; particle filters get ``settings.particles``."""
+    from sinsd.filters import make_filter
+
+    if name in PARTICLE_FILTERS:
+        return make_filter(name, model, particles=settings.particles)  # type: ignore[call-arg]
+    return make_filter(name, model)
+
+
+def check_filters(settings: Settings) -> None:
+    """Raise ValueError naming the key if a configured filter is not in this build."""
+    from sinsd.filters import FILTERS
+
+    for key, name in (("filter.kind", settings.kind), ("filter.fallback", settings.fallback)):
+        if name not in FILTERS and (key == "filter.kind" or settings.on_overrun == "fallback"):
+            raise ValueError(f"{key}: filter {name!r} is not available in this build; "
+                             f"available: {', '.join(FILTERS)}")
+
+
+@dataclass(frozen=True, slots=True)
+class Output:
+    """One epoch's (or one STALE tick's) result. ``x``/``P`` are None before initialisation
+    and for health-only outputs; ``origin`` = (lat0 deg, lon0 deg, h0 m) of the NED frame."""
+
+    kind: str  # "epoch" | "health"
+    epoch: int
+    t: float
+    filter: str
+    state: str
+    valid: bool
+    x: Array | None
+    P: Array | None
+    origin: tuple[float, float, float] | None
+    samples: int
+    nis: float | None
+    step_ms: float
+    budget_ms: float
+    overrun: bool
+    overruns_total: int
+    updated: bool
+    closed_at: float
+    counters: dict[str, int]
+    degraded: tuple[str, ...] = ()
+
+
+class Runtime:
+    """The pipeline's state between epochs (see the module docstring)."""
+
+    def __init__(self, settings: Settings, *, clock: Callable[[], float],
+                 filter_factory: FilterFactory = default_filter_factory) -> None:
+        self.settings = settings
+        self.clock = clock
+        self._factory = filter_factory
+        self.builder = EpochBuilder(settings.rate_hz)
+        self.initializer = self._make_initializer(settings)
+        self.deadline = DeadlineMonitor(settings.budget_ms, settings.on_overrun, clock)
+        self.counters: dict[str, int] = dict.fromkeys(
+            ("epochs", "steps", "updates", "skipped_updates", "fallbacks", "reinits",
+             "repairs", "stale", "recoveries", "init"), 0)
+        self.state = WAIT_INIT
+        self.model: SinsModel | None = None
+        self.filter: Filter | None = None
+        self.belief: object = None
+        self.t: float | None = None  # sensor time of the belief
+        self.origin: tuple[float, float, float] | None = None
+        self.rng: np.random.Generator | None = None
+        self._good: tuple[Array, Array, float] | None = None  # last estimate that passed
+        self._pub: tuple[Array, Array] | None = None  # what the next output reports
+        self._skip_next = False
+        self._recent = deque(maxlen=30)  # valid-sample counts of recent full epochs
+        self._epoch_base: int | None = None
+        self._last_epoch = -1
+        self._nis: float | None = None
+        self._source_counters: dict[str, int] = {}
+        self._source_rejected_seen = 0
+        self._started = clock()
+        self._stale_reported: float | None = None
+
+    # --- configuration -------------------------------------------------------------------
+    @staticmethod
+    def _make_initializer(s: Settings) -> Initializer:
+        return Initializer(mode=s.init_mode, config_ic=s.config_ic,
+                           min_accuracy_m=s.min_accuracy_m,
+                           max_velocity_accuracy_mps=s.max_velocity_accuracy_mps)
+
+    @property
+    def filter_name(self) -> str:
+        return self.filter.name if self.filter is not None else self.settings.kind
+
+    def reconfigure(self, new: Settings) -> None:
+        """Apply a reloaded configuration without losing the estimate: deadline and health
+        settings at once; a new epoch rate restarts the open epoch; a new filter, sensor
+        model or process noise rebuilds the filter from the belief's mean and covariance."""
+        old, self.settings = self.settings, new
+        self.deadline.budget_ms, self.deadline.policy = new.budget_ms, new.on_overrun
+        if new.rate_hz != old.rate_hz:
+            b = EpochBuilder(new.rate_hz)
+            b.counters = self.builder.counters
+            b.last_sample_at = self.builder.last_sample_at
+            self.builder = b
+            self._epoch_base = None
+            self._recent.clear()
+        if (new.init_mode, new.config_ic, new.min_accuracy_m, new.max_velocity_accuracy_mps) != \
+                (old.init_mode, old.config_ic, old.min_accuracy_m, old.max_velocity_accuracy_mps):
+            init = self._make_initializer(new)
+            init.counters = self.initializer.counters
+            self.initializer = init
+        model_changed = (new.sensor, new.q_accel, new.q_gyro) != (old.sensor, old.q_accel,
+                                                                   old.q_gyro)
+        if self.filter is not None and (model_changed or new.kind != old.kind
+                                        or new.particles != old.particles):
+            x, P = self.filter.mean_cov(self.belief)
+            if model_changed:
+                self.model = self._make_model(self.origin)
+            self.filter = self._factory(new.kind, self.model, new)
+            self.belief = self.filter.initialize(x, P, rng=self.rng)
+
+    def set_source_counters(self, counters: Mapping[str, int]) -> None:
+        """The sources' counters (flat, e.g. ``can.rejected.crc``), reported in health; new
+        ``.rejected.`` counts since the previous epoch make that epoch DEGRADED."""
+        self._source_counters = dict(counters)
+
+    # --- items in --------------------------------------------------------------------------
+    def feed(self, items: Iterable, now: float) -> list[Output]:
+        """Items in stream order, polled at monotonic time ``now``."""
+        out: list[Output] = []
+        run: list = []
+        for it in items:
+            if hasattr(it, "accel_mps2"):
+                run.append(it)
+                continue
+            if run:
+                out += self._epochs(run, now)
+                run = []
+            self.initializer.offer(it)
+        if run:
+            out += self._epochs(run, now)
+        return out
+
+    def _epochs(self, samples: list, now: float) -> list[Output]:
+        return [self._on_epoch(ep) for ep in self.builder.add(samples, now)]
+
+    def tick(self, now: float) -> Output | None:
+        """Health-only output while no sample arrived for ``stale_timeout_s``: on entering
+        STALE and then once per second."""
+        last = self.builder.last_sample_at
+        last = self._started if last is None else last
+        if now - last <= self.settings.stale_timeout_s:
+            return None
+        if self.state != STALE:
+            self.state = STALE
+            self.counters["stale"] += 1
+        elif self._stale_reported is not None and now - self._stale_reported < 1.0:
+            return None
+        self._stale_reported = now
+        t = self.t if self.t is not None else 0.0
+        return self._output("health", max(self._last_epoch, 0), t, None, now)
+
+    # --- one epoch -----------------------------------------------------------------------
+    def _epoch_number(self, ep: Epoch) -> int:
+        if self._epoch_base is None or ep.restart or ep.index - self._epoch_base <= \
+                self._last_epoch:
+            self._epoch_base = ep.index - (self._last_epoch + 1)
+        n = ep.index - self._epoch_base
+        self._last_epoch = n
+        return n
+
+    def _on_epoch(self, ep: Epoch) -> Output:
+        c = self.counters
+        c["epochs"] += 1
+        if self.state == STALE:
+            c["recoveries"] += 1
+        number = self._epoch_number(ep)
+        reasons: list[str] = []
+        if not ep.partial and not ep.gap:
+            self._recent.append(ep.count)
+        nominal = max(self._recent) if self._recent else 0
+        if ep.y is None:
+            reasons.append("no_samples")
+        elif not ep.partial and ep.count < self.settings.min_sample_fraction * nominal:
+            reasons.append("few_samples")
+        if ep.rejected:
+            reasons.append("rejected_samples")
+        if ep.gap or ep.partial:
+            reasons.append("gap")
+        src_rej = sum(v for k, v in self._source_counters.items() if ".rejected." in k)
+        if src_rej > self._source_rejected_seen:
+            reasons.append("source_rejections")
+        self._source_rejected_seen = src_rej
+
+        if self.filter is None:
+            ic = self.initializer.conditions()
+            if ic is None or ep.y is None:
+                self.state = WAIT_INIT
+                return self._output("epoch", number, ep.t_end, ep, ep.closed_at)
+            return self._initialise(ic, ep, number, reasons)
+        return self._step(ep, number, reasons)
+
+    def _make_model(self, origin: tuple[float, float, float] | None) -> SinsModel:
+        s = self.settings
+        lat, _, h = origin if origin is not None else (56.47, 0.0, 150.0)
+        return SinsModel(ModelParams(lat0_rad=math.radians(lat), h0_m=h, sensor=s.sensor,
+                                     q_accel=s.q_accel, q_gyro=s.q_gyro))
+
+    def _R(self, count: int) -> Array:
+        return self.model.obs_noise_cov(count, floor_sd=np.asarray(self.settings.obs_floor))
+
+    def _initialise(self, ic: InitialConditions, ep: Epoch, number: int,
+                    reasons: list[str]) -> Output:
+        s = self.settings
+        self.origin = (ic.lat_deg, ic.lon_deg, ic.alt_m)
+        self.model = self._make_model(self.origin)
+        self.filter = self._factory(s.kind, self.model, s)
+        self.rng = np.random.default_rng(np.random.SeedSequence(s.seed))
+        x0, P0 = initial_state(self.model, r_ned=np.zeros(3), v_ned=np.asarray(ic.v_ned),
+                               q=np.asarray(ic.q), y0=ep.y, pos_sd=np.asarray(ic.pos_sd),
+                               vel_sd=np.asarray(ic.vel_sd), att_sd_rad=np.asarray(ic.att_sd_rad),
+                               accel_sd=s.accel_sd_init, rate_sd=s.rate_sd_init)
+        self.counters["init"] += 1
+        self.belief = self.filter.initialize(x0, P0, rng=self.rng)
+        self.t = ep.t_end
+        self._good = (x0, P0, ep.t_end)
+        self._pub = (x0, P0)
+        return self._run_step(ep, number, reasons, predict=False)
+
+    def _step(self, ep: Epoch, number: int, reasons: list[str]) -> Output:
+        if ep.restart:
+            # The time base changed: the estimate's time is meaningless on the new one.
+            self._reinit("time_base", reasons)
+            self.t = ep.t_end
+            self._good = (self._good[0], self._good[1], ep.t_end)
+            return self._output("epoch", number, ep.t_end, ep, ep.closed_at, valid=False,
+                                reasons=reasons)
+        return self._run_step(ep, number, reasons, predict=True)
+
+    def _reinit(self, reason: str, reasons: list[str]) -> None:
+        x, P, t = self._good
+        x, P = inflated(x, P, self.settings.reinit_inflation)
+        self.belief = self.filter.initialize(x, P, rng=self.rng)
+        self.t = t
+        self._pub = (x, P)
+        self.counters["reinits"] += 1
+        key = "reinits." + reason
+        self.counters[key] = self.counters.get(key, 0) + 1
+        reasons.append("reinit")
+
+    def _run_step(self, ep: Epoch, number: int, reasons: list[str], *, predict: bool
+                  ) -> Output:
+        c, s, f, dl = self.counters, self.settings, self.filter, self.deadline
+        skip = s.on_overrun == "skip" and self._skip_next
+        updated = False
+        problem = None
+        diag = None
+        t0 = dl.start()
+        try:
+            with np.errstate(all="ignore"):
+                b = self.belief
+                if predict:
+                    b = f.predict(b, ep.t_end - self.t, rng=self.rng)
+                    if s.on_overrun == "skip" and dl.over(dl.elapsed_ms(t0)):
+                        skip = True
+                if ep.y is not None and not skip:
+                    b, diag = f.update(b, ep.y, self._R(ep.count), rng=self.rng)
+                    updated = True
+                x, P = f.mean_cov(b)
+            problem = belief_problem(x, P)
+        except (FilterError, np.linalg.LinAlgError, ValueError, FloatingPointError,
+                ZeroDivisionError) as exc:
+            problem = "filter_error"
+            log.warning("filter %s failed at t=%.3f: %s", f.name, ep.t_end, exc)
+        step_ms = dl.elapsed_ms(t0)
+        c["steps"] += 1
+        if skip and ep.y is not None:
+            c["skipped_updates"] += 1
+            reasons.append("skipped_update")
+            self._skip_next = False
+        valid = True
+        if problem is not None:
+            self._reinit(problem, reasons)
+            valid = False
+            updated = False
+        else:
+            self.belief, self.t = b, ep.t_end
+            self._good = (x, P, ep.t_end)
+            self._pub = (x, P)
+            if updated:
+                c["updates"] += 1
+                self._nis = float(diag.nis)
+                n_rep = sum(diag.repairs.values())
+                if n_rep:
+                    c["repairs"] += n_rep
+                    for k, v in diag.repairs.items():
+                        c["repairs." + k] = c.get("repairs." + k, 0) + v
+                    reasons.append("repairs")
+        overrun = dl.record(step_ms)
+        name = f.name
+        if overrun:
+            reasons.append("overrun")
+            if s.on_overrun == "skip":
+                self._skip_next = True
+            elif s.on_overrun == "fallback" and f.name != s.fallback:
+                self._fall_back()
+        return self._output("epoch", number, ep.t_end, ep, ep.closed_at, valid=valid,
+                            reasons=reasons, step_ms=step_ms, overrun=overrun,
+                            updated=updated, filter_name=name)
+
+    def _fall_back(self) -> None:
+        s = self.settings
+        x, P = self.filter.mean_cov(self.belief)
+        new = self._factory(s.fallback, self.model, s)
+        self.belief = new.initialize(x, P, rng=self.rng)
+        log.warning("deadline overrun: falling back from %s to %s", self.filter.name, new.name)
+        self.filter = new
+        self.counters["fallbacks"] += 1
+
+    # --- outputs ---------------------------------------------------------------------------
+    def all_counters(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        out.update(self.builder.counters)
+        out.update(self.initializer.counters)
+        out.update(self.counters)
+        out["overruns"] = self.deadline.overruns_total
+        out.update(self._source_counters)
+        return out
+
+    def _output(self, kind: str, number: int, t: float, ep: Epoch | None, closed_at: float,
+                *, valid: bool = True, reasons: list[str] | None = None, step_ms: float = 0.0,
+                overrun: bool = False, updated: bool = False,
+                filter_name: str | None = None) -> Output:
+        reasons = list(dict.fromkeys(reasons or ()))
+        if kind == "epoch" and self.filter is not None:
+            self.state = DEGRADED if reasons else RUNNING
+            for r in reasons:
+                key = "degraded." + r
+                self.counters[key] = self.counters.get(key, 0) + 1
+        x = P = None
+        if self.filter is not None and kind == "epoch":
+            x, P = self._pub
+        return Output(kind=kind, epoch=number, t=float(t), filter=filter_name or self.filter_name,
+                      state=self.state, valid=bool(valid and x is not None
+                                                   and self.state in (RUNNING, DEGRADED)),
+                      x=x, P=P, origin=self.origin, samples=ep.count if ep is not None else 0,
+                      nis=self._nis, step_ms=step_ms, budget_ms=self.deadline.budget_ms,
+                      overrun=overrun, overruns_total=self.deadline.overruns_total,
+                      updated=updated, closed_at=closed_at, counters=self.all_counters(),
+                      degraded=tuple(reasons))
+
+
