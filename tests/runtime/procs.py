@@ -79,6 +79,7 @@ class Notify:
         self.sock.bind(self.path)
         self.sock.settimeout(0.05)
         self.messages: list[str] = []
+        self.times: list[float] = []  # monotonic receive time of each message
         self._stop = False
         self._t = threading.Thread(target=self._read, daemon=True)
         self._t.start()
@@ -86,7 +87,9 @@ class Notify:
     def _read(self) -> None:
         while not self._stop:
             try:
-                self.messages.append(self.sock.recv(4096).decode())
+                m = self.sock.recv(4096).decode()
+                self.times.append(time.monotonic())
+                self.messages.append(m)
             except (TimeoutError, OSError):
                 continue
 
@@ -98,6 +101,10 @@ class Notify:
             if line in m.split("\n"):
                 return i
         return -1
+
+    def times_of(self, line: str) -> list[float]:
+        return [t for t, m in zip(self.times, self.messages, strict=False)
+                if line in m.split("\n")]
 
     def close(self) -> None:
         self._stop = True
