@@ -83,9 +83,12 @@ def test_dropout_goes_stale_and_recovers(run):
 
 
 def test_budget_too_small_falls_back_once(run):
+    # Zenoh may drop a payload under load (the publisher never blocks): judge by epoch
     timing = run["sub"].of("timing")
-    assert timing[0]["overrun"] and timing[0]["filter"] == "sckf"
-    assert all(t["filter"] == "ekf" for t in timing[1:])
-    assert timing[-1]["overruns_total"] == len(timing)  # ekf overruns 10 µs too: counted
+    assert all(t["overrun"] for t in timing)
+    assert all(t["filter"] == ("sckf" if t["epoch"] == 0 else "ekf") for t in timing)
+    last = timing[-1]
+    h = [h for h in run["sub"].of("health") if h["epoch"] == last["epoch"]][-1]
+    assert last["overruns_total"] == h["counters"]["steps"]  # ekf overruns 10 µs too
     assert _counters(run)["fallbacks"] == 1
-    assert all(p["filter"] == "ekf" for p in run["sub"].of("pose")[1:])
+    assert all(p["filter"] == "ekf" for p in run["sub"].of("pose") if p["epoch"] > 0)

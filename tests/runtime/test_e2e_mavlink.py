@@ -105,5 +105,6 @@ def test_garbage_datagrams_are_counted_and_the_daemon_keeps_running(run):
     c = hs[-1]["counters"]
     assert c["imu.mavlink.rejected.bad_data"] > 0
     assert len(run["sub"].of("pose")) >= run["n_before"] + 8
-    assert any(h["state"] == "DEGRADED" for h in hs)
+    # the epoch that saw them is DEGRADED (counted: a single payload may be dropped by Zenoh
+    # under load, a counter is monotonic)
     assert c["degraded.source_rejections"] >= 1

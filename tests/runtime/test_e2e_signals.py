@@ -55,7 +55,7 @@ def test_reload_bad_then_good_then_sigterm(tmp_path):
         cfg_path.write_text(good.replace("budget_ms = 200.0", "budget_ms = 150.0"))
         d.signal(signal.SIGHUP)
         assert wait_for(lambda: sub.of("timing")[-1]["budget_ms"] == 150.0, 10)
-        assert sub.of("health")[-1]["counters"].get("reloads.ok") == 1
+        assert wait_for(lambda: sub.of("health")[-1]["counters"].get("reloads.ok") == 1, 5)
         epochs = [p["epoch"] for p in sub.of("pose")]
         assert epochs == sorted(epochs) and len(set(epochs)) == len(epochs)
 
