@@ -27,6 +27,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="particle counts for particle filters, e.g. 100,1000 (keys name@N)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--daemon", default="", metavar="WHAT",
+                   help="benchmark the running daemon instead: comma-separated cpu, latency, "
+                        "replay (see sinsd.bench_daemon); --filters' first name is used")
+    p.add_argument("--replay-log", default="/tmp/sinsd-bench/hour.blf", metavar="FILE",
+                   help="CAN log for --daemon replay (made by `sinsd sim --out` if missing)")
+    p.add_argument("--replay-duration", type=float, default=3600.0, metavar="S",
+                   help="length of the log to make for --daemon replay")
 
 
 def machine_info() -> dict[str, object]:
@@ -77,7 +84,37 @@ def _takes_particles(name: str) -> bool:
     return name in ("pf", "mpf")
 
 
+def run_daemon_benchmarks(args: argparse.Namespace) -> int:
+    from sinsd import bench_daemon as bd
+
+    kind = args.filters.split(",")[0].strip() if args.filters != DEFAULT_FILTERS else "sckf"
+    out: dict[str, object] = {}
+    for what in (w.strip() for w in args.daemon.split(",") if w.strip()):
+        if what == "cpu":
+            out["cpu"] = bd.daemon_cpu(kind=kind)
+        elif what == "latency":
+            out["latency"] = bd.pose_latency(kind=kind)
+        elif what == "replay":
+            out["replay"] = bd.replay_speed(log_path=args.replay_log,
+                                            duration_s=args.replay_duration, kind=kind)
+        else:
+            raise SystemExit(f"sinsd bench: --daemon {what!r}; expected cpu, latency, replay")
+    if args.json:
+        print(json.dumps({"daemon": out, "machine": machine_info()}))
+        return 0
+    for what, r in out.items():
+        key = {"cpu": "cpu_percent", "latency": "latency_ms", "replay": "wall_s"}[what]
+        s = r[key]
+        extra = f"  p99 {r['p99_ms']:.2f}" if what == "latency" else ""
+        print(f"{what:<8} {key:<12} median {s['median']:8.2f}  IQR {s['iqr']:7.2f}  "
+              f"min {s['min']:8.2f}  max {s['max']:8.2f}  n {s['n']}{extra}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.daemon:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+        return run_daemon_benchmarks(args)
     if args.steps < 200:
         raise SystemExit("sinsd bench: --steps must be >= 200")
     names = [n.strip() for n in args.filters.split(",") if n.strip()]

@@ -64,10 +64,13 @@ def make_sources(cfg: Config) -> list[tuple[str, Any]]:
     imu, gnss = cfg.imu, cfg.gnss
     mount = cfg.sensor.mounting.rotation()
     if imu.source == "can":
+        from sinsd.slcan_bus import make_bus
+
         c = imu.can
         src = get_source("can")(interface=c.interface, channel=c.channel, bitrate=c.bitrate,
                                 bus_options=dict(c.options), scale=_scale(cfg), mounting=mount,
-                                record_path=_record_path(cfg, ".blf", "imu"))
+                                record_path=_record_path(cfg, ".blf", "imu"),
+                                bus_factory=make_bus)
     elif imu.source == "mavlink":
         src = _mavlink(imu.mavlink, cfg, "imu")
     elif imu.source == "replay":

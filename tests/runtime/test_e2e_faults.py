@@ -29,7 +29,8 @@ def run(tmp_path_factory):
     notify = Notify()
     sim, pty = start_pty_sim(tmp, "--scenario", "static", "--seed", "5", "--duration",
                              str(SIM_S), "--faults", FAULTS)
-    imu = f'[imu]\nsource = "can"\n[imu.can]\ninterface = "slcan"\nchannel = "{pty}"\n'
+    # the block-reading slcan bus (the CAN test uses python-can's own)
+    imu = f'[imu]\nsource = "can"\n[imu.can]\ninterface = "sinsd_slcan"\nchannel = "{pty}"\n'
     cfg = toml_config(zenoh_connect=sub.endpoint, imu=imu, vehicle="e2efault",
                       filter_='on_overrun = "fallback"\nfallback = "ekf"\n',
                       runtime="stale_timeout_s = 2.0\n").replace("budget_ms = 200.0",
