@@ -9,8 +9,13 @@ figures; ``sinsd bench --daemon`` prints them. Real processes on loopback, as in
   wrote the first frame of each new epoch, the moment the daemon can close the previous one.
   The figure therefore includes the pty, decoding, the filter step and Zenoh.
 - :func:`replay_speed`: wall time of ``sinsd replay LOG --speed max`` (Zenoh publishing as
-  live) over a log made by ``sinsd sim --out`` (default one hour at 819.2 SPS; generating it
-  takes minutes, so it is cached at ``log_path``).
+  live) over a one-hour 819.2 SPS bridge log, cached at ``log_path``. The log is made by
+  :func:`make_can_log`, the drivers' ``SimBridge`` and python-can ``Logger`` exactly as
+  ``sinsd sim --out`` does, with one difference: ``sinsd.sim.truth.trajectory`` integrates
+  from t = 0 on every call and SimBridge calls it per 0.3-s chunk, so ``sinsd sim --out``
+  needs O(T²) time (about an hour of CPU for an hour of log). For the static scenario the
+  truth is constant, and :func:`make_can_log` evaluates it at chunk-relative times: the same
+  values, so the same frames (checked by a test against ``sinsd sim --out``).
 
 Medians and spreads (min–max, IQR) only: this is a 2-core machine shared with other work.
 """
@@ -234,6 +239,38 @@ def pose_latency(*, kind: str = "sckf", rate_hz: float = 5.0, duration_s: float 
         os.close(slave)
 
 
+def make_can_log(path: str | Path, *, duration_s: float, seed: int = 0) -> Path:
+    """A bridge log of the static scenario, frame for frame what ``sinsd sim --scenario
+    static --seed SEED --duration S --out PATH`` writes, in linear time (module docstring)."""
+    import can
+
+    from drivers.sim import SimBridge
+    from sinsd.model import TABLE1
+    from sinsd.sim.truth import trajectory
+
+    gen = SimBridge(scenario="static", seed=seed, sensor=TABLE1)
+
+    def truth(t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        return trajectory("static", t - t.min() if t.size else t,
+                          lat0_rad=gen.lat0_rad, h0_m=gen.h0_m)
+
+    gen.truth = truth  # constant in time: shifting the times changes nothing
+    path = Path(path)
+    logger = can.Logger(str(path))
+    try:
+        t_sim = 0.0
+        while t_sim < duration_s:  # the slicing of `sinsd sim --out`
+            t_next = min(duration_s, t_sim + 0.25)
+            for t, c, d in gen.frames_until(t_next):
+                logger(can.Message(timestamp=t, arbitration_id=c, data=d,
+                                   is_extended_id=False, dlc=len(d)))
+            t_sim = t_next
+    finally:
+        logger.stop()
+    return path
+
+
 def replay_speed(*, log_path: str | Path = "/tmp/sinsd-bench/hour.blf",
                  duration_s: float = 3600.0, kind: str = "sckf", repeats: int = 3
                  ) -> dict[str, object]:
@@ -243,9 +280,7 @@ def replay_speed(*, log_path: str | Path = "/tmp/sinsd-bench/hour.blf",
     if not log.exists():
         log.parent.mkdir(parents=True, exist_ok=True)
         t0 = time.monotonic()
-        subprocess.run([sys.executable, "-m", "sinsd.cmd_sim", "--scenario", "static",
-                        "--duration", str(duration_s), "--out", str(log)], cwd=ROOT,
-                       env=_env(), check=True)
+        make_can_log(log, duration_s=duration_s)
         gen_s = time.monotonic() - t0
     else:
         gen_s = None
