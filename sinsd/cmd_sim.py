@@ -16,7 +16,8 @@ import argparse
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default="circle", choices=("accel", "circle", "static"))
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--duration", type=float, default=60.0, metavar="S")
+    parser.add_argument("--duration", type=float, default=60.0, metavar="S",
+                        help="sim seconds to send (inf: until interrupted)")
     parser.add_argument("--sensor", default="table1", choices=("table1", "table2"))
     parser.add_argument("--speed", default=None, metavar="1|max",
                         help="real-time factor or 'max' (default: 1 on a link, max to --out)")
@@ -94,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
                 t_next = min(args.duration, t_sim + 0.25)
             else:
                 t_next = min(args.duration, (time.monotonic() - t0) * speed)
-                if t_next - t_sim < 0.005:
+                if t_next - t_sim < 0.005 and t_next < args.duration:
                     time.sleep(0.005)
                     continue
             produce(t_next)
@@ -143,6 +144,9 @@ def _can_sink(args):
                 os.read(master, 4096)  # drain the reader's commands
 
         def finish() -> None:
+            import time
+
+            time.sleep(0.3)  # let the reader drain the pty before the hang-up discards it
             os.close(master)
             os.close(slave)
 
