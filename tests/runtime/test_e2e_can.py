@@ -47,9 +47,8 @@ def live_run(tmp_path_factory):
                      str(tmp / "live.jsonl"), notify=notify)
     try:
         assert wait_for(lambda: notify.has("READY=1") or not d.alive(), 30), d.stderr
-        # the last full epoch closes at SIM_S - 0.2 (the one ending at SIM_S stays open).
-        # ``sinsd sim`` may not exit by itself at the end of --duration (drivers issue):
-        # stop it once the stream has been delivered.
+        # the last full epoch closes at SIM_S - 0.2 (the one ending at SIM_S stays open);
+        # once it is out the stream has been delivered: stop the simulator
         assert wait_for(lambda: any(p["t"] >= SIM_S - 0.21 for p in sub.of("pose")), 60), \
             d.stderr[-3000:]
         sim.stop()
