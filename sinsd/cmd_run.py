@@ -50,6 +50,9 @@ def run_daemon(cfg, args: argparse.Namespace, *, config_path) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"sinsd: {exc}", file=sys.stderr)
         return 2
+    except (OSError, RuntimeError) as exc:  # a bus, link, log or port that cannot be opened
+        print(f"sinsd: cannot start: {exc}", file=sys.stderr)
+        return 1
     finally:
         if est is not None:
             est.close()
