@@ -45,8 +45,8 @@ def replay_config(cfg, path: str, speed: str):
                         source="sinsd replay")
     imu: ImuConfig = cfg.imu.model_copy(update={"source": "replay", "replay": rep})
     gnss: GnssConfig = cfg.gnss
-    if gnss.source == "sim" or (gnss.source == "mavlink" and not path.lower().rstrip(".gz")
-                                .endswith(".tlog")):
+    is_tlog = path.lower().removesuffix(".gz").endswith(".tlog")
+    if gnss.source == "sim" or (gnss.source == "mavlink" and not is_tlog):
         gnss = gnss.model_copy(update={"source": "config"})
     return cfg.model_copy(update={"imu": imu, "gnss": gnss, "record": RecordConfig()})
 

@@ -37,8 +37,9 @@ def run(tmp_path_factory):
     notify = Notify()
     imu = f'[imu]\nsource = "mavlink"\n[imu.mavlink]\nurl = "{url}"\n'
     gnss = f'[gnss]\nsource = "mavlink"\nmin_accuracy_m = 3.0\n[gnss.mavlink]\nurl = "{url}"\n'
-    d = start_daemon(tmp, toml_config(zenoh_connect=sub.endpoint, imu=imu, gnss=gnss,
-                                      vehicle="e2emav"), notify=notify)
+    cfg = toml_config(zenoh_connect=sub.endpoint, imu=imu, gnss=gnss, vehicle="e2emav",
+                      record=f'path = "{tmp / "rec"}"')
+    d = start_daemon(tmp, cfg, "--estimates", str(tmp / "live.jsonl"), notify=notify)
     sim = None
     try:
         assert wait_for(lambda: notify.has("READY=1") or not d.alive(), 30), d.stderr
@@ -59,7 +60,8 @@ def run(tmp_path_factory):
         assert wait_for(lambda: len(sub.of("pose")) >= n_before + 8, 30), d.stderr[-3000:]
         assert d.alive()
         rc, took = d.stop()
-        yield {"sub": sub, "rc": rc, "took": took, "daemon": d, "n_before": n_before}
+        yield {"sub": sub, "rc": rc, "took": took, "daemon": d, "n_before": n_before,
+               "tmp": tmp, "config": cfg}
     finally:
         d.close()
         if sim is not None:
@@ -108,3 +110,21 @@ def test_garbage_datagrams_are_counted_and_the_daemon_keeps_running(run):
     # the epoch that saw them is DEGRADED (counted: a single payload may be dropped by Zenoh
     # under load, a counter is monotonic)
     assert c["degraded.source_rejections"] >= 1
+
+
+def test_replay_of_the_recorded_tlog_equals_live_bit_for_bit(run, tmp_path):
+    """The recorder keeps every well-framed packet (not the garbage), GNSS and attitude
+    included: replaying the .tlog initialises and steps exactly as the live run did."""
+    tmp = run["tmp"]
+    logs = sorted((tmp / "rec").glob("*.tlog"))
+    assert len(logs) == 1
+    live = [json.loads(x) for x in (tmp / "live.jsonl").read_text().splitlines()]
+    d = start_daemon(tmp_path, run["config"], str(logs[0]), "--speed", "max", "--estimates",
+                     str(tmp_path / "replay.jsonl"), command="replay", name="replay")
+    assert d.p.wait(60) == 0, d.stderr
+    d.close()
+    replay = [json.loads(x) for x in (tmp_path / "replay.jsonl").read_text().splitlines()]
+    assert len(live) >= 10 and len(replay) == len(live)
+    for a, b in zip(live, replay, strict=True):
+        assert (a["epoch"], a["t"]) == (b["epoch"], b["t"])
+        assert a["x"] == b["x"] and a["P"] == b["P"]
