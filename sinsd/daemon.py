@@ -145,13 +145,19 @@ class Daemon:
         from sinsd.publish.build import estimate_payloads, health_payload, timing_payload
 
         pub = self.publisher
-        est = estimate_payloads(out) if out.kind == "epoch" else None
-        if est is not None:
-            for p in est:
-                pub.publish(p)
-        if out.kind == "epoch" and out.x is not None:
-            pub.publish(timing_payload(out, latency_ms=(self.clock() - out.closed_at) * 1e3))
-        pub.publish(health_payload(out))
+        try:
+            est = estimate_payloads(out) if out.kind == "epoch" else None
+            if est is not None:
+                for p in est:
+                    pub.publish(p)
+            if out.kind == "epoch" and out.x is not None:
+                pub.publish(timing_payload(out,
+                                           latency_ms=(self.clock() - out.closed_at) * 1e3))
+            pub.publish(health_payload(out))
+        except ValueError as exc:  # a payload the schema refuses: a bug, never a crash
+            c = self.runtime.counters
+            c["publish.rejected"] = c.get("publish.rejected", 0) + 1
+            log.error("epoch %d: payload rejected: %s", out.epoch, exc)
         if out.kind != "epoch":
             return
         if out.overrun:
@@ -162,7 +168,10 @@ class Daemon:
             self.notifier.watchdog()
             self._wd_last = now
         if self._status_out is not None and self.cfg.runtime.status_line:
-            print(status_line(out), file=self._status_out, flush=True)
+            try:
+                print(status_line(out), file=self._status_out, flush=True)
+            except OSError:  # stdout closed (a pipe that went away): keep navigating
+                self._status_out = None
         if self.estimates is not None and out.x is not None:
             rec = {"epoch": out.epoch, "t": out.t, "filter": out.filter, "state": out.state,
                    "x": out.x.tolist(), "P": out.P.ravel().tolist()}

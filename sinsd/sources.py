@@ -81,6 +81,9 @@ def make_sources(cfg: Config) -> list[tuple[str, Any]]:
         from sinsd.runtime.settings import sensor_errors
 
         s, g = imu.sim, gnss.config
+        if s.via == "direct":
+            log.warning("imu.sim.via = \"direct\" is not available: the simulated bridge "
+                        "always goes through a virtual CAN bus and the bridge decoder")
         if cfg.record.path:
             log.warning("record.path: the in-process simulator is not recorded (use "
                         "`sinsd sim --out` to make a log)")

@@ -13,6 +13,7 @@ counter                what
 ``samples``            samples offered
 ``rejected.nonfinite`` a NaN/inf time or reading: dropped
 ``rejected.flagged``   a sample carrying one of ``invalid_flags`` (alarm, saturated)
+``rejected.malformed`` a reading that is not 3 numbers
 ``time_backwards``     a sample older than the newest one seen: dropped
 ``time_resets``        after ``reanchor_after`` consecutive backwards samples the grid is
                        re-anchored on the new time base (a sensor/autopilot restart)
@@ -84,7 +85,8 @@ class EpochBuilder:
         self.invalid_flags = invalid_flags
         self.gap_s, self.max_jump_s, self.reanchor_after = gap_s, max_jump_s, reanchor_after
         self.counters: dict[str, int] = dict.fromkeys(
-            ("samples", "rejected.nonfinite", "rejected.flagged", "time_backwards",
+            ("samples", "rejected.nonfinite", "rejected.flagged", "rejected.malformed",
+             "time_backwards",
              "time_resets", "time_jumps", "gaps"), 0)
         self._open: _Open | None = None
         self._last_t: float | None = None
@@ -153,21 +155,38 @@ class EpochBuilder:
         self._last_t = t
 
     def _close(self, op: _Open, now: float) -> Epoch:
-        rejected = op.rejected
         y = None
         count = 0
         if op.acc:
-            Y = np.hstack([np.asarray(op.acc, dtype=float), np.asarray(op.gyr, dtype=float)])
+            try:
+                Y = np.hstack([np.asarray(op.acc, dtype=float),
+                               np.asarray(op.gyr, dtype=float)])
+            except (ValueError, TypeError):  # a reading that is not 3 numbers: drop it
+                Y = self._regular(op)
             ok = np.isfinite(Y).all(axis=1)
             count = int(ok.sum())
             bad = len(ok) - count
             if bad:
                 self.counters["rejected.nonfinite"] += bad
-                rejected += bad
+                op.rejected += bad
                 Y = Y[ok]
             if count:
                 y = Y.mean(axis=0)
         t_start = op.index / self.rate_hz
         partial = op.first_t - t_start > self.gap_s
-        return Epoch(op.index, t_start, (op.index + 1) / self.rate_hz, y, count, rejected,
+        return Epoch(op.index, t_start, (op.index + 1) / self.rate_hz, y, count, op.rejected,
                      partial, op.restart, op.gap, now)
+
+    def _regular(self, op: _Open) -> Array:
+        """Rows of the epoch whose readings are 3 numbers each; the rest counted malformed."""
+        rows = []
+        for a, g in zip(op.acc, op.gyr, strict=True):
+            try:
+                r = np.concatenate([np.asarray(a, dtype=float).reshape(3),
+                                    np.asarray(g, dtype=float).reshape(3)])
+            except (ValueError, TypeError):
+                self.counters["rejected.malformed"] += 1
+                op.rejected += 1
+                continue
+            rows.append(r)
+        return np.asarray(rows, dtype=float).reshape(-1, 6)

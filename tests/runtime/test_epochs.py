@@ -78,3 +78,12 @@ def test_last_sample_time_follows_the_clock_of_arrival():
     assert b.last_sample_at == 7.0
     b.add([], now=9.0)
     assert b.last_sample_at == 7.0
+
+
+def test_malformed_readings_are_dropped_and_counted():
+    ss = samples(0.0, 1.02)
+    bad = [Sample(0.491, np.zeros(2), np.zeros(3)), Sample(0.492, np.zeros(3), "x")]
+    b = EpochBuilder(1.0)
+    (e,) = b.add(ss[:50] + bad + ss[50:], now=0.0)
+    assert e.count == 100 and e.rejected == 2
+    assert b.counters["rejected.malformed"] == 2
