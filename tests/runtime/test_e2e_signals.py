@@ -63,6 +63,9 @@ def test_reload_bad_then_good_then_sigterm(tmp_path):
         assert rc == 0 and took < 2.0, d.stderr[-2000:]
         assert notify.has("STOPPING=1")
         assert "Traceback" not in d.stderr
+        lines = [x for x in d.stdout.splitlines() if x.startswith("epoch")]
+        assert len(lines) >= 5  # one status line per epoch: state, filter, position, σ, step
+        assert all(" sckf " in x and "pos N" in x and "σ" in x and " ms" in x for x in lines)
     finally:
         d.close()
         sub.close()
