@@ -3,6 +3,7 @@ computer, ``virtual`` in-process, ``slcan`` on a pty across processes)."""
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -12,6 +13,8 @@ from numpy.typing import ArrayLike
 from drivers.adis16354 import AdisScale
 from drivers.bridge import BridgeDecoder, BridgeStatus
 from drivers.types import Counters, Item
+
+_log = logging.getLogger(__name__)
 
 
 class CanBridgeSource:
@@ -54,6 +57,7 @@ class CanBridgeSource:
         self._retry_at = 0.0
         self._clock, self._sleep = clock, sleep
         self._opened_once = bus is not None
+        self._failures = 0  # consecutive failed opens (for the log, not a counter)
         self._closed = False
 
     @property
@@ -86,11 +90,22 @@ class CanBridgeSource:
                 import can
 
                 self._bus = can.Bus(**self._bus_kwargs)
-        except Exception:
+        except Exception as e:
             self.counters.inc("bus_errors")
             self._bus = None
             self._schedule_retry()
+            self._failures += 1
+            if self._failures & (self._failures - 1) == 0:  # 1st, 2nd, 4th, 8th… failure
+                _log.warning("CAN bus %s/%s cannot be opened (%s: %s); retrying with "
+                             "back-off (failure %d)", self._bus_kwargs.get("interface"),
+                             self._bus_kwargs.get("channel"), type(e).__name__, e,
+                             self._failures)
             return False
+        if self._failures:
+            _log.info("CAN bus %s/%s open after %d failed attempts",
+                      self._bus_kwargs.get("interface"), self._bus_kwargs.get("channel"),
+                      self._failures)
+            self._failures = 0
         if self._opened_once:
             self.counters.inc("reconnects")
         self._opened_once = True
