@@ -1,0 +1,54 @@
+"""The config -> sources adapter and the replay configuration (nothing opened)."""
+
+from __future__ import annotations
+
+import pytest
+
+from sinsd.cmd_replay import replay_config
+from sinsd.config import ConfigError, load_config, parse_config
+from sinsd.sources import make_sources
+
+
+def _cfg(**tables):
+    return parse_config(tables)
+
+
+def test_embedded_default_is_the_simulated_bridge():
+    (role, src), = make_sources(load_config(None))
+    assert role == "imu" and src.kind == "sim"
+
+
+def test_one_mavlink_link_serves_imu_and_gnss():
+    url = "udpin:127.0.0.1:14999"
+    srcs = make_sources(_cfg(imu={"source": "mavlink", "mavlink": {"url": url}},
+                             gnss={"source": "mavlink", "mavlink": {"url": url}}))
+    assert [r for r, _ in srcs] == ["imu"]
+    srcs = make_sources(_cfg(imu={"source": "can"},
+                             gnss={"source": "mavlink", "mavlink": {"url": url}}))
+    assert [(r, s.kind) for r, s in srcs] == [("imu", "can"), ("gnss", "mavlink")]
+
+
+def test_gnss_sim_needs_the_simulated_imu():
+    with pytest.raises(ConfigError, match=r"gnss\.source"):
+        make_sources(_cfg(imu={"source": "can"}, gnss={"source": "sim"}))
+
+
+def test_can_source_uses_the_block_reading_slcan_factory():
+    from sinsd.slcan_bus import make_bus
+
+    (_, src), = make_sources(_cfg(imu={"source": "can", "can": {"interface": "sinsd_slcan",
+                                                                  "channel": "/dev/null"}}))
+    assert src._factory is make_bus
+
+
+def test_replay_config_takes_gnss_from_a_tlog_or_the_config(tmp_path):
+    flight = load_config("config/sinsd.toml")
+    r = replay_config(flight, "x.tlog", "max")
+    assert (r.imu.source, r.imu.replay.path, r.imu.replay.speed) == ("replay", "x.tlog", "max")
+    assert r.gnss.source == "mavlink" and r.record.path == ""
+    assert replay_config(flight, "x.tlog.gz", "2").gnss.source == "mavlink"
+    assert replay_config(flight, "x.blf", "1").gnss.source == "config"
+    with pytest.raises(ConfigError, match="--speed"):
+        replay_config(flight, "x.blf", "fast")
+    (role, src), = make_sources(replay_config(flight, "x.blf", "max"))
+    assert role == "imu" and src.kind == "replay"
