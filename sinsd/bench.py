@@ -153,15 +153,16 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_io() -> dict[str, object]:
+def run_io(*, frames: int = 200_000, messages: int = 50_000, latency_n: int = 1000,
+           repeats: int = 5) -> dict[str, object]:
     """Input/output benchmarks: bridge decode and MAVLink parse rates (one core, medians over
     repeats), and epoch-close → subscriber latency of the pose over loopback Zenoh."""
     from drivers.bench import bench_bridge_decode, bench_mavlink_parse
     from sinsd.publish.bench import measure_latency
 
-    return {"bridge_decode": bench_bridge_decode(200_000, repeats=5, with_cantools=False),
-            "mavlink_parse": bench_mavlink_parse(50_000, repeats=5),
-            "zenoh_pose_latency": measure_latency(1000, rate_hz=100.0)}
+    return {"bridge_decode": bench_bridge_decode(frames, repeats=repeats, with_cantools=False),
+            "mavlink_parse": bench_mavlink_parse(messages, repeats=repeats),
+            "zenoh_pose_latency": measure_latency(latency_n, rate_hz=100.0)}
 
 
 def format_io(io: dict) -> str:

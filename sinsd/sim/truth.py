@@ -92,7 +92,11 @@ def trajectory(scenario: str, t: ArrayLike, *, lat0_rad: float = math.radians(56
     t = np.atleast_1d(np.asarray(t, dtype=float))
     if t.size and (t.min() < 0 or not np.all(np.isfinite(t))):
         raise ValueError("trajectory times must be finite and >= 0")
-    f_b, w_nb, sol = _solve(scenario, lat0_rad, h0_m, float(t.max()) if t.size else 0.0)
+    t_end = float(t.max()) if t.size else 0.0
+    # Solve to a horizon that doubles as needed, so a simulator asking for successive chunks
+    # of a long run reuses one cached solution (amortised linear, not quadratic, time).
+    horizon = 0.0 if t_end <= 0.0 else 64.0 * 2.0 ** max(0, math.ceil(math.log2(t_end / 64.0)))
+    f_b, w_nb, sol = _solve(scenario, lat0_rad, h0_m, horizon)
     z = sol(t).T if sol is not None else np.tile(_z0(spec), (t.size, 1))
     q = z[:, 6:10] / np.linalg.norm(z[:, 6:10], axis=1, keepdims=True)
     k = t.size

@@ -105,10 +105,12 @@ def test_bench_rejects_unknown_filter():
         cli.main(["bench", "--filters", "nope", "--steps", "200"])
 
 
-def test_bench_io_json(capsys):
-    assert cli.main(["bench", "--io", "--no-filters", "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    io = out["io"]
+def test_bench_io_figures():
+    from sinsd.bench import format_io, run_io
+
+    io = run_io(frames=4000, messages=500, latency_n=30, repeats=2)
     assert io["bridge_decode"]["frames_per_s"]["median"] > 0
     assert io["mavlink_parse"]["messages_per_s"]["signed"]["median"] > 0
     assert io["zenoh_pose_latency"]["received"] > 0
+    text = format_io(io)
+    assert "frames/s" in text and "p99" in text
