@@ -63,9 +63,13 @@ def run(args: argparse.Namespace) -> int:
     for name, s in summary["scenarios"].items():
         for label, row in s["filters"].items():
             ci = row["ci95_m"]
-            print(f"  {name:7s} {label:10s} RMSE {row['rmse_60s_m'] or float('nan'):9.1f} m "
-                  f"[{ci[0] if ci else float('nan'):.1f}, {ci[1] if ci else float('nan'):.1f}]"
-                  f"  failures {row['failures']}")
+            if row["rmse_60s_m"] is None:
+                alls = row.get("rmse_60s_all_m")
+                body = ("RMSE         — (every run failed"
+                        + (f"; all runs {alls:.1f} m)" if alls is not None else ")"))
+            else:
+                body = f"RMSE {row['rmse_60s_m']:9.1f} m [{ci[0]:.1f}, {ci[1]:.1f}]"
+            print(f"  {name:7s} {label:10s} {body}  failures {row['failures']}")
         print(f"  {name:7s} {'CRB':10s}      {s['crb_60s_m']:9.1f} m   observability rank "
               f"{s['observability_rank']}")
     return 0
