@@ -61,6 +61,13 @@ def plot_rmse(path: Path, scen: str, t: np.ndarray, rows: dict[str, Series], crb
         f = meta["filters"][label]["failures"]
         tag = f"{label} (runs {s.nees_runs}, failures {f})" if label != BASELINE else \
             "baseline: direct integration"
+        if s.nees_runs == 0 and s.rmse_all is not None:
+            # Every run "failed" (e.g. a collapsed particle filter's degenerate covariance),
+            # yet each has an estimate: show what it delivers, marked as such.
+            ax.plot(t, s.rmse_all, color=c, ls=(0, (1, 1)), lw=1.6,
+                    label=f"{label} (all {f} runs failed; their RMSE)")
+            ax2.plot(t, s.rmse_all / crb, color=c, ls=(0, (1, 1)), lw=1.4)
+            continue
         ax.plot(t, s.rmse, color=c, ls=ls, lw=1.6, label=tag)
         ax2.plot(t, s.rmse / crb, color=c, ls=ls, lw=1.4)
     ax.plot(t, crb, color="k", ls=":", lw=2.0, label="posterior CRB")
@@ -172,7 +179,13 @@ def plot_pareto(path: Path, scen_json: dict) -> None:
     fig, axes = plt.subplots(1, n, figsize=(6 * n, 4.8), squeeze=False)
     for ax, (scen, s) in zip(axes[0], scen_json.items(), strict=True):
         for i, (label, row) in enumerate(s["filters"].items()):
-            if row["rmse_60s_m"] is None or row["step_ms_median"] is None:
+            if row["step_ms_median"] is None:
+                continue
+            if row["rmse_60s_m"] is None:
+                if row.get("rmse_60s_all_m") is not None:  # every run failed: hollow marker
+                    ax.plot(row["step_ms_median"], row["rmse_60s_all_m"], "o", mfc="none",
+                            color=_style(label, i)[0],
+                            label=f"{label} (all {row['failures']} failed; their RMSE)")
                 continue
             lo, hi = row["ci95_m"]
             y = row["rmse_60s_m"]
@@ -182,8 +195,10 @@ def plot_pareto(path: Path, scen_json: dict) -> None:
         ax.axhline(s["crb_60s_m"], color="k", ls=":", lw=1.5, label="CRB")
         ax.set_xscale("log")
         ax.xaxis.set_major_formatter(ticker.FormatStrFormatter("%g"))
-        ax.xaxis.set_minor_formatter(ticker.FormatStrFormatter("%g"))
-        ax.tick_params(axis="x", which="minor", labelsize=7)
+        ax.xaxis.set_minor_formatter(ticker.NullFormatter())
+        if any(r.get("rmse_60s_m") is None and r.get("rmse_60s_all_m") for r in
+               s["filters"].values()):
+            ax.set_yscale("log")
         ax.set_xlabel("per-step compute time, ms (median, log)")
         ax.set_ylabel(f"position RMSE at {s['t_end_s']:g} s, m (bars: 95% CI)")
         ax.set_title(f"Accuracy vs cost, '{scen}'")

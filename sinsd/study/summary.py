@@ -32,6 +32,7 @@ class Series:
     rmse: Array  # (K,) m
     nees: Array | None  # (K,) mean over runs, 27-dim
     nees_runs: int
+    rmse_all: Array | None = None  # (K,) m over every run with a finite estimate
 
 
 def _boot_rng(config: StudyConfig, scenario: str, n: int) -> np.random.Generator:
@@ -77,8 +78,11 @@ def _filter_row(config: StudyConfig, scen: ScenarioResult, label: str,
     K = scen.t.size
     # RMSE over every run with a finite final estimate, failed ones included: what a
     # collapsed (non-PD) particle filter actually delivers, shown beside the strict RMSE.
-    anyf = [r.pos_err_any[-1] for r in runs
+    anyr = [r.pos_err_any for r in runs
             if r.pos_err_any is not None and np.all(np.isfinite(r.pos_err_any[-1]))]
+    anyf = [e[-1] for e in anyr]
+    rmse_all = (np.sqrt(np.mean(np.sum(np.square(np.stack(anyr)), axis=-1), axis=0))
+                if anyr else None)
     row["rmse_60s_all_m"] = (float(np.sqrt(np.mean(np.sum(np.square(anyf), axis=-1))))
                              if anyf else None)
     row["runs_all"] = len(anyf)
@@ -89,7 +93,7 @@ def _filter_row(config: StudyConfig, scen: ScenarioResult, label: str,
         row["ess"] = {"median": float(np.median(e)), "mean": float(np.mean(e)),
                       "frac_below_2": float(np.mean(e < 2.0))}
     if not ok:
-        return row, Series(np.full(K, np.nan), np.full(K, np.nan), 0)
+        return row, Series(np.full(K, np.nan), np.full(K, np.nan), 0, rmse_all)
     okidx = np.array([r.run for r in ok])
     sq = np.stack([np.sum(r.pos_err**2, axis=-1) for r in ok])  # (M_ok, K)
     rmse = np.sqrt(sq.mean(axis=0))
@@ -111,7 +115,7 @@ def _filter_row(config: StudyConfig, scen: ScenarioResult, label: str,
     row["crb_ratio_ci95"] = [c / float(scen.crb[-1]) for c in row["ci95_m"]]
     e_end = np.stack([r.pos_err[-1] for r in ok])
     row.update(_axis_stats(e_end))
-    return row, Series(rmse, nees.mean(axis=0), len(ok))
+    return row, Series(rmse, nees.mean(axis=0), len(ok), rmse_all)
 
 
 def _axis_stats(e: Array) -> dict:
