@@ -186,15 +186,19 @@ class SinsModel:
         # [−10 km, 100 km]) it would feed the vertical channel's instability to overflow.
         rdc = min(max(rd, lo), hi) if isinstance(rd, float) else np.clip(rd, lo, hi)
         g = c0 + (c1 + c2 * rdc) * rdc
-        q00, q11, q22, q33 = q0 * q0, q1 * q1, q2 * q2, q3 * q3
-        q01, q02, q03 = q0 * q1, q0 * q2, q0 * q3
-        q12, q13, q23 = q1 * q2, q1 * q3, q2 * q3
-        # C(Q) a / |Q|²: a pure rotation even where an RK4 stage leaves |Q| ≠ 1 (by ~1e-3 at
-        # 0.15 rad/s), which would otherwise scale the gravity-cancelling specific force.
-        inv = 1.0 / (q00 + q11 + q22 + q33)
-        can = ((q00 + q11 - q22 - q33) * ax + 2 * (q12 - q03) * ay + 2 * (q13 + q02) * az) * inv
-        cae = (2 * (q12 + q03) * ax + (q00 - q11 + q22 - q33) * ay + 2 * (q23 - q01) * az) * inv
-        cad = (2 * (q13 - q02) * ax + 2 * (q23 + q01) * ay + (q00 - q11 - q22 + q33) * az) * inv
+        # C(Q) a / |Q|² = [(q0² − |q_v|²) a + 2 (q_v·a) q_v + 2 q0 (q_v × a)] / |Q|²: a pure
+        # rotation even where an RK4 stage leaves |Q| ≠ 1 (by ~1e-3 at 0.15 rad/s), which
+        # would otherwise scale the gravity-cancelling specific force.
+        q00 = q0 * q0
+        qvv = q1 * q1 + q2 * q2 + q3 * q3
+        inv = 1.0 / (q00 + qvv)
+        sc = (q00 - qvv) * inv
+        k = 2.0 * inv
+        dq = (q1 * ax + q2 * ay + q3 * az) * k
+        k0 = q0 * k
+        can = sc * ax + dq * q1 + k0 * (q2 * az - q3 * ay)
+        cae = sc * ay + dq * q2 + k0 * (q3 * ax - q1 * az)
+        cad = sc * az + dq * q3 + k0 * (q1 * ay - q2 * ax)
         return [vn, ve, vd,
                 can + 2.0 * wdn * ve,
                 cae - 2.0 * (wdn * vn - wn * vd),
