@@ -3,6 +3,7 @@ integration, SPEC §4), the posterior Cramér–Rao bound and the observability 
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -85,8 +86,25 @@ def _info_update(P: Array, Ht: Array) -> Array:
     return 0.5 * (P + P.T)
 
 
+# PSD standing in for "no random walk" in the truth's specific force and rate (exactly zero
+# would make the chain factors' Cholesky undefined); 1e-30 is far below rounding.
+TRUTH_WALK_PSD = 1e-30
+
+
+def truth_model(model: SinsModel) -> SinsModel:
+    """The data-generating system the bound is taken for: the simulator holds the specific
+    force and body rate constant (no random walk) and draws the sensor errors' Gauss–Markov
+    drift exactly as the model states it. The filters' random-walk tuning (q_accel, q_gyro)
+    is their assumption, not the truth's: a bound computed with it is not a bound for this
+    data (it came out above the filters in `circle`, RMSE/CRB ≈ 0.90)."""
+    return SinsModel(dataclasses.replace(model.params, q_accel=TRUTH_WALK_PSD,
+                                         q_gyro=TRUTH_WALK_PSD))
+
+
 def crb(model: SinsModel, runs: list[MonteCarloRun]) -> tuple[Array, dict]:
     """Posterior CRB on the 3-D position RMSE, sqrt(trace of the r-block of J⁻¹), per epoch.
+
+    ``model`` must describe the data-generating system (see :func:`truth_model`).
 
     Tichavský, Muravchik & Nehorai (1998) for additive Gaussian noise, in covariance form:
     P⁻ = F P Fᵀ + Q_d,  P = (P⁻⁻¹ + E[Hᵀ R⁻¹ H])⁻¹, with F, Q_d = G Gᵀ and H at the truth.
@@ -113,7 +131,9 @@ def crb(model: SinsModel, runs: list[MonteCarloRun]) -> tuple[Array, dict]:
             P = F @ P @ F.T + G @ G.T
         P = _info_update(P, _info_factor(model, T[:, k], Rm))
         out[k] = float(np.sqrt(np.trace(P[R, R])))
-    return out, {"truth_nav_spread": spread, "method": "Tichavsky 1998, covariance form"}
+    return out, {"truth_nav_spread": spread, "method": "Tichavsky 1998, covariance form",
+                 "process_model": "truth: constant specific force and rate, Gauss-Markov "
+                                  "sensor errors"}
 
 
 # ------------------------------------------------------------------ observability

@@ -101,7 +101,7 @@ def run_study(config: StudyConfig, specs: list[FilterSpec], *, workers: int = 2,
         for scen in config.scenarios:
             runs = all_runs[scen]
             err, step = bounds.baseline(model, runs)
-            crb, info = bounds.crb(model, runs)
+            crb, info = bounds.crb(bounds.truth_model(model), runs)
             obs = bounds.observability(model, runs[0], config.obs_rank_rtol)
             results[scen] = ScenarioResult(scen, runs[0].t, err, step, crb, info, obs)
         for fut in as_completed(futures):
