@@ -246,7 +246,11 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
              f"{config.divergence_nees:g} or position error > {config.divergence_pos_m:g} m "
              "at any epoch); failed runs are left out of that filter's RMSE and NEES and "
              "counted in the `fail` column. ANEES = mean over runs of the 27-dim NEES at the "
-             "last epoch; band = two-sided 95 % chi² band for that mean.\n")
+             "last epoch; band = two-sided 95 % chi² band for that mean. CRB = posterior "
+             "Cramér–Rao bound (Tichavský et al. 1998) on the 3-D position RMSE for the "
+             "data-generating system — constant specific force and rate, Gauss–Markov sensor "
+             "errors — with Jacobians at the truth, averaged over runs; the filters' own "
+             "random-walk tuning is not part of the truth, so it is not in the bound.\n")
     for name, s in sc.items():
         L.append(f"## Scenario `{name}`\n")
         L.append("| filter | RMSE, m | 95 % CI, m | fail | paper Table 3, m | vs baseline "
