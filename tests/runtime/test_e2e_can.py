@@ -22,6 +22,10 @@ from tests.runtime.procs import (
 SIM_S = 5.0
 
 
+def _stale_after_running(states: list[str]) -> bool:
+    return "RUNNING" in states and "STALE" in states[states.index("RUNNING"):]
+
+
 def can_config(sub: Subscriber, pty: str, record_dir: str) -> str:
     imu = f"""
 [imu]
@@ -53,7 +57,9 @@ def live_run(tmp_path_factory):
             d.stderr[-3000:]
         sim.stop()
         # the daemon sees the sensor stop: STALE after the 2 s timeout, still alive
-        assert wait_for(lambda: any(h["state"] == "STALE" for h in sub.of("health")), 10)
+        # (a STALE before the first RUNNING — samples late at start — does not count)
+        assert wait_for(lambda: _stale_after_running([h["state"] for h in sub.of("health")]),
+                        10)
         status = sub.query_status()
         assert d.alive()
         rc, took = d.stop()
@@ -100,7 +106,7 @@ def test_pose_error_against_truth_inside_3_sigma(live_run):
 def test_health_running_and_counters(live_run):
     hs = live_run["sub"].of("health")
     states = [h["state"] for h in hs]
-    assert "RUNNING" in states and states[-1] == "STALE"
+    assert _stale_after_running(states) and states[-1] == "STALE"
     c = hs[-1]["counters"]
     assert c["imu.can.samples"] > 0.9 * 819.2 * (SIM_S - 1)
     assert c["imu.can.received"] >= 2 * c["imu.can.samples"]
