@@ -68,12 +68,17 @@ def test_bad_frames_of_every_kind_are_counted(run):
 def test_dropout_goes_stale_and_recovers(run):
     hs = run["sub"].of("health")
     states = [h["state"] for h in hs]
-    first_stale = states.index("STALE")
+    # the dropout's STALE: the first after epochs have flowed (a STALE while the simulator
+    # was still starting, before any epoch, is not the dropout)
+    started = next(i for i, st in enumerate(states) if st in ("RUNNING", "DEGRADED"))
+    first_stale = states.index("STALE", started)
     assert "DEGRADED" in states[:first_stale]
     after = [h for h in hs[first_stale:] if h["state"] != "STALE"]
     assert after, "no epoch after the dropout"
     c = _counters(run)
-    assert c["stale"] == 1 and c["recoveries"] == 1 and c["gaps"] >= 1
+    startup_stale = int("STALE" in states[:started])  # the simulator was slow to start
+    assert c["stale"] == 1 + startup_stale and c["recoveries"] == 1 + startup_stale
+    assert c["gaps"] >= 1
     poses = [p for p in run["sub"].of("pose")]
     t = np.array([p["t"] for p in poses])
     assert not ((t > DROPOUT[0] + 0.21) & (t < DROPOUT[1])).any()  # nothing made up
