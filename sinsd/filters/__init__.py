@@ -27,7 +27,7 @@ def make_filter(name: str, model: StateSpaceModel, *, particles: int | None = No
     roughening: strength of the move after resampling. ``pf``: Gordon et al.'s K (jitter SD
         K · range · N^(−1/d) on every component), None or 0 = off. ``mpf``: the jitter h of
         the moment-matched resample-move and the pCN step β of the scale factors toward
-        their prior (see ``sinsd.filters.mpf``), None = its default 0.3, 0 = both off.
+        their prior (see ``sinsd.filters.mpf``), None = its default 0.5, 0 = both off.
     """
     try:
         cls = FILTERS[name]

@@ -363,10 +363,10 @@ RUNS = 20
 # Measured with these 20 runs and seeds (mpf@100 / sckf, 60 s): the issue asks for a ratio
 # <= 1.05 and ANEES in [0.5, 2] x 27 = [13.5, 54]; mpf@100 is short of both, and this test
 # pins the measured deviation (with a margin for BLAS rounding) so that any change shows.
-# The figures are one draw of a noisy statistic: fixing the sign of the move's eigenvectors
-# (a change that leaves every distribution as it was) moved them from (1.036, 144) and
-# (1.067, 152) to these; a few runs with large final errors dominate the 20-run RMSE.
-MEASURED = {"circle": (1.028, 126.4), "accel": (1.303, 182.3)}  # (RMSE ratio, ANEES)
+# The figures are one draw of a noisy statistic (with roughening 0.5; 0.3 gave 1.028 / 126
+# and 1.303 / 182 here, and 100-run sets are what chose 0.5 — see sinsd.filters.mpf); a few
+# runs with large final errors dominate the 20-run RMSE.
+MEASURED = {"circle": (1.104, 115.8), "accel": (1.088, 134.4)}  # (RMSE ratio, ANEES)
 
 
 @pytest.mark.slow
