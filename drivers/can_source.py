@@ -144,23 +144,22 @@ class CanBridgeSource:
                 self._logger(m)
         return self.decoder.feed_messages(msgs)  # type: ignore[return-value]
 
-    def _on_bus_error(self) -> None:
+    def _release_bus(self) -> None:
+        """Shut down a bus this source opened (a bus passed in is the caller's to close)."""
         if self._owns_bus and self._bus is not None:
             try:
                 self._bus.shutdown()
             except Exception:
                 pass
             self._bus = None
+
+    def _on_bus_error(self) -> None:
+        self._release_bus()
         self._schedule_retry()
 
     def close(self) -> None:
         self._closed = True
-        if self._owns_bus and self._bus is not None:
-            try:
-                self._bus.shutdown()
-            except Exception:
-                pass
-            self._bus = None
+        self._release_bus()
         if self._logger is not None:
             self._logger.stop()
             self._logger = None

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from sinsd.filters import PARTICLE_FILTERS
 from sinsd.filters.base import Filter, FilterError
 from sinsd.model import ModelParams, SensorErrors, SinsModel, initial_state
 from sinsd.runtime.deadline import DeadlineMonitor
@@ -51,7 +52,6 @@ log = logging.getLogger(__name__)
 
 WAIT_INIT, RUNNING, DEGRADED, STALE = "WAIT_INIT", "RUNNING", "DEGRADED", "STALE"
 STATES = (WAIT_INIT, RUNNING, DEGRADED, STALE)
-PARTICLE_FILTERS = ("pf", "mpf")
 
 
 @dataclass(frozen=True)
@@ -66,8 +66,8 @@ class Settings:
     particles: int = 100
     seed: int = 0
     sensor: SensorErrors = field(default_factory=SensorErrors)
-    q_accel: float = 1e-4
-    q_gyro: float = 1e-6
+    q_accel: float = ModelParams.q_accel
+    q_gyro: float = ModelParams.q_gyro
     obs_floor: tuple[float, ...] = (5e-5,) * 3 + (5e-5,) * 3  # SD floor [accel, gyro]
     init_mode: str = "config"
     config_ic: InitialConditions = field(default_factory=lambda: InitialConditions(

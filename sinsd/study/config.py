@@ -53,11 +53,12 @@ class StudyConfig:
     lon_deg: float = 84.95
     h_m: float = 150.0
     ic: InitialSigmas = field(default_factory=InitialSigmas)
-    q_accel: float = 1e-4
-    q_gyro: float = 1e-6
-    q_norm_sd: float = 1e-5
-    earth_rate_in_obs: bool = True
-    max_substep_angle_rad: float = 0.2
+    # Model tuning defaults are the model's own (one source of truth).
+    q_accel: float = ModelParams.q_accel
+    q_gyro: float = ModelParams.q_gyro
+    q_norm_sd: float = ModelParams.q_norm_sd
+    earth_rate_in_obs: bool = ModelParams.earth_rate_in_obs
+    max_substep_angle_rad: float = ModelParams.max_substep_angle_rad
     # A run "diverges" when, at any epoch, its NEES or its 3-D position error passes these.
     divergence_nees: float = 1e6
     divergence_pos_m: float = 1e7
