@@ -17,7 +17,8 @@ PARTICLE_FILTERS: frozenset[str] = frozenset({"pf", "mpf"})
 
 
 def make_filter(name: str, model: StateSpaceModel, *, particles: int | None = None,
-                resampling: str = "systematic", roughening: float | None = None) -> Filter:
+                resampling: str = "systematic", roughening: float | None = None,
+                attitude_jitter: float | None = None) -> Filter:
     """Instantiate filter ``name``; an unknown name or a bad option raises ``ValueError``
     naming the allowed values.
 
@@ -28,6 +29,9 @@ def make_filter(name: str, model: StateSpaceModel, *, particles: int | None = No
         K · range · N^(−1/d) on every component), None or 0 = off. ``mpf``: the jitter h of
         the moment-matched resample-move and the pCN step β of the scale factors toward
         their prior (see ``sinsd.filters.mpf``), None = its default 0.5, 0 = both off.
+    attitude_jitter: ``mpf`` only: SD (rad/√s) of the rotation-vector random walk added to
+        the particles' attitude in the time update (see ``sinsd.filters.mpf``), None = its
+        default, 0 = off; the other filters reject a value.
     """
     try:
         cls = FILTERS[name]
@@ -43,6 +47,11 @@ def make_filter(name: str, model: StateSpaceModel, *, particles: int | None = No
     if roughening is not None and not (isinstance(roughening, int | float)
                                        and 0.0 <= roughening < float("inf")):
         raise ValueError(f"roughening must be a finite number >= 0 or None, got {roughening!r}")
+    if attitude_jitter is not None and name != "mpf":
+        raise ValueError(f"attitude_jitter applies to mpf only, not {name!r}")
+    if name == "mpf":
+        return cls(model, particles=particles, resampling=resampling,  # type: ignore[call-arg]
+                   roughening=roughening, attitude_jitter=attitude_jitter)
     if name in PARTICLE_FILTERS:
         return cls(model, particles=particles, resampling=resampling,  # type: ignore[call-arg]
                    roughening=roughening)

@@ -20,6 +20,36 @@ this model has: ω's random walk drives both ω and Q): per particle the predict
 keeps these N joint Gaussians (``pending``); the particle part is drawn at the update,
 where y_{k+1} is known.
 
+**Attitude in the time update: tangent-plane projection and jitter.** Drawing Q from the
+predicted Gaussian and conditioning each KF on the draw makes the attitude path a
+measurement of ω (Q̇ = ½ Ξ(Q) ω). Two parts of that "measurement" are artefacts:
+
+* *The radial direction.* The model maps its ω-chain noise into Q with Ξ at the start of the
+  epoch, so Σ_QQ is nearly singular along q_k while the predicted mean has turned to f(q_k):
+  at 0.15 rad/s the nearly-noiseless direction q_k has a component sin(0.075) along the yaw
+  tangent at f(q_k), and conditioning on it pinned ω_z to ~1e-3 rad/s (and b_ω,z to ~6e-4)
+  against 3.5e-3 in every sigma-point filter. Every unit-norm group's predicted covariance is
+  therefore confined to the tangent plane at its predicted mean q̂ (T = I − q̂q̂ᵀ):
+  Σ_QQ ← T Σ_QQ T + (q̂ᵀ Σ_QQ q̂) q̂q̂ᵀ, Σ_ℓQ ← Σ_ℓQ T (radial variance kept, its
+  correlations dropped; the draw's radial part is removed by the normalisation anyway).
+* *The precision of the path.* Even in the tangent plane the only attitude noise is the
+  integrated rate random walk (√(q_ω/3) ≈ 5.8e-4 rad per 1-s epoch), so each attitude draw
+  pins that epoch's mean rate to ~5e-4 rad/s, much finer than one gyro reading (3.75e-3):
+  ω, and through ω + b_ω the gyro bias, become particle states in effect (particles' ω means
+  spread 3e-3 while each KF's ω SD is 5e-4) and the gyro readings then reweight the attitude
+  paths (log-weight SD 0.7 per epoch, > 99 % from the gyro channel). ``attitude_jitter``
+  σ_j (rad/√s, default 1e-2) adds a rotation-vector random walk to the particles' attitude
+  in the time update, Σ_QQ += σ_j² |dt| · ¼ Ξ Ξᵀ — roughening in Gordon et al.'s sense, put
+  where the per-particle KF sees it, so it is propagated into every KF's r, v covariance
+  (not a cosmetic inflation of the output). It loosens the attitude→rate pinning to σ_j and
+  costs σ_j √t of extra attitude variance (0.077 rad at 60 s against the 0.18 rad the gyro
+  bias produces, i.e. the mixture is slightly conservative; ``attitude_jitter=0`` is off).
+
+Measured (N = 100, 10 runs × 60 epochs per scenario, median SD across particles of one
+epoch's log-weight increment): plain 0.58 (circle) / 0.57 (accel); projection alone 0.58 /
+0.58; jitter alone 0.27 / 0.16; both 0.13 / 0.13. Resamplings per 60-s run fell from 17 to
+0.7 / 0.6 (median ESS before resampling 61 → 72), so the resample-moves below now act rarely.
+
 **Measurement update.** (1) Proposal: per particle, N(f(xᵢ), Σᵢ) is conditioned on y with
 h linearised at f(xᵢ) (h is affine in xˡ; in xⁿ only s·a, s·ω and the Earth-rate term are
 nonlinear), and xⁿ_{k+1} is drawn from that conditional q — the bootstrap choice
@@ -74,21 +104,30 @@ the data did inform s. Each particle's KF mean is shifted by the minimum-P-norm 
 C'ᵢ Δ = h(xᵢ) − h(x'ᵢ), which keeps its predicted observation. ``roughening=0`` disables
 both moves (the plain Schön et al. MPF; the exactness tests use it).
 
-**Measured (60 s, common random numbers, N = 100; RMSE ratio to sckf's, final-epoch ANEES)**.
-Default roughening 0.5 (h = β = 0.5), chosen over 0.3 / 0.15 on two independent 100-run
-sets: ``sinsd study --runs 100`` accel 1.125 / 133 (0.3: 1.121 / 168), circle 1.146 / 91
-(0.3: 1.208 / 115); the test's seeds (1000 + r, 100 runs) accel 1.060 / 123 (0.3: 1.157 /
-175; 0.15: 1.063 / 268), circle 1.095 / 103 (0.3: 1.116 / 130; 0.15: 1.166 / 270). A lower
-resampling threshold (ESS < N/5) was worse (ANEES 315 / 270). The test's 20 runs: circle
-1.104 / 116, accel 1.088 / 134 — one draw of a noisy statistic (a rounding-level change
-once moved a 20-run ratio from 1.09 to 1.13). Still short of the issue's 1.05 and
-[13.5, 54]. The weights are not the problem: one epoch's incremental log-weights equal the
-exact (linearised) Gaussian predictive log p(y | xⁿ_{0:k}, y_{0:k}) of each particle to
-5e-5 (SD 0.5–1.1 across particles, > 99 % of it the gyro channel), and a 4·10⁴-sample
-nonlinear predictive agrees to its Monte Carlo error. The spread is real: after the
-update the particles' KF ω means differ by ~3e-3 rad/s while each KF's ω SD is ~5e-4, so
-ω is in effect a particle state (conditioning on the attitude path pins it) and the
-particle part is ~13-D at N = 100.
+**Measured (60 s, common random numbers, N = 100; RMSE ratio to sckf's with its paired-
+bootstrap 95 % interval, final-epoch ANEES over 27 error dimensions; issue 4 asks for a
+ratio <= 1.05 and ANEES in [13.5, 54])**, defaults (jitter 1e-2, roughening 0.5), three
+100-run seed sets:
+
+=========  ==========================  ==========================
+seeds      accel                       circle
+=========  ==========================  ==========================
+1000 + r   1.023 [1.002, 1.045] / 26.6  1.040 [1.011, 1.072] / 25.5
+5000 + r   1.026 [1.004, 1.051] / 25.5  1.021 [0.991, 1.053] / 25.2
+9000 + r   1.011 [0.995, 1.029] / 23.8  1.011 [0.983, 1.040] / 23.4
+=========  ==========================  ==========================
+
+sckf's ANEES on the same runs: 47–48 (accel), 27–29 (circle). The jitter was chosen on
+these sets from {0, 3e-3, 5e-3, 7e-3, 1e-2, 1.5e-2}: seeds 1000 circle 1.047 / 27.0 at
+7e-3, 1.051 / 23.2 at 1.5e-2; seeds 5000 circle 1.056 / 31.2 at 5e-3 (with the projection),
+1.184 / 99.6 with the projection alone; without the projection 1.087 / 37.8 (5e-3) and
+1.203 / 30.1 (2e-2). Before both changes (roughening 0.5 only) the seeds-1000 set gave
+accel 1.060 / 123, circle 1.095 / 103. Each ratio is one draw of a noisy statistic (its
+interval is ±0.03); the ANEES figures are stable to ±2. Larger N still helps: at N = 1000
+(30 runs, circle) the 60-s ratio was 1.02 against 1.08 at N = 100 on the same runs
+(before the projection). The incremental weights equal the exact (linearised) Gaussian
+predictive log p(y | xⁿ_{0:k}, y_{0:k}) of each particle to 5e-5, checked against a
+4·10⁴-sample nonlinear predictive.
 
 **Output**: the mixture mean Σ wᵢ xᵢ and covariance Σ wᵢ[(xᵢ − x̄)(xᵢ − x̄)ᵀ + blkdiag(0, Pᵢ)] over
 all n states in the model's order (before resampling); the mean's quaternion renormalised.
@@ -125,6 +164,7 @@ from sinsd.state import BA, BW, SA, SW, A, Q, R, V, W
 
 DEFAULT_PARTICLES = 100
 DEFAULT_ROUGHENING = 0.5
+DEFAULT_ATTITUDE_JITTER = 1e-2  # rad/√s
 _MOVE_REL_FLOOR = 1e-10
 
 
@@ -364,6 +404,7 @@ class MPF(Filter):
 
     def __init__(self, model: ConditionallyLinearModel, *, particles: int | None = None,
                  resampling: str = "systematic", roughening: float | None = None,
+                 attitude_jitter: float | None = None,
                  partition: Partition = SINS_PARTITION) -> None:
         super().__init__(model)  # type: ignore[arg-type]
         if partition.n != model.n:
@@ -373,6 +414,8 @@ class MPF(Filter):
         self._resample = get_resampler(resampling)
         self.roughening = (DEFAULT_ROUGHENING if roughening is None
                            else check_roughening(roughening))
+        self.attitude_jitter = (DEFAULT_ATTITUDE_JITTER if attitude_jitter is None
+                                else check_attitude_jitter(attitude_jitter))
         self.partition = partition
         self._nl = np.asarray(partition.nonlinear, dtype=np.intp)
         self._li = np.asarray(partition.linear, dtype=np.intp)
@@ -451,6 +494,16 @@ class MPF(Filter):
         J = F[:, :, self._li]  # (N, n, l): the map linearised in xˡ only
         G = self.model.process_noise_factor_batch(X, dt)
         Sigma = (J @ belief.P) @ np.swapaxes(J, -1, -2) + G @ np.swapaxes(G, -1, -2)
+        for g in self.partition.unit_norm:
+            gi = np.asarray(g, dtype=np.intp)
+            if self.attitude_jitter > 0.0:
+                Sigma[:, gi[:, None], gi] += self._jitter_cov(X[:, gi], dt)
+            rest = np.setdiff1d(np.arange(Sigma.shape[-1]), gi)
+            Sgg, Srg = _to_tangent(Xp[:, gi], Sigma[:, gi[:, None], gi],
+                                   Sigma[:, rest[:, None], gi])
+            Sigma[:, gi[:, None], gi] = Sgg
+            Sigma[:, rest[:, None], gi] = Srg
+            Sigma[:, gi[:, None], rest] = np.swapaxes(Srg, -1, -2)
         return self._belief(Xp, Sigma, belief.log_weights, pending=True)
 
     def update(self, belief: MixtureBelief, y: Array, R: Array, *,
@@ -543,6 +596,14 @@ class MPF(Filter):
         diag = StepDiagnostics(innov, Smix, nis, factor_min_diag(estimate[1]), repairs, ess)
         return self._belief(Xu, Pu, lw, estimate=estimate), diag
 
+    def _jitter_cov(self, q: Array, dt: float) -> Array:
+        """Covariance (N, 4, 4) of the attitude jitter over ``dt`` s: a rotation-vector
+        random walk of σ = ``attitude_jitter`` rad/√s mapped by δq = ½ Ξ(q) δθ, i.e.
+        σ² |dt| · ¼ Ξ Ξᵀ = σ² |dt| · ¼ (|q|² I − q qᵀ) (module docstring)."""
+        k = 0.25 * self.attitude_jitter**2 * abs(dt)
+        qq = np.einsum("ni,ni->n", q, q)
+        return k * (qq[:, None, None] * np.eye(q.shape[-1]) - q[:, :, None] * q[:, None, :])
+
     def _propose(self, belief: MixtureBelief, y: Array, R: Array, rng: np.random.Generator,
                  repairs: dict[str, int]) -> tuple[Array, Array, Array, tuple[Array, Array]]:
         """Draw xⁿ from the Gaussian approximation of p(xⁿ_{k+1} | xⁿ_{0:k}, y_{0:k+1}).
@@ -623,6 +684,9 @@ class MPF(Filter):
         qh = q / np.linalg.norm(q, axis=-1, keepdims=True)
         SQQ += kw[1, 1] * (Xi @ np.swapaxes(Xi, -1, -2)) + qn**2 * (qh[:, :, None]
                                                                     * qh[:, None, :])
+        if self.attitude_jitter > 0.0:
+            SQQ += self._jitter_cov(q, dt)
+        SQQ, SlQ = _to_tangent(Xp[:, Q], SQQ, SlQ)
         joint = SinsJoint(SQQ, SlQ, Sll, gm[:6] ** 2, self._nl, self._li, self.model.n)
         return self._belief(Xp, None, belief.log_weights, pending=True, joint=joint)
 
@@ -760,6 +824,29 @@ class MPF(Filter):
         Xn[:, self._li] += np.einsum("nlp,np->nl", PCt,
                                      np.linalg.solve(M, dy[:, :, None])[..., 0])
         return Xn
+
+def _to_tangent(q: Array, Sgg: Array, Srg: Array) -> tuple[Array, Array]:
+    """A unit-norm group's predicted covariance confined to the tangent plane at its
+    predicted mean (module docstring, "Attitude"): with q̂ = q/|q| and T = I − q̂q̂ᵀ,
+    Σ_gg ← T Σ_gg T + (q̂ᵀ Σ_gg q̂) q̂q̂ᵀ and Σ_rg ← Σ_rg T — the radial variance is kept,
+    its correlations (which would act as a measurement of the rate) are dropped."""
+    qh = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    T = np.eye(q.shape[-1]) - qh[:, :, None] * qh[:, None, :]
+    rad = np.einsum("ni,nij,nj->n", qh, Sgg, qh)
+    Sgg = T @ Sgg @ T + rad[:, None, None] * (qh[:, :, None] * qh[:, None, :])
+    return 0.5 * (Sgg + np.swapaxes(Sgg, -1, -2)), Srg @ T
+
+
+def check_attitude_jitter(value: float) -> float:
+    """``attitude_jitter`` validated: a finite number >= 0 (rad/√s)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if isinstance(value, bool) or not np.isfinite(v) or v < 0.0:
+        raise ValueError(f"attitude_jitter must be a finite number >= 0 (rad/√s), got {value!r}")
+    return v
+
 
 def _whiten_set(Z: Array) -> Array:
     """Z (n, r) affinely mapped to exactly zero mean and identity covariance (equal

@@ -359,37 +359,75 @@ def test_pf_runs_on_28_states_and_reports_ess() -> None:
     assert np.all(np.isfinite(b.cov))
 
 
-RUNS = 20
-# Measured with these 20 runs and seeds (mpf@100 / sckf, 60 s): the issue asks for a ratio
-# <= 1.05 and ANEES in [0.5, 2] x 27 = [13.5, 54]; mpf@100 is short of both, and this test
-# pins the measured deviation (with a margin for BLAS rounding) so that any change shows.
-# The figures are one draw of a noisy statistic (with roughening 0.5; 0.3 gave 1.028 / 126
-# and 1.303 / 182 here, and 100-run sets are what chose 0.5 — see sinsd.filters.mpf); a few
-# runs with large final errors dominate the 20-run RMSE.
-MEASURED = {"circle": (1.104, 115.8), "accel": (1.088, 134.4)}  # (RMSE ratio, ANEES)
+RUNS = 100
+# The issue's criteria on 100 runs (seeds 1000 + r, common random numbers): mpf@100's 60-s
+# position RMSE within 5 % of sckf's and its ANEES in [0.5, 2] x 27 = [13.5, 54]. Measured
+# here: accel 1.023 [1.002, 1.045] / 26.6, circle 1.040 [1.011, 1.072] / 25.5 (ratio with
+# its paired-bootstrap 95 % interval / ANEES; sckf's ANEES 48.1 / 27.9). Two other 100-run
+# seed sets gave accel 1.026 / 25.5 and 1.011 / 23.8, circle 1.021 / 25.2 and 1.011 / 23.4.
+# Before the tangent-plane projection and the attitude jitter (sinsd.filters.mpf) the same
+# runs gave 1.060 / 123 and 1.095 / 103.
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["accel", "circle"])
 def test_mpf_100_against_sckf(scenario: str) -> None:
-    """SPEC/issue 4: mpf@100 60-s position RMSE vs sckf's (same runs) and its ANEES over
-    27 error dimensions. Target ratio <= 1.05, ANEES in [13.5, 54]; measured: MEASURED (the
-    plain MPF without the resample-moves: 1.15 / 261 circle, 1.17 / 411 accel)."""
+    """Issue 4: mpf@100 60-s position RMSE vs sckf's on the same runs (ratio <= 1.05) and
+    its ANEES over the 27 error dimensions inside [13.5, 54]."""
     m = SinsModel()
     se_mpf, se_sckf, ne = [], [], []
     for r in range(RUNS):
         run = make_run(m, scenario, np.random.default_rng(1000 + r))
-        bs, _, _ = _run_filter(make_filter("sckf", m), run, r)
-        bm, nm, _ = _run_filter(make_filter("mpf", m, particles=100), run, r)
+        bs, _, _ = _run_filter(make_filter("sckf", m), run, r, score=False)
+        bm, _, _ = _run_filter(make_filter("mpf", m, particles=100), run, r, score=False)
         se_sckf.append(np.sum((bs.mean[:3] - run.x_true[-1, :3]) ** 2))
         se_mpf.append(np.sum((bm.mean[:3] - run.x_true[-1, :3]) ** 2))
-        ne.append(nm[-1])
+        ne.append(nees(bm.mean, bm.cov, run.x_true[-1]))
     ratio = np.sqrt(np.mean(se_mpf) / np.mean(se_sckf))
     anees = float(np.mean(ne))
-    ratio_meas, anees_meas = MEASURED[scenario]
-    assert ratio <= ratio_meas + 0.02, ratio
-    assert 0.5 * N_ERROR <= anees <= 1.1 * anees_meas, anees
-    assert anees > 2.0 * N_ERROR  # still short of the issue's band: update MEASURED if fixed
+    assert ratio <= 1.05, ratio
+    assert 0.5 * N_ERROR <= anees <= 2.0 * N_ERROR, anees
+
+
+def test_mpf_attitude_does_not_pin_the_rate() -> None:
+    """The tangent-plane projection: on circle (0.15 rad/s about z) each particle's KF keeps
+    the same ω SD on all three axes; without it Σ_QQ's nearly-noiseless direction q_k (not
+    the predicted f(q_k)) acted as a measurement of ω_z and pinned it to ~1e-3 rad/s against
+    ~1.9e-3 on x and y. The jitter keeps it well above the 5.8e-4 rad/s of the bare model."""
+    m = SinsModel()
+    run = make_run(m, "circle", np.random.default_rng(5003), duration_s=30)
+    b, _, _ = _run_filter(make_filter("mpf", m, particles=100), run, 3, score=False)
+    sd = np.sqrt(np.diagonal(b.P, axis1=-2, axis2=-1)[:, 9:12])  # KF ω rows of xˡ
+    np.testing.assert_allclose(sd[:, 2] / sd[:, 0], 1.0, rtol=0.1)
+    assert np.median(sd) > 1.5e-3
+
+
+def test_to_tangent_keeps_radial_variance_only() -> None:
+    from sinsd.filters.mpf import _to_tangent
+
+    g = np.random.default_rng(2)
+    q = g.standard_normal((5, 4))
+    A = g.standard_normal((5, 7, 7))
+    S = A @ np.swapaxes(A, -1, -2)
+    Sgg, Srg = _to_tangent(q, S[:, :4, :4], S[:, 4:, :4])
+    qh = q / np.linalg.norm(q, axis=1, keepdims=True)
+    rad = np.einsum("ni,nij,nj->n", qh, S[:, :4, :4], qh)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", Sgg, qh), rad[:, None] * qh, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", Srg, qh), 0.0, atol=1e-12)
+    T = np.eye(4) - qh[:, :, None] * qh[:, None, :]
+    np.testing.assert_allclose(T @ Sgg @ T, T @ S[:, :4, :4] @ T, atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(Sgg) > 0.0)
+
+
+def test_attitude_jitter_option() -> None:
+    m = SinsModel()
+    assert make_filter("mpf", m).attitude_jitter == pytest.approx(1e-2)
+    assert make_filter("mpf", m, attitude_jitter=0.0).attitude_jitter == 0.0
+    for bad in (-1.0, float("nan"), float("inf"), "x"):
+        with pytest.raises(ValueError, match="attitude_jitter"):
+            make_filter("mpf", m, attitude_jitter=bad)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="mpf only"):
+        make_filter("sckf", m, attitude_jitter=0.01)
 
 
 class _GeneralModel:
@@ -406,9 +444,12 @@ class _GeneralModel:
         return getattr(self._m, name)
 
 
-def test_mpf_structured_path_equals_general_path() -> None:
+def test_mpf_structured_path_equals_general_path(monkeypatch: pytest.MonkeyPatch) -> None:
     """The structured predict/propose/update (block Jacobians, sparse H, written-out
-    triangular solves) changes nothing but rounding: same draws, weights, resamplings."""
+    triangular solves, the jitter and the tangent-plane projection) changes nothing but
+    rounding: same draws, weights, resamplings. The weights now stay flat for tens of
+    epochs, so the resampling threshold is raised to make both resample-moves run."""
+    monkeypatch.setattr("sinsd.filters.mpf.ESS_FRACTION", 0.98)
     m = SinsModel()
     run = make_run(m, "circle", np.random.default_rng(3), duration_s=14)
     fast, ref = MPF(m, particles=60), MPF(_GeneralModel(m), particles=60)  # type: ignore[arg-type]
