@@ -113,7 +113,7 @@ ratio <= 1.05 and ANEES in [13.5, 54])**, defaults (jitter 1e-2, roughening 0.5)
 seeds      accel                       circle
 =========  ==========================  ==========================
 1000 + r   1.023 [1.002, 1.045] / 26.6  1.040 [1.011, 1.072] / 25.5
-5000 + r   1.026 [1.004, 1.051] / 25.5  1.021 [0.991, 1.053] / 25.2
+5000 + r   1.029 [1.006, 1.055] / 25.7  1.018 [0.989, 1.050] / 25.3
 9000 + r   1.011 [0.995, 1.029] / 23.8  1.011 [0.983, 1.040] / 23.4
 =========  ==========================  ==========================
 
@@ -123,9 +123,9 @@ these sets from {0, 3e-3, 5e-3, 7e-3, 1e-2, 1.5e-2}: seeds 1000 circle 1.047 / 2
 1.184 / 99.6 with the projection alone; without the projection 1.087 / 37.8 (5e-3) and
 1.203 / 30.1 (2e-2). Before both changes (roughening 0.5 only) the seeds-1000 set gave
 accel 1.060 / 123, circle 1.095 / 103. Each ratio is one draw of a noisy statistic (its
-interval is ±0.03); the ANEES figures are stable to ±2. Larger N still helps: at N = 1000
-(30 runs, circle) the 60-s ratio was 1.02 against 1.08 at N = 100 on the same runs
-(before the projection). The incremental weights equal the exact (linearised) Gaussian
+interval is ±0.03); the ANEES figures are stable to ±2. At N = 1000 (30 runs, circle,
+seeds 5000) the ratio is 0.991 [0.975, 1.005] with ANEES 20.4, against 0.997 / 25.4 at
+N = 100 on the same runs. The incremental weights equal the exact (linearised) Gaussian
 predictive log p(y | xⁿ_{0:k}, y_{0:k}) of each particle to 5e-5, checked against a
 4·10⁴-sample nonlinear predictive.
 

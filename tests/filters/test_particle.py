@@ -364,7 +364,7 @@ RUNS = 100
 # position RMSE within 5 % of sckf's and its ANEES in [0.5, 2] x 27 = [13.5, 54]. Measured
 # here: accel 1.023 [1.002, 1.045] / 26.6, circle 1.040 [1.011, 1.072] / 25.5 (ratio with
 # its paired-bootstrap 95 % interval / ANEES; sckf's ANEES 48.1 / 27.9). Two other 100-run
-# seed sets gave accel 1.026 / 25.5 and 1.011 / 23.8, circle 1.021 / 25.2 and 1.011 / 23.4.
+# seed sets gave accel 1.029 / 25.7 and 1.011 / 23.8, circle 1.018 / 25.3 and 1.011 / 23.4.
 # Before the tangent-plane projection and the attitude jitter (sinsd.filters.mpf) the same
 # runs gave 1.060 / 123 and 1.095 / 103.
 
