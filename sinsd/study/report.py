@@ -364,13 +364,21 @@ def _interpret(name: str, s: dict, config: StudyConfig) -> list[str]:
                f"(ratio {vb['rmse_ratio']:.3f}, paired 95 % CI {lo:.3f}–{hi:.3f}); the claim "
                + ("is reproduced." if hi < 0.9 else "is not reproduced."))
     band = None
-    bad = []
+    bad, high, low = [], [], []
     for k, v in rows.items():
         band = v["anees_band"]
         if not (band[0] <= v["anees"] <= band[1]):
             bad.append(f"{k} {v['anees']:.0f}")
+            (high if v["anees"] > band[1] else low).append(k)
     if band is not None:
         if bad:
+            says = []
+            if high:
+                says.append(f"above it ({', '.join(high)}) the covariance understates the "
+                            "error")
+            if low:
+                says.append(f"below it ({', '.join(low)}) it overstates the error "
+                            "(conservative)")
             parts = []
             for k, v in rows.items():
                 nb = v.get("nees_blocks_60s") or {}
@@ -379,8 +387,8 @@ def _interpret(name: str, s: dict, config: StudyConfig) -> list[str]:
                     parts.append(f"{k}: {top} {nb[top]:.1f} (blocks sum {sum(nb.values()):.0f}"
                                  f" vs 27-dim {v['anees']:.0f})")
             out.append(f" Consistency: ANEES outside the 95 % band [{band[0]:.1f}, "
-                       f"{band[1]:.1f}] for " + ", ".join(bad) + " — the covariance "
-                       "understates the error. Largest per-block NEES (3 dof, expected 3; "
+                       f"{band[1]:.1f}] for " + ", ".join(bad) + " — " + "; ".join(says)
+                       + ". Largest per-block NEES (3 dof, expected 3; "
                        "band [{:.2f}, {:.2f}]): ".format(*next(iter(rows.values()))
                                                           ["nees_blocks_band"])
                        + "; ".join(parts) + ". Where the 27-dim value far exceeds the sum "
