@@ -158,3 +158,45 @@ def test_mavlink_tcp_from_a_second_process_and_peer_hangup(subprocess_env):
     assert proc.returncode == 0, err
     assert sum(isinstance(s, ImuSample) for s in items) >= 90
     assert src.counters["disconnects"] == 1 and not src.counters.rejected
+
+
+def test_mavlink_serial_over_a_pty_with_garbage_and_hangup():
+    """A serial MAVLink link (pymavlink's mavserial through pyserial) on a pseudo-terminal,
+    given as ``device,baud``: every packet arrives in order through line garbage, and a
+    hang-up (the other end closes) is counted as a bus error and retried, never raised."""
+    import os
+    import tty
+
+    from drivers.mavlink import mavlink
+
+    master, slave = os.openpty()
+    tty.setraw(master)
+    src = MavlinkSource(url=f"{os.ttyname(slave)},57600", backoff_initial_s=0.01)
+    src.open()
+    mav = mavlink.MAVLink(None, 1, 1)
+    items = []
+    try:
+        for i in range(300):
+            msg = mavlink.MAVLink_scaled_imu_message(1000 + 10 * i, 10, -20, -1000, 5, -6, 7,
+                                                     0, 0, 0, 3150)
+            os.write(master, bytes(msg.pack(mav)) + (b"\x00\xfe\x55" if i % 7 == 3 else b""))
+            mav.seq = (mav.seq + 1) % 256
+            if i % 10 == 9:
+                items += src.poll(0.05)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and len(items) < 300:
+            items += src.poll(0.05)
+        imu = [s for s in items if isinstance(s, ImuSample)]
+        assert [round(s.t_s * 1000) for s in imu] == [1000 + 10 * i for i in range(300)]
+        assert src.counters.accepted == 300 and src.counters["bus_errors"] == 0
+        assert src._conn is not None and src._conn.port.baudrate == 57600
+        os.close(master)
+        master = -1
+        for _ in range(5):
+            assert src.poll(0.05) == []
+        assert src.counters["bus_errors"] >= 1
+    finally:
+        src.close()
+        if master >= 0:
+            os.close(master)
+        os.close(slave)
