@@ -284,7 +284,9 @@ class FilterConfig(_Section):
     ``q_gyro`` (rad/s)²/s: PSDs of the specific-force and rate random walks.
     ``obs_floor_accel_mps2``/``obs_floor_gyro_radps``: lower bound on the SD of an epoch's
     mean observation (per-sample SD / √count is floored at this). ``seed``: the filter's
-    random generator (particle filters), so runs and replays are reproducible."""
+    random generator (particle filters), so runs and replays are reproducible.
+    ``attitude_jitter``: ``mpf`` only, SD in rad/√s of the random walk added to its
+    particles' attitude (``sinsd.filters.mpf``); unset = the filter's default."""
 
     kind: FilterKind = "sckf"
     rate_hz: PosFloat = 1.0
@@ -292,6 +294,7 @@ class FilterConfig(_Section):
     on_overrun: OverrunPolicy = "warn"
     fallback: FilterKind = "ekf"
     particles: Annotated[int, Field(ge=1)] = 100
+    attitude_jitter: NonNegFloat | None = None
     seed: Annotated[int, Field(ge=0)] = 0
     q_accel: NonNegFloat = 1e-4
     q_gyro: NonNegFloat = 1e-6

@@ -64,6 +64,7 @@ class Settings:
     budget_ms: float = 200.0
     rate_hz: float = 1.0
     particles: int = 100
+    attitude_jitter: float | None = None  # mpf only; None = its default
     seed: int = 0
     sensor: SensorErrors = field(default_factory=SensorErrors)
     q_accel: float = ModelParams.q_accel
@@ -86,9 +87,13 @@ FilterFactory = Callable[[str, SinsModel, Settings], Filter]
 
 
 def default_filter_factory(name: str, model: SinsModel, settings: Settings) -> Filter:
-    """``make_filter`` from the registry; particle filters get ``settings.particles``."""
+    """``make_filter`` from the registry; particle filters get ``settings.particles``, the
+    ``mpf`` also ``settings.attitude_jitter``."""
     from sinsd.filters import make_filter
 
+    if name == "mpf":
+        return make_filter(name, model, particles=settings.particles,
+                           attitude_jitter=settings.attitude_jitter)
     if name in PARTICLE_FILTERS:
         return make_filter(name, model, particles=settings.particles)  # type: ignore[call-arg]
     return make_filter(name, model)
@@ -195,7 +200,8 @@ class Runtime:
         model_changed = (new.sensor, new.q_accel, new.q_gyro) != (old.sensor, old.q_accel,
                                                                    old.q_gyro)
         if self.filter is not None and (model_changed or new.kind != old.kind
-                                        or new.particles != old.particles):
+                                        or new.particles != old.particles
+                                        or new.attitude_jitter != old.attitude_jitter):
             x, P = self.filter.mean_cov(self.belief)
             if model_changed:
                 self.model = self._make_model(self.origin)

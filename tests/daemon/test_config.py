@@ -99,6 +99,9 @@ def _error(data: dict) -> ConfigError:
     ({"filter": {"rate_hz": 0}}, "filter.rate_hz", "greater than 0"),
     ({"filter": {"rate_hz": float("nan")}}, "filter.rate_hz", "finite"),
     ({"filter": {"particles": 0}}, "filter.particles", "greater than or equal to 1"),
+    ({"filter": {"attitude_jitter": -0.01}}, "filter.attitude_jitter",
+     "greater than or equal to 0"),
+    ({"filter": {"attitude_jitter": float("inf")}}, "filter.attitude_jitter", "finite"),
     ({"filter": {"on_overrun": "fallback", "fallback": "sckf"}}, "filter.fallback",
      "must differ"),
     ({"imu": {"replay": {"speed": "fast"}}}, "imu.replay.speed", "expected one of: max"),
@@ -184,3 +187,16 @@ def test_parse_section_uses_the_same_messages() -> None:
     assert "tcp/127.0.0.1:7447" in problems["zenoh.connect[0]"]
     assert parse_section(ZenohConfig, {"connect": ["tcp/127.0.0.1:1"]}).connect == [
         "tcp/127.0.0.1:1"]
+
+
+def test_attitude_jitter_reaches_the_mpf() -> None:
+    from sinsd.model import SinsModel
+    from sinsd.runtime.pipeline import default_filter_factory
+    from sinsd.runtime.settings import settings_from_config
+
+    st = settings_from_config(parse_config({"filter": {"kind": "mpf", "attitude_jitter": 0.02}}))
+    f = default_filter_factory("mpf", SinsModel(), st)
+    assert f.attitude_jitter == 0.02  # type: ignore[attr-defined]
+    st = settings_from_config(parse_config({"filter": {"kind": "mpf"}}))
+    assert default_filter_factory("mpf", SinsModel(), st).attitude_jitter == 1e-2  # type: ignore[attr-defined]
+    assert default_filter_factory("sckf", SinsModel(), st).name == "sckf"
