@@ -326,7 +326,9 @@ class SimSource:
     real bus and decoder code. Paced at ``speed`` × real time by the injected ``clock`` (None =
     as fast as possible, one chunk per poll). With ``gnss=True`` it also yields a ``GnssFix``
     of the truth (with noise) every ``gnss_period_s`` on the decoder's time base.
-    ``duration_s`` ends the stream (``eof``)."""
+    ``duration_s`` ends the stream (``eof``). ``record_path`` logs every frame the decoder
+    receives (python-can's Logger, by suffix), replayable with ``sinsd replay``; the
+    simulated GNSS fixes are not CAN frames and are not in it."""
 
     kind = "sim"
 
@@ -335,7 +337,7 @@ class SimSource:
                  faults: FaultPlan | None = None, lat0_deg: float = 56.47,
                  lon0_deg: float = 84.95, h0_m: float = 150.0, gnss: bool = True,
                  gnss_period_s: float = 1.0, channel: str | None = None,
-                 clock: Callable[[], float] = time.monotonic,
+                 record_path: str | None = None, clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         self.bridge = SimBridge(scenario=scenario, seed=seed, sensor=sensor, scale=scale,
                                 lat0_deg=lat0_deg, h0_m=h0_m, faults=faults)
@@ -345,6 +347,7 @@ class SimSource:
         self._grng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
         self._channel = channel or f"sinsd-sim-{id(self):x}"
         self._scale = scale
+        self.record_path = record_path
         self._clock, self._sleep = clock, sleep
         self._t0: float | None = None
         self._sim_t = 0.0
@@ -365,7 +368,7 @@ class SimSource:
         self._tx = can.Bus(interface="virtual", channel=self._channel, receive_own_messages=False)
         rx_bus = can.Bus(interface="virtual", channel=self._channel)
         self._rx = CanBridgeSource(bus=rx_bus, scale=self._scale, clock=self._clock,
-                                   sleep=self._sleep)
+                                   sleep=self._sleep, record_path=self.record_path)
         self._rx._owns_bus = True  # our private bus: close it with the source
         self._rx.open()
         self._t0 = self._clock()

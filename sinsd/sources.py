@@ -84,14 +84,15 @@ def make_sources(cfg: Config) -> list[tuple[str, Any]]:
         if s.via == "direct":
             log.warning("imu.sim.via = \"direct\" is not available: the simulated bridge "
                         "always goes through a virtual CAN bus and the bridge decoder")
-        if cfg.record.path:
-            log.warning("record.path: the in-process simulator is not recorded (use "
-                        "`sinsd sim --out` to make a log)")
+        if cfg.record.path and gnss.source == "sim":
+            log.warning("record.path: the simulated bridge's frames are recorded, its GNSS "
+                        "fixes are not (a replay initialises from [gnss.config])")
         src = get_source("sim")(scenario=s.scenario, seed=s.seed,
                                 speed=1.0 if s.realtime else None, sensor=sensor_errors(cfg),
                                 scale=_scale(cfg), lat0_deg=g.lat_deg, lon0_deg=g.lon_deg,
                                 h0_m=g.alt_m, gnss=gnss.source == "sim",
-                                channel=imu.can.channel)
+                                channel=imu.can.channel,
+                                record_path=_record_path(cfg, ".blf", "imu"))
     out = [("imu", src)]
     if gnss.source == "sim" and imu.source != "sim":
         raise ConfigError([("gnss.source", "\"sim\" needs imu.source = \"sim\"")])
