@@ -308,7 +308,7 @@ def _interpret(name: str, s: dict, config: StudyConfig) -> list[str]:
     rows = _kf_rows(s)
     base = s["filters"][BASELINE]
     if not rows:
-        return ["No filter produced a usable run in this scenario.\n"]
+        return ["No filter produced a usable run in this scenario.", *_ess_lines(s), "\n"]
     rm = {k: v["rmse_60s_m"] for k, v in rows.items()}
     best = min(rm, key=rm.get)
     worst = max(rm, key=rm.get)
@@ -405,6 +405,14 @@ def _interpret(name: str, s: dict, config: StudyConfig) -> list[str]:
             out.append(f" {k}'s failed runs still carry a finite estimate: over all "
                        f"{v['runs_all']} runs its RMSE is {v['rmse_60s_all_m']:.1f} m "
                        "(`rmse_60s_all_m`).")
+    out += _ess_lines(s)
+    out.append("\n")
+    return out
+
+
+def _ess_lines(s: dict) -> list[str]:
+    """One line per particle-filter row with its ESS statistics (failed runs included)."""
+    out = []
     for k, v in s["filters"].items():
         if v.get("ess"):
             e = v["ess"]
@@ -412,7 +420,6 @@ def _interpret(name: str, s: dict, config: StudyConfig) -> list[str]:
                        f"{e['mean']:.1f}; below 2 at {100 * e['frac_below_2']:.0f} % of the "
                        "steps" + (" — the particle cloud collapses." if e["median"] < 2 else
                                   "."))
-    out.append("\n")
     return out
 
 

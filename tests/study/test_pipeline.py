@@ -113,3 +113,20 @@ def test_sensor_table2_and_one_scenario(tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["config"]["sensor"] == "table2" and list(s["scenarios"]) == ["circle"]
     assert (tmp_path / "rmse_circle.png").exists() and not (tmp_path / "rmse_accel.png").exists()
+
+
+def test_report_shows_ess_when_every_particle_filter_run_failed() -> None:
+    """A study of collapsing bootstrap PFs only (no usable row) still reports their ESS."""
+    from sinsd.study.report import BASELINE, _interpret
+
+    s = {"filters": {
+        BASELINE: {"rmse_60s_m": 669.2},
+        "pf@100": {"rmse_60s_m": None, "ess": {"median": 1.05, "mean": 1.39,
+                                                "frac_below_2": 0.85}},
+        "pf@10000": {"rmse_60s_m": None, "ess": {"median": 7.2, "mean": 25.8,
+                                                  "frac_below_2": 0.24}}}}
+    text = "\n".join(_interpret("circle", s, StudyConfig()))
+    assert "No filter produced a usable run" in text
+    assert "pf@100: ESS before resampling, median 1.1" in text
+    assert "the particle cloud collapses" in text
+    assert "pf@10000: ESS before resampling, median 7.2, mean 25.8; below 2 at 24 %" in text
