@@ -286,7 +286,8 @@ class FilterConfig(_Section):
     mean observation (per-sample SD / √count is floored at this). ``seed``: the filter's
     random generator (particle filters), so runs and replays are reproducible.
     ``attitude_jitter``: ``mpf`` only, SD in rad/√s of the random walk added to its
-    particles' attitude (``sinsd.filters.mpf``); unset = the filter's default."""
+    particles' attitude (``sinsd.filters.mpf``), at most 1; unset = the filter's default;
+    ignored by the other filters."""
 
     kind: FilterKind = "sckf"
     rate_hz: PosFloat = 1.0
@@ -294,7 +295,7 @@ class FilterConfig(_Section):
     on_overrun: OverrunPolicy = "warn"
     fallback: FilterKind = "ekf"
     particles: Annotated[int, Field(ge=1)] = 100
-    attitude_jitter: NonNegFloat | None = None
+    attitude_jitter: Annotated[float, Field(ge=0, le=1.0)] | None = None
     seed: Annotated[int, Field(ge=0)] = 0
     q_accel: NonNegFloat = 1e-4
     q_gyro: NonNegFloat = 1e-6

@@ -24,14 +24,18 @@ where y_{k+1} is known.
 predicted Gaussian and conditioning each KF on the draw makes the attitude path a
 measurement of ω (Q̇ = ½ Ξ(Q) ω). Two parts of that "measurement" are artefacts:
 
-* *The radial direction.* The model maps its ω-chain noise into Q with Ξ at the start of the
-  epoch, so Σ_QQ is nearly singular along q_k while the predicted mean has turned to f(q_k):
-  at 0.15 rad/s the nearly-noiseless direction q_k has a component sin(0.075) along the yaw
-  tangent at f(q_k), and conditioning on it pinned ω_z to ~1e-3 rad/s (and b_ω,z to ~6e-4)
-  against 3.5e-3 in every sigma-point filter. Every unit-norm group's predicted covariance is
-  therefore confined to the tangent plane at its predicted mean q̂ (T = I − q̂q̂ᵀ):
+* *The radial direction.* A process noise mapped into Q with Ξ at the start of the epoch
+  has no variance along q_k, while the predicted mean has turned to f(q_k); a nearly
+  noiseless direction that is not the radial one of f(q_k) has a component sin(|ω|dt/2)
+  along the rotation's tangent, so conditioning on the drawn Q measures that rate
+  component. The model maps its ω-chain noise that way (alone a small effect: each KF's
+  ω_z/ω_x SD 0.96 on circle), and a jitter mapped at q_k (below) made it large: ω_z pinned
+  to ~1e-3 rad/s (b_ω,z to ~6e-4) against ~2.3e-3 on x and y, ratio 0.44. So the jitter is
+  mapped at the predicted quaternion, and every unit-norm group's predicted covariance is
+  confined to the tangent plane at its predicted mean q̂ (T = I − q̂q̂ᵀ):
   Σ_QQ ← T Σ_QQ T + (q̂ᵀ Σ_QQ q̂) q̂q̂ᵀ, Σ_ℓQ ← Σ_ℓQ T (radial variance kept, its
   correlations dropped; the draw's radial part is removed by the normalisation anyway).
+  With it the ratio is 1.00 whichever quaternion the jitter uses.
 * *The precision of the path.* Even in the tangent plane the only attitude noise is the
   integrated rate random walk (√(q_ω/3) ≈ 5.8e-4 rad per 1-s epoch), so each attitude draw
   pins that epoch's mean rate to ~5e-4 rad/s, much finer than one gyro reading (3.75e-3):
@@ -39,11 +43,12 @@ measurement of ω (Q̇ = ½ Ξ(Q) ω). Two parts of that "measurement" are artef
   spread 3e-3 while each KF's ω SD is 5e-4) and the gyro readings then reweight the attitude
   paths (log-weight SD 0.7 per epoch, > 99 % from the gyro channel). ``attitude_jitter``
   σ_j (rad/√s, default 1e-2) adds a rotation-vector random walk to the particles' attitude
-  in the time update, Σ_QQ += σ_j² |dt| · ¼ Ξ Ξᵀ — roughening in Gordon et al.'s sense, put
-  where the per-particle KF sees it, so it is propagated into every KF's r, v covariance
-  (not a cosmetic inflation of the output). It loosens the attitude→rate pinning to σ_j and
-  costs σ_j √t of extra attitude variance (0.077 rad at 60 s against the 0.18 rad the gyro
-  bias produces, i.e. the mixture is slightly conservative; ``attitude_jitter=0`` is off).
+  in the time update, Σ_QQ += σ_j² |dt| · ¼ Ξ(q̂) Ξ(q̂)ᵀ at the predicted q̂ — roughening
+  in Gordon et al.'s sense, put where the per-particle KF sees it, so it is propagated into
+  every KF's r, v covariance (not a cosmetic inflation of the output). It loosens the
+  attitude→rate pinning to σ_j and costs σ_j √t of extra attitude SD (0.077 rad at 60 s
+  against the 0.18 rad the gyro bias produces, i.e. the mixture is slightly conservative;
+  ``attitude_jitter=0`` is off).
 
 Measured (N = 100, 10 runs × 60 epochs per scenario, median SD across particles of one
 epoch's log-weight increment): plain 0.58 (circle) / 0.57 (accel); projection alone 0.58 /
@@ -63,7 +68,7 @@ Without an observation (two predicts in a row) the particle part is drawn from t
 
 **Resample-move 1: moment-matched Gaussian regularisation (all of xⁿ, and the KF means).**
 At N = 100 the plain MPF degenerates on this model: each attitude draw pins the mean rate
-of its interval to ~3e-4 rad/s (the Q process noise), finer than the next few gyro
+of its interval to ~5e-4 rad/s (the Q process noise), finer than the next few gyro
 readings (3.75e-3) can confirm, so those readings reweight the attitude paths (log-weight
 SD ≈ 0.65 per epoch, almost all from the gyro channel; ESS × ~0.75 per epoch) and
 resampling every 2–3 epochs makes the cloud's yaw/gyro-bias/scale-factor moments random-
@@ -497,7 +502,7 @@ class MPF(Filter):
         for g in self.partition.unit_norm:
             gi = np.asarray(g, dtype=np.intp)
             if self.attitude_jitter > 0.0:
-                Sigma[:, gi[:, None], gi] += self._jitter_cov(X[:, gi], dt)
+                Sigma[:, gi[:, None], gi] += self._jitter_cov(Xp[:, gi], dt)
             rest = np.setdiff1d(np.arange(Sigma.shape[-1]), gi)
             Sgg, Srg = _to_tangent(Xp[:, gi], Sigma[:, gi[:, None], gi],
                                    Sigma[:, rest[:, None], gi])
@@ -685,7 +690,7 @@ class MPF(Filter):
         SQQ += kw[1, 1] * (Xi @ np.swapaxes(Xi, -1, -2)) + qn**2 * (qh[:, :, None]
                                                                     * qh[:, None, :])
         if self.attitude_jitter > 0.0:
-            SQQ += self._jitter_cov(q, dt)
+            SQQ += self._jitter_cov(Xp[:, Q], dt)
         SQQ, SlQ = _to_tangent(Xp[:, Q], SQQ, SlQ)
         joint = SinsJoint(SQQ, SlQ, Sll, gm[:6] ** 2, self._nl, self._li, self.model.n)
         return self._belief(Xp, None, belief.log_weights, pending=True, joint=joint)
@@ -839,11 +844,9 @@ def _to_tangent(q: Array, Sgg: Array, Srg: Array) -> tuple[Array, Array]:
 
 def check_attitude_jitter(value: float) -> float:
     """``attitude_jitter`` validated: a finite number >= 0 (rad/√s)."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        v = float("nan")
-    if isinstance(value, bool) or not np.isfinite(v) or v < 0.0:
+    ok = isinstance(value, int | float | np.floating) and not isinstance(value, bool)
+    v = float(value) if ok else float("nan")
+    if not np.isfinite(v) or v < 0.0:
         raise ValueError(f"attitude_jitter must be a finite number >= 0 (rad/√s), got {value!r}")
     return v
 

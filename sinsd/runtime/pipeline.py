@@ -199,9 +199,11 @@ class Runtime:
             self.initializer = init
         model_changed = (new.sensor, new.q_accel, new.q_gyro) != (old.sensor, old.q_accel,
                                                                    old.q_gyro)
+        # A particle option rebuilds the filter only if the configured filter takes it.
+        particles_changed = new.kind in PARTICLE_FILTERS and new.particles != old.particles
+        jitter_changed = new.kind == "mpf" and new.attitude_jitter != old.attitude_jitter
         if self.filter is not None and (model_changed or new.kind != old.kind
-                                        or new.particles != old.particles
-                                        or new.attitude_jitter != old.attitude_jitter):
+                                        or particles_changed or jitter_changed):
             x, P = self.filter.mean_cov(self.belief)
             if model_changed:
                 self.model = self._make_model(self.origin)

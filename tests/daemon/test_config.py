@@ -102,6 +102,7 @@ def _error(data: dict) -> ConfigError:
     ({"filter": {"attitude_jitter": -0.01}}, "filter.attitude_jitter",
      "greater than or equal to 0"),
     ({"filter": {"attitude_jitter": float("inf")}}, "filter.attitude_jitter", "finite"),
+    ({"filter": {"attitude_jitter": 2.0}}, "filter.attitude_jitter", "less than or equal to 1"),
     ({"filter": {"on_overrun": "fallback", "fallback": "sckf"}}, "filter.fallback",
      "must differ"),
     ({"imu": {"replay": {"speed": "fast"}}}, "imu.replay.speed", "expected one of: max"),

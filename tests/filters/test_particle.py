@@ -391,14 +391,15 @@ def test_mpf_100_against_sckf(scenario: str) -> None:
 
 def test_mpf_attitude_does_not_pin_the_rate() -> None:
     """The tangent-plane projection: on circle (0.15 rad/s about z) each particle's KF keeps
-    the same ω SD on all three axes; without it Σ_QQ's nearly-noiseless direction q_k (not
-    the predicted f(q_k)) acted as a measurement of ω_z and pinned it to ~1e-3 rad/s against
-    ~1.9e-3 on x and y. The jitter keeps it well above the 5.8e-4 rad/s of the bare model."""
+    the same ω SD on all three axes (z/x 0.9994–0.99996 here); without it the nearly
+    noiseless direction q_k of Σ_QQ (not the predicted f(q_k)) acts as a measurement of ω_z:
+    z/x 0.89 with the jitter mapped at f(q_k), 0.44 with it mapped at q_k. The jitter keeps
+    the SD well above the 5.3e-4 rad/s of the bare model."""
     m = SinsModel()
     run = make_run(m, "circle", np.random.default_rng(5003), duration_s=30)
     b, _, _ = _run_filter(make_filter("mpf", m, particles=100), run, 3, score=False)
     sd = np.sqrt(np.diagonal(b.P, axis1=-2, axis2=-1)[:, 9:12])  # KF ω rows of xˡ
-    np.testing.assert_allclose(sd[:, 2] / sd[:, 0], 1.0, rtol=0.1)
+    np.testing.assert_allclose(sd[:, 2] / sd[:, 0], 1.0, rtol=0.02)
     assert np.median(sd) > 1.5e-3
 
 
@@ -423,7 +424,7 @@ def test_attitude_jitter_option() -> None:
     m = SinsModel()
     assert make_filter("mpf", m).attitude_jitter == pytest.approx(1e-2)
     assert make_filter("mpf", m, attitude_jitter=0.0).attitude_jitter == 0.0
-    for bad in (-1.0, float("nan"), float("inf"), "x"):
+    for bad in (-1.0, float("nan"), float("inf"), "x", "0.01", True):
         with pytest.raises(ValueError, match="attitude_jitter"):
             make_filter("mpf", m, attitude_jitter=bad)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="mpf only"):

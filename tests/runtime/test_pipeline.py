@@ -187,3 +187,21 @@ def test_reconfigure_keeps_the_estimate():
     np.testing.assert_allclose(rt.filter.mean_cov(rt.belief)[0], x)
     outs = feed_seconds(rt, clock, 2.1, 3.1)
     assert outs[-1].filter == "ekf" and outs[-1].budget_ms == 50.0
+
+
+def test_reconfigure_rebuilds_only_for_options_the_filter_takes():
+    """A new ``particles`` or ``attitude_jitter`` rebuilds an mpf, never an sckf (whose
+    rebuild would also undo a fallback in force)."""
+    rt, clock, made = make()
+    feed_seconds(rt, clock, 0.0, 1.1)
+    n = len(made)
+    rt.reconfigure(replace(rt.settings, particles=500, attitude_jitter=0.02))
+    assert len(made) == n  # sckf: both ignored
+    rt.reconfigure(replace(rt.settings, kind="mpf"))
+    assert len(made) == n + 1 and made[-1].name == "mpf"
+    rt.reconfigure(replace(rt.settings, attitude_jitter=0.03))
+    assert len(made) == n + 2
+    rt.reconfigure(replace(rt.settings, particles=200))
+    assert len(made) == n + 3
+    rt.reconfigure(replace(rt.settings, budget_ms=100.0))
+    assert len(made) == n + 3
