@@ -55,6 +55,15 @@ epoch's log-weight increment): plain 0.58 (circle) / 0.57 (accel); projection al
 0.58; jitter alone 0.27 / 0.16; both 0.13 / 0.13. Resamplings per 60-s run fell from 17 to
 0.7 / 0.6 (median ESS before resampling 61 → 72), so the resample-moves below now act rarely.
 
+**Antithetic draws.** Every draw of the particle part (the proposal below, and the prior
+draw when two predicts come in a row) takes its standard normals in antithetic pairs,
+ε for particle i and −ε for particle i + ⌈N/2⌉ (Hammersley & Morton 1956): each particle's
+draw is still exactly N(0, I), so its weight is unchanged, while the draws' contribution
+to the cloud's mean cancels to first order. At N = 100 the mean's Monte Carlo error is
+what remained of the gap to sckf: 100-run RMSE ratios fell from 1.050 / 1.021 / 1.002
+(circle, three seed sets) and 1.012 / 1.028 / 1.015 (accel) to the figures in the table
+below; ANEES is unchanged (±0.3).
+
 **Measurement update.** (1) Proposal: per particle, N(f(xᵢ), Σᵢ) is conditioned on y with
 h linearised at f(xᵢ) (h is affine in xˡ; in xⁿ only s·a, s·ω and the Earth-rate term are
 nonlinear), and xⁿ_{k+1} is drawn from that conditional q — the bootstrap choice
@@ -471,7 +480,7 @@ class MPF(Filter):
         if not belief.pending:
             return belief
         L = batched_factor(self._permuted(belief.P), {})
-        eps = rng.standard_normal((belief.X.shape[0], self._nl.size))
+        eps = antithetic_normal(rng, belief.X.shape[0], self._nl.size)
         X, P, _ = self._draw(belief.X, L, eps)
         self.model.normalize(X)
         return self._belief(X, P, belief.log_weights)
@@ -635,7 +644,7 @@ class MPF(Filter):
         mq = m[:, self._nl] + np.einsum("npk,np->nk", Bn, e)
         Sq = Sig[:, :k, :k] - np.swapaxes(Bn, -1, -2) @ Bn
         Lq = batched_factor(0.5 * (Sq + np.swapaxes(Sq, -1, -2)), repairs)
-        eps = rng.standard_normal((m.shape[0], k))
+        eps = antithetic_normal(rng, m.shape[0], k)
         xn = mq + np.einsum("nij,nj->ni", Lq, eps)
         zq, logdet_q = _whiten(Lq, xn - mq)  # = ε, less its deterministic components
         log_q = -0.5 * np.einsum("ni,ni->n", zq, zq) - logdet_q
@@ -736,7 +745,7 @@ class MPF(Filter):
         Sq[:, :4, :4] += jt.SQQ
         Sq[:, 4 + np.arange(6), 4 + np.arange(6)] += jt.s_var
         Lq = batched_factor(0.5 * (Sq + np.swapaxes(Sq, -1, -2)), repairs)
-        eps = rng.standard_normal((n, k))
+        eps = antithetic_normal(rng, n, k)
         xn = mq + np.einsum("nij,nj->ni", Lq, eps)
         dq = np.diagonal(Lq, axis1=-2, axis2=-1)
         zero = dq == 0.0  # deterministic components: _whiten's convention
@@ -829,6 +838,14 @@ class MPF(Filter):
         Xn[:, self._li] += np.einsum("nlp,np->nl", PCt,
                                      np.linalg.solve(M, dy[:, :, None])[..., 0])
         return Xn
+
+def antithetic_normal(rng: np.random.Generator, n: int, k: int) -> Array:
+    """(n, k) standard normal draws in antithetic pairs: row i + ⌈n/2⌉ is −(row i) (module
+    docstring, "Antithetic draws"); each row is still N(0, I)."""
+    h = (n + 1) // 2
+    e = rng.standard_normal((h, k))
+    return np.concatenate([e, -e])[:n]
+
 
 def _to_tangent(q: Array, Sgg: Array, Srg: Array) -> tuple[Array, Array]:
     """A unit-norm group's predicted covariance confined to the tangent plane at its

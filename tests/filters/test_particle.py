@@ -477,3 +477,21 @@ def test_mpf_structured_path_equals_general_path(monkeypatch: pytest.MonkeyPatch
             np.testing.assert_allclose(u, v, rtol=1e-9, atol=1e-9 * np.abs(v).max())
         resampled += len(a) > 2 and bool(np.all(a[2] == a[2][0]))
     assert resampled >= 2
+
+
+def test_mpf_draws_come_in_antithetic_pairs() -> None:
+    from sinsd.filters.mpf import antithetic_normal
+    from sinsd.state import SA, SW
+
+    e = antithetic_normal(np.random.default_rng(0), 7, 3)
+    assert e.shape == (7, 3)
+    np.testing.assert_array_equal(e[4:], -e[:3])
+    # from identical particles the scale-factor draws are symmetric about the prior mean
+    m = SinsModel()
+    run = make_run(m, "circle", np.random.default_rng(1), duration_s=2)
+    f = make_filter("mpf", m, particles=10)
+    b = f.initialize(run.x0, run.P0, rng=np.random.default_rng(2))
+    for blk in (SA, SW):
+        np.testing.assert_allclose(b.X[:5, blk] + b.X[5:, blk],
+                                   np.broadcast_to(2 * run.x0[blk], (5, 3)), rtol=1e-12)
+    assert np.ptp(b.X[:, SA], axis=0).min() > 0.0
