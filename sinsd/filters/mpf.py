@@ -51,18 +51,21 @@ measurement of ω (Q̇ = ½ Ξ(Q) ω). Two parts of that "measurement" are artef
   ``attitude_jitter=0`` is off).
 
 Measured (N = 100, 10 runs × 60 epochs per scenario, median SD across particles of one
-epoch's log-weight increment): plain 0.58 (circle) / 0.57 (accel); projection alone 0.58 /
-0.58; jitter alone 0.27 / 0.16; both 0.13 / 0.13. Resamplings per 60-s run fell from 17 to
-0.7 / 0.6 (median ESS before resampling 61 → 72), so the resample-moves below now act rarely.
+epoch's log-weight increment): plain 0.57 (circle) / 0.58 (accel); projection alone 0.57 /
+0.59; jitter alone 0.23 / 0.13; both 0.13 / 0.13. Resamplings per 60-s run fell from 17.7 to
+0.8 / 0.7 (median ESS before resampling 61 → 71 / 72), so the resample-moves below now
+act rarely.
 
 **Antithetic draws.** Every draw of the particle part (the proposal below, and the prior
 draw when two predicts come in a row) takes its standard normals in antithetic pairs,
 ε for particle i and −ε for particle i + ⌈N/2⌉ (Hammersley & Morton 1956): each particle's
 draw is still exactly N(0, I), so its weight is unchanged, while the draws' contribution
-to the cloud's mean cancels to first order. At N = 100 the mean's Monte Carlo error is
-what remained of the gap to sckf: 100-run RMSE ratios fell from 1.050 / 1.021 / 1.002
-(circle, three seed sets) and 1.012 / 1.028 / 1.015 (accel) to the figures in the table
-below; ANEES is unchanged (±0.3).
+to the cloud's mean cancels to first order. Measured effect on four 100-run sets (RMSE
+ratio to sckf without → with): circle 1.050 → 1.010, 1.021 → 1.013, 1.002 → 1.017 and, on
+``sinsd study``'s default seeds, 1.032 → 1.043; accel 1.012 → 1.006, 1.028 → 1.000,
+1.015 → 1.017, 1.000 → 1.014. The means improve by 0.5 % (circle 1.026 → 1.021, accel
+1.014 → 1.009) and the worst set from 1.050 to 1.043: a small gain, inside the sets'
+±0.03 noise. ANEES moved by at most 0.6.
 
 **Measurement update.** (1) Proposal: per particle, N(f(xᵢ), Σᵢ) is conditioned on y with
 h linearised at f(xᵢ) (h is affine in xˡ; in xⁿ only s·a, s·ω and the Earth-rate term are
@@ -120,28 +123,33 @@ both moves (the plain Schön et al. MPF; the exactness tests use it).
 
 **Measured (60 s, common random numbers, N = 100; RMSE ratio to sckf's with its paired-
 bootstrap 95 % interval, final-epoch ANEES over 27 error dimensions; issue 4 asks for a
-ratio <= 1.05 and ANEES in [13.5, 54])**, defaults (jitter 1e-2, roughening 0.5), three
-100-run seed sets:
+ratio <= 1.05 and ANEES in [13.5, 54])**, defaults (jitter 1e-2 at the predicted
+quaternion, antithetic draws, roughening 0.5), three 100-run seed sets:
 
 =========  ==========================  ==========================
 seeds      accel                       circle
 =========  ==========================  ==========================
-1000 + r   1.023 [1.002, 1.045] / 26.6  1.040 [1.011, 1.072] / 25.5
-5000 + r   1.029 [1.006, 1.055] / 25.7  1.018 [0.989, 1.050] / 25.3
-9000 + r   1.011 [0.995, 1.029] / 23.8  1.011 [0.983, 1.040] / 23.4
+1000 + r   1.006 [0.992, 1.023] / 26.5  1.010 [0.990, 1.031] / 25.1
+5000 + r   1.000 [0.978, 1.024] / 25.3  1.013 [0.980, 1.052] / 25.4
+9000 + r   1.017 [1.000, 1.036] / 23.4  1.017 [0.993, 1.044] / 23.1
+study      1.014 / 23.9                 1.043 / 24.1
 =========  ==========================  ==========================
 
-sckf's ANEES on the same runs: 47–48 (accel), 27–29 (circle). The jitter was chosen on
-these sets from {0, 3e-3, 5e-3, 7e-3, 1e-2, 1.5e-2}: seeds 1000 circle 1.047 / 27.0 at
-7e-3, 1.051 / 23.2 at 1.5e-2; seeds 5000 circle 1.056 / 31.2 at 5e-3 (with the projection),
-1.184 / 99.6 with the projection alone; without the projection 1.087 / 37.8 (5e-3) and
-1.203 / 30.1 (2e-2). Before both changes (roughening 0.5 only) the seeds-1000 set gave
-accel 1.060 / 123, circle 1.095 / 103. Each ratio is one draw of a noisy statistic (its
-interval is ±0.03); the ANEES figures are stable to ±2. At N = 1000 (30 runs, circle,
-seeds 5000) the ratio is 0.991 [0.975, 1.005] with ANEES 20.4, against 0.997 / 25.4 at
-N = 100 on the same runs. The incremental weights equal the exact (linearised) Gaussian
-predictive log p(y | xⁿ_{0:k}, y_{0:k}) of each particle to 5e-5, checked against a
-4·10⁴-sample nonlinear predictive.
+("study" is ``sinsd study``'s default seed 20110624; its table gives no paired interval.)
+sckf's ANEES on the same runs: 44–48 (accel), 25–29 (circle). The jitter was chosen on the
+1000 and 5000 sets (before the antithetic draws, with the jitter mapped at q_k) from
+{0, 3e-3, 5e-3, 7e-3, 1e-2, 1.5e-2, 2e-2}: seeds 1000 circle 1.047 / 27.0 at 7e-3,
+1.040 / 25.5 at 1e-2, 1.051 / 23.2 at 1.5e-2; seeds 5000 circle 1.056 / 31.2 at 5e-3,
+1.018 / 25.3 at 1e-2; with the projection alone (no jitter) 1.184 / 99.6, with the jitter
+alone 1.087 / 37.8 (5e-3) and 1.203 / 30.1 (2e-2). Before any of this (roughening 0.5
+only) the seeds-1000 set gave accel 1.060 / 123, circle 1.095 / 103. Each ratio is one
+draw of a noisy statistic (its interval is about ±0.03); the ANEES figures are stable to
+±2. At N = 1000 (30 runs, circle, seeds 5000) the ratio is 1.016
+[1.002, 1.031] with ANEES 20.3 — no better than N = 100 on the same runs (1.006 / 25.6):
+the jitter, tuned for N = 100, makes the larger cloud more conservative than it needs.
+The incremental weights equal the exact (linearised) Gaussian predictive
+log p(y | xⁿ_{0:k}, y_{0:k}) of each particle to 5e-5, checked against a 4·10⁴-sample
+nonlinear predictive.
 
 **Output**: the mixture mean Σ wᵢ xᵢ and covariance Σ wᵢ[(xᵢ − x̄)(xᵢ − x̄)ᵀ + blkdiag(0, Pᵢ)] over
 all n states in the model's order (before resampling); the mean's quaternion renormalised.

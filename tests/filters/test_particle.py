@@ -362,11 +362,11 @@ def test_pf_runs_on_28_states_and_reports_ess() -> None:
 RUNS = 100
 # The issue's criteria on 100 runs (seeds 1000 + r, common random numbers): mpf@100's 60-s
 # position RMSE within 5 % of sckf's and its ANEES in [0.5, 2] x 27 = [13.5, 54]. Measured
-# here: accel 1.023 [1.002, 1.045] / 26.6, circle 1.040 [1.011, 1.072] / 25.5 (ratio with
+# here: accel 1.006 [0.992, 1.023] / 26.5, circle 1.010 [0.990, 1.031] / 25.1 (ratio with
 # its paired-bootstrap 95 % interval / ANEES; sckf's ANEES 48.1 / 27.9). Two other 100-run
-# seed sets gave accel 1.029 / 25.7 and 1.011 / 23.8, circle 1.018 / 25.3 and 1.011 / 23.4.
-# Before the tangent-plane projection and the attitude jitter (sinsd.filters.mpf) the same
-# runs gave 1.060 / 123 and 1.095 / 103.
+# seed sets gave accel 1.000 / 25.3 and 1.017 / 23.4, circle 1.013 / 25.4 and 1.017 / 23.1.
+# Before the tangent-plane projection, the attitude jitter and the antithetic draws
+# (sinsd.filters.mpf) the same runs gave 1.060 / 123 and 1.095 / 103.
 
 
 @pytest.mark.slow
