@@ -24,14 +24,18 @@ where y_{k+1} is known.
 predicted Gaussian and conditioning each KF on the draw makes the attitude path a
 measurement of ω (Q̇ = ½ Ξ(Q) ω). Two parts of that "measurement" are artefacts:
 
-* *The radial direction.* The model maps its ω-chain noise into Q with Ξ at the start of the
-  epoch, so Σ_QQ is nearly singular along q_k while the predicted mean has turned to f(q_k):
-  at 0.15 rad/s the nearly-noiseless direction q_k has a component sin(0.075) along the yaw
-  tangent at f(q_k), and conditioning on it pinned ω_z to ~1e-3 rad/s (and b_ω,z to ~6e-4)
-  against 3.5e-3 in every sigma-point filter. Every unit-norm group's predicted covariance is
-  therefore confined to the tangent plane at its predicted mean q̂ (T = I − q̂q̂ᵀ):
+* *The radial direction.* A process noise mapped into Q with Ξ at the start of the epoch
+  has no variance along q_k, while the predicted mean has turned to f(q_k); a nearly
+  noiseless direction that is not the radial one of f(q_k) has a component sin(|ω|dt/2)
+  along the rotation's tangent, so conditioning on the drawn Q measures that rate
+  component. The model maps its ω-chain noise that way (alone a small effect: each KF's
+  ω_z/ω_x SD 0.96 on circle), and a jitter mapped at q_k (below) made it large: ω_z pinned
+  to ~1e-3 rad/s (b_ω,z to ~6e-4) against ~2.3e-3 on x and y, ratio 0.44. So the jitter is
+  mapped at the predicted quaternion, and every unit-norm group's predicted covariance is
+  confined to the tangent plane at its predicted mean q̂ (T = I − q̂q̂ᵀ):
   Σ_QQ ← T Σ_QQ T + (q̂ᵀ Σ_QQ q̂) q̂q̂ᵀ, Σ_ℓQ ← Σ_ℓQ T (radial variance kept, its
   correlations dropped; the draw's radial part is removed by the normalisation anyway).
+  With it the ratio is 1.00 whichever quaternion the jitter uses.
 * *The precision of the path.* Even in the tangent plane the only attitude noise is the
   integrated rate random walk (√(q_ω/3) ≈ 5.8e-4 rad per 1-s epoch), so each attitude draw
   pins that epoch's mean rate to ~5e-4 rad/s, much finer than one gyro reading (3.75e-3):
@@ -39,16 +43,29 @@ measurement of ω (Q̇ = ½ Ξ(Q) ω). Two parts of that "measurement" are artef
   spread 3e-3 while each KF's ω SD is 5e-4) and the gyro readings then reweight the attitude
   paths (log-weight SD 0.7 per epoch, > 99 % from the gyro channel). ``attitude_jitter``
   σ_j (rad/√s, default 1e-2) adds a rotation-vector random walk to the particles' attitude
-  in the time update, Σ_QQ += σ_j² |dt| · ¼ Ξ Ξᵀ — roughening in Gordon et al.'s sense, put
-  where the per-particle KF sees it, so it is propagated into every KF's r, v covariance
-  (not a cosmetic inflation of the output). It loosens the attitude→rate pinning to σ_j and
-  costs σ_j √t of extra attitude variance (0.077 rad at 60 s against the 0.18 rad the gyro
-  bias produces, i.e. the mixture is slightly conservative; ``attitude_jitter=0`` is off).
+  in the time update, Σ_QQ += σ_j² |dt| · ¼ Ξ(q̂) Ξ(q̂)ᵀ at the predicted q̂ — roughening
+  in Gordon et al.'s sense, put where the per-particle KF sees it, so it is propagated into
+  every KF's r, v covariance (not a cosmetic inflation of the output). It loosens the
+  attitude→rate pinning to σ_j and costs σ_j √t of extra attitude SD (0.077 rad at 60 s
+  against the 0.18 rad the gyro bias produces, i.e. the mixture is slightly conservative;
+  ``attitude_jitter=0`` is off).
 
 Measured (N = 100, 10 runs × 60 epochs per scenario, median SD across particles of one
-epoch's log-weight increment): plain 0.58 (circle) / 0.57 (accel); projection alone 0.58 /
-0.58; jitter alone 0.27 / 0.16; both 0.13 / 0.13. Resamplings per 60-s run fell from 17 to
-0.7 / 0.6 (median ESS before resampling 61 → 72), so the resample-moves below now act rarely.
+epoch's log-weight increment): plain 0.57 (circle) / 0.58 (accel); projection alone 0.57 /
+0.59; jitter alone 0.23 / 0.13; both 0.13 / 0.13. Resamplings per 60-s run fell from 17.7 to
+0.8 / 0.7 (median ESS before resampling 61 → 71 / 72), so the resample-moves below now
+act rarely.
+
+**Antithetic draws.** Every draw of the particle part (the proposal below, and the prior
+draw when two predicts come in a row) takes its standard normals in antithetic pairs,
+ε for particle i and −ε for particle i + ⌈N/2⌉ (Hammersley & Morton 1956): each particle's
+draw is still exactly N(0, I), so its weight is unchanged, while the draws' contribution
+to the cloud's mean cancels to first order. Measured effect on four 100-run sets (RMSE
+ratio to sckf without → with): circle 1.050 → 1.010, 1.021 → 1.013, 1.002 → 1.017 and, on
+``sinsd study``'s default seeds, 1.032 → 1.043; accel 1.012 → 1.006, 1.028 → 1.000,
+1.015 → 1.017, 1.000 → 1.014. The means improve by 0.5 % (circle 1.026 → 1.021, accel
+1.014 → 1.009) and the worst set from 1.050 to 1.043: a small gain, inside the sets'
+±0.03 noise. ANEES moved by at most 0.6.
 
 **Measurement update.** (1) Proposal: per particle, N(f(xᵢ), Σᵢ) is conditioned on y with
 h linearised at f(xᵢ) (h is affine in xˡ; in xⁿ only s·a, s·ω and the Earth-rate term are
@@ -63,7 +80,7 @@ Without an observation (two predicts in a row) the particle part is drawn from t
 
 **Resample-move 1: moment-matched Gaussian regularisation (all of xⁿ, and the KF means).**
 At N = 100 the plain MPF degenerates on this model: each attitude draw pins the mean rate
-of its interval to ~3e-4 rad/s (the Q process noise), finer than the next few gyro
+of its interval to ~5e-4 rad/s (the Q process noise), finer than the next few gyro
 readings (3.75e-3) can confirm, so those readings reweight the attitude paths (log-weight
 SD ≈ 0.65 per epoch, almost all from the gyro channel; ESS × ~0.75 per epoch) and
 resampling every 2–3 epochs makes the cloud's yaw/gyro-bias/scale-factor moments random-
@@ -106,28 +123,33 @@ both moves (the plain Schön et al. MPF; the exactness tests use it).
 
 **Measured (60 s, common random numbers, N = 100; RMSE ratio to sckf's with its paired-
 bootstrap 95 % interval, final-epoch ANEES over 27 error dimensions; issue 4 asks for a
-ratio <= 1.05 and ANEES in [13.5, 54])**, defaults (jitter 1e-2, roughening 0.5), three
-100-run seed sets:
+ratio <= 1.05 and ANEES in [13.5, 54])**, defaults (jitter 1e-2 at the predicted
+quaternion, antithetic draws, roughening 0.5), three 100-run seed sets:
 
 =========  ==========================  ==========================
 seeds      accel                       circle
 =========  ==========================  ==========================
-1000 + r   1.023 [1.002, 1.045] / 26.6  1.040 [1.011, 1.072] / 25.5
-5000 + r   1.029 [1.006, 1.055] / 25.7  1.018 [0.989, 1.050] / 25.3
-9000 + r   1.011 [0.995, 1.029] / 23.8  1.011 [0.983, 1.040] / 23.4
+1000 + r   1.006 [0.992, 1.023] / 26.5  1.010 [0.990, 1.031] / 25.1
+5000 + r   1.000 [0.978, 1.024] / 25.3  1.013 [0.980, 1.052] / 25.4
+9000 + r   1.017 [1.000, 1.036] / 23.4  1.017 [0.993, 1.044] / 23.1
+study      1.014 / 23.9                 1.043 / 24.1
 =========  ==========================  ==========================
 
-sckf's ANEES on the same runs: 47–48 (accel), 27–29 (circle). The jitter was chosen on
-these sets from {0, 3e-3, 5e-3, 7e-3, 1e-2, 1.5e-2}: seeds 1000 circle 1.047 / 27.0 at
-7e-3, 1.051 / 23.2 at 1.5e-2; seeds 5000 circle 1.056 / 31.2 at 5e-3 (with the projection),
-1.184 / 99.6 with the projection alone; without the projection 1.087 / 37.8 (5e-3) and
-1.203 / 30.1 (2e-2). Before both changes (roughening 0.5 only) the seeds-1000 set gave
-accel 1.060 / 123, circle 1.095 / 103. Each ratio is one draw of a noisy statistic (its
-interval is ±0.03); the ANEES figures are stable to ±2. At N = 1000 (30 runs, circle,
-seeds 5000) the ratio is 0.991 [0.975, 1.005] with ANEES 20.4, against 0.997 / 25.4 at
-N = 100 on the same runs. The incremental weights equal the exact (linearised) Gaussian
-predictive log p(y | xⁿ_{0:k}, y_{0:k}) of each particle to 5e-5, checked against a
-4·10⁴-sample nonlinear predictive.
+("study" is ``sinsd study``'s default seed 20110624; its table gives no paired interval.)
+sckf's ANEES on the same runs: 44–48 (accel), 25–29 (circle). The jitter was chosen on the
+1000 and 5000 sets (before the antithetic draws, with the jitter mapped at q_k) from
+{0, 3e-3, 5e-3, 7e-3, 1e-2, 1.5e-2, 2e-2}: seeds 1000 circle 1.047 / 27.0 at 7e-3,
+1.040 / 25.5 at 1e-2, 1.051 / 23.2 at 1.5e-2; seeds 5000 circle 1.056 / 31.2 at 5e-3,
+1.018 / 25.3 at 1e-2; with the projection alone (no jitter) 1.184 / 99.6, with the jitter
+alone 1.087 / 37.8 (5e-3) and 1.203 / 30.1 (2e-2). Before any of this (roughening 0.5
+only) the seeds-1000 set gave accel 1.060 / 123, circle 1.095 / 103. Each ratio is one
+draw of a noisy statistic (its interval is about ±0.03); the ANEES figures are stable to
+±2. At N = 1000 (30 runs, circle, seeds 5000) the ratio is 1.016
+[1.002, 1.031] with ANEES 20.3 — no better than N = 100 on the same runs (1.006 / 25.6):
+the jitter, tuned for N = 100, makes the larger cloud more conservative than it needs.
+The incremental weights equal the exact (linearised) Gaussian predictive
+log p(y | xⁿ_{0:k}, y_{0:k}) of each particle to 5e-5, checked against a 4·10⁴-sample
+nonlinear predictive.
 
 **Output**: the mixture mean Σ wᵢ xᵢ and covariance Σ wᵢ[(xᵢ − x̄)(xᵢ − x̄)ᵀ + blkdiag(0, Pᵢ)] over
 all n states in the model's order (before resampling); the mean's quaternion renormalised.
@@ -466,7 +488,7 @@ class MPF(Filter):
         if not belief.pending:
             return belief
         L = batched_factor(self._permuted(belief.P), {})
-        eps = rng.standard_normal((belief.X.shape[0], self._nl.size))
+        eps = antithetic_normal(rng, belief.X.shape[0], self._nl.size)
         X, P, _ = self._draw(belief.X, L, eps)
         self.model.normalize(X)
         return self._belief(X, P, belief.log_weights)
@@ -497,7 +519,7 @@ class MPF(Filter):
         for g in self.partition.unit_norm:
             gi = np.asarray(g, dtype=np.intp)
             if self.attitude_jitter > 0.0:
-                Sigma[:, gi[:, None], gi] += self._jitter_cov(X[:, gi], dt)
+                Sigma[:, gi[:, None], gi] += self._jitter_cov(Xp[:, gi], dt)
             rest = np.setdiff1d(np.arange(Sigma.shape[-1]), gi)
             Sgg, Srg = _to_tangent(Xp[:, gi], Sigma[:, gi[:, None], gi],
                                    Sigma[:, rest[:, None], gi])
@@ -630,7 +652,7 @@ class MPF(Filter):
         mq = m[:, self._nl] + np.einsum("npk,np->nk", Bn, e)
         Sq = Sig[:, :k, :k] - np.swapaxes(Bn, -1, -2) @ Bn
         Lq = batched_factor(0.5 * (Sq + np.swapaxes(Sq, -1, -2)), repairs)
-        eps = rng.standard_normal((m.shape[0], k))
+        eps = antithetic_normal(rng, m.shape[0], k)
         xn = mq + np.einsum("nij,nj->ni", Lq, eps)
         zq, logdet_q = _whiten(Lq, xn - mq)  # = ε, less its deterministic components
         log_q = -0.5 * np.einsum("ni,ni->n", zq, zq) - logdet_q
@@ -685,7 +707,7 @@ class MPF(Filter):
         SQQ += kw[1, 1] * (Xi @ np.swapaxes(Xi, -1, -2)) + qn**2 * (qh[:, :, None]
                                                                     * qh[:, None, :])
         if self.attitude_jitter > 0.0:
-            SQQ += self._jitter_cov(q, dt)
+            SQQ += self._jitter_cov(Xp[:, Q], dt)
         SQQ, SlQ = _to_tangent(Xp[:, Q], SQQ, SlQ)
         joint = SinsJoint(SQQ, SlQ, Sll, gm[:6] ** 2, self._nl, self._li, self.model.n)
         return self._belief(Xp, None, belief.log_weights, pending=True, joint=joint)
@@ -731,7 +753,7 @@ class MPF(Filter):
         Sq[:, :4, :4] += jt.SQQ
         Sq[:, 4 + np.arange(6), 4 + np.arange(6)] += jt.s_var
         Lq = batched_factor(0.5 * (Sq + np.swapaxes(Sq, -1, -2)), repairs)
-        eps = rng.standard_normal((n, k))
+        eps = antithetic_normal(rng, n, k)
         xn = mq + np.einsum("nij,nj->ni", Lq, eps)
         dq = np.diagonal(Lq, axis1=-2, axis2=-1)
         zero = dq == 0.0  # deterministic components: _whiten's convention
@@ -825,6 +847,14 @@ class MPF(Filter):
                                      np.linalg.solve(M, dy[:, :, None])[..., 0])
         return Xn
 
+def antithetic_normal(rng: np.random.Generator, n: int, k: int) -> Array:
+    """(n, k) standard normal draws in antithetic pairs: row i + ⌈n/2⌉ is −(row i) (module
+    docstring, "Antithetic draws"); each row is still N(0, I)."""
+    h = (n + 1) // 2
+    e = rng.standard_normal((h, k))
+    return np.concatenate([e, -e])[:n]
+
+
 def _to_tangent(q: Array, Sgg: Array, Srg: Array) -> tuple[Array, Array]:
     """A unit-norm group's predicted covariance confined to the tangent plane at its
     predicted mean (module docstring, "Attitude"): with q̂ = q/|q| and T = I − q̂q̂ᵀ,
@@ -839,11 +869,9 @@ def _to_tangent(q: Array, Sgg: Array, Srg: Array) -> tuple[Array, Array]:
 
 def check_attitude_jitter(value: float) -> float:
     """``attitude_jitter`` validated: a finite number >= 0 (rad/√s)."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        v = float("nan")
-    if isinstance(value, bool) or not np.isfinite(v) or v < 0.0:
+    ok = isinstance(value, int | float | np.floating) and not isinstance(value, bool)
+    v = float(value) if ok else float("nan")
+    if not np.isfinite(v) or v < 0.0:
         raise ValueError(f"attitude_jitter must be a finite number >= 0 (rad/√s), got {value!r}")
     return v
 

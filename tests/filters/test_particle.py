@@ -362,11 +362,11 @@ def test_pf_runs_on_28_states_and_reports_ess() -> None:
 RUNS = 100
 # The issue's criteria on 100 runs (seeds 1000 + r, common random numbers): mpf@100's 60-s
 # position RMSE within 5 % of sckf's and its ANEES in [0.5, 2] x 27 = [13.5, 54]. Measured
-# here: accel 1.023 [1.002, 1.045] / 26.6, circle 1.040 [1.011, 1.072] / 25.5 (ratio with
+# here: accel 1.006 [0.992, 1.023] / 26.5, circle 1.010 [0.990, 1.031] / 25.1 (ratio with
 # its paired-bootstrap 95 % interval / ANEES; sckf's ANEES 48.1 / 27.9). Two other 100-run
-# seed sets gave accel 1.029 / 25.7 and 1.011 / 23.8, circle 1.018 / 25.3 and 1.011 / 23.4.
-# Before the tangent-plane projection and the attitude jitter (sinsd.filters.mpf) the same
-# runs gave 1.060 / 123 and 1.095 / 103.
+# seed sets gave accel 1.000 / 25.3 and 1.017 / 23.4, circle 1.013 / 25.4 and 1.017 / 23.1.
+# Before the tangent-plane projection, the attitude jitter and the antithetic draws
+# (sinsd.filters.mpf) the same runs gave 1.060 / 123 and 1.095 / 103.
 
 
 @pytest.mark.slow
@@ -391,14 +391,15 @@ def test_mpf_100_against_sckf(scenario: str) -> None:
 
 def test_mpf_attitude_does_not_pin_the_rate() -> None:
     """The tangent-plane projection: on circle (0.15 rad/s about z) each particle's KF keeps
-    the same ω SD on all three axes; without it Σ_QQ's nearly-noiseless direction q_k (not
-    the predicted f(q_k)) acted as a measurement of ω_z and pinned it to ~1e-3 rad/s against
-    ~1.9e-3 on x and y. The jitter keeps it well above the 5.8e-4 rad/s of the bare model."""
+    the same ω SD on all three axes (z/x 0.9994–0.99996 here); without it the nearly
+    noiseless direction q_k of Σ_QQ (not the predicted f(q_k)) acts as a measurement of ω_z:
+    z/x 0.89 with the jitter mapped at f(q_k), 0.44 with it mapped at q_k. The jitter keeps
+    the SD well above the 5.3e-4 rad/s of the bare model."""
     m = SinsModel()
     run = make_run(m, "circle", np.random.default_rng(5003), duration_s=30)
     b, _, _ = _run_filter(make_filter("mpf", m, particles=100), run, 3, score=False)
     sd = np.sqrt(np.diagonal(b.P, axis1=-2, axis2=-1)[:, 9:12])  # KF ω rows of xˡ
-    np.testing.assert_allclose(sd[:, 2] / sd[:, 0], 1.0, rtol=0.1)
+    np.testing.assert_allclose(sd[:, 2] / sd[:, 0], 1.0, rtol=0.02)
     assert np.median(sd) > 1.5e-3
 
 
@@ -423,7 +424,7 @@ def test_attitude_jitter_option() -> None:
     m = SinsModel()
     assert make_filter("mpf", m).attitude_jitter == pytest.approx(1e-2)
     assert make_filter("mpf", m, attitude_jitter=0.0).attitude_jitter == 0.0
-    for bad in (-1.0, float("nan"), float("inf"), "x"):
+    for bad in (-1.0, float("nan"), float("inf"), "x", "0.01", True):
         with pytest.raises(ValueError, match="attitude_jitter"):
             make_filter("mpf", m, attitude_jitter=bad)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="mpf only"):
@@ -476,3 +477,21 @@ def test_mpf_structured_path_equals_general_path(monkeypatch: pytest.MonkeyPatch
             np.testing.assert_allclose(u, v, rtol=1e-9, atol=1e-9 * np.abs(v).max())
         resampled += len(a) > 2 and bool(np.all(a[2] == a[2][0]))
     assert resampled >= 2
+
+
+def test_mpf_draws_come_in_antithetic_pairs() -> None:
+    from sinsd.filters.mpf import antithetic_normal
+    from sinsd.state import SA, SW
+
+    e = antithetic_normal(np.random.default_rng(0), 7, 3)
+    assert e.shape == (7, 3)
+    np.testing.assert_array_equal(e[4:], -e[:3])
+    # from identical particles the scale-factor draws are symmetric about the prior mean
+    m = SinsModel()
+    run = make_run(m, "circle", np.random.default_rng(1), duration_s=2)
+    f = make_filter("mpf", m, particles=10)
+    b = f.initialize(run.x0, run.P0, rng=np.random.default_rng(2))
+    for blk in (SA, SW):
+        np.testing.assert_allclose(b.X[:5, blk] + b.X[5:, blk],
+                                   np.broadcast_to(2 * run.x0[blk], (5, 3)), rtol=1e-12)
+    assert np.ptp(b.X[:, SA], axis=0).min() > 0.0
