@@ -125,9 +125,20 @@ class Inputs:
         return cls(opened)
 
     def poll(self, timeout_s: float) -> list:
+        """What every source has, the IMU source first (it alone may wait ``timeout_s``).
+        IMU samples from a source of another role (an autopilot's SCALED_IMU on the GNSS
+        link) would interleave a second time base with the IMU's: they are dropped and
+        counted as ``<role>.<kind>.imu_ignored``."""
         items: list = []
-        for i, (_, s) in enumerate(self.sources):
-            items += s.poll(timeout_s if i == 0 else 0.0)
+        for i, (role, s) in enumerate(self.sources):
+            got = s.poll(timeout_s if i == 0 else 0.0)
+            if role != "imu":
+                kept = [it for it in got if not hasattr(it, "accel_mps2")]
+                if len(kept) != len(got):
+                    key = f"{role}.{getattr(s, 'kind', 'source')}.imu_ignored"
+                    self._counters[key] = self._counters.get(key, 0) + len(got) - len(kept)
+                got = kept
+            items += got
         return items
 
     @property
@@ -141,6 +152,7 @@ class Inputs:
             kind = getattr(s, "kind", "source")
             for k, v in s.counters.items():
                 out[f"{role}.{kind}.{k}"] = int(v)
+        out.update(self._counters)
         return out
 
     def close(self) -> None:

@@ -52,3 +52,34 @@ def test_replay_config_takes_gnss_from_a_tlog_or_the_config(tmp_path):
         replay_config(flight, "x.blf", "fast")
     (role, src), = make_sources(replay_config(flight, "x.blf", "max"))
     assert role == "imu" and src.kind == "replay"
+
+
+class _Listed:
+    def __init__(self, kind, items):
+        self.kind, self._items, self.counters = kind, list(items), {"received": len(items)}
+
+    def poll(self, timeout_s=0.0):
+        out, self._items = self._items, []
+        return out
+
+
+def test_imu_samples_on_the_gnss_link_are_dropped_and_counted():
+    """An autopilot streaming SCALED_IMU on the GNSS link must not feed a second time base
+    into the epochs: only the IMU source's samples pass, the others are counted."""
+    import numpy as np
+
+    from drivers.types import GnssFix, ImuSample
+    from sinsd.sources import Inputs
+
+    def imu(t, src):
+        return ImuSample(t, np.zeros(3), np.zeros(3), 20.0, frozenset(), int(t * 100), src)
+
+    fix = GnssFix(0.5, 56.47, 84.95, 150.0, np.zeros(3), 1.0, 2.0, 0.1, 3)
+    inp = Inputs([("imu", _Listed("can", [imu(0.01, "BRIDGE"), imu(0.02, "BRIDGE")])),
+                  ("gnss", _Listed("mavlink", [imu(0.5, "SCALED_IMU"), fix,
+                                               imu(0.6, "SCALED_IMU")]))])
+    items = inp.poll(0.0)
+    assert [getattr(i, "source", "fix") for i in items] == ["BRIDGE", "BRIDGE", "fix"]
+    c = inp.counters()
+    assert c["gnss.mavlink.imu_ignored"] == 2 and c["gnss.mavlink.received"] == 3
+    assert "imu.can.imu_ignored" not in c
