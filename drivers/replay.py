@@ -4,6 +4,7 @@ decoders as live, so a replay is bit-for-bit the live run's input."""
 
 from __future__ import annotations
 
+import heapq
 import math
 import time
 from collections.abc import Callable, Iterator
@@ -127,7 +128,14 @@ def iter_can_log(path: str | Path, on_bad_record: Callable[[], None] | None = No
 class ReplaySource:
     """A recorded log as a source. ``speed`` None = as fast as possible (``batch`` frames or
     packets per poll), else ``speed`` × the recorded timing (clock and sleep injected).
-    ``eof`` becomes True after the last item has been returned. Bridge options (``scale``,
+    ``eof`` becomes True after the last item has been returned.
+
+    ``gnss_path``: a .tlog recorded from a separate GNSS link (``[record]`` writes the IMU
+    log and this one side by side), merged with the main log by the recorded host times —
+    both are wall-clock receive times — and decoded by its own ``MavlinkDecoder``, so its
+    fixes and attitude priors reach the daemon in recorded order. As live, IMU messages on
+    that link are dropped and counted (``gnss.imu_ignored``); its decoder's counters appear
+    under ``gnss.``. Bridge options (``scale``,
     ``mounting``, ``sample_rate_sps``) and MAVLink options (``signing_key``, ``imu_message``,
     ``source_system``, ``source_component``) are those of the live sources."""
 
@@ -139,6 +147,7 @@ class ReplaySource:
                  imu_message: str | None = None, source_system: int | None = None,
                  source_component: int | None = None,
                  attitude_sigma_rad: float = math.radians(2.0), batch: int = 4096,
+                 gnss_path: str | Path | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         self.path = Path(path)
@@ -157,6 +166,17 @@ class ReplaySource:
                                           source_component=source_component,
                                           mounting=mounting,
                                           attitude_sigma_rad=attitude_sigma_rad)
+        self.gnss_path = Path(gnss_path) if gnss_path else None
+        self.gnss_decoder = None
+        if self.gnss_path is not None:
+            from drivers.mavlink import MavlinkDecoder
+
+            if log_kind(self.gnss_path) != "tlog":
+                raise ValueError(f"{self.gnss_path}: a GNSS log must be a MAVLink .tlog")
+            self.gnss_decoder = MavlinkDecoder(source_system=source_system,
+                                               source_component=source_component,
+                                               attitude_sigma_rad=attitude_sigma_rad)
+        self._imu_ignored = 0
         self._it: Iterator | None = None
         self._held = None  # an item read but not yet due (paced replay)
         self._t0_wall: float | None = None
@@ -165,26 +185,42 @@ class ReplaySource:
 
     @property
     def counters(self) -> Counters:
-        return self.decoder.counters
+        if self.gnss_decoder is None:
+            return self.decoder.counters
+        c = Counters()
+        for k, v in self.decoder.counters.items():
+            c.inc(k, v - c.get(k, 0))
+        for k, v in self.gnss_decoder.counters.items():
+            c.inc("gnss." + k, v)
+        c.inc("gnss.imu_ignored", self._imu_ignored)
+        return c
 
     def open(self) -> None:
         if self.format == "can":
-            self._it = ((m.timestamp, m) for m in iter_can_log(self.path, self._bad_record))
+            main = ((m.timestamp, m) for m in iter_can_log(self.path, self._bad_record))
         else:
-            from drivers.mavlink import iter_tlog
-
-            data = self.path.read_bytes()
-            if self.path.name.lower().endswith(".gz"):
-                import gzip
-
-                data = gzip.decompress(data)
-            self._it = iter_tlog(data)
+            main = _tlog_records(self.path)
+        if self.gnss_path is None:
+            self._it = main
+            return
+        # Merge by recorded host time; records without a time keep their place in their own
+        # log (they sort with the previous time), and ties go to the main log first.
+        tagged = heapq.merge(_timed(main, 0), _timed(_tlog_records(self.gnss_path), 1),
+                             key=lambda r: (r[0], r[1]))
+        self._it = ((t, (tag, item)) for _, tag, t, item in tagged)
 
     def _bad_record(self) -> None:
         self.counters.inc("received")
         self.counters.reject("bad_data")
 
     def _feed(self, item) -> list[Item]:
+        if self.gnss_decoder is not None:
+            tag, item = item
+            if tag == 1:
+                got = self.gnss_decoder.feed(item)
+                kept = [it for it in got if not hasattr(it, "accel_mps2")]
+                self._imu_ignored += len(got) - len(kept)
+                return kept
         if self.format == "can":
             return self.decoder.feed_messages((item,))
         return self.decoder.feed(item)
@@ -205,6 +241,9 @@ class ReplaySource:
                 except StopIteration:
                     self.eof = True
                     out += self.decoder.flush()
+                    if self.gnss_decoder is not None:
+                        out += [it for it in self.gnss_decoder.flush()
+                                if not hasattr(it, "accel_mps2")]
                     return out
             if self.speed is not None and t is not None:
                 if self._t0_wall is None:
@@ -225,3 +264,25 @@ class ReplaySource:
     def close(self) -> None:
         self._it = None
         self.eof = True
+
+
+def _tlog_records(path: Path) -> Iterator[tuple[float | None, bytes]]:
+    """(host time s, packet) records of a .tlog (optionally gzip-compressed)."""
+    from drivers.mavlink import iter_tlog
+
+    data = path.read_bytes()
+    if path.name.lower().endswith(".gz"):
+        import gzip
+
+        data = gzip.decompress(data)
+    return iter_tlog(data)
+
+
+def _timed(records: Iterator[tuple[float | None, object]], tag: int
+           ) -> Iterator[tuple[float, int, float | None, object]]:
+    """(sort time, tag, recorded time, item): a missing time sorts with the last one seen."""
+    last = -math.inf
+    for t, item in records:
+        if t is not None:
+            last = t
+        yield last, tag, t, item

@@ -139,10 +139,12 @@ class ImuMavlinkConfig(MavlinkLink):
 
 
 class ReplayConfig(_Section):
-    """A recorded log to replay; ``speed`` is a factor of real time, or ``"max"``."""
+    """A recorded log to replay; ``speed`` is a factor of real time, or ``"max"``.
+    ``gnss_path``: a .tlog of a separate GNSS link, merged by recorded time (empty: none)."""
 
     path: str = ""
     speed: Annotated[float, Field(gt=0)] | Literal["max"] = 1.0
+    gnss_path: str = ""
 
 
 class ImuSimConfig(_Section):

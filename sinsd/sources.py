@@ -76,7 +76,8 @@ def make_sources(cfg: Config) -> list[tuple[str, Any]]:
     elif imu.source == "replay":
         r = imu.replay
         src = get_source("replay")(path=r.path, speed=None if r.speed == "max" else r.speed,
-                                   scale=_scale(cfg), mounting=mount)
+                                   scale=_scale(cfg), mounting=mount,
+                                   gnss_path=r.gnss_path or None)
     else:  # sim
         from sinsd.runtime.settings import sensor_errors
 

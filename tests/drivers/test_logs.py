@@ -176,3 +176,49 @@ def test_corrupt_text_log_loses_only_the_bad_lines(tmp_path, suffix):
     if suffix != ".trc":  # python-can's TRC reader skips bad lines itself (it only logs them)
         assert counters.received >= len(msgs) and counters.rejected["bad_data"] >= 1
     assert counters.received == counters.accepted + sum(counters.rejected.values())
+
+
+def test_split_links_replay_merged_by_recorded_time(tmp_path):
+    """IMU over CAN and GNSS over its own MAVLink link, recorded side by side: the replay
+    hands the fixes over between the IMU samples they were received among, drops (and
+    counts) the GNSS link's IMU messages, and reports that decoder's counters as gnss.*."""
+    from drivers.mavlink import TlogWriter, mavlink
+
+    msgs = SimBridge(scenario="static", seed=1, faults=FaultPlan()).messages_until(2.0)
+    t_host0 = 1.7e9
+    for m in msgs:  # host receive time = bridge time + a fixed offset
+        m.timestamp = t_host0 + m.timestamp if m.timestamp else t_host0
+    can_path = tmp_path / "imu.blf"
+    with can.Logger(str(can_path)) as log:
+        for m in msgs:
+            log(m)
+    mav = mavlink.MAVLink(None, 1, 1)
+    tlog = tmp_path / "gnss.tlog"
+    fix_host = [t_host0 + 0.55, t_host0 + 1.35]
+    with TlogWriter(tlog) as w:
+        for k, th in enumerate(fix_host):
+            gps = mavlink.MAVLink_gps_raw_int_message(
+                int((th - t_host0) * 1e6), 3, 564700000, 849500000, 150_000, 120, 180, 0, 0,
+                10, h_acc=1500, v_acc=2500, vel_acc=100)
+            w.write(bytes(gps.pack(mav)), t_s=th)
+            imu = mavlink.MAVLink_scaled_imu_message(k, 0, 0, -1000, 0, 0, 0, 0, 0, 0, 0)
+            w.write(bytes(imu.pack(mav)), t_s=th + 0.01)
+    got, counters = replay_all(can_path, gnss_path=tlog)
+    fixes = [i for i, it in enumerate(got) if isinstance(it, GnssFix)]
+    assert len(fixes) == 2
+    imu = [it for it in got if isinstance(it, ImuSample)]
+    assert all(it.source == "BRIDGE" for it in imu)
+    alone, _ = replay_all(can_path)
+    assert as_array(imu).tobytes() == as_array(alone).tobytes()  # IMU stream unchanged
+    # each fix comes after the samples received before it and before those received after
+    t_rx = {round(m.timestamp - t_host0, 6) for m in msgs}
+    assert min(t_rx) < 0.55 < max(t_rx)
+    for i, th in zip(fixes, fix_host, strict=True):
+        before = [it.t_s for it in got[:i] if isinstance(it, ImuSample)]
+        after = [it.t_s for it in got[i + 1:] if isinstance(it, ImuSample)]
+        assert before and after
+        assert max(before) <= th - t_host0 + 0.01 and min(after) >= th - t_host0 - 0.01
+    assert counters["gnss.fixes"] == 2 and counters["gnss.imu_ignored"] == 2
+    assert counters["samples"] == len(imu)
+    with pytest.raises(ValueError, match="tlog"):
+        ReplaySource(path=can_path, gnss_path=can_path)

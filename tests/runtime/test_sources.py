@@ -83,3 +83,12 @@ def test_imu_samples_on_the_gnss_link_are_dropped_and_counted():
     c = inp.counters()
     assert c["gnss.mavlink.imu_ignored"] == 2 and c["gnss.mavlink.received"] == 3
     assert "imu.can.imu_ignored" not in c
+
+
+def test_replay_config_with_a_gnss_log():
+    cfg = replay_config(load_config(None), "imu.blf", "max", "gnss.tlog")
+    assert cfg.imu.replay.gnss_path == "gnss.tlog" and cfg.gnss.source == "mavlink"
+    (role, src), = make_sources(cfg)  # one merged source, no live GNSS link
+    assert role == "imu" and src.kind == "replay" and str(src.gnss_path) == "gnss.tlog"
+    with pytest.raises(ConfigError, match=r"--gnss.*\.tlog"):
+        replay_config(load_config(None), "imu.blf", "max", "gnss.blf")
