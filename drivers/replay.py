@@ -5,6 +5,8 @@ decoders as live, so a replay is bit-for-bit the live run's input."""
 from __future__ import annotations
 
 import heapq
+import itertools
+import logging
 import math
 import time
 from collections.abc import Callable, Iterator
@@ -17,6 +19,10 @@ from drivers.bridge import BridgeDecoder
 from drivers.types import Counters, Item
 
 CAN_LOG_SUFFIXES = (".asc", ".blf", ".log", ".trc", ".csv")
+# Largest gap (s) between the starts of a main log and its GNSS log: beyond it the two are
+# on different time bases (an .asc's relative times against a .tlog's host times).
+MAX_LOG_OFFSET_S = 1e6
+_log = logging.getLogger(__name__)
 
 
 def log_kind(path: str | Path) -> str:
@@ -189,7 +195,7 @@ class ReplaySource:
             return self.decoder.counters
         c = Counters()
         for k, v in self.decoder.counters.items():
-            c.inc(k, v - c.get(k, 0))
+            c.inc(k, v)
         for k, v in self.gnss_decoder.counters.items():
             c.inc("gnss." + k, v)
         c.inc("gnss.imu_ignored", self._imu_ignored)
@@ -203,15 +209,29 @@ class ReplaySource:
         if self.gnss_path is None:
             self._it = main
             return
+        gnss = list(_tlog_records(self.gnss_path))
+        g0 = next((t for t, _ in gnss if t is not None), None)
+        if g0 is None:
+            _log.warning("%s: the GNSS log holds no timed record; no fix will be replayed",
+                         self.gnss_path)
+        first = next(main, None)
+        if first is not None:
+            if g0 is not None and first[0] is not None and \
+                    abs(first[0] - g0) > MAX_LOG_OFFSET_S:
+                raise ValueError(
+                    f"{self.gnss_path}: starts at t = {g0:.3f} s but {self.path} at "
+                    f"{first[0]:.3f} s: the logs are not on one time base (both must hold "
+                    "host receive times; an .asc log's times are relative to its start)")
+            main = itertools.chain([first], main)
         # Merge by recorded host time; records without a time keep their place in their own
         # log (they sort with the previous time), and ties go to the main log first.
-        tagged = heapq.merge(_timed(main, 0), _timed(_tlog_records(self.gnss_path), 1),
+        tagged = heapq.merge(_timed(main, 0), _timed(iter(gnss), 1),
                              key=lambda r: (r[0], r[1]))
         self._it = ((t, (tag, item)) for _, tag, t, item in tagged)
 
     def _bad_record(self) -> None:
-        self.counters.inc("received")
-        self.counters.reject("bad_data")
+        self.decoder.counters.inc("received")
+        self.decoder.counters.reject("bad_data")
 
     def _feed(self, item) -> list[Item]:
         if self.gnss_decoder is not None:
@@ -242,8 +262,10 @@ class ReplaySource:
                     self.eof = True
                     out += self.decoder.flush()
                     if self.gnss_decoder is not None:
-                        out += [it for it in self.gnss_decoder.flush()
-                                if not hasattr(it, "accel_mps2")]
+                        got = self.gnss_decoder.flush()
+                        kept = [it for it in got if not hasattr(it, "accel_mps2")]
+                        self._imu_ignored += len(got) - len(kept)
+                        out += kept
                     return out
             if self.speed is not None and t is not None:
                 if self._t0_wall is None:
@@ -273,8 +295,12 @@ def _tlog_records(path: Path) -> Iterator[tuple[float | None, bytes]]:
     data = path.read_bytes()
     if path.name.lower().endswith(".gz"):
         import gzip
+        import zlib
 
-        data = gzip.decompress(data)
+        try:
+            data = gzip.decompress(data)
+        except (EOFError, OSError, zlib.error) as exc:
+            raise ValueError(f"{path}: not a readable gzip file ({exc})") from None
     return iter_tlog(data)
 
 

@@ -4,8 +4,10 @@
 :class:`Inputs` polls the IMU source (waiting up to the timeout) and the GNSS source (not
 waiting) and reports every source's counters flat, prefixed by its role and kind
 (``imu.can.rejected.crc``, ``gnss.mavlink.rejected.bad_data``). When IMU and GNSS come over
-the same MAVLink URL, one source serves both. A replay reads the recorded log only: GNSS
-comes from that log (a .tlog) or the config, never from a live link.
+the same MAVLink URL, one source serves both. A replay reads recorded logs only: GNSS comes
+from a separate GNSS .tlog (``imu.replay.gnss_path``, merged into the replay source), from
+the log itself (a .tlog) or the config, never from a live link. IMU samples from a source
+whose role is not ``imu`` are dropped and counted (:meth:`Inputs.poll`).
 """
 
 from __future__ import annotations

@@ -222,3 +222,57 @@ def test_split_links_replay_merged_by_recorded_time(tmp_path):
     assert counters["samples"] == len(imu)
     with pytest.raises(ValueError, match="tlog"):
         ReplaySource(path=can_path, gnss_path=can_path)
+
+
+def _gnss_tlog(path, t_host):
+    from drivers.mavlink import TlogWriter, mavlink
+
+    mav = mavlink.MAVLink(None, 1, 1)
+    with TlogWriter(path) as w:
+        gps = mavlink.MAVLink_gps_raw_int_message(1_000_000, 3, 564700000, 849500000, 150_000,
+                                                  120, 180, 0, 0, 10, h_acc=1500)
+        w.write(bytes(gps.pack(mav)), t_s=t_host)
+    return path
+
+
+def test_split_replay_keeps_the_main_logs_rejections(tmp_path):
+    """Bad records of the CAN log are counted with a GNSS log merged in, as without one."""
+    msgs = sim_msgs(0.5, faults=FaultPlan())
+    path = tmp_path / "bad.log"
+    with can.Logger(str(path)) as log:
+        for m in msgs:
+            log(m)
+    lines = path.read_text().splitlines(keepends=True)
+    lines.insert(len(lines) // 2, "garbage line !!! 0x12 zz\n")
+    path.write_text("".join(lines))
+    alone, c_alone = replay_all(path)
+    got, c = replay_all(path, gnss_path=_gnss_tlog(tmp_path / "g.tlog", msgs[10].timestamp))
+    assert c_alone.rejected["bad_data"] >= 1
+    assert c["rejected.bad_data"] == c_alone.rejected["bad_data"]
+    assert c["received"] == c_alone["received"] and c["gnss.fixes"] == 1
+    assert len(got) == len(alone) + 1
+
+
+def test_split_replay_rejects_logs_on_different_time_bases(tmp_path, caplog):
+    msgs = sim_msgs(0.5, faults=FaultPlan())
+    asc = tmp_path / "imu.asc"  # python-can's ASC reader gives times relative to the start
+    with can.Logger(str(asc)) as log:
+        for m in msgs:
+            m.timestamp += 1.7e9
+            log(m)
+    src = ReplaySource(path=asc, gnss_path=_gnss_tlog(tmp_path / "g.tlog", 1.7e9 + 0.2))
+    with pytest.raises(ValueError, match="not on one time base"):
+        src.open()
+    # a truncated gzip: a clear error, not EOFError
+    gz = tmp_path / "g.tlog.gz"
+    import gzip
+
+    gz.write_bytes(gzip.compress((tmp_path / "g.tlog").read_bytes())[:-6])
+    with pytest.raises(ValueError, match="gzip"):
+        ReplaySource(path=asc, gnss_path=gz).open()
+    # an empty GNSS log: a warning, and the IMU log replays as alone
+    empty = tmp_path / "e.tlog"
+    empty.write_bytes(b"")
+    got, c = replay_all(asc, gnss_path=empty)
+    assert "no timed record" in caplog.text
+    assert c["gnss.fixes"] == 0 and len(got) == len(replay_all(asc)[0])
