@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike
 
 from drivers.adis16354 import AdisScale
 from drivers.bridge import BridgeDecoder
-from drivers.types import Counters, Item
+from drivers.types import Counters, Item, without_imu
 
 CAN_LOG_SUFFIXES = (".asc", ".blf", ".log", ".trc", ".csv")
 # Largest gap (s) between the starts of a main log and its GNSS log: beyond it the two are
@@ -229,6 +229,11 @@ class ReplaySource:
                              key=lambda r: (r[0], r[1]))
         self._it = ((t, (tag, item)) for _, tag, t, item in tagged)
 
+    def _gnss_items(self, items: list[Item]) -> list[Item]:
+        kept, dropped = without_imu(items)
+        self._imu_ignored += dropped
+        return kept
+
     def _bad_record(self) -> None:
         self.decoder.counters.inc("received")
         self.decoder.counters.reject("bad_data")
@@ -237,10 +242,7 @@ class ReplaySource:
         if self.gnss_decoder is not None:
             tag, item = item
             if tag == 1:
-                got = self.gnss_decoder.feed(item)
-                kept = [it for it in got if not hasattr(it, "accel_mps2")]
-                self._imu_ignored += len(got) - len(kept)
-                return kept
+                return self._gnss_items(self.gnss_decoder.feed(item))
         if self.format == "can":
             return self.decoder.feed_messages((item,))
         return self.decoder.feed(item)
@@ -262,10 +264,7 @@ class ReplaySource:
                     self.eof = True
                     out += self.decoder.flush()
                     if self.gnss_decoder is not None:
-                        got = self.gnss_decoder.flush()
-                        kept = [it for it in got if not hasattr(it, "accel_mps2")]
-                        self._imu_ignored += len(got) - len(kept)
-                        out += kept
+                        out += self._gnss_items(self.gnss_decoder.flush())
                     return out
             if self.speed is not None and t is not None:
                 if self._t0_wall is None:

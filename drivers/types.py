@@ -96,6 +96,13 @@ class AttitudePrior:
 Item = ImuSample | GnssFix | AttitudePrior
 
 
+def without_imu(items: list[Item]) -> tuple[list[Item], int]:
+    """The items that are not IMU samples, and how many IMU samples were dropped: what a
+    GNSS link's stream keeps (its IMU messages would be a second time base)."""
+    kept = [it for it in items if not isinstance(it, ImuSample)]
+    return kept, len(items) - len(kept)
+
+
 def _num(x: float) -> float | None:
     """JSON has no NaN: unknown accuracies are written as null."""
     x = float(x)

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from drivers.types import without_imu
 from sinsd.config import Config, ConfigError
 
 log = logging.getLogger(__name__)
@@ -136,11 +137,10 @@ class Inputs:
         for i, (role, s) in enumerate(self.sources):
             got = s.poll(timeout_s if i == 0 else 0.0)
             if role != "imu":
-                kept = [it for it in got if not hasattr(it, "accel_mps2")]
-                if len(kept) != len(got):
+                got, dropped = without_imu(got)
+                if dropped:
                     key = f"{role}.{getattr(s, 'kind', 'source')}.imu_ignored"
-                    self._counters[key] = self._counters.get(key, 0) + len(got) - len(kept)
-                got = kept
+                    self._counters[key] = self._counters.get(key, 0) + dropped
             items += got
         return items
 

@@ -49,13 +49,12 @@ def make_filter(name: str, model: StateSpaceModel, *, particles: int | None = No
         raise ValueError(f"roughening must be a finite number >= 0 or None, got {roughening!r}")
     if attitude_jitter is not None and name != "mpf":
         raise ValueError(f"attitude_jitter applies to mpf only, not {name!r}")
+    if name not in PARTICLE_FILTERS:
+        return cls(model)
+    kw = {"particles": particles, "resampling": resampling, "roughening": roughening}
     if name == "mpf":
-        return cls(model, particles=particles, resampling=resampling,  # type: ignore[call-arg]
-                   roughening=roughening, attitude_jitter=attitude_jitter)
-    if name in PARTICLE_FILTERS:
-        return cls(model, particles=particles, resampling=resampling,  # type: ignore[call-arg]
-                   roughening=roughening)
-    return cls(model)
+        kw["attitude_jitter"] = attitude_jitter
+    return cls(model, **kw)  # type: ignore[call-arg]
 
 
 __all__ = ["CKF", "EKF", "FILTERS", "MPF", "PARTICLE_FILTERS", "PF", "SCKF", "UKF", "Filter",

@@ -172,6 +172,7 @@ from sinsd.filters.base import Array, Filter, FilterError, StepDiagnostics
 from sinsd.filters.linalg import EIG_FLOOR, symmetrize
 from sinsd.filters.pf import (
     ESS_FRACTION,
+    check_nonneg,
     check_particles,
     check_roughening,
     factor_min_diag,
@@ -437,7 +438,8 @@ class MPF(Filter):
         self.roughening = (DEFAULT_ROUGHENING if roughening is None
                            else check_roughening(roughening))
         self.attitude_jitter = (DEFAULT_ATTITUDE_JITTER if attitude_jitter is None
-                                else check_attitude_jitter(attitude_jitter))
+                                else check_nonneg("attitude_jitter", attitude_jitter,
+                                                  " (rad/√s)"))
         self.partition = partition
         self._nl = np.asarray(partition.nonlinear, dtype=np.intp)
         self._li = np.asarray(partition.linear, dtype=np.intp)
@@ -446,6 +448,9 @@ class MPF(Filter):
         pos_n = {int(j): k for k, j in enumerate(partition.nonlinear)}
         self._unit_pos = [np.array([pos_n[j] for j in g], dtype=np.intp)
                           for g in partition.unit_norm]
+        # Each unit-norm group's model indices and all the others (the general predict).
+        self._unit_groups = [(gi, np.setdiff1d(np.arange(partition.n), gi)) for gi in
+                             (np.asarray(g, dtype=np.intp) for g in partition.unit_norm)]
         self._st_mean = self._st_sd = np.zeros(0)
         if self._st.size and self.roughening > 0.0:
             prior = getattr(model, "gauss_markov_prior", None)
@@ -516,11 +521,9 @@ class MPF(Filter):
         J = F[:, :, self._li]  # (N, n, l): the map linearised in xˡ only
         G = self.model.process_noise_factor_batch(X, dt)
         Sigma = (J @ belief.P) @ np.swapaxes(J, -1, -2) + G @ np.swapaxes(G, -1, -2)
-        for g in self.partition.unit_norm:
-            gi = np.asarray(g, dtype=np.intp)
+        for gi, rest in self._unit_groups:
             if self.attitude_jitter > 0.0:
                 Sigma[:, gi[:, None], gi] += self._jitter_cov(Xp[:, gi], dt)
-            rest = np.setdiff1d(np.arange(Sigma.shape[-1]), gi)
             Sgg, Srg = _to_tangent(Xp[:, gi], Sigma[:, gi[:, None], gi],
                                    Sigma[:, rest[:, None], gi])
             Sigma[:, gi[:, None], gi] = Sgg
@@ -865,15 +868,6 @@ def _to_tangent(q: Array, Sgg: Array, Srg: Array) -> tuple[Array, Array]:
     rad = np.einsum("ni,nij,nj->n", qh, Sgg, qh)
     Sgg = T @ Sgg @ T + rad[:, None, None] * (qh[:, :, None] * qh[:, None, :])
     return 0.5 * (Sgg + np.swapaxes(Sgg, -1, -2)), Srg @ T
-
-
-def check_attitude_jitter(value: float) -> float:
-    """``attitude_jitter`` validated: a finite number >= 0 (rad/√s)."""
-    ok = isinstance(value, int | float | np.floating) and not isinstance(value, bool)
-    v = float(value) if ok else float("nan")
-    if not np.isfinite(v) or v < 0.0:
-        raise ValueError(f"attitude_jitter must be a finite number >= 0 (rad/√s), got {value!r}")
-    return v
 
 
 def _whiten_set(Z: Array) -> Array:

@@ -58,13 +58,18 @@ def check_particles(particles: int | None, default: int) -> int:
     return int(n)
 
 
+def check_nonneg(name: str, value: float, unit: str = "") -> float:
+    """``value`` as a float if it is a finite real number >= 0, else ValueError naming
+    ``name`` (``unit`` is added to the message, e.g. " (rad/√s)")."""
+    ok = isinstance(value, int | float | np.floating) and not isinstance(value, bool)
+    v = float(value) if ok else float("nan")
+    if not np.isfinite(v) or v < 0.0:
+        raise ValueError(f"{name} must be a finite number >= 0{unit}, got {value!r}")
+    return v
+
+
 def check_roughening(roughening: float | None) -> float:
-    if roughening is None:
-        return 0.0
-    k = float(roughening)
-    if not np.isfinite(k) or k < 0.0:
-        raise ValueError(f"roughening must be a finite number >= 0, got {roughening!r}")
-    return k
+    return 0.0 if roughening is None else check_nonneg("roughening", roughening)
 
 
 def weighted_moments(xt: Array, w: Array) -> tuple[Array, Array]:

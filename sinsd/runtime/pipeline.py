@@ -91,12 +91,10 @@ def default_filter_factory(name: str, model: SinsModel, settings: Settings) -> F
     ``mpf`` also ``settings.attitude_jitter``."""
     from sinsd.filters import make_filter
 
-    if name == "mpf":
-        return make_filter(name, model, particles=settings.particles,
-                           attitude_jitter=settings.attitude_jitter)
-    if name in PARTICLE_FILTERS:
-        return make_filter(name, model, particles=settings.particles)  # type: ignore[call-arg]
-    return make_filter(name, model)
+    if name not in PARTICLE_FILTERS:
+        return make_filter(name, model)
+    jitter = settings.attitude_jitter if name == "mpf" else None
+    return make_filter(name, model, particles=settings.particles, attitude_jitter=jitter)
 
 
 def check_filters(settings: Settings) -> None:
