@@ -1,4 +1,4 @@
-"""Sensor sources for sinsd: bytes and frames in, typed values (``drivers.types``) out.
+"""Sensor sources for sinsd: bytes and frames in, typed values (``drivers.samples``) out.
 
 Every source has the same small interface, polled by the daemon from its own loop (no threads
 in the sources)::
@@ -6,7 +6,7 @@ in the sources)::
     src = get_source("can")(interface="socketcan", channel="can0")   # keyword-only config
     src.open()
     items = src.poll(timeout_s)   # list[ImuSample | GnssFix | AttitudePrior], maybe empty
-    src.counters                  # drivers.types.Counters (received, rejected.<reason>, ...)
+    src.counters                  # drivers.samples.Counters (received, rejected.<reason>, ...)
     src.eof                       # replay/sim/file sources: True once exhausted
     src.close()
 
@@ -25,7 +25,6 @@ SOURCES: dict[str, tuple[str, str]] = {
     "can": ("drivers.can_source", "CanBridgeSource"),
     "mavlink": ("drivers.mavlink", "MavlinkSource"),
     "replay": ("drivers.replay", "ReplaySource"),
-    "sim": ("drivers.sim", "SimSource"),
 }
 
 

@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from drivers.adis16354 import EA_BIT, ND_BIT, AdisScale, decode_diag, s12, sample_rate_sps
-from drivers.types import Counters, ImuSample
+from drivers.samples import Counters, ImuSample
 
 ID_GYRO = 0x0A0
 ID_ACCEL = 0x0A1

@@ -12,7 +12,7 @@ from numpy.typing import ArrayLike
 
 from drivers.adis16354 import AdisScale
 from drivers.bridge import BridgeDecoder, BridgeStatus
-from drivers.types import Counters, Item
+from drivers.samples import Counters, Item
 
 _log = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-"""The bridge's DBC (config/adis16354_bridge.dbc, shipped as sinsd/data/adis16354_bridge.dbc)."""
+"""The bridge's DBC (``drivers/data/adis16354_bridge.dbc``, linked from ``config/``)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ DBC_NAME = "adis16354_bridge.dbc"
 
 def dbc_path() -> Path:
     """The packaged copy (identical to config/'s; a test checks)."""
-    return Path(str(resources.files("sinsd") / "data" / DBC_NAME))
+    return Path(str(resources.files("drivers") / "data" / DBC_NAME))
 
 
 def load_dbc(path: str | Path | None = None):

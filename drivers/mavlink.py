@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from drivers.adis16354 import G0_MPS2
-from drivers.types import AttitudePrior, Counters, GnssFix, ImuSample, Item
+from drivers.samples import AttitudePrior, Counters, GnssFix, ImuSample, Item
 
 # pymavlink chooses MAVLink 1 or 2 from this variable when mavutil is first imported. Set it
 # here, once, before that import: signing and the extension fields need MAVLink 2.

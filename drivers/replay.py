@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike
 
 from drivers.adis16354 import AdisScale
 from drivers.bridge import BridgeDecoder
-from drivers.types import Counters, Item, without_imu
+from drivers.samples import Counters, Item, without_imu
 
 CAN_LOG_SUFFIXES = (".asc", ".blf", ".log", ".trc", ".csv")
 # Largest gap (s) between the starts of a main log and its GNSS log: beyond it the two are

@@ -248,7 +248,7 @@ class SensorConfig(_Section):
 
     Noise SDs are of one reading (accel m/s², gyro rad/s); biases in m/s² and rad/s; scale
     factors dimensionless; ``tau_*_s`` are Gauss–Markov correlation times (s). Names match
-    :class:`sinsd.model.SensorErrors` so the mapping is one to one.
+    :class:`sinsd.models.paper.SensorErrors` so the mapping is one to one.
     """
 
     accel_noise_sd: Axis3 = (0.00170,) * 3

@@ -23,7 +23,7 @@ class FilterError(RuntimeError):
 
 
 class StateSpaceModel(Protocol):
-    """What a filter needs of a model; :class:`sinsd.model.SinsModel` is the real one."""
+    """What a filter needs of a model; :class:`sinsd.models.paper.SinsModel` is the real one."""
 
     n: int
 

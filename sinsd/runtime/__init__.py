@@ -1,5 +1,5 @@
 """The runtime: samples -> epochs -> filter steps, timed and guarded (SPEC §6.1). No I/O;
-the clock is injected. ``sinsd.daemon`` wires it to the sources and the publisher.
+the clock is injected. ``sinsd.daemon.wiring`` wires it to the sources and the publisher.
 
 - :mod:`~sinsd.runtime.epochs`: the epoch builder on sensor time.
 - :mod:`~sinsd.runtime.init`: initial conditions from the config or a GNSS fix.

@@ -3,7 +3,7 @@
 Epoch ``k`` covers sensor time ``[k/rate, (k+1)/rate)``. It closes when the first sample at or
 after its end arrives; its observation is the mean of its valid samples, ``y = [accel (3)
 m/s², gyro (3) rad/s]``. A sample is anything with ``t_s``, ``accel_mps2``, ``gyro_radps`` and
-``flags`` (``drivers.types.ImuSample``, or a test's stand-in).
+``flags`` (``drivers.samples.ImuSample``, or a test's stand-in).
 
 Bad input is counted, never raised:
 

@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 
 from sinsd.filters import PARTICLE_FILTERS
 from sinsd.filters.base import Filter, FilterError
-from sinsd.model import ModelParams, SensorErrors, SinsModel, initial_state
+from sinsd.models.paper import ModelParams, SensorErrors, SinsModel, initial_state
 from sinsd.runtime.deadline import DeadlineMonitor
 from sinsd.runtime.epochs import Epoch, EpochBuilder
 from sinsd.runtime.guard import belief_problem, inflated

@@ -6,7 +6,7 @@ import math
 
 from sinsd import quat
 from sinsd.config import Config
-from sinsd.model import SensorErrors
+from sinsd.models.paper import SensorErrors
 from sinsd.runtime.init import InitialConditions
 from sinsd.runtime.pipeline import Settings
 

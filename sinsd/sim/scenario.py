@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sinsd import quat
-from sinsd.model import SinsModel, initial_state
+from sinsd.models.paper import SinsModel, initial_state
 from sinsd.sim.imu import draw_errors, simulate_readings
 from sinsd.sim.truth import trajectory
 from sinsd.state import N_STATE

@@ -11,7 +11,7 @@ import scipy.linalg as sla
 from numpy.typing import NDArray
 
 from sinsd import quat
-from sinsd.model import SinsModel
+from sinsd.models.paper import SinsModel
 from sinsd.sim.scenario import MonteCarloRun
 from sinsd.state import BLOCKS, A, Q, R, W
 

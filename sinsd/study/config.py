@@ -11,10 +11,11 @@ import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from sinsd.model import TABLE1, TABLE2, ModelParams, SensorErrors
+from sinsd.models.paper import TABLE1, TABLE2, ModelParams, SensorErrors
 from sinsd.sim.scenario import InitialSigmas
 
 # The paper's Table 3 (experiment, 50 runs, position error SD at 60 s, m). Its "MPF" is the
@@ -22,7 +23,8 @@ from sinsd.sim.scenario import InitialSigmas
 PAPER_TABLE3_M: dict[str, float] = {"ekf": 33.9, "ukf": 32.1, "ckf": 28.0, "sckf": 32.5,
                                     "mpf": 28.5}
 
-DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[2] / "config" / "study" / "paper.toml"
+# The shipped study configuration (package data, so an installed wheel finds it too).
+DEFAULT_CONFIG_PATH = Path(str(resources.files("sinsd") / "data" / "study" / "paper.toml"))
 
 _SENSOR_KEYS = ("accel_noise_sd", "gyro_noise_sd", "accel_scale_mean", "gyro_scale_mean",
                 "accel_bias_mean", "gyro_bias_mean", "accel_scale_sd", "gyro_scale_sd",

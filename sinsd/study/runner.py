@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sinsd import quat
-from sinsd.model import ModelParams, SinsModel
+from sinsd.models.paper import ModelParams, SinsModel
 from sinsd.sim.scenario import MonteCarloRun, make_run
 from sinsd.study.config import StudyConfig
 from sinsd.study.metrics import state_error

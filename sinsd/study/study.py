@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from sinsd.model import SinsModel
+from sinsd.models.paper import SinsModel
 from sinsd.sim.scenario import MonteCarloRun
 from sinsd.study import bounds
 from sinsd.study.config import StudyConfig

@@ -12,8 +12,8 @@ from collections.abc import Iterator
 
 import pytest
 
-from sinsd import sdnotify
-from sinsd.sdnotify import Notifier, watchdog_interval
+from sinsd.daemon import sdnotify
+from sinsd.daemon.sdnotify import Notifier, watchdog_interval
 
 
 @pytest.fixture(params=["path", "abstract"])

@@ -1,12 +1,8 @@
-"""Shared helpers for the drivers tests: frame builders and a subprocess environment."""
+"""Shared helpers for the drivers tests: frame builders."""
 
 from __future__ import annotations
 
-import os
-import sys
 from pathlib import Path
-
-import pytest
 
 from drivers.bridge import (
     ID_ACCEL,
@@ -18,17 +14,6 @@ from drivers.bridge import (
 )
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture
-def subprocess_env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
-
-
-PYTHON = sys.executable
 
 
 def imu_pair(ctr: int, gyro=(1, 2, 3), accel=(10, 20, -2000), *, nd=True, ea=False):

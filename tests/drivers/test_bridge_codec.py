@@ -35,8 +35,9 @@ def test_crc8_sae_j1850_check_value():
     assert frame_crc(0x0A0, bytes(7)) == crc8(bytes([0xA0]) + bytes(7))
 
 
-def test_dbc_copies_identical():
-    assert (REPO / "config" / "adis16354_bridge.dbc").read_bytes() == dbc_path().read_bytes()
+def test_dbc_has_one_home():
+    # config/ links to the packaged file: one DBC, not two copies kept in step.
+    assert (REPO / "config" / "adis16354_bridge.dbc").resolve() == dbc_path().resolve()
 
 
 def test_dbc_lists_every_frame():

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from drivers.adis16354 import AdisScale
 from drivers.bridge import ID_ACCEL, ID_GYRO, ID_TEMP, BridgeDecoder, encode_words, word14
-from drivers.sim import FaultPlan, SimBridge
+from sinsd.sim.bridge import FaultPlan, SimBridge
 from tests.drivers.conftest import feed_all, frame_arithmetic_holds, imu_pair, status, sync
 
 RATE = 819.2

@@ -12,8 +12,8 @@ import pytest
 from drivers.bridge import BridgeDecoder
 from drivers.can_source import CanBridgeSource
 from drivers.replay import ReplaySource, log_kind
-from drivers.sim import FaultPlan, SimBridge
-from drivers.types import GnssFix, ImuSample
+from drivers.samples import GnssFix, ImuSample
+from sinsd.sim.bridge import FaultPlan, SimBridge
 
 FORMATS = [".asc", ".blf", ".log", ".trc", ".csv", ".asc.gz", ".log.gz"]
 
@@ -58,7 +58,7 @@ def test_tlog_reads_back_through_replay(tmp_path, subprocess_env):
     import sys
 
     path = tmp_path / "sim.tlog"
-    subprocess.run([sys.executable, "-m", "sinsd.cmd_sim", "--out", str(path), "--duration",
+    subprocess.run([sys.executable, "-m", "sinsd.cli.sim", "--out", str(path), "--duration",
                     "2", "--imu-message", "HIGHRES_IMU"], check=True, env=subprocess_env,
                    timeout=120)
     got, counters = replay_all(path)
@@ -122,7 +122,7 @@ def test_log_kind():
 
 
 def test_decode_cli_json_lines(tmp_path, capsys):
-    from sinsd.cmd_decode import main
+    from sinsd.cli.decode import main
 
     path = tmp_path / "d.asc"
     with can.Logger(str(path)) as log:
@@ -142,10 +142,10 @@ def test_decode_cli_tlog_gnss_and_human_output(tmp_path, capsys, subprocess_env)
     import subprocess
     import sys
 
-    from sinsd.cmd_decode import main
+    from sinsd.cli.decode import main
 
     path = tmp_path / "g.tlog"
-    subprocess.run([sys.executable, "-m", "sinsd.cmd_sim", "--out", str(path), "--duration",
+    subprocess.run([sys.executable, "-m", "sinsd.cli.sim", "--out", str(path), "--duration",
                     "1"], check=True, env=subprocess_env, timeout=120)
     assert main([str(path), "--json"]) == 0
     lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]

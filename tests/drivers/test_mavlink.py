@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from drivers.adis16354 import G0_MPS2
 from drivers.mavlink import MavlinkDecoder, TlogWriter, iter_tlog, mavlink, read_key_file
-from drivers.types import AttitudePrior, GnssFix, ImuSample
+from drivers.samples import AttitudePrior, GnssFix, ImuSample
 
 KEY = bytes(range(32))
 

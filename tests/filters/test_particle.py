@@ -15,7 +15,7 @@ from sinsd.filters.resampling import (
     residual,
     roughen,
 )
-from sinsd.model import SinsModel
+from sinsd.models.paper import SinsModel
 from sinsd.sim.scenario import make_run
 from sinsd.state import N_ERROR, Q
 from sinsd.study.metrics import nees

@@ -10,7 +10,7 @@ import pytest
 
 from sinsd import filters
 from sinsd.filters.sigma import CKF
-from sinsd.model import TABLE1, TABLE2
+from sinsd.models.paper import TABLE1, TABLE2
 from sinsd.study.config import DEFAULT_CONFIG_PATH, StudyConfig, load_config
 from sinsd.study.runner import build_filter, resolve_filters, run_seeds
 
@@ -94,7 +94,7 @@ def test_particle_rows(with_fake_pf):
     specs, _ = resolve_filters(("ekf", "fakepf"), {"fakepf": (100,)}, (10, 1000),
                                explicit=True)
     assert [s.label for s in specs] == ["ekf", "fakepf@10", "fakepf@1000"]
-    from sinsd.model import SinsModel
+    from sinsd.models.paper import SinsModel
 
     f = build_filter(specs[2], SinsModel())
     assert isinstance(f, FakePF) and f.particles == 1000
@@ -118,7 +118,7 @@ def test_particle_filter_runs_through_the_worker_task(with_fake_pf):
     """The worker entry point builds a '<name>@<N>' row and hands it a per-run generator."""
     import dataclasses
 
-    from sinsd.model import SinsModel
+    from sinsd.models.paper import SinsModel
     from sinsd.study.runner import FilterSpec, FilterTask, make_runs, run_task
 
     config = dataclasses.replace(StudyConfig(), runs=2, duration_s=3.0)

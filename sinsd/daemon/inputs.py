@@ -1,0 +1,169 @@
+"""The daemon's inputs: the ``[imu]``/``[gnss]``/``[record]`` tables turned into sources of
+``drivers.SOURCES`` (an adapter: the drivers take keyword options, the config has tables).
+
+:class:`Inputs` polls the IMU source (waiting up to the timeout) and the GNSS source (not
+waiting) and reports every source's counters flat, prefixed by its role and kind
+(``imu.can.rejected.crc``, ``gnss.mavlink.rejected.bad_data``). When IMU and GNSS come over
+the same MAVLink URL, one source serves both. A replay reads recorded logs only: GNSS comes
+from a separate GNSS .tlog (``imu.replay.gnss_path``, merged into the replay source), from
+the log itself (a .tlog) or the config, never from a live link. IMU samples from a source
+whose role is not ``imu`` are dropped and counted (:meth:`Inputs.poll`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from drivers.samples import without_imu
+from sinsd.config import Config, ConfigError
+
+log = logging.getLogger(__name__)
+
+
+def _scale(cfg: Config):
+    from drivers.adis16354 import AdisScale
+
+    s = cfg.sensor
+    return AdisScale(gyro_lsb_dps=s.gyro_lsb_dps, accel_lsb_mg=s.accel_lsb_mg,
+                     temp_lsb_c=s.temp_lsb_degc, supply_lsb_v=s.supply_lsb_mv * 1e-3)
+
+
+def _record_path(cfg: Config, suffix: str, role: str) -> str | None:
+    if not cfg.record.path:
+        return None
+    d = Path(cfg.record.path)
+    d.mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
+    return str(d / f"sinsd-{stamp}-{role}{suffix}")
+
+
+def _mavlink(link, cfg: Config, role: str, **extra: Any):
+    from drivers import get_source
+
+    kw: dict[str, Any] = {}
+    if getattr(link, "message", "auto") != "auto":
+        kw["imu_message"] = link.message
+    if getattr(link, "raw_imu_units", "scaled") == "lsb":
+        kw["raw_imu_accel_lsb_mps2"] = cfg.sensor.accel_lsb_mg * 1e-3 * 9.80665
+        kw["raw_imu_gyro_lsb_radps"] = math.radians(cfg.sensor.gyro_lsb_dps)
+    if getattr(link, "imu_id", None) is not None:
+        kw["imu_instance"] = link.imu_id
+    key = link.signing_key_file or None
+    return get_source("mavlink")(url=link.url, signing_key_file=key,
+                                 mounting=cfg.sensor.mounting.rotation(),
+                                 record_path=_record_path(cfg, ".tlog", role), **kw, **extra)
+
+
+def make_sources(cfg: Config) -> list[tuple[str, Any]]:
+    """(role, source) pairs for a configuration; the first is the IMU source."""
+    from drivers import get_source
+
+    imu, gnss = cfg.imu, cfg.gnss
+    mount = cfg.sensor.mounting.rotation()
+    if imu.source == "can":
+        from drivers.slcan_bus import make_bus
+
+        c = imu.can
+        src = get_source("can")(interface=c.interface, channel=c.channel, bitrate=c.bitrate,
+                                bus_options=dict(c.options), scale=_scale(cfg), mounting=mount,
+                                record_path=_record_path(cfg, ".blf", "imu"),
+                                bus_factory=make_bus)
+    elif imu.source == "mavlink":
+        src = _mavlink(imu.mavlink, cfg, "imu")
+    elif imu.source == "replay":
+        r = imu.replay
+        src = get_source("replay")(path=r.path, speed=None if r.speed == "max" else r.speed,
+                                   scale=_scale(cfg), mounting=mount,
+                                   gnss_path=r.gnss_path or None)
+    else:  # sim
+        from sinsd.runtime.settings import sensor_errors
+
+        s, g = imu.sim, gnss.config
+        if s.via == "direct":
+            log.warning("imu.sim.via = \"direct\" is not available: the simulated bridge "
+                        "always goes through a virtual CAN bus and the bridge decoder")
+        if cfg.record.path and gnss.source == "sim":
+            log.warning("record.path: the simulated bridge's frames are recorded, its GNSS "
+                        "fixes are not (a replay initialises from [gnss.config])")
+        from sinsd.sim.bridge import SimSource
+
+        src = SimSource(scenario=s.scenario, seed=s.seed,
+                                speed=1.0 if s.realtime else None, sensor=sensor_errors(cfg),
+                                scale=_scale(cfg), lat0_deg=g.lat_deg, lon0_deg=g.lon_deg,
+                                h0_m=g.alt_m, gnss=gnss.source == "sim",
+                                channel=imu.can.channel,
+                                record_path=_record_path(cfg, ".blf", "imu"))
+    out = [("imu", src)]
+    if gnss.source == "sim" and imu.source != "sim":
+        raise ConfigError([("gnss.source", "\"sim\" needs imu.source = \"sim\"")])
+    if gnss.source == "mavlink" and imu.source != "replay" and not (
+            imu.source == "mavlink" and imu.mavlink.url == gnss.mavlink.url):
+        out.append(("gnss", _mavlink(gnss.mavlink, cfg, "gnss")))
+    return out
+
+
+@dataclass
+class Inputs:
+    """The opened sources of one configuration."""
+
+    sources: list[tuple[str, Any]]
+    clock: Callable[[], float] = time.monotonic
+    _counters: dict[str, int] = field(default_factory=dict)
+
+    @classmethod
+    def open(cls, cfg: Config) -> Inputs:
+        srcs = make_sources(cfg)
+        opened = []
+        try:
+            for role, s in srcs:
+                s.open()
+                opened.append((role, s))
+        except BaseException:
+            for _, s in opened:
+                s.close()
+            raise
+        return cls(opened)
+
+    def poll(self, timeout_s: float) -> list:
+        """What every source has, the IMU source first (it alone may wait ``timeout_s``).
+        IMU samples from a source of another role (an autopilot's SCALED_IMU on the GNSS
+        link) would interleave a second time base with the IMU's: they are dropped and
+        counted as ``<role>.<kind>.imu_ignored``."""
+        items: list = []
+        for i, (role, s) in enumerate(self.sources):
+            got = s.poll(timeout_s if i == 0 else 0.0)
+            if role != "imu":
+                got, dropped = without_imu(got)
+                if dropped:
+                    key = f"{role}.{getattr(s, 'kind', 'source')}.imu_ignored"
+                    self._counters[key] = self._counters.get(key, 0) + dropped
+            items += got
+        return items
+
+    @property
+    def eof(self) -> bool:
+        """The IMU source is exhausted (replay, or a simulation of fixed duration)."""
+        return bool(getattr(self.sources[0][1], "eof", False))
+
+    def counters(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for role, s in self.sources:
+            kind = getattr(s, "kind", "source")
+            for k, v in s.counters.items():
+                out[f"{role}.{kind}.{k}"] = int(v)
+        out.update(self._counters)
+        return out
+
+    def close(self) -> None:
+        """Close every source (their recorders are flushed by their ``close``)."""
+        for _, s in self.sources:
+            try:
+                s.close()
+            except Exception:
+                log.exception("closing a source failed")

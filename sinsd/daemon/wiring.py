@@ -1,0 +1,234 @@
+"""The one place that wires sources -> runtime -> publisher, and handles signals.
+
+    inputs  = Inputs.open(cfg)                     # drivers, from [imu]/[gnss]/[record]
+    pub     = Publisher.open(cfg.zenoh, ...)       # Zenoh, from [zenoh]
+    runtime = Runtime(settings_from_config(cfg))   # epochs, filter, deadline, health
+    loop: items = inputs.poll(0.05); outputs = runtime.feed(items, now) + runtime.tick(now)
+          -> payloads -> pub.publish (never blocks) ; status line ; WATCHDOG=1
+
+systemd (``Type=notify``): READY=1 once sources and Zenoh are open; WATCHDOG=1 after an
+epoch's step, at most every half ``WATCHDOG_USEC``, so a stalled input stops the pings;
+SIGHUP: RELOADING=1, the new file is validated first and a bad one leaves the daemon on the
+old configuration, then READY=1; SIGTERM/SIGINT: the running step finishes, STOPPING=1,
+sources close (flushing the recorder), Zenoh closes, exit 0.
+
+Signal handlers only set flags; the loop acts on them between polls (a poll waits at most
+``POLL_S``), so a step is never interrupted.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+from sinsd.config import Config, ConfigError, load_config
+from sinsd.daemon.sdnotify import Notifier, watchdog_interval
+from sinsd.runtime.pipeline import Output, Runtime, check_filters
+from sinsd.runtime.settings import settings_from_config
+
+log = logging.getLogger(__name__)
+
+POLL_S = 0.05
+INPUT_SECTIONS = ("imu", "gnss", "record")
+PUBLISH_SECTIONS = ("zenoh", "vehicle")
+
+
+def status_line(out: Output) -> str:
+    """One line per epoch: state, filter, position (m, NED), σ (m), step time."""
+    head = f"epoch {out.epoch:6d} t={out.t:10.3f} {out.state:<9} {out.filter:<5}"
+    if out.x is None:
+        return f"{head} (no estimate) samples {out.samples}"
+    import numpy as np
+
+    r = out.x[0:3]
+    sd = np.sqrt(np.maximum(np.diagonal(out.P)[0:3], 0.0))
+    return (f"{head} pos N {r[0]:9.2f} E {r[1]:9.2f} D {r[2]:8.2f} m  "
+            f"σ {sd[0]:7.2f} {sd[1]:7.2f} {sd[2]:7.2f} m  step {out.step_ms:7.2f} ms"
+            + ("  OVERRUN" if out.overrun else ""))
+
+
+class Daemon:
+    """Runs one configuration until stopped, a duration passes, or a replay ends.
+
+    ``config_path``: the file reloaded on SIGHUP (None: the embedded default).
+    ``status``: where status lines go (None: nowhere). ``estimates``: a file receiving one
+    JSON line per epoch with the full state and covariance (exact floats; replay tests).
+    """
+
+    def __init__(self, cfg: Config, *, config_path: str | Path | None = None,
+                 duration_s: float | None = None, status: IO[str] | None = None,
+                 estimates: IO[str] | None = None, notifier: Notifier | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.cfg = cfg
+        self.config_path = config_path
+        self.duration_s = duration_s
+        self._status_out = status
+        self.estimates = estimates
+        self.notifier = notifier or Notifier.from_env()
+        self.clock = clock
+        self._stop = threading.Event()
+        self._reload = threading.Event()
+        self._wd_interval = watchdog_interval()
+        self._wd_last = -1e9
+        self.inputs: Any = None
+        self.publisher: Any = None
+        self.runtime: Runtime | None = None
+
+    # --- control -----------------------------------------------------------------------
+    def request_stop(self, *_: object) -> None:
+        self._stop.set()
+
+    def request_reload(self, *_: object) -> None:
+        self._reload.set()
+
+    def install_signals(self) -> None:
+        signal.signal(signal.SIGTERM, self.request_stop)
+        signal.signal(signal.SIGINT, self.request_stop)
+        signal.signal(signal.SIGHUP, self.request_reload)
+
+    # --- wiring --------------------------------------------------------------------------
+    def _open_inputs(self, cfg: Config):
+        from sinsd.daemon.inputs import Inputs
+
+        return Inputs.open(cfg)
+
+    def _open_publisher(self, cfg: Config):
+        from sinsd.publish.zenoh_pub import Publisher
+
+        return Publisher.open(cfg.zenoh, prefix=cfg.prefix, clock=self.clock)
+
+    def run(self) -> int:
+        settings = settings_from_config(self.cfg)
+        check_filters(settings)
+        self.runtime = Runtime(settings, clock=self.clock)
+        self.inputs = self._open_inputs(self.cfg)
+        try:
+            self.publisher = self._open_publisher(self.cfg)
+        except BaseException:
+            self.inputs.close()
+            raise
+        self.notifier.ready(f"running {settings.kind} at {settings.rate_hz:g} Hz, "
+                            f"publishing under {self.cfg.prefix}")
+        log.info("sinsd running: %s, prefix %s", settings.kind, self.cfg.prefix)
+        t_end = None if self.duration_s is None else self.clock() + self.duration_s
+        try:
+            while not self._stop.is_set():
+                if self._reload.is_set():
+                    self._reload.clear()
+                    self.reload()
+                self._once()
+                if self.inputs.eof or (t_end is not None and self.clock() >= t_end):
+                    break
+        finally:
+            self.shutdown()
+        return 0
+
+    def _once(self) -> None:
+        items = self.inputs.poll(POLL_S)
+        rt = self.runtime
+        rt.set_source_counters(self.inputs.counters())
+        now = self.clock()
+        for out in rt.feed(items, now):
+            self.emit(out)
+        h = rt.tick(self.clock())
+        if h is not None:
+            self.emit(h)
+
+    def emit(self, out: Output) -> None:
+        """Publish one output; status line, estimates line and watchdog ping for epochs."""
+        from sinsd.publish.build import estimate_payloads, health_payload, timing_payload
+
+        pub = self.publisher
+        try:
+            est = estimate_payloads(out) if out.kind == "epoch" else None
+            if est is not None:
+                for p in est:
+                    pub.publish(p)
+            if out.kind == "epoch" and out.x is not None:
+                pub.publish(timing_payload(out,
+                                           latency_ms=(self.clock() - out.closed_at) * 1e3))
+            pub.publish(health_payload(out))
+        except ValueError as exc:  # a payload the schema refuses: a bug, never a crash
+            c = self.runtime.counters
+            c["publish.rejected"] = c.get("publish.rejected", 0) + 1
+            log.error("epoch %d: payload rejected: %s", out.epoch, exc)
+        if out.kind != "epoch":
+            return
+        if out.overrun:
+            log.warning("epoch %d: step %.1f ms over the %.1f ms budget (%s)", out.epoch,
+                        out.step_ms, out.budget_ms, self.runtime.settings.on_overrun)
+        now = self.clock()
+        if self._wd_interval is not None and now - self._wd_last >= self._wd_interval:
+            self.notifier.watchdog()
+            self._wd_last = now
+        if self._status_out is not None and self.cfg.runtime.status_line:
+            try:
+                print(status_line(out), file=self._status_out, flush=True)
+            except OSError:  # stdout closed (a pipe that went away): keep navigating
+                self._status_out = None
+        if self.estimates is not None and out.x is not None:
+            rec = {"epoch": out.epoch, "t": out.t, "filter": out.filter, "state": out.state,
+                   "x": out.x.tolist(), "P": out.P.ravel().tolist()}
+            self.estimates.write(json.dumps(rec) + "\n")
+
+    # --- reload and stop -----------------------------------------------------------------
+    def reload(self) -> bool:
+        """Validate the configuration file again and apply it; on any problem keep the old
+        one. True if the new configuration is in force."""
+        self.notifier.reloading()
+        try:
+            new = load_config(self.config_path)
+            settings = settings_from_config(new)
+            check_filters(settings)
+        except (ConfigError, ValueError) as exc:
+            self._count_reload("failed")
+            log.error("reload rejected, keeping the running configuration: %s", exc)
+            self.notifier.ready(f"reload rejected: {exc}".splitlines()[0])
+            return False
+        old = self.cfg
+        try:
+            if any(getattr(new, s) != getattr(old, s) for s in (*INPUT_SECTIONS, "sensor")):
+                self.inputs.close()
+                try:
+                    self.inputs = self._open_inputs(new)
+                except Exception:
+                    self.inputs = self._open_inputs(old)
+                    raise
+            if any(getattr(new, s) != getattr(old, s) for s in PUBLISH_SECTIONS):
+                self.publisher.close()
+                try:
+                    self.publisher = self._open_publisher(new)
+                except Exception:
+                    self.publisher = self._open_publisher(old)
+                    raise
+        except Exception as exc:
+            self._count_reload("failed")
+            log.error("reload could not open the new inputs/outputs, kept the old: %s", exc)
+            self.notifier.ready(f"reload failed: {exc}".splitlines()[0])
+            return False
+        self.runtime.reconfigure(settings)
+        self.cfg = new
+        self._count_reload("ok")
+        log.info("configuration reloaded")
+        self.notifier.ready("configuration reloaded")
+        return True
+
+    def _count_reload(self, outcome: str) -> None:
+        c = self.runtime.counters
+        c["reloads." + outcome] = c.get("reloads." + outcome, 0) + 1
+
+    def shutdown(self) -> None:
+        self.notifier.stopping()
+        if self.inputs is not None:
+            self.inputs.close()
+        if self.publisher is not None:
+            self.publisher.close(timeout_s=1.0)
+        if self.estimates is not None:
+            self.estimates.flush()
+        self.notifier.close()

@@ -1,0 +1,1 @@
+"""State models behind one protocol."""
