@@ -63,7 +63,7 @@ def test_defaults_are_table1_and_prefix_follows_vehicle() -> None:
 
 
 def test_sensor_defaults_match_the_model_table1() -> None:
-    from sinsd.models.paper import TABLE1
+    from sinsd.sensors import TABLE1
 
     s = parse_config({}).sensor
     for name in ("accel_noise_sd", "gyro_noise_sd", "accel_scale_mean", "gyro_scale_mean",

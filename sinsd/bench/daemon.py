@@ -244,7 +244,7 @@ def make_can_log(path: str | Path, *, duration_s: float, seed: int = 0) -> Path:
     static --seed SEED --duration S --out PATH`` writes, in linear time (module docstring)."""
     import can
 
-    from sinsd.models.paper import TABLE1
+    from sinsd.sensors import TABLE1
     from sinsd.sim.bridge import SimBridge
     from sinsd.sim.truth import trajectory
 

@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
     import time
 
-    from sinsd.models.paper import SENSOR_TABLES
+    from sinsd.sensors import SENSOR_TABLES
     from sinsd.sim.bridge import FaultPlan, SimBridge, SimMavlink
 
     sensor = SENSOR_TABLES[args.sensor]

@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 
 from sinsd import quat
 from sinsd.earth import earth_rate_ned, normal_gravity, normal_gravity_dh
+from sinsd.sensors import SensorErrors, vec3
 from sinsd.state import BA, BW, N_OBS, N_STATE, SA, SW, A, Q, R, V, W
 
 Array = NDArray[np.float64]
@@ -48,59 +49,6 @@ Array = NDArray[np.float64]
 # Heights (m above the ellipsoid) outside which gravity is held at its value at the bound.
 GRAVITY_H_MIN_M = -10_000.0
 GRAVITY_H_MAX_M = 100_000.0
-
-
-def _vec3(x: float | tuple[float, float, float] | Array) -> Array:
-    return np.broadcast_to(np.asarray(x, dtype=float), (3,)).copy()
-
-
-@dataclass(frozen=True)
-class SensorErrors:
-    """Prior of the IMU's errors (the paper's Table 1/2) and its white noise.
-
-    Means and SDs are per axis (a scalar applies to all three). ``sigma_accel_mps2`` and
-    ``sigma_gyro_radps`` are the white-noise SD of one observation as the filter sees it.
-    """
-
-    accel_noise_sd: float = 0.00170  # m/s^2, white noise SD of one reading
-    gyro_noise_sd: float = 0.00375  # rad/s
-    accel_scale_mean: float = 0.01200
-    gyro_scale_mean: float = 0.00200
-    accel_bias_mean: float = -0.02000  # m/s^2
-    gyro_bias_mean: float = -0.00250  # rad/s
-    accel_scale_sd: float = 0.00200
-    gyro_scale_sd: float = 0.00020
-    accel_bias_sd: float = 0.03000  # m/s^2
-    gyro_bias_sd: float = 0.00300  # rad/s
-    tau_scale_s: float = 3 * 3600.0  # Gauss–Markov correlation time of scale factors
-    tau_bias_s: float = 3 * 3600.0  # Gauss–Markov correlation time of biases
-
-    def mean_vector(self) -> Array:
-        """Prior mean of x[16:28] = (s_a, s_ω, b_a, b_ω)."""
-        return np.concatenate([_vec3(self.accel_scale_mean), _vec3(self.gyro_scale_mean),
-                               _vec3(self.accel_bias_mean), _vec3(self.gyro_bias_mean)])
-
-    def sd_vector(self) -> Array:
-        """Prior (and Gauss–Markov stationary) SD of x[16:28]."""
-        return np.concatenate([_vec3(self.accel_scale_sd), _vec3(self.gyro_scale_sd),
-                               _vec3(self.accel_bias_sd), _vec3(self.gyro_bias_sd)])
-
-    def tau_vector(self) -> Array:
-        return np.repeat([self.tau_scale_s, self.tau_scale_s, self.tau_bias_s,
-                          self.tau_bias_s], 3)
-
-    def obs_noise_sd(self) -> Array:
-        """SD of one 6-D observation [accel m/s², gyro rad/s]."""
-        return np.concatenate([_vec3(self.accel_noise_sd), _vec3(self.gyro_noise_sd)])
-
-
-# The paper's two sensor tables (SPEC §4).
-TABLE1 = SensorErrors()
-TABLE2 = SensorErrors(accel_noise_sd=0.00172, gyro_noise_sd=0.00310, accel_scale_mean=0.01170,
-                      gyro_scale_mean=0.00190, accel_bias_mean=-0.01950,
-                      gyro_bias_mean=-0.00242, accel_scale_sd=0.00183, gyro_scale_sd=0.00019,
-                      accel_bias_sd=0.02800, gyro_bias_sd=0.00296)
-SENSOR_TABLES: dict[str, SensorErrors] = {"table1": TABLE1, "table2": TABLE2}
 
 
 @dataclass(frozen=True)
@@ -720,11 +668,11 @@ class SinsModel:
         """P₀ from per-axis SDs. Attitude SD is a small rotation in body axes mapped to the
         quaternion by ½Ξ(Q); the quaternion-norm direction gets ``q_norm_sd``² (1 s worth)."""
         P = np.zeros((N_STATE, N_STATE))
-        P[R, R] = np.diag(_vec3(pos_sd) ** 2)
-        P[V, V] = np.diag(_vec3(vel_sd) ** 2)
+        P[R, R] = np.diag(vec3(pos_sd) ** 2)
+        P[V, V] = np.diag(vec3(vel_sd) ** 2)
         Xi = 0.5 * quat.xi_matrix(q)
         qn = q / np.linalg.norm(q)
-        P[Q, Q] = Xi @ np.diag(_vec3(att_sd_rad) ** 2) @ Xi.T + self.params.q_norm_sd**2 * np.outer(
+        P[Q, Q] = Xi @ np.diag(vec3(att_sd_rad) ** 2) @ Xi.T + self.params.q_norm_sd**2 * np.outer(
             qn, qn)
         P[A, A] = np.eye(3) * accel_sd**2
         P[W, W] = np.eye(3) * rate_sd**2

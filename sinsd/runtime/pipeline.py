@@ -41,11 +41,12 @@ from numpy.typing import NDArray
 
 from sinsd.filters import PARTICLE_FILTERS
 from sinsd.filters.base import Filter, FilterError
-from sinsd.models.paper import ModelParams, SensorErrors, SinsModel, initial_state
+from sinsd.models.paper import ModelParams, SinsModel, initial_state
 from sinsd.runtime.deadline import DeadlineMonitor
 from sinsd.runtime.epochs import Epoch, EpochBuilder
 from sinsd.runtime.guard import belief_problem, inflated
 from sinsd.runtime.init import InitialConditions, Initializer
+from sinsd.sensors import SensorErrors
 
 Array = NDArray[np.float64]
 log = logging.getLogger(__name__)

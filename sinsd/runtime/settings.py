@@ -6,9 +6,9 @@ import math
 
 from sinsd import quat
 from sinsd.config import Config
-from sinsd.models.paper import SensorErrors
 from sinsd.runtime.init import InitialConditions
 from sinsd.runtime.pipeline import Settings
+from sinsd.sensors import SensorErrors
 
 
 def sensor_errors(cfg: Config) -> SensorErrors:

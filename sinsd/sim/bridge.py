@@ -89,7 +89,7 @@ class SimBridge:
                  time0_us: int = 0, temperature_c: float = 30.0, supply_v: float = 5.0,
                  bridge_flags: int = 0, diag_stat: int = 0, noise: bool = True,
                  faults: FaultPlan | None = None, keep_readings: bool = False) -> None:
-        from sinsd.models.paper import TABLE1
+        from sinsd.sensors import TABLE1
         from sinsd.sim.imu import draw_errors
 
         self.scenario = scenario
@@ -234,7 +234,7 @@ class SimMavlink:
                  gnss_messages: tuple[str, ...] = ("GPS_RAW_INT", "GPS_INPUT"),
                  att_rate_hz: float = 10.0, lat0_deg: float = 56.47, lon0_deg: float = 84.95,
                  h0_m: float = 150.0, boot_offset_s: float = 10.0) -> None:
-        from sinsd.models.paper import TABLE1
+        from sinsd.sensors import TABLE1
         from sinsd.sim.imu import draw_errors
 
         if imu_message not in ("SCALED_IMU", "HIGHRES_IMU"):

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from sinsd.models.paper import SensorErrors
+from sinsd.sensors import SensorErrors
 from sinsd.sim.truth import Truth
 
 Array = NDArray[np.float64]

@@ -15,7 +15,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from sinsd.models.paper import TABLE1, TABLE2, ModelParams, SensorErrors
+from sinsd.models.paper import ModelParams
+from sinsd.sensors import TABLE1, TABLE2, SensorErrors
 from sinsd.sim.scenario import InitialSigmas
 
 # The paper's Table 3 (experiment, 50 runs, position error SD at 60 s, m). Its "MPF" is the

@@ -7,7 +7,8 @@ import pytest
 
 from sinsd.filters import FILTERS, make_filter
 from sinsd.filters.linear import LinearGaussianModel, kalman_step
-from sinsd.models.paper import ModelParams, SensorErrors, SinsModel
+from sinsd.models.paper import ModelParams, SinsModel
+from sinsd.sensors import SensorErrors
 from sinsd.sim.scenario import InitialSigmas, make_run
 from sinsd.study.metrics import chi2_band, nees
 from tests.filters.conftest import run_filter

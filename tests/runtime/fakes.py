@@ -10,7 +10,7 @@ import numpy as np
 
 from sinsd.earth import earth_rate_ned, normal_gravity
 from sinsd.filters import FilterError, make_filter
-from sinsd.models.paper import TABLE1
+from sinsd.sensors import TABLE1
 
 
 class FakeClock:

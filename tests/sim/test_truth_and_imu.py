@@ -9,7 +9,8 @@ import pytest
 
 from sinsd import cli, quat
 from sinsd.earth import earth_rate_ned, normal_gravity
-from sinsd.models.paper import TABLE1, SinsModel
+from sinsd.models.paper import SinsModel
+from sinsd.sensors import TABLE1
 from sinsd.sim.imu import draw_errors, gauss_markov_path, simulate_readings
 from sinsd.sim.scenario import make_run
 from sinsd.sim.truth import trajectory

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from sinsd.filters import FilterError, make_filter
-from sinsd.models.paper import ModelParams, SensorErrors, SinsModel
+from sinsd.models.paper import ModelParams, SinsModel
+from sinsd.sensors import SensorErrors
 from sinsd.sim.scenario import make_run
 from sinsd.study import bounds
 from sinsd.study.config import StudyConfig

@@ -10,7 +10,7 @@ import pytest
 
 from sinsd import filters
 from sinsd.filters.sigma import CKF
-from sinsd.models.paper import TABLE1, TABLE2
+from sinsd.sensors import TABLE1, TABLE2
 from sinsd.study.config import DEFAULT_CONFIG_PATH, StudyConfig, load_config
 from sinsd.study.runner import build_filter, resolve_filters, run_seeds
 
