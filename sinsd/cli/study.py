@@ -1,5 +1,5 @@
-"""``sinsd study``: the paper's Monte Carlo comparison (SPEC §4) with intervals, NEES, the CRB
-and plots. Heavy imports happen inside :func:`run`."""
+"""``sinsd study``: the paper's Monte Carlo comparison with intervals, NEES, the CRB and
+plots (method and outputs: docs/study.md). Heavy imports happen inside :func:`run`."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ def _csv(conv):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None,
-                        help="study TOML (default: config/study/paper.toml)")
+                        help="study TOML (default: the packaged sinsd/data/study/paper.toml)")
     parser.add_argument("--scenarios", type=_csv(str), default=None,
                         help="comma list, e.g. accel,circle")
     parser.add_argument("--filters", type=_csv(str), default=None,
@@ -63,12 +63,12 @@ def run(args: argparse.Namespace) -> int:
     for name, s in summary["scenarios"].items():
         for label, row in s["filters"].items():
             ci = row["ci95_m"]
-            if row["rmse_60s_m"] is None:
+            if row["rmse_final_m"] is None:
                 alls = row.get("rmse_60s_all_m")
                 body = ("RMSE         — (every run failed"
                         + (f"; all runs {alls:.1f} m)" if alls is not None else ")"))
             else:
-                body = f"RMSE {row['rmse_60s_m']:9.1f} m [{ci[0]:.1f}, {ci[1]:.1f}]"
+                body = f"RMSE {row['rmse_final_m']:9.1f} m [{ci[0]:.1f}, {ci[1]:.1f}]"
             print(f"  {name:7s} {label:10s} {body}  failures {row['failures']}")
         print(f"  {name:7s} {'CRB':10s}      {s['crb_60s_m']:9.1f} m   observability rank "
               f"{s['observability_rank']}")

@@ -1,8 +1,9 @@
-"""The Monte Carlo study of the paper (SPEC §4, issue 3): ``sinsd study``.
+"""The Monte Carlo study of the paper: ``sinsd study`` (method and outputs: docs/study.md).
 
 Layout, from the inside out:
 
-* ``config``   – :class:`StudyConfig`, read from ``config/study/paper.toml`` (paper/ours per value)
+* ``config``   – :class:`StudyConfig`, read from the packaged ``sinsd/data/study/paper.toml``
+  (paper/ours per value)
 * ``runner``   – seeds, filter rows (``"<name>@<N>"`` for particle filters), one filter over
   one run with failure detection, the spawn-safe worker task
 * ``bounds``   – batched over runs: direct-integration baseline, posterior CRB, observability
@@ -13,7 +14,7 @@ Layout, from the inside out:
 
 Usage::
 
-    sinsd study --out DIR [--config config/study/paper.toml] [--scenarios accel,circle]
+    sinsd study --out DIR [--config FILE.toml] [--scenarios accel,circle]
                 [--filters ekf,ukf,ckf,sckf] [--particles 100,1000] [--runs 100]
                 [--duration 60] [--sensor table1|table2] [--seed S] [--workers 2]
 """

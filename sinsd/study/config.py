@@ -1,8 +1,9 @@
-"""Configuration of the Monte Carlo study (SPEC §4), read from ``config/study/paper.toml``.
+"""Configuration of the Monte Carlo study, read from the packaged ``sinsd/data/study/paper.toml``.
 
 Every number the study uses lives in :class:`StudyConfig`; the TOML file says for each value
 whether the paper gives it ("paper") or we chose it ("ours"). The built-in defaults equal the
 shipped file (a test checks it), so the study runs the same with or without ``--config``.
+The study's method: docs/study.md.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ class StudyConfig:
 
     scenarios: tuple[str, ...] = ("accel", "circle")
     # Filters of the default study. Names that are not registered in sinsd.filters.FILTERS
-    # (the particle filters until their branch lands) are skipped and listed in the summary.
+    # are skipped and listed in the summary (a name given on the command line is an error).
     filters: tuple[str, ...] = ("ekf", "ukf", "ckf", "sckf", "pf", "mpf")
     # Particle counts per particle filter; an empty tuple means "the filter's default N".
     particles: dict[str, tuple[int, ...]] = field(

@@ -1,5 +1,6 @@
-"""One call from a configuration to the files of issue 3 (summary.json, summary.md, rmse.csv,
-plots). The CLI and the tests both go through :func:`run_pipeline`."""
+"""One call from a configuration to the study's files (summary.json, summary.md, rmse.csv,
+plots; their keys are listed in docs/study.md). The CLI and the tests both go through
+:func:`run_pipeline`."""
 
 from __future__ import annotations
 

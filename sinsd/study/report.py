@@ -181,14 +181,14 @@ def plot_pareto(path: Path, scen_json: dict) -> None:
         for i, (label, row) in enumerate(s["filters"].items()):
             if row["step_ms_median"] is None:
                 continue
-            if row["rmse_60s_m"] is None:
+            if row["rmse_final_m"] is None:
                 if row.get("rmse_60s_all_m") is not None:  # every run failed: hollow marker
                     ax.plot(row["step_ms_median"], row["rmse_60s_all_m"], "o", mfc="none",
                             color=_style(label, i)[0],
                             label=f"{label} (all {row['failures']} failed; their RMSE)")
                 continue
             lo, hi = row["ci95_m"]
-            y = row["rmse_60s_m"]
+            y = row["rmse_final_m"]
             ax.errorbar(row["step_ms_median"], y, yerr=[[y - lo], [hi - y]], fmt="o",
                         color=_style(label, i)[0], capsize=3,
                         label=f"{label} ({row['failures']} failed)")
@@ -196,7 +196,7 @@ def plot_pareto(path: Path, scen_json: dict) -> None:
         ax.set_xscale("log")
         ax.xaxis.set_major_formatter(ticker.FormatStrFormatter("%g"))
         ax.xaxis.set_minor_formatter(ticker.NullFormatter())
-        if any(r.get("rmse_60s_m") is None and r.get("rmse_60s_all_m") for r in
+        if any(r.get("rmse_final_m") is None and r.get("rmse_60s_all_m") for r in
                s["filters"].values()):
             ax.set_yscale("log")
         ax.set_xlabel("per-step compute time, ms (median, log)")
@@ -237,7 +237,9 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
         L.append("Not registered in `sinsd.filters` and therefore not run: "
                  + ", ".join(f"`{n}`" for n in summary["skipped_filters"]) + ".\n")
     L.append("**Definitions.** RMSE = sqrt(mean over the runs of |r̂ − r|²), 3-D, at the "
-             f"last epoch (t = {T:g} s; the JSON key is `rmse_60s_m`). The paper's Table 3 "
+             f"last epoch (t = {T:g} s; JSON keys `rmse_final_m` at `t_final_s`; "
+             "`rmse_60s_m` is the RMSE at t = 60 s, the time of the paper's Table 3, and "
+             "null for shorter runs). The paper's Table 3 "
              "reports the *experiment* (Table 2 sensor, 50 runs), not its simulation. "
              f"95 % intervals: percentile bootstrap over runs ({config.bootstrap_samples} "
              "resamples, generator seeded from the study seed); ratios vs the baseline are "
@@ -253,8 +255,9 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
              "random-walk tuning is not part of the truth, so it is not in the bound.\n")
     for name, s in sc.items():
         L.append(f"## Scenario `{name}`\n")
-        L.append("| filter | RMSE, m | 95 % CI, m | fail | paper Table 3, m | vs baseline "
-                 "(paired 95 % CI) | RMSE / CRB | ANEES [band] | step, ms |")
+        L.append(f"| filter | RMSE at {s['t_end_s']:g} s, m | 95 % CI, m | fail | "
+                 "paper Table 3, m | vs baseline (paired 95 % CI) | RMSE / CRB | "
+                 "ANEES [band] | step, ms |")
         L.append("|---|---|---|---|---|---|---|---|---|")
         for label, row in s["filters"].items():
             base = label.split("@")[0]
@@ -267,7 +270,7 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
                                       f"[{_pct(vb['ci95'][0])}, {_pct(vb['ci95'][1])}]")
             an = "—" if row["anees"] is None else \
                 f"{row['anees']:.1f} [{row['anees_band'][0]:.1f}, {row['anees_band'][1]:.1f}]"
-            rm = _f(row["rmse_60s_m"])
+            rm = _f(row["rmse_final_m"])
             if row["failures"] and row.get("rmse_60s_all_m") is not None:
                 rm += f" (all runs: {row['rmse_60s_all_m']:.1f})"
             L.append(f"| {label} | {rm} | "
@@ -290,8 +293,8 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
     L.append("## What the paper does not state, and what we chose\n")
     L.append("Initial-condition SDs, process-noise tuning, Gauss–Markov time constants "
              "(\"several hours\"), the origin and the seed are ours; each value is marked in "
-             "`config/study/paper.toml`. The paper's Table 3 comes from its experiment (Table 2 "
-             "sensor, 50 runs); its simulation results are only in its Fig. 1b, which the "
+             "`sinsd/data/study/paper.toml`. The paper's Table 3 comes from its experiment "
+             "(Table 2 sensor, 50 runs); its simulation results are only in its Fig. 1b, which the "
              "source text does not reproduce, so Table 3 is the only number to compare "
              "with. Compute times are medians on a shared 2-core host; Fig. 1 of the paper "
              "normalises to its particle filter, ours to the most expensive row run.\n")
@@ -300,7 +303,7 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
 
 def _kf_rows(s: dict) -> dict[str, dict]:
     return {k: v for k, v in s["filters"].items()
-            if k != BASELINE and v["rmse_60s_m"] is not None}
+            if k != BASELINE and v["rmse_final_m"] is not None}
 
 
 def _interpret(name: str, s: dict, config: StudyConfig) -> list[str]:
@@ -309,7 +312,7 @@ def _interpret(name: str, s: dict, config: StudyConfig) -> list[str]:
     base = s["filters"][BASELINE]
     if not rows:
         return ["No filter produced a usable run in this scenario.", *_ess_lines(s), "\n"]
-    rm = {k: v["rmse_60s_m"] for k, v in rows.items()}
+    rm = {k: v["rmse_final_m"] for k, v in rows.items()}
     best = min(rm, key=rm.get)
     worst = max(rm, key=rm.get)
     spread = rm[worst] / rm[best] - 1.0
@@ -438,7 +441,7 @@ def _interpret_global(sc: dict, paper: dict, config: StudyConfig) -> list[str]:
         rows = _kf_rows(s)
         if not rows:
             continue
-        vals = [v["rmse_60s_m"] for v in rows.values()]
+        vals = [v["rmse_final_m"] for v in rows.values()]
         out.append(f"- `{name}`: our filters' RMSE {min(vals):.0f}–{max(vals):.0f} m is "
                    f"{min(vals) / hi_p:.0f}–{max(vals) / lo_p:.0f}× the paper's Table 3 "
                    f"({lo_p:g}–{hi_p:g} m); the CRB is {s['crb_60s_m']:.0f} m.")

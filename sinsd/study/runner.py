@@ -108,7 +108,7 @@ def resolve_filters(names: tuple[str, ...], config_particles: dict[str, tuple[in
 
 def build_filter(spec: FilterSpec, model: SinsModel):
     """The filter of ``spec``; a particle count goes through ``make_filter(..., particles=N)``
-    (or the class itself while ``make_filter`` does not take the keyword yet)."""
+    for the registered particle filters, else to the registered class's ``particles=``."""
     from sinsd.filters import FILTERS, PARTICLE_FILTERS, make_filter
 
     if spec.particles is None:

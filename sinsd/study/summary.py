@@ -1,6 +1,9 @@
 """Statistics of a study: RMSE with bootstrap intervals, NEES, failures, paired comparisons.
 
 RMSE at epoch k over the runs that did not fail: sqrt(mean_j |r̂_jk − r_jk|²) (3-D, m).
+Each row gives it at the last epoch (``rmse_final_m`` at ``t_final_s``) and at t = 60 s, the
+time of the paper's Table 3 (``rmse_60s_m``, None when the run ends earlier). The interval,
+NEES, per-axis and CRB figures are at the last epoch. Key reference: docs/study.md.
 Its 95 % interval is a percentile bootstrap over runs (B resamples, generator seeded from the
 study seed, the scenario and the number of runs used), which needs no assumption about the
 shape of the error distribution — the vertical error here is one-sided and far from Gaussian.
@@ -23,6 +26,23 @@ from sinsd.study.study import ScenarioResult
 Array = NDArray[np.float64]
 
 BASELINE = "baseline"
+T_TABLE3_S = 60.0  # s: the paper's Table 3 gives the position error at 60 s of operation
+
+
+def epoch_at(t: Array, t_s: float) -> int | None:
+    """Index of the last epoch at or before ``t_s`` (s), or None when ``t`` ends before it."""
+    tol = 1e-9 * max(1.0, abs(t_s))
+    if t.size == 0 or t[-1] < t_s - tol:
+        return None
+    return int(np.searchsorted(t, t_s + tol, side="right")) - 1
+
+
+def _rmse_keys(t: Array, rmse: Array) -> dict:
+    """``rmse_60s_m`` (at t = 60 s, None if the run is shorter), ``rmse_final_m`` and
+    ``t_final_s`` (the last epoch) from one RMSE curve."""
+    k60 = epoch_at(t, T_TABLE3_S)
+    return {"rmse_60s_m": None if k60 is None else float(rmse[k60]),
+            "rmse_final_m": float(rmse[-1]), "t_final_s": float(t[-1])}
 
 
 @dataclass
@@ -71,7 +91,8 @@ def _filter_row(config: StudyConfig, scen: ScenarioResult, label: str,
             reasons[r.failure] = reasons.get(r.failure, 0) + 1
     steps = np.concatenate([r.step_s for r in runs])
     steps = steps[np.isfinite(steps)]
-    row: dict = {"rmse_60s_m": None, "ci95_m": None, "anees": None, "anees_band": None,
+    row: dict = {"rmse_60s_m": None, "rmse_final_m": None, "t_final_s": float(scen.t[-1]),
+                 "ci95_m": None, "anees": None, "anees_band": None,
                  "step_ms_median": float(np.median(steps) * 1e3) if steps.size else None,
                  "failures": len(runs) - len(ok), "failure_reasons": reasons,
                  "runs_used": len(ok), "repairs_total": int(sum(r.repairs for r in runs))}
@@ -100,7 +121,7 @@ def _filter_row(config: StudyConfig, scen: ScenarioResult, label: str,
     nees = np.stack([r.nees for r in ok])
     blocks = np.stack([r.nees_blocks[-1] for r in ok])
     rng = _boot_rng(config, scen.name, len(ok))
-    row["rmse_60s_m"] = float(rmse[-1])
+    row.update(_rmse_keys(scen.t, rmse))
     row["ci95_m"] = _rmse_ci(sq[:, -1], rng, config)
     row["anees"] = float(nees[:, -1].mean())
     row["anees_band"] = list(chi2_band(N_ERROR, len(ok), config.ci_level))
@@ -140,7 +161,7 @@ def summarize(config: StudyConfig, results: dict[str, ScenarioResult]
         brm = np.sqrt(sq.mean(axis=0))
         steps = scen.baseline_step_s
         rows[BASELINE] = {
-            "rmse_60s_m": float(brm[-1]),
+            **_rmse_keys(scen.t, brm),
             "ci95_m": _rmse_ci(sq[:, -1], _boot_rng(config, name, sq.shape[0]), config),
             "anees": None, "anees_band": None,  # no covariance: direct integration
             "step_ms_median": float(np.median(steps) * 1e3), "failures": 0,

@@ -169,5 +169,7 @@ def test_failures_are_counted_and_excluded(study):
     assert row["failure_reasons"] == {"FilterError": 1, "non-finite": 1, "divergence": 1,
                                       "non-PD": 1}
     ok = np.sqrt(np.mean([np.sum(r.pos_err[-1] ** 2) for r in res[4:]]))
-    assert row["rmse_60s_m"] == pytest.approx(ok)
+    assert row["rmse_final_m"] == pytest.approx(ok)
+    assert row["t_final_s"] == T
+    assert row["rmse_60s_m"] is None  # a 30-s run has no epoch at 60 s
     assert FilterSpec("ckf", "ckf").particles is None

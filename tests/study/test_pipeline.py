@@ -1,5 +1,5 @@
-"""End-to-end `sinsd study` on a small problem: files, JSON contract, workers invariance and
-seed reproducibility."""
+"""End-to-end `sinsd study` on a small problem: files, JSON contract (RMSE at 60 s and at the
+last epoch), workers invariance, seed reproducibility, and the packaged default config."""
 
 from __future__ import annotations
 
@@ -7,16 +7,23 @@ import csv
 import dataclasses
 import json
 import math
+import shutil
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
 
 import pytest
 
+import sinsd
 from sinsd.cli import main
-from sinsd.study.config import StudyConfig
+from sinsd.study.config import DEFAULT_CONFIG_PATH, StudyConfig
 from sinsd.study.pipeline import output_files, run_pipeline
 
 SMALL = dict(scenarios=("accel", "circle"), filters=("ekf", "ukf", "ckf", "sckf"), runs=4,
              duration_s=6.0)
-ROW_FIELDS = {"rmse_60s_m", "ci95_m", "anees", "anees_band", "step_ms_median", "failures"}
+ROW_FIELDS = {"rmse_60s_m", "rmse_final_m", "t_final_s", "ci95_m", "anees", "anees_band",
+              "step_ms_median", "failures"}
 
 
 def _numbers(summary: dict) -> dict:
@@ -59,13 +66,17 @@ def test_every_output_file_and_field(cli_study):
     for scen in s["scenarios"].values():
         assert isinstance(scen["crb_60s_m"], float) and scen["crb_60s_m"] > 0
         assert isinstance(scen["observability_rank"], int)
-        assert 0 < scen["observability_rank"] < 28  # SPEC §2: not observable
+        # The 28 states are not all observable from IMU samples alone (docs/study.md).
+        assert 0 < scen["observability_rank"] < 28
         assert set(scen["filters"]) == {"ekf", "ukf", "ckf", "sckf", "baseline"}
         for label, row in scen["filters"].items():
             assert ROW_FIELDS <= set(row), label
             assert row["failures"] == 0
             lo, hi = row["ci95_m"]
-            assert lo <= row["rmse_60s_m"] <= hi
+            # A 6-s run has no epoch at 60 s: the 60-s RMSE is null, the final one is at 6 s.
+            assert row["rmse_60s_m"] is None
+            assert row["t_final_s"] == 6.0
+            assert lo <= row["rmse_final_m"] <= hi
             assert row["step_ms_median"] > 0
             if label == "baseline":
                 assert row["anees"] is None and row["anees_band"] is None
@@ -86,7 +97,8 @@ def test_every_output_file_and_field(cli_study):
     # The last epoch of the csv is the summary's number.
     last = [r for r in rows if r["scenario"] == "accel" and r["filter"] == "ckf"][-1]
     assert float(last["rmse_m"]) == pytest.approx(
-        s["scenarios"]["accel"]["filters"]["ckf"]["rmse_60s_m"], rel=1e-5)
+        s["scenarios"]["accel"]["filters"]["ckf"]["rmse_final_m"], rel=1e-5)
+    assert "rmse_final_m" in md and "t = 6 s" in md
 
 
 def test_workers_invariance_and_seed_reproducibility(cli_study, small_config, tmp_path):
@@ -95,8 +107,8 @@ def test_workers_invariance_and_seed_reproducibility(cli_study, small_config, tm
     assert _numbers(one) == _numbers(ref)  # bit-identical: 1 worker vs 2 workers
     other = run_pipeline(dataclasses.replace(small_config, seed=8), tmp_path / "s8",
                          workers=2, explicit=True)
-    a = ref["scenarios"]["accel"]["filters"]["ckf"]["rmse_60s_m"]
-    assert other["scenarios"]["accel"]["filters"]["ckf"]["rmse_60s_m"] != a
+    a = ref["scenarios"]["accel"]["filters"]["ckf"]["rmse_final_m"]
+    assert other["scenarios"]["accel"]["filters"]["ckf"]["rmse_final_m"] != a
 
 
 def test_unknown_filter_named_by_user_is_an_error(tmp_path, capsys):
@@ -120,13 +132,63 @@ def test_report_shows_ess_when_every_particle_filter_run_failed() -> None:
     from sinsd.study.report import BASELINE, _interpret
 
     s = {"filters": {
-        BASELINE: {"rmse_60s_m": 669.2},
-        "pf@100": {"rmse_60s_m": None, "ess": {"median": 1.05, "mean": 1.39,
+        BASELINE: {"rmse_final_m": 669.2},
+        "pf@100": {"rmse_final_m": None, "ess": {"median": 1.05, "mean": 1.39,
                                                 "frac_below_2": 0.85}},
-        "pf@10000": {"rmse_60s_m": None, "ess": {"median": 7.2, "mean": 25.8,
+        "pf@10000": {"rmse_final_m": None, "ess": {"median": 7.2, "mean": 25.8,
                                                   "frac_below_2": 0.24}}}}
     text = "\n".join(_interpret("circle", s, StudyConfig()))
     assert "No filter produced a usable run" in text
     assert "pf@100: ESS before resampling, median 1.1" in text
     assert "the particle cloud collapses" in text
     assert "pf@10000: ESS before resampling, median 7.2, mean 25.8; below 2 at 24 %" in text
+
+
+def test_rmse_60s_is_at_60_s_and_final_at_the_last_epoch(tmp_path):
+    """A 90-s study: ``rmse_60s_m`` is the RMSE curve at t = 60 s, ``rmse_final_m`` at 90 s."""
+    rc = main(["study", "--runs", "2", "--duration", "90", "--filters", "ekf", "--scenarios",
+               "accel", "--workers", "1", "--seed", "5", "--out", str(tmp_path)])
+    assert rc == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    with open(tmp_path / "rmse.csv") as fh:
+        curve = {(r["filter"], float(r["t_s"])): float(r["rmse_m"]) for r in csv.DictReader(fh)}
+    for label, row in s["scenarios"]["accel"]["filters"].items():
+        assert row["t_final_s"] == 90.0, label
+        assert row["rmse_60s_m"] == pytest.approx(curve[(label, 60.0)], rel=1e-5), label
+        assert row["rmse_final_m"] == pytest.approx(curve[(label, 90.0)], rel=1e-5), label
+        assert row["rmse_60s_m"] != row["rmse_final_m"], label
+
+
+def test_default_config_is_package_data():
+    """The default study config ships inside the package: its path lies under the ``sinsd``
+    package directory and matches pyproject's package-data, so a wheel carries it."""
+    pkg = Path(sinsd.__file__).resolve().parent
+    rel = DEFAULT_CONFIG_PATH.resolve().relative_to(pkg)  # raises when outside the package
+    root = pkg.parent
+    meta = tomllib.loads((root / "pyproject.toml").read_text())
+    globs = meta["tool"]["setuptools"]["package-data"]["sinsd"]
+    assert any(rel.match(g) for g in globs), (rel, globs)
+
+
+def test_installed_layout_finds_the_default_config(tmp_path):
+    """A copy of the package holding only what a wheel holds (modules and package-data)
+    loads the default config from itself, without the repository around it."""
+    pkg = Path(sinsd.__file__).resolve().parent
+    root = pkg.parent
+    meta = tomllib.loads((root / "pyproject.toml").read_text())
+    data = meta["tool"]["setuptools"]["package-data"]
+    site = tmp_path / "site"
+    for name in ("sinsd", "drivers"):
+        src = root / name
+        for f in src.rglob("*"):
+            rel = f.relative_to(src)
+            if f.is_file() and "__pycache__" not in rel.parts and (
+                    f.suffix == ".py" or any(rel.match(g) for g in data.get(name, ()))):
+                (site / name / rel).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(f, site / name / rel)
+    code = ("import sinsd.study.config as c; p = c.DEFAULT_CONFIG_PATH; "
+            "print(p.resolve()); assert c.load_config() == c.StudyConfig()")
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                         text=True, env={"PYTHONPATH": str(site), "PATH": ""}, check=False)
+    assert out.returncode == 0, out.stderr
+    assert Path(out.stdout.strip()).is_relative_to(site.resolve())
