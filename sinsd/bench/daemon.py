@@ -1,5 +1,5 @@
-"""Benchmarks of the running daemon (issue 6), as functions that print nothing and return
-figures; ``sinsd bench --daemon`` prints them. Real processes on loopback, as in flight:
+"""Benchmarks of the running daemon, as functions that print nothing and return figures;
+``sinsd bench --daemon`` prints them. Real processes on loopback, as in flight:
 
 - :func:`daemon_cpu`: CPU of a ``sinsd run`` process (utime + stime from /proc/<pid>/stat)
   while ``sinsd sim --pty`` feeds it 819.2 SPS over slcan from another process; the share of
@@ -9,15 +9,10 @@ figures; ``sinsd bench --daemon`` prints them. Real processes on loopback, as in
   wrote the first frame of each new epoch, the moment the daemon can close the previous one.
   The figure therefore includes the pty, decoding, the filter step and Zenoh.
 - :func:`replay_speed`: wall time of ``sinsd replay LOG --speed max`` (Zenoh publishing as
-  live) over a one-hour 819.2 SPS bridge log, cached at ``log_path``. The log is made by
-  :func:`make_can_log`, the drivers' ``SimBridge`` and python-can ``Logger`` exactly as
-  ``sinsd sim --out`` does, with one difference: ``sinsd.sim.truth.trajectory`` integrates
-  from t = 0 on every call and SimBridge calls it per 0.3-s chunk, so ``sinsd sim --out``
-  needs O(T²) time (about an hour of CPU for an hour of log). For the static scenario the
-  truth is constant, and :func:`make_can_log` evaluates it at chunk-relative times: the same
-  values, so the same frames (checked by a test against ``sinsd sim --out``).
+  live) over a one-hour 819.2 SPS bridge log cached at ``log_path``.
 
-Medians and spreads (min–max, IQR) only: this is a 2-core machine shared with other work.
+Each returns medians and spreads (min–max, IQR), not single timings. Recorded figures:
+docs/daemon.md, "Measurements".
 """
 
 from __future__ import annotations

@@ -1,12 +1,12 @@
-"""Zenoh latency micro-benchmark: epoch close -> subscriber receive (issue 6 target p99 <= 20 ms).
+"""Zenoh latency micro-benchmark: epoch close -> subscriber receive, ms (``sinsd bench --io``).
 
-For ``sinsd bench`` (not wired into the CLI here). One publishing session — the daemon's own
-:class:`~sinsd.publish.zenoh_pub.Publisher`, so the figure includes its queue, the drain
-thread and the JSON serialisation — and one subscribing session, both in this process,
-connected over TCP on 127.0.0.1 with scouting off. The time of "epoch close" is taken just
-before ``publish()``; the receive time in the subscriber's callback; both from the same
-monotonic clock. Both sessions share one interpreter (and its GIL), so the figure is if
-anything pessimistic for a subscriber in another process.
+One publishing session — the daemon's own :class:`~sinsd.publish.zenoh_pub.Publisher`, so
+the figure includes its queue, the drain thread and the JSON serialisation — and one
+subscribing session, both in this process, connected over TCP on 127.0.0.1 with scouting off.
+The time of "epoch close" is taken just before ``publish()``; the receive time in the
+subscriber's callback; both from the same monotonic clock. Both sessions share one
+interpreter (and its GIL), so the figure is if anything pessimistic for a subscriber in
+another process.
 """
 
 from __future__ import annotations
