@@ -41,12 +41,12 @@ def _plt():
     return plt
 
 
-_STYLES = {"ekf": ("C0", "-"), "ukf": ("C1", "-"), "ckf": ("C2", "-"), "sckf": ("C3", "--"),
+_LINE_STYLES = {"ekf": ("C0", "-"), "ukf": ("C1", "-"), "ckf": ("C2", "-"), "sckf": ("C3", "--"),
            BASELINE: ("0.35", "-.")}
 
 
 def _style(label: str, i: int) -> tuple[str, str]:
-    return _STYLES.get(label, (f"C{4 + i % 6}", "-"))
+    return _LINE_STYLES.get(label, (f"C{4 + i % 6}", "-"))
 
 
 def plot_rmse(path: Path, scen: str, t: np.ndarray, rows: dict[str, Series], crb: np.ndarray,
