@@ -23,7 +23,7 @@ import importlib
 
 SOURCES: dict[str, tuple[str, str]] = {
     "can": ("drivers.can_source", "CanBridgeSource"),
-    "mavlink": ("drivers.mavlink", "MavlinkSource"),
+    "mavlink": ("drivers.mavlink_source", "MavlinkSource"),
     "replay": ("drivers.replay", "ReplaySource"),
 }
 

@@ -205,11 +205,12 @@ class BridgeDecoder:
               out)
         return out
 
-    def flush(self) -> list[ImuSample]:
-        """End of stream: every waiting half is finalised (``unpaired``/``partner_rejected``)."""
+    def flush(self) -> None:
+        """End of stream (or a bridge restart): every waiting half is finalised and counted
+        (``unpaired``/``partner_rejected``). A half alone never makes a sample, so this emits
+        nothing."""
         for c in sorted(self._pending):
             self._finalise(c)
-        return []
 
     # -- internals ------------------------------------------------------------------------------
     def _feed(self, can_id: int, data: bytes | bytearray, extended: bool, remote: bool,
@@ -420,7 +421,7 @@ class BridgeDecoder:
                 # congruent with the bridge's low counter bits (the unwrapping relies on it).
                 cnt.inc("resyncs")
                 s64 = ((max(self._ref, self._sync64) >> 32) + 1 << 32) + raw
-                self._pending_flush()
+                self.flush()
                 self._last_seen = None
                 t_us = self._sync_t_us + dt24
             else:
@@ -438,10 +439,6 @@ class BridgeDecoder:
         if s64 > self._ref or self._last_seen is None:
             self._ref = s64
         cnt.inc("accepted")
-
-    def _pending_flush(self) -> None:
-        for c in sorted(self._pending):
-            self._finalise(c)
 
     def _on_status(self, data: bytes | bytearray) -> None:
         diag, supply, bflags, smpl_prd, _ = _STATUS.unpack_from(data)

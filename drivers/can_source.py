@@ -11,6 +11,7 @@ from typing import Any
 from numpy.typing import ArrayLike
 
 from drivers.adis16354 import AdisScale
+from drivers.backoff import Backoff
 from drivers.bridge import BridgeDecoder, BridgeStatus
 from drivers.samples import Counters, Item
 
@@ -24,9 +25,10 @@ class CanBridgeSource:
     configuration: ``interface``, ``channel``, ``bitrate`` and ``bus_options`` (passed through
     to ``can.Bus`` unchanged). On a bus error (``CanOperationError``, an interface going down,
     a pty closing) an owned bus is shut down and recreated with exponential back-off from
-    ``backoff_initial_s`` to ``backoff_max_s``; errors count ``bus_errors``, successful reopens
-    ``reconnects``; nothing raises out of ``poll``. ``record_path`` logs every received frame
-    with python-can's ``Logger`` (format by extension: .asc .blf .log .trc .csv).
+    ``backoff_initial_s`` to ``backoff_max_s`` (``drivers.backoff``); errors count
+    ``bus_errors``, successful reopens ``reconnects``; nothing raises out of ``poll``.
+    ``record_path`` logs every received frame with python-can's ``Logger`` (format by
+    extension: .asc .blf .log .trc .csv).
     """
 
     kind = "can"
@@ -52,12 +54,9 @@ class CanBridgeSource:
         self.record_path = record_path
         self._logger = None
         self.max_batch = max_batch
-        self._backoff0, self._backoff_max = backoff_initial_s, backoff_max_s
-        self._backoff = backoff_initial_s
-        self._retry_at = 0.0
-        self._clock, self._sleep = clock, sleep
+        self._backoff = Backoff(initial_s=backoff_initial_s, max_s=backoff_max_s, clock=clock)
+        self._sleep = sleep
         self._opened_once = bus is not None
-        self._failures = 0  # consecutive failed opens (for the log, not a counter)
         self._closed = False
 
     @property
@@ -93,35 +92,28 @@ class CanBridgeSource:
         except Exception as e:
             self.counters.inc("bus_errors")
             self._bus = None
-            self._schedule_retry()
-            self._failures += 1
-            if self._failures & (self._failures - 1) == 0:  # 1st, 2nd, 4th, 8th… failure
+            if self._backoff.failed():
                 _log.warning("CAN bus %s/%s cannot be opened (%s: %s); retrying with "
                              "back-off (failure %d)", self._bus_kwargs.get("interface"),
                              self._bus_kwargs.get("channel"), type(e).__name__, e,
-                             self._failures)
+                             self._backoff.failures)
             return False
-        if self._failures:
-            _log.info("CAN bus %s/%s open after %d failed attempts",
+        failures = self._backoff.succeeded()
+        if failures:
+            _log.info("CAN bus %s/%s open after %d failures",
                       self._bus_kwargs.get("interface"), self._bus_kwargs.get("channel"),
-                      self._failures)
-            self._failures = 0
+                      failures)
         if self._opened_once:
             self.counters.inc("reconnects")
         self._opened_once = True
-        self._backoff = self._backoff0
         return True
-
-    def _schedule_retry(self) -> None:
-        self._retry_at = self._clock() + self._backoff
-        self._backoff = min(self._backoff * 2.0, self._backoff_max)
 
     def poll(self, timeout_s: float = 0.0) -> list[Item]:
         """Wait up to ``timeout_s`` for a frame, then drain up to ``max_batch`` frames."""
         if self._closed:
             return []
-        if self._bus is None or self._retry_at > self._clock():
-            wait = self._retry_at - self._clock()
+        wait = self._backoff.wait_s()
+        if self._bus is None or wait > 0:
             if wait > 0:
                 self._sleep(min(wait, timeout_s))
                 return []
@@ -155,7 +147,7 @@ class CanBridgeSource:
 
     def _on_bus_error(self) -> None:
         self._release_bus()
-        self._schedule_retry()
+        self._backoff.failed()
 
     def close(self) -> None:
         self._closed = True

@@ -1,5 +1,4 @@
-"""MAVLink inputs (SPEC §5.3): a pure decoder (bytes in, samples out), a live source on any
-pymavlink connection string, and .tlog reading/writing.
+"""The MAVLink decoder: bytes in, ``ImuSample``/``GnssFix``/``AttitudePrior`` out, no I/O.
 
 ``MavlinkDecoder`` frames the byte stream itself rather than through pymavlink's
 ``parse_buffer``: on a bad CRC pymavlink's robust parser throws away the whole claimed frame,
@@ -9,16 +8,15 @@ contiguous bad run). Packets are decoded and signature-checked by pymavlink's ow
 ``MAVLink.decode``.
 
 Times are the autopilot's: ``time_usec`` × 1e-6 or ``time_boot_ms`` × 1e-3 s, as sent.
+Messages, units, signing and source filtering: ``docs/mavlink.md``. The live link is
+``drivers.mavlink_source``, the .tlog format ``drivers.tlog``.
 """
 
 from __future__ import annotations
 
 import math
 import os
-import select
-import struct
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +39,6 @@ IMU_MESSAGES = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "HIGHRES_
 GNSS_MESSAGES = ("GPS_RAW_INT", "GPS_INPUT", "GLOBAL_POSITION_INT")
 _HIGHRES_IMU_BITS = 0x3F  # xacc..zgyro of fields_updated
 _V1, _V2 = 0xFE, 0xFD
-_TLOG_TS = struct.Struct(">Q")
 
 
 def read_key_file(path: str | os.PathLike) -> bytes:
@@ -68,10 +65,14 @@ class MavlinkDecoder:
 
     Keyword-only configuration:
 
-    - ``signing_key``: 32 bytes; when set, unsigned or badly signed packets are rejected
-      (``signature``). Timestamps must increase per stream; a new stream is accepted whatever
-      its timestamp (the decoder has no clock), so signed logs replay.
-    - ``source_system`` / ``source_component``: accept only these (others count ``ignored``).
+    - ``signing_key``: 32 bytes; when set, badly signed packets are rejected
+      (``signature``), and so are unsigned ones unless ``allow_unsigned``, which accepts them
+      and counts each under ``unsigned``. Timestamps must increase per stream; a new stream
+      is accepted whatever its timestamp (the decoder has no clock), so signed logs replay.
+    - ``source_system`` / ``source_component``: read IMU, GNSS and attitude messages only
+      from this system / component (None = any); the others are rejected as
+      ``other_system`` / ``other_component``. Messages the decoder does not read (HEARTBEAT…)
+      count ``ignored`` whatever their source.
     - ``imu_message``: one of ``IMU_MESSAGES``; None locks onto the first IMU message seen, so
       two IMUs never mix in one epoch. ``imu_instance`` selects RAW_IMU's ``id``.
     - ``raw_imu_accel_lsb_mps2`` / ``raw_imu_gyro_lsb_radps``: RAW_IMU units (default
@@ -89,21 +90,31 @@ class MavlinkDecoder:
     vel/cog with an unknown (NaN) down component.
     """
 
-    def __init__(self, *, signing_key: bytes | None = None, source_system: int | None = None,
-                 source_component: int | None = None, imu_message: str | None = None,
-                 imu_instance: int = 0, raw_imu_accel_lsb_mps2: float = 1e-3 * G0_MPS2,
+    def __init__(self, *, signing_key: bytes | None = None, allow_unsigned: bool = False,
+                 source_system: int | None = None, source_component: int | None = None,
+                 imu_message: str | None = None, imu_instance: int = 0,
+                 raw_imu_accel_lsb_mps2: float = 1e-3 * G0_MPS2,
                  raw_imu_gyro_lsb_radps: float = 1e-3, highres_require_updated: bool = True,
-                 mounting: ArrayLike | None = None,
-                 attitude_sigma_rad: float = math.radians(2.0),
+                 mounting: ArrayLike | None = None, attitude_sigma_rad: float = math.radians(2.0),
                  on_packet: Callable[[bytes], None] | None = None) -> None:
         if imu_message is not None and imu_message not in IMU_MESSAGES:
             raise ValueError(f"imu_message must be one of {', '.join(IMU_MESSAGES)}, "
                              f"not {imu_message!r}")
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError("signing_key must be 32 bytes")
+        if allow_unsigned and signing_key is None:
+            raise ValueError("allow_unsigned needs a signing_key (without one every packet "
+                             "is accepted unsigned anyway)")
+        for name, v in (("source_system", source_system),
+                        ("source_component", source_component)):
+            if v is not None and not 0 <= v <= 255:
+                raise ValueError(f"{name} must be 0..255 or None, not {v!r}")
         self._mav = mavlink.MAVLink(None, 0, 0)
         self._mav.signing.secret_key = signing_key
-        self._mav.signing.allow_unsigned_callback = None
+        self._mav.signing.allow_unsigned_callback = self._allow_unsigned if allow_unsigned \
+            else None
+        self._frame_signed = False  # the packet being decoded carries a signature
+        self._took_unsigned = False  # ... and was let through by allow_unsigned
         self._checker = mavlink.MAVLink(None, 0, 0)  # CRC-only, no signing state
         self.source_system = source_system
         self.source_component = source_component
@@ -147,7 +158,7 @@ class MavlinkDecoder:
         buf = self._buf
         i, n = 0, len(buf)
         while i < n:
-            flen = _frame_len(buf, i)
+            flen = frame_len(buf, i)
             if flen is None:
                 if buf[i] in (_V1, _V2) and n - i < 3 and not final:
                     break  # a header still arriving
@@ -163,6 +174,8 @@ class MavlinkDecoder:
                     continue
                 break
             frame = buf[i:i + flen]
+            self._frame_signed = buf[i] == _V2 and bool(buf[i + 2] & 0x01)
+            self._took_unsigned = False
             try:
                 msg = self._mav.decode(frame)
             except mavlink.MAVError as e:
@@ -191,16 +204,26 @@ class MavlinkDecoder:
             i += flen
             if self.on_packet is not None:
                 self.on_packet(bytes(frame))
+            if self._took_unsigned:
+                self.counters.inc("unsigned")
             self._message(msg, out)
         del buf[:i]
         return out
+
+    def _allow_unsigned(self, _mav, _msg_id: int) -> bool:
+        """pymavlink's hook for a packet that fails the signature check: let it through if it
+        carries no signature at all (a wrong signature is still rejected)."""
+        if self._frame_signed:
+            return False
+        self._took_unsigned = True
+        return True
 
     def _later_packet(self, buf: bytearray, j: int, n: int) -> bool:
         while j < n:
             b = buf[j]
             if b == _V2 or b == _V1:
-                fl = _frame_len(buf, j)
-                if fl is not None and j + fl <= n and _packet_ok(self._checker, buf[j:j + fl]):
+                fl = frame_len(buf, j)
+                if fl is not None and j + fl <= n and packet_ok(self._checker, buf[j:j + fl]):
                     return True
             j += 1
         return False
@@ -223,16 +246,17 @@ class MavlinkDecoder:
         cnt = self.counters
         cnt.inc("received")
         try:
-            if ((self.source_system is not None and msg.get_srcSystem() != self.source_system)
-                    or (self.source_component is not None
-                        and msg.get_srcComponent() != self.source_component)):
-                cnt.inc("ignored")
-                return
             h = self._handlers.get(msg.get_type())
             if h is None:
                 cnt.inc("ignored")
                 return
-            reason = h(msg, out)
+            if self.source_system is not None and msg.get_srcSystem() != self.source_system:
+                reason = "other_system"
+            elif (self.source_component is not None
+                  and msg.get_srcComponent() != self.source_component):
+                reason = "other_component"
+            else:
+                reason = h(msg, out)
         except Exception:
             reason = "bad_data"
         if reason is None:
@@ -346,32 +370,7 @@ class MavlinkDecoder:
         return None
 
 
-# ---- .tlog --------------------------------------------------------------------------------------
-
-class TlogWriter:
-    """Writes a .tlog: records of [8-byte big-endian µs wall time][raw packet] (what
-    pymavlink's ``setup_logfile`` would write, had it written anything on UDP links)."""
-
-    def __init__(self, path: str | os.PathLike, *, clock: Callable[[], float] = time.time
-                 ) -> None:
-        self._f = open(path, "wb")
-        self._clock = clock
-
-    def write(self, packet: bytes, t_s: float | None = None) -> None:
-        t = self._clock() if t_s is None else t_s
-        self._f.write(_TLOG_TS.pack(round(t * 1e6)) + packet)
-
-    def close(self) -> None:
-        self._f.close()
-
-    def __enter__(self) -> TlogWriter:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-def _frame_len(buf: bytes, i: int) -> int | None:
+def frame_len(buf: bytes, i: int) -> int | None:
     """Length of the packet starting at buf[i] from its header, or None if not a header."""
     if i + 3 > len(buf):
         return None
@@ -386,222 +385,10 @@ def _frame_len(buf: bytes, i: int) -> int | None:
     return None
 
 
-def iter_tlog(data: bytes) -> Iterator[tuple[float | None, bytes]]:
-    """Split a .tlog into (log time s, packet bytes). Where the record framing is broken, the
-    bytes up to the next record whose packet passes its CRC come out with time None, so the
-    decoder finds any intact packet inside them and counts the rest as bad data."""
-    checker = mavlink.MAVLink(None, 0, 0)
-    n = len(data)
-    i = 0
-    while i < n:
-        flen = _frame_len(data, i + 8) if i + 8 < n else None
-        if flen is not None and i + 8 + flen <= n:
-            j = i + 8 + flen
-            nxt = _frame_len(data, j + 8) if j + 8 < n else None
-            if j == n or nxt is not None:
-                yield _TLOG_TS.unpack_from(data, i)[0] * 1e-6, data[i + 8:j]
-                i = j
-                continue
-            if _packet_ok(checker, data[i + 8:j]):
-                yield _TLOG_TS.unpack_from(data, i)[0] * 1e-6, data[i + 8:j]
-                i = j
-                continue
-        # resynchronise: the next offset whose record holds a CRC-valid packet
-        k = i + 1
-        while k < n:
-            fl = _frame_len(data, k + 8) if k + 8 < n else None
-            if fl is not None and k + 8 + fl <= n and _packet_ok(checker, data[k + 8:k + 8 + fl]):
-                break
-            k += 1
-        yield None, data[i:k]
-        i = k
-
-
-def _packet_ok(checker, packet: bytes | bytearray) -> bool:
+def packet_ok(checker, packet: bytes | bytearray) -> bool:
+    """``packet`` is one whole packet of the dialect with a valid CRC (``checker``: a
+    ``MAVLink`` object without signing state)."""
     try:
         return not isinstance(checker.decode(bytearray(packet)), mavlink.MAVLink_unknown)
     except Exception:
         return False
-
-
-# ---- live source --------------------------------------------------------------------------------
-
-class MavlinkSource:
-    """MAVLink IMU/GNSS/attitude from any pymavlink connection string: ``udpin:HOST:PORT``,
-    ``udpout:``, ``tcp:``, ``tcpin:``, a serial device (``baud``), or a file (a .tlog, read
-    at full speed; for paced replay use ``ReplaySource``).
-
-    ``poll(timeout_s)`` waits at most ``timeout_s`` for data, then drains what is there.
-    Errors on the link close it and reopen it with exponential back-off (``reconnects``,
-    ``bus_errors``), never raise. ``record_path`` writes every well-framed packet to a .tlog.
-    """
-
-    kind = "mavlink"
-
-    def __init__(self, *, url: str, signing_key: bytes | None = None,
-                 signing_key_file: str | None = None, source_system: int | None = None,
-                 source_component: int | None = None, imu_message: str | None = None,
-                 imu_instance: int = 0, raw_imu_accel_lsb_mps2: float = 1e-3 * G0_MPS2,
-                 raw_imu_gyro_lsb_radps: float = 1e-3, highres_require_updated: bool = True,
-                 mounting: ArrayLike | None = None,
-                 attitude_sigma_rad: float = math.radians(2.0), baud: int = 115200,
-                 record_path: str | None = None, backoff_initial_s: float = 0.1,
-                 backoff_max_s: float = 5.0, clock: Callable[[], float] = time.monotonic,
-                 sleep: Callable[[float], None] = time.sleep) -> None:
-        if signing_key is None and signing_key_file:
-            signing_key = read_key_file(signing_key_file)
-        self.url = url
-        self.baud = baud
-        self.record_path = record_path
-        self._recorder: TlogWriter | None = None
-        self.decoder = MavlinkDecoder(
-            signing_key=signing_key, source_system=source_system,
-            source_component=source_component, imu_message=imu_message,
-            imu_instance=imu_instance, raw_imu_accel_lsb_mps2=raw_imu_accel_lsb_mps2,
-            raw_imu_gyro_lsb_radps=raw_imu_gyro_lsb_radps,
-            highres_require_updated=highres_require_updated, mounting=mounting,
-            attitude_sigma_rad=attitude_sigma_rad, on_packet=self._record)
-        self._conn = None
-        self._file_records: Iterator[tuple[float | None, bytes]] | None = None
-        self._backoff0, self._backoff_max = backoff_initial_s, backoff_max_s
-        self._backoff = backoff_initial_s
-        self._retry_at = 0.0
-        self._clock, self._sleep = clock, sleep
-        self._opened_once = False
-        self.eof = False
-
-    @property
-    def counters(self) -> Counters:
-        return self.decoder.counters
-
-    @property
-    def local_address(self) -> tuple[str, int] | None:
-        """The bound (host, port) of a udpin/tcpin link (useful with port 0)."""
-        port = getattr(self._conn, "listen", None) or getattr(self._conn, "port", None)
-        try:
-            return port.getsockname() if port is not None else None
-        except OSError:
-            return None
-
-    def _is_file(self) -> bool:
-        u = self.url[5:] if self.url.startswith("file:") else self.url
-        return os.path.isfile(u)
-
-    def _record(self, packet: bytes) -> None:
-        if self._recorder is not None:
-            self._recorder.write(packet)
-
-    def open(self) -> None:
-        if self.record_path and self._recorder is None:
-            self._recorder = TlogWriter(self.record_path)
-        self._connect()
-
-    def _connect(self) -> bool:
-        try:
-            if self._is_file():
-                path = self.url[5:] if self.url.startswith("file:") else self.url
-                self._file_records = iter_tlog(Path(path).read_bytes())
-                self._conn = None
-            else:
-                self._conn = mavutil.mavlink_connection(self.url, baud=self.baud,
-                                                        source_system=255, autoreconnect=False)
-            if self._opened_once:
-                self.counters.inc("reconnects")
-            self._opened_once = True
-            self._backoff = self._backoff0
-            return True
-        except Exception:
-            self.counters.inc("bus_errors")
-            self._conn = None
-            self._retry_at = self._clock() + self._backoff
-            self._backoff = min(self._backoff * 2, self._backoff_max)
-            return False
-
-    def poll(self, timeout_s: float = 0.0) -> list[Item]:
-        if self._file_records is not None:
-            out: list[Item] = []
-            for _t, packet in self._file_records:
-                out += self.decoder.feed(packet)
-                if len(out) >= 4096:
-                    return out
-            self._file_records = None
-            self.eof = True
-            out += self.decoder.flush()
-            return out
-        if self._conn is None:
-            if self.eof:
-                return []
-            wait = self._retry_at - self._clock()
-            if wait > 0:
-                self._sleep(min(wait, timeout_s))
-                return []
-            if not self._connect():
-                return []
-            if self._file_records is not None:
-                return self.poll(timeout_s)
-        out = []
-        conn = self._conn
-        try:
-            fd = getattr(conn, "fd", None)
-            ready = True
-            if fd is not None:
-                ready = bool(select.select([fd], [], [], max(timeout_s, 0.0))[0])
-                if not ready:
-                    return out
-            had_peer = getattr(conn, "port", None) is not None
-            for i in range(4096):
-                data = self._read()
-                if not data:
-                    if i == 0 and ready and had_peer and self._tcp_eof(conn):
-                        return out
-                    break
-                out += self.decoder.feed(data)
-        except Exception:
-            self.counters.inc("bus_errors")
-            self._drop_link()
-        return out
-
-    def _tcp_eof(self, conn) -> bool:
-        """Readable but empty on TCP: the peer closed. A tcpin link waits for the next peer;
-        a tcp client reconnects with back-off."""
-        if isinstance(conn, mavutil.mavtcpin):
-            conn.port.close()
-            conn.port = None
-            conn.fd = conn.listen.fileno()
-            self.counters.inc("disconnects")
-            return True
-        if isinstance(conn, mavutil.mavtcp):
-            self.counters.inc("disconnects")
-            self._drop_link()
-            return True
-        return False
-
-    def _read(self) -> bytes:
-        conn = self._conn
-        if isinstance(conn, mavutil.mavserial):
-            n = conn.port.in_waiting
-            data = conn.recv(n) if n else b""
-        elif isinstance(conn, mavutil.mavtcp | mavutil.mavtcpin):
-            data = conn.recv(65536)  # not pymavlink's bytes_needed(): we frame ourselves
-        else:
-            data = conn.recv()
-        if isinstance(data, str):
-            data = data.encode("latin-1")
-        return data
-
-    def _drop_link(self) -> None:
-        try:
-            if self._conn is not None:
-                self._conn.close()
-        except Exception:
-            pass
-        self._conn = None
-        self._retry_at = self._clock() + self._backoff
-        self._backoff = min(self._backoff * 2, self._backoff_max)
-
-    def close(self) -> None:
-        self._drop_link()
-        self.eof = True
-        if self._recorder is not None:
-            self._recorder.close()
-            self._recorder = None

@@ -1,6 +1,7 @@
 """Log replay: python-can logs (.asc .blf .log .trc .csv, optionally .gz where python-can
-supports it) through ``BridgeDecoder``, MAVLink .tlog through ``MavlinkDecoder`` — the same
-decoders as live, so a replay is bit-for-bit the live run's input."""
+supports it) through ``BridgeDecoder``, MAVLink .tlog (``drivers.tlog``) through
+``MavlinkDecoder`` — the same decoders as live, so a replay is bit-for-bit the live run's
+input."""
 
 from __future__ import annotations
 
@@ -11,12 +12,13 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from numpy.typing import ArrayLike
-
-from drivers.adis16354 import AdisScale
 from drivers.bridge import BridgeDecoder
 from drivers.samples import Counters, Item, without_imu
+
+if TYPE_CHECKING:  # imported on use: replaying a CAN log does not import pymavlink
+    from drivers.mavlink import MavlinkDecoder
 
 CAN_LOG_SUFFIXES = (".asc", ".blf", ".log", ".trc", ".csv")
 # Largest gap (s) between the starts of a main log and its GNSS log: beyond it the two are
@@ -136,24 +138,22 @@ class ReplaySource:
     packets per poll), else ``speed`` × the recorded timing (clock and sleep injected).
     ``eof`` becomes True after the last item has been returned.
 
+    ``decoder``: a ``BridgeDecoder`` for a CAN log, a ``MavlinkDecoder`` for a .tlog,
+    configured as the live source's (default: one with default options).
+
     ``gnss_path``: a .tlog recorded from a separate GNSS link (``[record]`` writes the IMU
     log and this one side by side), merged with the main log by the recorded host times —
-    both are wall-clock receive times — and decoded by its own ``MavlinkDecoder``, so its
-    fixes and attitude priors reach the daemon in recorded order. As live, IMU messages on
-    that link are dropped and counted (``gnss.imu_ignored``); its decoder's counters appear
-    under ``gnss.``. Bridge options (``scale``,
-    ``mounting``, ``sample_rate_sps``) and MAVLink options (``signing_key``, ``imu_message``,
-    ``source_system``, ``source_component``) are those of the live sources."""
+    both are wall-clock receive times — and decoded by ``gnss_decoder`` (default: a
+    ``MavlinkDecoder()``), so its fixes and attitude priors reach the daemon in recorded
+    order. As live, IMU messages on that link are dropped and counted (``gnss.imu_ignored``);
+    its decoder's counters appear under ``gnss.``."""
 
     kind = "replay"
 
     def __init__(self, *, path: str | Path, speed: float | None = None,
-                 scale: AdisScale | None = None, mounting: ArrayLike | None = None,
-                 sample_rate_sps: float | None = None, signing_key: bytes | None = None,
-                 imu_message: str | None = None, source_system: int | None = None,
-                 source_component: int | None = None,
-                 attitude_sigma_rad: float = math.radians(2.0), batch: int = 4096,
+                 decoder: BridgeDecoder | MavlinkDecoder | None = None,
                  gnss_path: str | Path | None = None,
+                 gnss_decoder: MavlinkDecoder | None = None, batch: int = 4096,
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         self.path = Path(path)
@@ -161,27 +161,16 @@ class ReplaySource:
         self.speed = speed
         self.batch = batch
         self._clock, self._sleep = clock, sleep
-        if self.format == "can":
-            self.decoder = BridgeDecoder(scale=scale, mounting=mounting,
-                                         sample_rate_sps=sample_rate_sps)
-        else:
-            from drivers.mavlink import MavlinkDecoder
-
-            self.decoder = MavlinkDecoder(signing_key=signing_key, imu_message=imu_message,
-                                          source_system=source_system,
-                                          source_component=source_component,
-                                          mounting=mounting,
-                                          attitude_sigma_rad=attitude_sigma_rad)
+        self.decoder = _decoder_for(self.format, decoder, f"{self.path}: decoder")
         self.gnss_path = Path(gnss_path) if gnss_path else None
         self.gnss_decoder = None
         if self.gnss_path is not None:
-            from drivers.mavlink import MavlinkDecoder
-
             if log_kind(self.gnss_path) != "tlog":
                 raise ValueError(f"{self.gnss_path}: a GNSS log must be a MAVLink .tlog")
-            self.gnss_decoder = MavlinkDecoder(source_system=source_system,
-                                               source_component=source_component,
-                                               attitude_sigma_rad=attitude_sigma_rad)
+            self.gnss_decoder = _decoder_for("tlog", gnss_decoder,
+                                             f"{self.gnss_path}: gnss_decoder")
+        elif gnss_decoder is not None:
+            raise ValueError("gnss_decoder is given without a gnss_path")
         self._imu_ignored = 0
         self._it: Iterator | None = None
         self._held = None  # an item read but not yet due (paced replay)
@@ -202,14 +191,16 @@ class ReplaySource:
         return c
 
     def open(self) -> None:
+        from drivers.tlog import read_tlog
+
         if self.format == "can":
             main = ((m.timestamp, m) for m in iter_can_log(self.path, self._bad_record))
         else:
-            main = _tlog_records(self.path)
+            main = read_tlog(self.path)
         if self.gnss_path is None:
             self._it = main
             return
-        gnss = list(_tlog_records(self.gnss_path))
+        gnss = list(read_tlog(self.gnss_path))
         g0 = next((t for t, _ in gnss if t is not None), None)
         if g0 is None:
             _log.warning("%s: the GNSS log holds no timed record; no fix will be replayed",
@@ -262,7 +253,10 @@ class ReplaySource:
                     t, item = next(self._it)
                 except StopIteration:
                     self.eof = True
-                    out += self.decoder.flush()
+                    if isinstance(self.decoder, BridgeDecoder):
+                        self.decoder.flush()  # finalises waiting halves; emits no sample
+                    else:
+                        out += self.decoder.flush()
                     if self.gnss_decoder is not None:
                         out += self._gnss_items(self.gnss_decoder.flush())
                     return out
@@ -287,20 +281,23 @@ class ReplaySource:
         self.eof = True
 
 
-def _tlog_records(path: Path) -> Iterator[tuple[float | None, bytes]]:
-    """(host time s, packet) records of a .tlog (optionally gzip-compressed)."""
-    from drivers.mavlink import iter_tlog
+def _decoder_for(fmt: str, decoder, what: str):
+    """``decoder`` checked against the log format (``"can"``/``"tlog"``), or a default one."""
+    if fmt == "can":
+        if decoder is None:
+            return BridgeDecoder()
+        if not isinstance(decoder, BridgeDecoder):
+            raise ValueError(f"{what} must be a BridgeDecoder for a CAN log, "
+                             f"not {type(decoder).__name__}")
+        return decoder
+    from drivers.mavlink import MavlinkDecoder
 
-    data = path.read_bytes()
-    if path.name.lower().endswith(".gz"):
-        import gzip
-        import zlib
-
-        try:
-            data = gzip.decompress(data)
-        except (EOFError, OSError, zlib.error) as exc:
-            raise ValueError(f"{path}: not a readable gzip file ({exc})") from None
-    return iter_tlog(data)
+    if decoder is None:
+        return MavlinkDecoder()
+    if not isinstance(decoder, MavlinkDecoder):
+        raise ValueError(f"{what} must be a MavlinkDecoder for a .tlog, "
+                         f"not {type(decoder).__name__}")
+    return decoder
 
 
 def _timed(records: Iterator[tuple[float | None, object]], tag: int

@@ -115,15 +115,25 @@ class CanConfig(_Section):
 
 
 class MavlinkLink(_Section):
-    """A MAVLink connection (pymavlink URL). ``signing_key_file``: 32-byte key, or a file of
-    64 hex characters; empty = no signing. With a key, unsigned messages are rejected unless
-    ``allow_unsigned``."""
+    """A MAVLink connection (pymavlink URL). IMU, GNSS and attitude messages are read only
+    from system ``source_system`` and, unless ``source_component`` is 0 (any), from that
+    component; others are counted (``rejected.other_system``/``other_component``).
+    ``signing_key_file``: 32-byte key, or a file of 64 hex characters; empty = no signing.
+    With a key, unsigned packets are rejected unless ``allow_unsigned``, which accepts them
+    and counts them (``unsigned``). See docs/mavlink.md."""
 
     url: Annotated[str, Field(min_length=1)] = "udpin:127.0.0.1:14550"
-    source_system: Annotated[int, Field(ge=1, le=255)] = 255
-    source_component: Annotated[int, Field(ge=0, le=255)] = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+    source_system: Annotated[int, Field(ge=1, le=255)] = 1  # the vehicle's system id
+    source_component: Annotated[int, Field(ge=0, le=255)] = 0  # 0 = any; 1 = autopilot
     signing_key_file: str = ""
     allow_unsigned: bool = False
+
+    @model_validator(mode="after")
+    def _unsigned_needs_key(self) -> MavlinkLink:
+        if self.allow_unsigned and not self.signing_key_file:
+            raise _KeyedError("allow_unsigned", "true needs a signing_key_file (without "
+                              "signing every packet is accepted anyway)")
+        return self
 
 
 class ImuMavlinkConfig(MavlinkLink):
@@ -148,9 +158,10 @@ class ReplayConfig(_Section):
 
 
 class ImuSimConfig(_Section):
-    """The simulated IMU. With ``via = "can"`` the simulated bridge writes SPEC §5.2 frames on
-    the bus of ``[imu.can]`` (which must then be python-can's in-process ``virtual``) and the
-    daemon reads them through the CAN driver; ``direct`` hands samples over without encoding.
+    """The simulated IMU. With ``via = "can"`` the simulated bridge writes its frames
+    (docs/bridge.md) on the bus of ``[imu.can]`` (which must then be python-can's in-process
+    ``virtual``) and the daemon reads them through the CAN driver; ``direct`` hands the same
+    frames straight to the bridge decoder, without a bus.
     ``realtime``: pace samples on the wall clock (False = as fast as the daemon consumes)."""
 
     scenario: Literal["static", "accel", "circle"] = "circle"

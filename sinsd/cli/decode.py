@@ -22,16 +22,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from drivers.replay import ReplaySource
+    from drivers.replay import ReplaySource, log_kind
 
-    key = None
-    if args.signing_key:
-        from drivers.mavlink import read_key_file
-
-        key = read_key_file(args.signing_key)
     try:
-        src = ReplaySource(path=args.file, speed=None, signing_key=key,
-                           imu_message=args.imu_message)
+        decoder = None
+        if log_kind(args.file) == "tlog":
+            from drivers.mavlink import MavlinkDecoder, read_key_file
+
+            key = read_key_file(args.signing_key) if args.signing_key else None
+            decoder = MavlinkDecoder(signing_key=key, imu_message=args.imu_message)
+        src = ReplaySource(path=args.file, speed=None, decoder=decoder)
         src.open()
     except (OSError, ValueError) as e:
         print(f"sinsd decode: {e}", file=sys.stderr)

@@ -175,7 +175,8 @@ def _can_sink(args):
 
 
 def _mavlink_sink(args, key):
-    from drivers.mavlink import TlogWriter, mavlink, mavutil
+    from drivers.mavlink import mavlink, mavutil
+    from drivers.tlog import TlogWriter
 
     if args.out:
         mav = mavlink.MAVLink(None, 1, 1)

@@ -43,21 +43,33 @@ def _record_path(cfg: Config, suffix: str, role: str) -> str | None:
     return str(d / f"sinsd-{stamp}-{role}{suffix}")
 
 
-def _mavlink(link, cfg: Config, role: str, **extra: Any):
-    from drivers import get_source
+def _mavlink_decoder(link, cfg: Config, *, imu: bool):
+    """The decoder of a ``[imu.mavlink]`` (``imu=True``) or ``[gnss.mavlink]`` link: the same
+    for the live link and for a replay of its .tlog."""
+    from drivers.mavlink import MavlinkDecoder, read_key_file
 
     kw: dict[str, Any] = {}
-    if getattr(link, "message", "auto") != "auto":
-        kw["imu_message"] = link.message
-    if getattr(link, "raw_imu_units", "scaled") == "lsb":
-        kw["raw_imu_accel_lsb_mps2"] = cfg.sensor.accel_lsb_mg * 1e-3 * 9.80665
-        kw["raw_imu_gyro_lsb_radps"] = math.radians(cfg.sensor.gyro_lsb_dps)
-    if getattr(link, "imu_id", None) is not None:
-        kw["imu_instance"] = link.imu_id
-    key = link.signing_key_file or None
-    return get_source("mavlink")(url=link.url, signing_key_file=key,
-                                 mounting=cfg.sensor.mounting.rotation(),
-                                 record_path=_record_path(cfg, ".tlog", role), **kw, **extra)
+    if imu:
+        if link.message != "auto":
+            kw["imu_message"] = link.message
+        if link.raw_imu_units == "lsb":
+            kw["raw_imu_accel_lsb_mps2"] = cfg.sensor.accel_lsb_mg * 1e-3 * 9.80665
+            kw["raw_imu_gyro_lsb_radps"] = math.radians(cfg.sensor.gyro_lsb_dps)
+        if link.imu_id is not None:
+            kw["imu_instance"] = link.imu_id
+    key = read_key_file(link.signing_key_file) if link.signing_key_file else None
+    return MavlinkDecoder(signing_key=key, allow_unsigned=link.allow_unsigned,
+                          source_system=link.source_system,
+                          source_component=link.source_component or None,
+                          mounting=cfg.sensor.mounting.rotation(), **kw)
+
+
+def _mavlink(link, cfg: Config, role: str):
+    from drivers import get_source
+
+    return get_source("mavlink")(url=link.url,
+                                 decoder=_mavlink_decoder(link, cfg, imu=role == "imu"),
+                                 record_path=_record_path(cfg, ".tlog", role))
 
 
 def make_sources(cfg: Config) -> list[tuple[str, Any]]:
@@ -77,17 +89,20 @@ def make_sources(cfg: Config) -> list[tuple[str, Any]]:
     elif imu.source == "mavlink":
         src = _mavlink(imu.mavlink, cfg, "imu")
     elif imu.source == "replay":
+        from drivers.bridge import BridgeDecoder
+        from drivers.replay import log_kind
+
         r = imu.replay
-        src = get_source("replay")(path=r.path, speed=None if r.speed == "max" else r.speed,
-                                   scale=_scale(cfg), mounting=mount,
-                                   gnss_path=r.gnss_path or None)
+        decoder = (BridgeDecoder(scale=_scale(cfg), mounting=mount) if log_kind(r.path) == "can"
+                   else _mavlink_decoder(imu.mavlink, cfg, imu=True))
+        src = get_source("replay")(
+            path=r.path, speed=None if r.speed == "max" else r.speed, decoder=decoder,
+            gnss_path=r.gnss_path or None,
+            gnss_decoder=_mavlink_decoder(gnss.mavlink, cfg, imu=False) if r.gnss_path else None)
     else:  # sim
         from sinsd.runtime.settings import sensor_errors
 
         s, g = imu.sim, gnss.config
-        if s.via == "direct":
-            log.warning("imu.sim.via = \"direct\" is not available: the simulated bridge "
-                        "always goes through a virtual CAN bus and the bridge decoder")
         if cfg.record.path and gnss.source == "sim":
             log.warning("record.path: the simulated bridge's frames are recorded, its GNSS "
                         "fixes are not (a replay initialises from [gnss.config])")
@@ -96,7 +111,7 @@ def make_sources(cfg: Config) -> list[tuple[str, Any]]:
         src = SimSource(scenario=s.scenario, seed=s.seed,
                                 speed=1.0 if s.realtime else None, sensor=sensor_errors(cfg),
                                 scale=_scale(cfg), lat0_deg=g.lat_deg, lon0_deg=g.lon_deg,
-                                h0_m=g.alt_m, gnss=gnss.source == "sim",
+                                h0_m=g.alt_m, gnss=gnss.source == "sim", via=s.via,
                                 channel=imu.can.channel,
                                 record_path=_record_path(cfg, ".blf", "imu"))
     out = [("imu", src)]

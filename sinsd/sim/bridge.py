@@ -5,8 +5,8 @@ model (``sinsd.sim``), quantised at the LSB and saturating at full scale.
 IMU_TEMP and IMU_STATUS at 10 Hz, optionally with injected faults. ``SimMavlink`` produces
 SCALED_IMU or HIGHRES_IMU plus GPS_RAW_INT/GPS_INPUT and ATTITUDE_QUATERNION messages.
 ``SimSource`` is a source (see ``drivers.SOURCES``) that runs a ``SimBridge`` through a
-``virtual`` python-can bus into the real bridge decoder, paced by an injected clock, with no
-thread of its own.
+``virtual`` python-can bus (or, ``via="direct"``, straight) into the real bridge decoder,
+paced by an injected clock, with no thread of its own.
 
 Determinism: everything is drawn from ``numpy.random.SeedSequence(seed)`` children (sensor
 errors and noise; faults; GNSS noise) in fixed-size chunks, so the same seed gives the same
@@ -20,6 +20,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -30,6 +31,7 @@ from drivers.bridge import (
     ID_STATUS,
     ID_SYNC,
     ID_TEMP,
+    BridgeDecoder,
     encode_status,
     encode_sync,
     encode_words,
@@ -321,11 +323,14 @@ class SimMavlink:
 
 
 class SimSource:
-    """A source (``SOURCES["sim"]``): a ``SimBridge`` sent through a private ``virtual``
-    python-can bus into a ``CanBridgeSource``, so the daemon's in-process simulation runs the
-    real bus and decoder code. Paced at ``speed`` × real time by the injected ``clock`` (None =
-    as fast as possible, one chunk per poll). With ``gnss=True`` it also yields a ``GnssFix``
-    of the truth (with noise) every ``gnss_period_s`` on the decoder's time base.
+    """A source (``SOURCES["sim"]``): a ``SimBridge``'s frames into the bridge decoder.
+
+    ``via="can"`` sends them through a private ``virtual`` python-can bus (``channel``) into a
+    ``CanBridgeSource``, so the daemon's in-process simulation runs the real bus and decoder
+    code; ``via="direct"`` hands them to a ``BridgeDecoder`` without a bus (the same samples,
+    without the bus's copying). Paced at ``speed`` × real time by the injected ``clock``
+    (None = as fast as possible, one chunk per poll). With ``gnss=True`` it also yields a
+    ``GnssFix`` of the truth (with noise) every ``gnss_period_s`` on the decoder's time base.
     ``duration_s`` ends the stream (``eof``). ``record_path`` logs every frame the decoder
     receives (python-can's Logger, by suffix), replayable with ``sinsd replay``; the
     simulated GNSS fixes are not CAN frames and are not in it."""
@@ -336,15 +341,19 @@ class SimSource:
                  duration_s: float | None = None, sensor=None, scale: AdisScale | None = None,
                  faults: FaultPlan | None = None, lat0_deg: float = 56.47,
                  lon0_deg: float = 84.95, h0_m: float = 150.0, gnss: bool = True,
-                 gnss_period_s: float = 1.0, channel: str | None = None,
-                 record_path: str | None = None, clock: Callable[[], float] = time.monotonic,
+                 gnss_period_s: float = 1.0, via: Literal["can", "direct"] = "can",
+                 channel: str | None = None, record_path: str | None = None,
+                 clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep) -> None:
+        if via not in ("can", "direct"):
+            raise ValueError(f"via must be \"can\" or \"direct\", not {via!r}")
         self.bridge = SimBridge(scenario=scenario, seed=seed, sensor=sensor, scale=scale,
                                 lat0_deg=lat0_deg, h0_m=h0_m, faults=faults)
         self.speed, self.duration_s = speed, duration_s
         self.lat0_deg, self.lon0_deg, self.h0_m = lat0_deg, lon0_deg, h0_m
         self.gnss, self.gnss_period_s = gnss, gnss_period_s
         self._grng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
+        self.via = via
         self._channel = channel or f"sinsd-sim-{id(self):x}"
         self._scale = scale
         self.record_path = record_path
@@ -352,29 +361,40 @@ class SimSource:
         self._t0: float | None = None
         self._sim_t = 0.0
         self._next_fix = 0.0
-        self._tx = None
-        self._rx = None
+        self._tx = None  # via "can": the bridge's end of the virtual bus
+        self._rx = None  # via "can": the CanBridgeSource reading it
+        self._logger = None  # via "direct": the recorder
+        self.decoder: BridgeDecoder | None = None
+        self._open = False
         self.eof = False
 
     @property
     def counters(self) -> Counters:
-        return self._rx.counters if self._rx is not None else Counters()
+        return self.decoder.counters if self.decoder is not None else Counters()
 
     def open(self) -> None:
         import can
 
-        from drivers.can_source import CanBridgeSource
+        if self.via == "can":
+            from drivers.can_source import CanBridgeSource
 
-        self._tx = can.Bus(interface="virtual", channel=self._channel, receive_own_messages=False)
-        rx_bus = can.Bus(interface="virtual", channel=self._channel)
-        self._rx = CanBridgeSource(bus=rx_bus, scale=self._scale, clock=self._clock,
-                                   sleep=self._sleep, record_path=self.record_path)
-        self._rx._owns_bus = True  # our private bus: close it with the source
-        self._rx.open()
+            self._tx = can.Bus(interface="virtual", channel=self._channel,
+                               receive_own_messages=False)
+            rx_bus = can.Bus(interface="virtual", channel=self._channel)
+            self._rx = CanBridgeSource(bus=rx_bus, scale=self._scale, clock=self._clock,
+                                       sleep=self._sleep, record_path=self.record_path)
+            self._rx._owns_bus = True  # our private bus: close it with the source
+            self._rx.open()
+            self.decoder = self._rx.decoder
+        else:
+            self.decoder = BridgeDecoder(scale=self._scale)
+            if self.record_path:
+                self._logger = can.Logger(self.record_path)
+        self._open = True
         self._t0 = self._clock()
 
     def poll(self, timeout_s: float = 0.0) -> list[Item]:
-        if self._tx is None or self.eof:
+        if not self._open or self.eof:
             return []
         if self.speed is None:
             target = self._sim_t + CHUNK_SAMPLES / self.bridge.rate_sps
@@ -386,25 +406,37 @@ class SimSource:
         if self.duration_s is not None and target >= self.duration_s:
             target = self.duration_s
             self.eof = True
-        for m in self.bridge.messages_until(target):
-            self._tx.send(m)
+        msgs = self.bridge.messages_until(target)
         self._sim_t = target
-        out: list[Item] = self._rx.poll(0.0)
+        out: list[Item]
+        if self._rx is not None:
+            for m in msgs:
+                self._tx.send(m)
+            out = self._rx.poll(0.0)
+        else:
+            if self._logger is not None:
+                for m in msgs:
+                    self._logger(m)
+            out = self.decoder.feed_messages(msgs)
         while self.gnss and self._next_fix < target:
             out.append(sim_gnss_fix(self.bridge.truth, self._next_fix, lat0_deg=self.lat0_deg,
                                     lon0_deg=self.lon0_deg, h0_m=self.h0_m, rng=self._grng,
                                     t_offset_s=self.bridge.decoded_time_offset_s))
             self._next_fix += self.gnss_period_s
         if self.eof:
-            out += self._rx.decoder.flush()
+            self.decoder.flush()
         return out
 
     def close(self) -> None:
+        self._open = False
         if self._rx is not None:
             self._rx.close()
         if self._tx is not None:
             self._tx.shutdown()
             self._tx = None
+        if self._logger is not None:
+            self._logger.stop()
+            self._logger = None
 
 
 def iter_pace(t_of: Iterator, *, speed: float | None, clock: Callable[[], float],

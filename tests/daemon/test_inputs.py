@@ -92,3 +92,55 @@ def test_replay_config_with_a_gnss_log():
     assert role == "imu" and src.kind == "replay" and str(src.gnss_path) == "gnss.tlog"
     with pytest.raises(ConfigError, match=r"--gnss.*\.tlog"):
         replay_config(load_config(None), "imu.blf", "max", "gnss.blf")
+
+
+def _mav_packets(key=None):
+    from drivers.mavlink import mavlink
+
+    out = []
+    for sysid in (1, 2):
+        mav = mavlink.MAVLink(None, sysid, 1)
+        if key is not None and sysid == 1:
+            mav.signing.secret_key, mav.signing.sign_outgoing = key, True
+            mav.signing.timestamp = 1
+        for i in range(3):
+            m = mavlink.MAVLink_scaled_imu_message(i, 0, 0, -1000, 0, 0, 0, 0, 0, 0)
+            out.append(bytes(m.pack(mav)))
+    return out
+
+
+def test_mavlink_link_reads_only_the_configured_system():
+    (_, src), = make_sources(_cfg(imu={"source": "mavlink",
+                                       "mavlink": {"url": "udpin:127.0.0.1:14998",
+                                                   "source_system": 2}}))
+    got = [it for p in _mav_packets() for it in src.decoder.feed(p)]
+    assert len(got) == 3
+    assert src.counters.rejected == {"other_system": 3}
+
+
+def test_allow_unsigned_is_wired_to_the_decoder(tmp_path):
+    key = bytes(range(32))
+    kf = tmp_path / "key"
+    kf.write_bytes(key)
+    for allow, n in ((False, 3), (True, 6)):
+        (_, src), = make_sources(_cfg(imu={"source": "mavlink", "mavlink": {
+            "url": "udpin:127.0.0.1:14998", "source_component": 0, "source_system": 1,
+            "signing_key_file": str(kf), "allow_unsigned": allow}}))
+        src.decoder.source_system = None  # both systems: one signed, one not
+        got = [it for p in _mav_packets(key) for it in src.decoder.feed(p)]
+        assert len(got) == n
+        assert src.counters.get("unsigned", 0) == (3 if allow else 0)
+    with pytest.raises(ConfigError, match="allow_unsigned"):
+        _cfg(imu={"mavlink": {"allow_unsigned": True}})
+
+
+def test_sim_via_direct_needs_no_virtual_bus():
+    cfg = _cfg(imu={"source": "sim", "can": {"interface": "socketcan"},
+                    "sim": {"via": "direct", "realtime": False}})
+    (_, src), = make_sources(cfg)
+    assert src.kind == "sim" and src.via == "direct"
+    src.open()
+    try:
+        assert len(src.poll(0.0)) > 0 and src._tx is None
+    finally:
+        src.close()

@@ -182,7 +182,8 @@ def test_split_links_replay_merged_by_recorded_time(tmp_path):
     """IMU over CAN and GNSS over its own MAVLink link, recorded side by side: the replay
     hands the fixes over between the IMU samples they were received among, drops (and
     counts) the GNSS link's IMU messages, and reports that decoder's counters as gnss.*."""
-    from drivers.mavlink import TlogWriter, mavlink
+    from drivers.mavlink import mavlink
+    from drivers.tlog import TlogWriter
 
     msgs = SimBridge(scenario="static", seed=1, faults=FaultPlan()).messages_until(2.0)
     t_host0 = 1.7e9
@@ -225,7 +226,8 @@ def test_split_links_replay_merged_by_recorded_time(tmp_path):
 
 
 def _gnss_tlog(path, t_host):
-    from drivers.mavlink import TlogWriter, mavlink
+    from drivers.mavlink import mavlink
+    from drivers.tlog import TlogWriter
 
     mav = mavlink.MAVLink(None, 1, 1)
     with TlogWriter(path) as w:

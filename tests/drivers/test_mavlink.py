@@ -10,8 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.adis16354 import G0_MPS2
-from drivers.mavlink import MavlinkDecoder, TlogWriter, iter_tlog, mavlink, read_key_file
+from drivers.mavlink import MavlinkDecoder, mavlink, read_key_file
 from drivers.samples import AttitudePrior, GnssFix, ImuSample
+from drivers.tlog import TlogWriter, iter_tlog
 
 KEY = bytes(range(32))
 
@@ -88,9 +89,43 @@ def test_imu_stream_lock_and_source_filter():
     dec = MavlinkDecoder(source_system=1)
     out = dec.feed(p1(scaled(0, "SCALED_IMU2")) + p1(scaled(1, "SCALED_IMU")) + p2(scaled(2)))
     assert [s.source for s in out] == ["SCALED_IMU2"]
-    assert dec.counters["ignored"] == 2
+    assert dec.counters["ignored"] == 1  # the second IMU stream of the same system
+    assert dec.counters.rejected == {"other_system": 1}
     with pytest.raises(ValueError, match="SCALED_IMU"):
         MavlinkDecoder(imu_message="BOGUS")
+
+
+def _gps(i=0):
+    return mavlink.MAVLink_gps_raw_int_message(
+        1_000_000 + i, 3, 564700000, 849500000, 150000, 120, 180, 0, 0, 12, 150000, 1500,
+        2500, 50, 0, 0)
+
+
+def test_source_filter_takes_imu_and_gnss_of_one_system_and_counts_the_rest_by_reason():
+    """A router carrying a second vehicle (system 2) and a gimbal (system 1, component 154):
+    only the configured system's (and component's) IMU and GNSS messages come out."""
+    vehicle, other, gimbal = Packer(sysid=1, compid=1), Packer(sysid=2, compid=1), \
+        Packer(sysid=1, compid=154)
+    hb = mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3)
+    stream = [vehicle(scaled(0)), other(scaled(1)), gimbal(scaled(2)), vehicle(_gps(0)),
+              other(_gps(1)), gimbal(_gps(2)), other(hb), vehicle(scaled(3))]
+    dec = MavlinkDecoder(source_system=1, source_component=1)
+    out = feed_each(dec, stream)
+    imu = [s for s in out if isinstance(s, ImuSample)]
+    fixes = [f for f in out if isinstance(f, GnssFix)]
+    assert [round(s.t_s * 1000) for s in imu] == [1000, 1003]
+    assert [round(f.t_s * 1e6) for f in fixes] == [1_000_000]
+    c = dec.counters
+    assert c.rejected == {"other_system": 2, "other_component": 2}
+    assert c["ignored"] == 1  # the heartbeat: not a message the decoder reads
+    assert arithmetic(c)
+    # the component filter is optional: any component of system 1
+    dec = MavlinkDecoder(source_system=1)
+    out = feed_each(dec, stream)
+    assert sum(isinstance(s, ImuSample) for s in out) == 3
+    assert dec.counters.rejected == {"other_system": 2}
+    with pytest.raises(ValueError, match="source_system"):
+        MavlinkDecoder(source_system=256)
 
 
 def test_gps_raw_int_uses_accuracies_not_dop_and_global_position_velocity():
@@ -147,6 +182,23 @@ def test_signing_accepts_signed_rejects_unsigned_and_wrong_key():
     # without a key, signed packets are read like any other
     dec = MavlinkDecoder()
     assert len(feed_each(dec, [good(scaled(4)), plain(scaled(5))])) == 2
+
+
+def test_allow_unsigned_accepts_and_counts_unsigned_but_not_badly_signed():
+    good, bad, plain = Packer(key=KEY), Packer(key=bytes(32), link_id=1), Packer()
+    v1 = mavlink.MAVLink(None, 1, 1)
+    v1.WIRE_PROTOCOL_VERSION = "1.0"
+    old = bytes(mavlink.MAVLink_scaled_imu_message(1004, 0, 0, -1000, 0, 0, 0, 0, 0, 0)
+                .pack(v1, force_mavlink1=True))
+    dec = MavlinkDecoder(signing_key=KEY, allow_unsigned=True)
+    out = feed_each(dec, [good(scaled(0)), plain(scaled(1)), bad(scaled(2)), good(scaled(3)),
+                          old])
+    assert [round(s.t_s * 1000) for s in out] == [1000, 1001, 1003, 1004]
+    c = dec.counters
+    assert c["unsigned"] == 2 and c.rejected == {"signature": 1}
+    assert arithmetic(c)
+    with pytest.raises(ValueError, match="allow_unsigned"):
+        MavlinkDecoder(allow_unsigned=True)
 
 
 def test_signing_rejects_replayed_timestamps():

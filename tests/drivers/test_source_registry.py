@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import can
+import numpy as np
 import pytest
 
 from drivers import SOURCES, get_source
@@ -145,7 +146,8 @@ def test_mavlink_source_bad_url_counts_and_retries():
 
 
 def test_mavlink_source_reads_a_tlog_file(tmp_path):
-    from drivers.mavlink import TlogWriter, mavlink
+    from drivers.mavlink import mavlink
+    from drivers.tlog import TlogWriter
 
     mav = mavlink.MAVLink(None, 1, 1)
     with TlogWriter(tmp_path / "f.tlog") as w:
@@ -166,3 +168,78 @@ def test_bench_functions_return_figures():
     assert b["speedup_vs_cantools"] > 0
     m = bench_mavlink_parse(300, repeats=2)
     assert set(m["messages_per_s"]) == {"unsigned", "signed"}
+
+
+def test_backoff_doubles_to_the_cap_and_resets_on_success():
+    from drivers.backoff import Backoff
+
+    clk = FakeClock()
+    b = Backoff(initial_s=0.1, max_s=0.5, clock=clk)
+    assert b.wait_s() == 0.0
+    waits, logged = [], []
+    for _ in range(5):
+        logged.append(b.failed())
+        waits.append(round(b.wait_s(), 9))
+    assert waits == [0.1, 0.2, 0.4, 0.5, 0.5]
+    assert logged == [True, True, False, True, False]  # 1st, 2nd, 4th failure
+    assert b.succeeded() == 5 and b.failures == 0
+    b.failed()
+    assert round(b.wait_s(), 9) == 0.1
+    with pytest.raises(ValueError, match="backoff_max_s"):
+        Backoff(initial_s=1.0, max_s=0.5)
+
+
+def test_mavlink_source_takes_a_decoder_and_records_through_it(tmp_path):
+    from drivers.mavlink import MavlinkDecoder, mavlink
+    from drivers.tlog import TlogWriter, iter_tlog
+
+    mav1, mav2 = mavlink.MAVLink(None, 1, 1), mavlink.MAVLink(None, 2, 1)
+    with TlogWriter(tmp_path / "f.tlog") as w:
+        for i in range(10):
+            m = mavlink.MAVLink_scaled_imu_message(i, 0, 0, -1000, 0, 0, 0, 0, 0, 0)
+            w.write(m.pack(mav1 if i % 2 else mav2), t_s=float(i))
+    dec = MavlinkDecoder(source_system=1)
+    rec = tmp_path / "rec.tlog"
+    src = get_source("mavlink")(url=str(tmp_path / "f.tlog"), decoder=dec,
+                                record_path=str(rec))
+    src.open()
+    items = src.poll(0.0)
+    src.close()
+    assert len(items) == 5 and src.counters is dec.counters
+    assert dec.counters.rejected == {"other_system": 5}
+    assert len(list(iter_tlog(rec.read_bytes()))) == 10  # every packet, as received
+    with pytest.raises(ValueError, match="on_packet"):
+        get_source("mavlink")(url="udpin:127.0.0.1:0", record_path=str(rec),
+                              decoder=MavlinkDecoder(on_packet=print))
+
+
+def test_sim_source_direct_gives_the_samples_of_the_virtual_bus(tmp_path):
+    def run(via, **kw):
+        src = SimSource(scenario="circle", seed=2, speed=None, duration_s=1.5, via=via,
+                        gnss=True, **kw)
+        src.open()
+        items = []
+        while not src.eof:
+            items += src.poll(0.0)
+        src.close()
+        return items, src.counters
+
+    (a, ca), (b, cb) = run("can"), run("direct", record_path=str(tmp_path / "d.asc"))
+    ia = [s for s in a if isinstance(s, ImuSample)]
+    ib = [s for s in b if isinstance(s, ImuSample)]
+    assert len(ib) == len(ia) > 1200
+    assert [s.t_s for s in ia] == [s.t_s for s in ib]
+    assert all(np.array_equal(x.gyro_radps, y.gyro_radps) for x, y in zip(ia, ib, strict=True))
+    assert sum(isinstance(f, GnssFix) for f in b) == 2
+    assert ca.as_dict() == cb.as_dict()
+    # what the direct source recorded replays to the same samples
+    from drivers.replay import ReplaySource
+
+    rp = ReplaySource(path=tmp_path / "d.asc")
+    rp.open()
+    again = []
+    while not rp.eof:
+        again += rp.poll()
+    assert [s.t_s for s in again] == [s.t_s for s in ib]
+    with pytest.raises(ValueError, match="via"):
+        SimSource(via="spi")  # type: ignore[arg-type]

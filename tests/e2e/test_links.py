@@ -11,7 +11,8 @@ import numpy as np
 
 from drivers.bridge import BridgeDecoder
 from drivers.can_source import CanBridgeSource
-from drivers.mavlink import MavlinkSource
+from drivers.mavlink import MavlinkDecoder
+from drivers.mavlink_source import MavlinkSource
 from drivers.samples import GnssFix, ImuSample
 from sinsd.sim.bridge import SimBridge
 from tests.conftest import PYTHON
@@ -74,7 +75,8 @@ def test_slcan_over_pty_from_a_second_process(subprocess_env):
 
 def _mavlink_run(env, tmp_path, *, sender_key: bytes | None, receiver_key: bytes | None,
                  record: bool = False):
-    src = MavlinkSource(url="udpin:127.0.0.1:0", signing_key=receiver_key,
+    src = MavlinkSource(url="udpin:127.0.0.1:0",
+                        decoder=MavlinkDecoder(signing_key=receiver_key),
                         record_path=str(tmp_path / "rec.tlog") if record else None)
     src.open()
     port = src.local_address[1]

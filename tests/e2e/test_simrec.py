@@ -59,7 +59,8 @@ def test_replay_of_split_links_initialises_from_the_gnss_log(tmp_path):
 
     import can
 
-    from drivers.mavlink import TlogWriter, mavlink
+    from drivers.mavlink import mavlink
+    from drivers.tlog import TlogWriter
     from tests.conftest import PYTHON
 
     imu_log = tmp_path / "imu.blf"
