@@ -1,4 +1,4 @@
-"""ADIS16354 register facts (SPEC §5.1): output words, scale factors, DIAG_STAT, SMPL_PRD.
+"""ADIS16354 register facts (docs/bridge.md): output words, scale factors, DIAG_STAT, SMPL_PRD.
 
 An output word is bit 15 ND (new data), bit 14 EA (error/alarm, see DIAG_STAT), then a
 14-bit (gyro, accelerometer) or 12-bit (temperature) two's-complement value, or a 12-bit
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 G0_MPS2 = 9.80665  # standard gravity, for mg -> m/s²
 
-# Register addresses (SPEC §5.1), for documentation and tools.
+# Register addresses, for documentation and tools.
 REGISTERS: dict[str, int] = {
     "SUPPLY_OUT": 0x02, "XGYRO_OUT": 0x04, "YGYRO_OUT": 0x06, "ZGYRO_OUT": 0x08,
     "XACCL_OUT": 0x0A, "YACCL_OUT": 0x0C, "ZACCL_OUT": 0x0E, "XTEMP_OUT": 0x10,
@@ -61,7 +61,7 @@ def s12(word: int) -> int:
 
 @dataclass(frozen=True, slots=True)
 class AdisScale:
-    """Scale factors and ranges (configuration; defaults from SPEC §5.1).
+    """Scale factors and ranges (configuration; defaults: the ADIS16354 data sheet's).
 
     ``gyro_range_dps`` 300, 150 or 75 sets the gyro LSB unless ``gyro_lsb_dps`` is given.
     Values at or beyond the range are flagged ``saturated``.

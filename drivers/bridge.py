@@ -1,4 +1,4 @@
-"""The SPI-to-CAN bridge's wire format (SPEC §5.2): CRC-8, frame encoders, and the decoder.
+"""The SPI-to-CAN bridge's wire format (docs/bridge.md): CRC-8, frame encoders, and the decoder.
 
 ``BridgeDecoder`` is pure: frames in, ``ImuSample``s and counters out; no I/O and no clock,
 so a live bus and a replayed log go through the same code and a replay is bit-for-bit
@@ -46,7 +46,7 @@ ID_SYNC = 0x0B2
 FRAME_IDS = {ID_GYRO: "IMU_GYRO", ID_ACCEL: "IMU_ACCEL", ID_TEMP: "IMU_TEMP",
              ID_STATUS: "IMU_STATUS", ID_SYNC: "IMU_SYNC"}
 
-# BRIDGE_FLAGS bits -> names (SPEC §5.2).
+# BRIDGE_FLAGS bits -> names.
 BRIDGE_FLAG_BITS: dict[int, str] = {0: "spi_timeout", 1: "dr_overrun", 2: "tx_overflow",
                                     3: "sensor_reset", 4: "config_mismatch"}
 

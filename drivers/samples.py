@@ -1,6 +1,6 @@
 """Typed values that sources hand to the runtime, and the counters they keep.
 
-Units are SI (SPEC §1); times are *sensor* time in seconds (the bridge's clock for the CAN
+Units are SI (docs/conventions.md); times are *sensor* time in seconds (the bridge's clock for the CAN
 bridge, the autopilot's ``time_usec``/``time_boot_ms`` for MAVLink), never the host's clock.
 Vectors are body axes (FRD) after the configured mounting rotation.
 """
@@ -31,6 +31,9 @@ REJECT_REASONS: dict[str, str] = {
     "signature": "MAVLink 2 message unsigned or badly signed while a key is configured",
     "no_fix": "GNSS message with fix type < 2",
     "invalid": "MAVLink values out of range (NaN reading, |lat| > 90°, zero quaternion)",
+    "other_system": "MAVLink IMU/GNSS/attitude message from a system other than source_system",
+    "other_component": "MAVLink IMU/GNSS/attitude message from a component other than "
+                       "source_component",
 }
 
 
@@ -115,7 +118,7 @@ class Counters(Mapping[str, int]):
     Top-level: ``received``, ``accepted``, ``ignored`` (valid but unused, e.g. a HEARTBEAT or
     another system's message), ``samples``, ``fixes``, ``missing_samples`` (counter gaps:
     samples of which neither half arrived), ``reconnects``, ``bus_errors``; when they occur,
-    ``bad_bytes`` (MAVLink), ``disconnects`` (TCP peer hang-ups), ``resyncs`` (the bridge's
+    ``bad_bytes`` and ``unsigned`` (MAVLink), ``disconnects`` (TCP peer hang-ups), ``resyncs`` (the bridge's
     counter went backwards: a restart). Grouped: ``rejected.<reason>`` (see
     ``REJECT_REASONS``), ``flagged.<flag>`` (per emitted sample: ``alarm``, ``gap``,
     ``saturated`` or a bridge flag name), ``bridge.<flag>`` (rising edges of BRIDGE_FLAGS bits),

@@ -1,4 +1,4 @@
-"""Benchmarks of the running daemon (issue 6), as functions that print nothing and return
+"""Benchmarks of the running daemon, as functions that print nothing and return
 figures; ``sinsd bench --daemon`` prints them. Real processes on loopback, as in flight:
 
 - :func:`daemon_cpu`: CPU of a ``sinsd run`` process (utime + stime from /proc/<pid>/stat)
@@ -9,13 +9,9 @@ figures; ``sinsd bench --daemon`` prints them. Real processes on loopback, as in
   wrote the first frame of each new epoch, the moment the daemon can close the previous one.
   The figure therefore includes the pty, decoding, the filter step and Zenoh.
 - :func:`replay_speed`: wall time of ``sinsd replay LOG --speed max`` (Zenoh publishing as
-  live) over a one-hour 819.2 SPS bridge log, cached at ``log_path``. The log is made by
-  :func:`make_can_log`, the drivers' ``SimBridge`` and python-can ``Logger`` exactly as
-  ``sinsd sim --out`` does, with one difference: ``sinsd.sim.truth.trajectory`` integrates
-  from t = 0 on every call and SimBridge calls it per 0.3-s chunk, so ``sinsd sim --out``
-  needs O(T²) time (about an hour of CPU for an hour of log). For the static scenario the
-  truth is constant, and :func:`make_can_log` evaluates it at chunk-relative times: the same
-  values, so the same frames (checked by a test against ``sinsd sim --out``).
+  live) over a one-hour 819.2 SPS bridge log of the static scenario, cached at
+  ``log_path`` and written by ``sinsd sim --out``'s own writer
+  (:func:`sinsd.cli.sim.write_log`).
 
 Medians and spreads (min–max, IQR) only: this is a 2-core machine shared with other work.
 """
@@ -239,38 +235,6 @@ def pose_latency(*, kind: str = "sckf", rate_hz: float = 5.0, duration_s: float 
         os.close(slave)
 
 
-def make_can_log(path: str | Path, *, duration_s: float, seed: int = 0) -> Path:
-    """A bridge log of the static scenario, frame for frame what ``sinsd sim --scenario
-    static --seed SEED --duration S --out PATH`` writes, in linear time (module docstring)."""
-    import can
-
-    from sinsd.sensors import TABLE1
-    from sinsd.sim.bridge import SimBridge
-    from sinsd.sim.truth import trajectory
-
-    gen = SimBridge(scenario="static", seed=seed, sensor=TABLE1)
-
-    def truth(t):
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        return trajectory("static", t - t.min() if t.size else t,
-                          lat0_rad=gen.lat0_rad, h0_m=gen.h0_m)
-
-    gen.truth = truth  # constant in time: shifting the times changes nothing
-    path = Path(path)
-    logger = can.Logger(str(path))
-    try:
-        t_sim = 0.0
-        while t_sim < duration_s:  # the slicing of `sinsd sim --out`
-            t_next = min(duration_s, t_sim + 0.25)
-            for t, c, d in gen.frames_until(t_next):
-                logger(can.Message(timestamp=t, arbitration_id=c, data=d,
-                                   is_extended_id=False, dlc=len(d)))
-            t_sim = t_next
-    finally:
-        logger.stop()
-    return path
-
-
 def replay_speed(*, log_path: str | Path = "/tmp/sinsd-bench/hour.blf",
                  duration_s: float = 3600.0, kind: str = "sckf", repeats: int = 3
                  ) -> dict[str, object]:
@@ -279,8 +243,13 @@ def replay_speed(*, log_path: str | Path = "/tmp/sinsd-bench/hour.blf",
     tmp = Path(tempfile.mkdtemp(prefix="sinsd-bench-replay-"))
     if not log.exists():
         log.parent.mkdir(parents=True, exist_ok=True)
+        from sinsd.cli.sim import write_log
+        from sinsd.sensors import TABLE1
+        from sinsd.sim.bridge import SimBridge
+
         t0 = time.monotonic()
-        make_can_log(log, duration_s=duration_s)
+        write_log(str(log), SimBridge(scenario="static", seed=0, sensor=TABLE1),
+                  duration_s=duration_s)
         gen_s = time.monotonic() - t0
     else:
         gen_s = None

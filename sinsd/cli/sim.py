@@ -41,6 +41,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --pty: give up if no reader opens the channel in time")
 
 
+SLICE_S = 0.25  # sim seconds produced per step when not paced
+
+
+def write_log(path: str, gen, *, duration_s: float, signing_key: bytes | None = None) -> None:
+    """What ``sinsd sim --out PATH`` writes: ``gen``'s output over [0, ``duration_s``) s as a
+    log, a ``SimMavlink`` to a .tlog (signed with ``signing_key`` if given), a ``SimBridge``
+    to a python-can log (format by suffix). Generation is linear in the duration."""
+    from sinsd.sim.bridge import SimMavlink
+
+    if isinstance(gen, SimMavlink):
+        sink, finish = _tlog_sink(path, signing_key)
+
+        def produce(t_end: float) -> None:
+            for t, m in gen.messages_until(t_end):
+                sink(t, m)
+    else:
+        sink, finish = _can_log_sink(path)
+
+        def produce(t_end: float) -> None:
+            sink(gen.frames_until(t_end))
+    try:
+        t_sim = 0.0
+        while t_sim < duration_s:
+            t_next = min(duration_s, t_sim + SLICE_S)
+            produce(t_next)
+            t_sim = t_next
+    finally:
+        finish()
+
+
 def _slcan(cid: int, data: bytes) -> bytes:
     return b"t%03X%d%s\r" % (cid, len(data), data.hex().upper().encode())
 
@@ -67,6 +97,9 @@ def run(args: argparse.Namespace) -> int:
         gen = SimMavlink(scenario=args.scenario, seed=args.seed, sensor=sensor,
                          imu_message=args.imu_message, imu_rate_hz=args.imu_rate,
                          gnss_rate_hz=args.gnss_rate)
+        if to_file and speed is None:
+            write_log(args.out, gen, duration_s=args.duration, signing_key=key)
+            return 0
         sink, finish = _mavlink_sink(args, key)
 
         def produce(t_end: float) -> None:
@@ -80,6 +113,9 @@ def run(args: argparse.Namespace) -> int:
             return 2
         gen = SimBridge(scenario=args.scenario, seed=args.seed, sensor=sensor, faults=faults,
                         ctr0=args.ctr0, time0_us=args.time0_us)
+        if to_file and speed is None:
+            write_log(args.out, gen, duration_s=args.duration)
+            return 0
         sink, finish = _can_sink(args)
         if sink is None:
             return 1
@@ -92,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         while t_sim < args.duration:
             if speed is None:
-                t_next = min(args.duration, t_sim + 0.25)
+                t_next = min(args.duration, t_sim + SLICE_S)
             else:
                 t_next = min(args.duration, (time.monotonic() - t0) * speed)
                 if t_next - t_sim < 0.005 and t_next < args.duration:
@@ -155,14 +191,7 @@ def _can_sink(args):
     import can
 
     if args.out:
-        logger = can.Logger(args.out)
-
-        def sink(frames) -> None:
-            for t, c, d in frames:
-                logger(can.Message(timestamp=t, arbitration_id=c, data=d,
-                                   is_extended_id=False, dlc=len(d)))
-
-        return sink, logger.stop
+        return _can_log_sink(args.out)
 
     bus = can.Bus(interface=args.interface, channel=args.channel)
 
@@ -174,23 +203,45 @@ def _can_sink(args):
     return sink, bus.shutdown
 
 
-def _mavlink_sink(args, key):
-    from drivers.mavlink import mavlink, mavutil
+def _can_log_sink(path: str):
+    """(sink(frames), finish()) writing a python-can log; timestamps are sim times."""
+    import can
+
+    logger = can.Logger(path)
+
+    def sink(frames) -> None:
+        for t, c, d in frames:
+            logger(can.Message(timestamp=t, arbitration_id=c, data=d, is_extended_id=False,
+                               dlc=len(d)))
+
+    return sink, logger.stop
+
+
+def _tlog_sink(path: str, key: bytes | None):
+    """(sink(t, message), finish()) writing a .tlog as system 1, component 1; record times
+    are 1e9 s + sim time."""
+    from drivers.mavlink import mavlink
     from drivers.tlog import TlogWriter
 
+    mav = mavlink.MAVLink(None, 1, 1)
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = 1
+    w = TlogWriter(path)
+
+    def sink(t, m) -> None:
+        w.write(m.pack(mav), t_s=1.0e9 + t)
+        mav.seq = (mav.seq + 1) % 256
+
+    return sink, w.close
+
+
+def _mavlink_sink(args, key):
+    from drivers.mavlink import mavutil
+
     if args.out:
-        mav = mavlink.MAVLink(None, 1, 1)
-        if key is not None:
-            mav.signing.secret_key = key
-            mav.signing.sign_outgoing = True
-            mav.signing.timestamp = 1
-        w = TlogWriter(args.out)
-
-        def sink(t, m) -> None:
-            w.write(m.pack(mav), t_s=1.0e9 + t)
-            mav.seq = (mav.seq + 1) % 256
-
-        return sink, w.close
+        return _tlog_sink(args.out, key)
 
     conn = mavutil.mavlink_connection(args.mavlink, source_system=1, source_component=1)
     if key is not None:
