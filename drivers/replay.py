@@ -284,18 +284,15 @@ class ReplaySource:
 def _decoder_for(fmt: str, decoder, what: str):
     """``decoder`` checked against the log format (``"can"``/``"tlog"``), or a default one."""
     if fmt == "can":
-        if decoder is None:
-            return BridgeDecoder()
-        if not isinstance(decoder, BridgeDecoder):
-            raise ValueError(f"{what} must be a BridgeDecoder for a CAN log, "
-                             f"not {type(decoder).__name__}")
-        return decoder
-    from drivers.mavlink import MavlinkDecoder
+        cls, log = BridgeDecoder, "a CAN log"
+    else:
+        from drivers.mavlink import MavlinkDecoder
 
+        cls, log = MavlinkDecoder, "a .tlog"
     if decoder is None:
-        return MavlinkDecoder()
-    if not isinstance(decoder, MavlinkDecoder):
-        raise ValueError(f"{what} must be a MavlinkDecoder for a .tlog, "
+        return cls()
+    if not isinstance(decoder, cls):
+        raise ValueError(f"{what} must be a {cls.__name__} for {log}, "
                          f"not {type(decoder).__name__}")
     return decoder
 

@@ -278,3 +278,13 @@ def test_split_replay_rejects_logs_on_different_time_bases(tmp_path, caplog):
     got, c = replay_all(asc, gnss_path=empty)
     assert "no timed record" in caplog.text
     assert c["gnss.fixes"] == 0 and len(got) == len(replay_all(asc)[0])
+
+
+def test_replay_decoder_must_match_the_log_format(tmp_path):
+    from drivers.bridge import BridgeDecoder
+    from drivers.mavlink import MavlinkDecoder
+
+    with pytest.raises(ValueError, match="MavlinkDecoder for a .tlog"):
+        ReplaySource(path=tmp_path / "x.tlog", decoder=BridgeDecoder())
+    with pytest.raises(ValueError, match="BridgeDecoder for a CAN log"):
+        ReplaySource(path=tmp_path / "x.asc", decoder=MavlinkDecoder())
