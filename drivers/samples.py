@@ -1,7 +1,8 @@
 """Typed values that sources hand to the runtime, and the counters they keep.
 
-Units are SI (docs/conventions.md); times are *sensor* time in seconds (the bridge's clock for the CAN
-bridge, the autopilot's ``time_usec``/``time_boot_ms`` for MAVLink), never the host's clock.
+Units are SI (docs/conventions.md); times are *sensor* time in seconds (the bridge's clock
+for the CAN bridge, the autopilot's ``time_usec``/``time_boot_ms`` for MAVLink), never the
+host's clock.
 Vectors are body axes (FRD) after the configured mounting rotation.
 """
 
@@ -118,8 +119,8 @@ class Counters(Mapping[str, int]):
     Top-level: ``received``, ``accepted``, ``ignored`` (valid but unused, e.g. a HEARTBEAT or
     another system's message), ``samples``, ``fixes``, ``missing_samples`` (counter gaps:
     samples of which neither half arrived), ``reconnects``, ``bus_errors``; when they occur,
-    ``bad_bytes`` and ``unsigned`` (MAVLink), ``disconnects`` (TCP peer hang-ups), ``resyncs`` (the bridge's
-    counter went backwards: a restart). Grouped: ``rejected.<reason>`` (see
+    ``bad_bytes`` and ``unsigned`` (MAVLink), ``disconnects`` (TCP peer hang-ups),
+    ``resyncs`` (the bridge's counter went backwards: a restart). Grouped: ``rejected.<reason>`` (see
     ``REJECT_REASONS``), ``flagged.<flag>`` (per emitted sample: ``alarm``, ``gap``,
     ``saturated`` or a bridge flag name), ``bridge.<flag>`` (rising edges of BRIDGE_FLAGS bits),
     ``diag.<bit>`` (rising edges of DIAG_STAT bits).

@@ -284,7 +284,7 @@ def test_replay_decoder_must_match_the_log_format(tmp_path):
     from drivers.bridge import BridgeDecoder
     from drivers.mavlink import MavlinkDecoder
 
-    with pytest.raises(ValueError, match="MavlinkDecoder for a .tlog"):
+    with pytest.raises(ValueError, match=r"MavlinkDecoder for a \.tlog"):
         ReplaySource(path=tmp_path / "x.tlog", decoder=BridgeDecoder())
     with pytest.raises(ValueError, match="BridgeDecoder for a CAN log"):
         ReplaySource(path=tmp_path / "x.asc", decoder=MavlinkDecoder())
