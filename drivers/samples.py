@@ -120,8 +120,8 @@ class Counters(Mapping[str, int]):
     another system's message), ``samples``, ``fixes``, ``missing_samples`` (counter gaps:
     samples of which neither half arrived), ``reconnects``, ``bus_errors``; when they occur,
     ``bad_bytes`` and ``unsigned`` (MAVLink), ``disconnects`` (TCP peer hang-ups),
-    ``resyncs`` (the bridge's counter went backwards: a restart). Grouped: ``rejected.<reason>`` (see
-    ``REJECT_REASONS``), ``flagged.<flag>`` (per emitted sample: ``alarm``, ``gap``,
+    ``resyncs`` (the bridge's counter went backwards: a restart). Grouped:
+    ``rejected.<reason>`` (see ``REJECT_REASONS``), ``flagged.<flag>`` (per emitted sample: ``alarm``, ``gap``,
     ``saturated`` or a bridge flag name), ``bridge.<flag>`` (rising edges of BRIDGE_FLAGS bits),
     ``diag.<bit>`` (rising edges of DIAG_STAT bits).
 
