@@ -121,9 +121,9 @@ class Counters(Mapping[str, int]):
     samples of which neither half arrived), ``reconnects``, ``bus_errors``; when they occur,
     ``bad_bytes`` and ``unsigned`` (MAVLink), ``disconnects`` (TCP peer hang-ups),
     ``resyncs`` (the bridge's counter went backwards: a restart). Grouped:
-    ``rejected.<reason>`` (see ``REJECT_REASONS``), ``flagged.<flag>`` (per emitted sample: ``alarm``, ``gap``,
-    ``saturated`` or a bridge flag name), ``bridge.<flag>`` (rising edges of BRIDGE_FLAGS bits),
-    ``diag.<bit>`` (rising edges of DIAG_STAT bits).
+    ``rejected.<reason>`` (see ``REJECT_REASONS``), ``flagged.<flag>`` (per emitted sample:
+    ``alarm``, ``gap``, ``saturated`` or a bridge flag name), ``bridge.<flag>`` (rising edges
+    of BRIDGE_FLAGS bits), ``diag.<bit>`` (rising edges of DIAG_STAT bits).
 
     Frame arithmetic, exact at any time for the bridge decoder:
     ``received == accepted + ignored + sum(rejected) + pending`` (``pending`` = halves still
