@@ -1,4 +1,4 @@
-"""The SPI-to-CAN bridge's wire format (SPEC §5.2): CRC-8, frame encoders, and the decoder.
+"""The SPI-to-CAN bridge's wire format (docs/bridge.md): CRC-8, frame encoders, and the decoder.
 
 ``BridgeDecoder`` is pure: frames in, ``ImuSample``s and counters out; no I/O and no clock,
 so a live bus and a replayed log go through the same code and a replay is bit-for-bit
@@ -46,7 +46,7 @@ ID_SYNC = 0x0B2
 FRAME_IDS = {ID_GYRO: "IMU_GYRO", ID_ACCEL: "IMU_ACCEL", ID_TEMP: "IMU_TEMP",
              ID_STATUS: "IMU_STATUS", ID_SYNC: "IMU_SYNC"}
 
-# BRIDGE_FLAGS bits -> names (SPEC §5.2).
+# BRIDGE_FLAGS bits -> names.
 BRIDGE_FLAG_BITS: dict[int, str] = {0: "spi_timeout", 1: "dr_overrun", 2: "tx_overflow",
                                     3: "sensor_reset", 4: "config_mismatch"}
 
@@ -205,11 +205,12 @@ class BridgeDecoder:
               out)
         return out
 
-    def flush(self) -> list[ImuSample]:
-        """End of stream: every waiting half is finalised (``unpaired``/``partner_rejected``)."""
+    def flush(self) -> None:
+        """End of stream (or a bridge restart): every waiting half is finalised and counted
+        (``unpaired``/``partner_rejected``). A half alone never makes a sample, so this emits
+        nothing."""
         for c in sorted(self._pending):
             self._finalise(c)
-        return []
 
     # -- internals ------------------------------------------------------------------------------
     def _feed(self, can_id: int, data: bytes | bytearray, extended: bool, remote: bool,
@@ -420,7 +421,7 @@ class BridgeDecoder:
                 # congruent with the bridge's low counter bits (the unwrapping relies on it).
                 cnt.inc("resyncs")
                 s64 = ((max(self._ref, self._sync64) >> 32) + 1 << 32) + raw
-                self._pending_flush()
+                self.flush()
                 self._last_seen = None
                 t_us = self._sync_t_us + dt24
             else:
@@ -438,10 +439,6 @@ class BridgeDecoder:
         if s64 > self._ref or self._last_seen is None:
             self._ref = s64
         cnt.inc("accepted")
-
-    def _pending_flush(self) -> None:
-        for c in sorted(self._pending):
-            self._finalise(c)
 
     def _on_status(self, data: bytes | bytearray) -> None:
         diag, supply, bflags, smpl_prd, _ = _STATUS.unpack_from(data)

@@ -182,7 +182,8 @@ def test_split_links_replay_merged_by_recorded_time(tmp_path):
     """IMU over CAN and GNSS over its own MAVLink link, recorded side by side: the replay
     hands the fixes over between the IMU samples they were received among, drops (and
     counts) the GNSS link's IMU messages, and reports that decoder's counters as gnss.*."""
-    from drivers.mavlink import TlogWriter, mavlink
+    from drivers.mavlink import mavlink
+    from drivers.tlog import TlogWriter
 
     msgs = SimBridge(scenario="static", seed=1, faults=FaultPlan()).messages_until(2.0)
     t_host0 = 1.7e9
@@ -225,7 +226,8 @@ def test_split_links_replay_merged_by_recorded_time(tmp_path):
 
 
 def _gnss_tlog(path, t_host):
-    from drivers.mavlink import TlogWriter, mavlink
+    from drivers.mavlink import mavlink
+    from drivers.tlog import TlogWriter
 
     mav = mavlink.MAVLink(None, 1, 1)
     with TlogWriter(path) as w:
@@ -276,3 +278,13 @@ def test_split_replay_rejects_logs_on_different_time_bases(tmp_path, caplog):
     got, c = replay_all(asc, gnss_path=empty)
     assert "no timed record" in caplog.text
     assert c["gnss.fixes"] == 0 and len(got) == len(replay_all(asc)[0])
+
+
+def test_replay_decoder_must_match_the_log_format(tmp_path):
+    from drivers.bridge import BridgeDecoder
+    from drivers.mavlink import MavlinkDecoder
+
+    with pytest.raises(ValueError, match=r"MavlinkDecoder for a \.tlog"):
+        ReplaySource(path=tmp_path / "x.tlog", decoder=BridgeDecoder())
+    with pytest.raises(ValueError, match="BridgeDecoder for a CAN log"):
+        ReplaySource(path=tmp_path / "x.asc", decoder=MavlinkDecoder())
