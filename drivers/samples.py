@@ -1,7 +1,8 @@
 """Typed values that sources hand to the runtime, and the counters they keep.
 
-Units are SI (SPEC §1); times are *sensor* time in seconds (the bridge's clock for the CAN
-bridge, the autopilot's ``time_usec``/``time_boot_ms`` for MAVLink), never the host's clock.
+Units are SI (``docs/conventions.md``); times are *sensor* time in seconds (the bridge's clock
+for the CAN bridge, the autopilot's ``time_usec``/``time_boot_ms`` for MAVLink, the autopilot's
+boot time for ULog and DataFlash logs), never the host's clock.
 Vectors are body axes (FRD) after the configured mounting rotation.
 """
 
@@ -31,6 +32,10 @@ REJECT_REASONS: dict[str, str] = {
     "signature": "MAVLink 2 message unsigned or badly signed while a key is configured",
     "no_fix": "GNSS message with fix type < 2",
     "invalid": "MAVLink values out of range (NaN reading, |lat| > 90°, zero quaternion)",
+    "time_backwards": "autopilot log record not later than the previous accepted one of its "
+                      "stream",
+    "bad_record": "autopilot log bytes that are not a record (one count per resynchronisation) "
+                  "or a file its reader reports corrupt",
 }
 
 
@@ -64,7 +69,8 @@ class ImuSample:
 @dataclass(frozen=True, slots=True, eq=False)
 class GnssFix:
     """A GNSS solution: geodetic position (deg, deg, ellipsoid height m), NED velocity m/s (3,),
-    1-σ accuracies in m and m/s (NaN = unknown), MAVLink ``GPS_FIX_TYPE`` (3 = 3-D)."""
+    1-σ accuracies in m and m/s (NaN = unknown), MAVLink ``GPS_FIX_TYPE`` (3 = 3-D), satellites
+    used (-1 = unknown)."""
 
     t_s: float
     lat_deg: float
@@ -75,13 +81,16 @@ class GnssFix:
     v_acc_m: float
     vel_acc_mps: float
     fix_type: int
+    satellites: int = -1
 
     def to_json(self) -> dict:
-        return {"gnss": {"t": self.t_s, "lat_deg": self.lat_deg, "lon_deg": self.lon_deg,
-                         "alt_m": self.alt_m,
-                         "velocity_ned_mps": [_num(x) for x in self.velocity_ned_mps],
-                         "h_acc_m": _num(self.h_acc_m), "v_acc_m": _num(self.v_acc_m),
-                         "fix_type": self.fix_type}}
+        out = {"t": self.t_s, "lat_deg": self.lat_deg, "lon_deg": self.lon_deg,
+               "alt_m": self.alt_m, "velocity_ned_mps": [_num(x) for x in self.velocity_ned_mps],
+               "h_acc_m": _num(self.h_acc_m), "v_acc_m": _num(self.v_acc_m),
+               "fix_type": self.fix_type}
+        if self.satellites >= 0:
+            out["satellites"] = self.satellites
+        return {"gnss": out}
 
 
 @dataclass(frozen=True, slots=True, eq=False)

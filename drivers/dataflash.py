@@ -1,0 +1,150 @@
+"""ArduPilot DataFlash binary logs (``.bin``) through pymavlink's ``DFReader``: IMU samples and
+GNSS fixes in boot-time order.
+
+Time: ``TimeUS`` µs since boot × 1e-6 s (ArduPilot ≥ 3.4), else ``TimeMS`` ms since boot × 1e-3
+(older logs). Old ``GPS`` records carry GPS time of week in ``TimeMS`` and boot time in ``T``
+(ms): ``T`` is used.
+
+IMU: ``IMU``, ``IMU2``, ``IMU3`` (instances 0, 1, 2; newer logs: one ``IMU`` with instance field
+``I``). Body axes FRD: ``AccX/Y/Z`` specific force m/s², ``GyrX/Y/Z`` rad/s, ``T`` °C when
+logged; ``GH``/``AH`` = 0 (gyro/accelerometer unhealthy) flags the sample ``alarm``.
+
+GNSS: ``GPS``/``GPS2`` (or ``I``): ``Lat``/``Lng`` deg, ``Alt`` m above MSL, ``Status``
+(MAVLink ``GPS_FIX_TYPE`` values), ``NSats``; velocity NED = (``Spd`` cos ``GCrs``, ``Spd``
+sin ``GCrs``, ``VZ``) m/s with ``GCrs`` in degrees and ``VZ`` positive down. 1-σ accuracies
+``HAcc``/``VAcc`` m and ``SAcc`` m/s from the ``GPA`` record of the same instance and time when
+the log has one, else NaN.
+
+Every record counts once (``drivers.logformat.Gate``): the selected IMU and GNSS instances'
+records are accepted or rejected, every other record (``FMT``, ``PARM``, other instances, …)
+is ``ignored``; bytes between records count one ``rejected.bad_record`` per skipped run, and
+their number goes to ``bad_bytes``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+
+from drivers.logformat import Gate, in_time_order, pick_instance
+from drivers.samples import Counters, GnssFix, Item
+
+_log = logging.getLogger(__name__)
+
+
+def open_dataflash(path: str | Path):
+    """pymavlink's ``DFReader_binary`` on the file; a file it cannot index raises ValueError."""
+    from pymavlink.DFReader import DFReader_binary
+
+    Path(path).stat()  # a missing file is an OSError, not a format error
+    try:
+        return DFReader_binary(str(path), zero_time_base=True)
+    except Exception as exc:  # DFReader raises whatever its parsing hits
+        raise ValueError(f"{path}: not a readable DataFlash log ({exc})") from None
+
+
+def records(path: str | Path, counters: Counters):
+    """The log's records in file order. Skipped bytes between records count as one
+    ``received`` + ``rejected.bad_record`` per run and add to ``bad_bytes``."""
+    f = open_dataflash(path)
+    try:
+        while True:
+            start = f.offset
+            m = f.recv_msg()
+            end = f.offset if m is not None else f.data_len
+            skipped = end - start - (m.fmt.len if m is not None else 0)
+            if skipped > 0:
+                counters.inc("received")
+                counters.reject("bad_record")
+                counters.inc("bad_bytes", skipped)
+            if m is None:
+                return
+            yield m
+    finally:
+        f.data_map.close()
+        f.filehandle.close()
+
+
+def instance(m, base: str) -> int | None:
+    """The instance of a record of type ``base`` (``base``/``base2``/… or field ``I``), or None
+    when the record is of another type."""
+    name = m.get_type()
+    if name == base:
+        return int(getattr(m, "I", 0))
+    if name.startswith(base) and name[len(base):].isdigit():
+        return int(name[len(base):]) - 1
+    return None
+
+
+def boot_time_s(m) -> float:
+    """The record's time in s since boot (``TimeUS``, else ``T`` for GPS, else ``TimeMS``)."""
+    cols = m.fmt.colhash
+    if "TimeUS" in cols:
+        return m.TimeUS * 1e-6
+    if "T" in cols and m.get_type().startswith("GPS"):
+        return m.T * 1e-3
+    return m.TimeMS * 1e-3
+
+
+def read_dataflash(path: str | Path, *, counters: Counters, imu_instance: int | None = None,
+                   gnss_instance: int | None = None) -> list[Item]:
+    """``ImuSample``s and ``GnssFix``es of a DataFlash log, in boot-time order, counted into
+    ``counters``. ``imu_instance``/``gnss_instance`` choose an instance (default the lowest)."""
+    imu: dict[int, list] = {}
+    gps: dict[int, list] = {}
+    gpa: dict[tuple[int, float], tuple[float, float, float]] = {}
+    other = 0
+    for m in records(path, counters):
+        if (i := instance(m, "IMU")) is not None:
+            imu.setdefault(i, []).append(m)
+        elif (i := instance(m, "GPS")) is not None:
+            gps.setdefault(i, []).append(m)
+        else:
+            if (i := instance(m, "GPA")) is not None:
+                gpa[(i, boot_time_s(m))] = (m.HAcc, m.VAcc, m.SAcc)
+            other += 1
+    gate = Gate(counters)
+    gate.ignore(other)
+    out: list[Item] = []
+    ii = pick_instance("IMU", path, list(imu), imu_instance)
+    gi = (pick_instance("GPS", path, list(gps), gnss_instance)
+          if gps or gnss_instance is not None else None)
+    ms = {"TimeUS": "TimeUS µs", "TimeMS": "TimeMS ms"}
+    t_imu = next(v for k, v in ms.items() if k in imu[ii][0].fmt.colhash)
+    _log.info("%s: DataFlash, IMU instance %d, GPS instance %s, time = %s since boot", path, ii,
+              gi, t_imu)
+    for i, rows in imu.items():
+        if i == ii:
+            for m in rows:
+                _imu(gate, out, m)
+        else:
+            gate.ignore(len(rows))
+    for i, rows in gps.items():
+        if i == gi:
+            for m in rows:
+                _gnss(gate, out, m, gpa.get((i, boot_time_s(m))))
+        else:
+            gate.ignore(len(rows))
+    return in_time_order(out)
+
+
+def _imu(gate: Gate, out: list[Item], m) -> None:
+    cols = m.fmt.colhash
+    alarm = ("GH" in cols and m.GH == 0) or ("AH" in cols and m.AH == 0)
+    gate.imu(out, m.get_type(), boot_time_s(m),
+             np.array([m.AccX, m.AccY, m.AccZ], dtype=float),
+             np.array([m.GyrX, m.GyrY, m.GyrZ], dtype=float),
+             temperature_c=float(m.T) if "T" in cols else math.nan,
+             flags=frozenset({"alarm"}) if alarm else frozenset())
+
+
+def _gnss(gate: Gate, out: list[Item], m, acc: tuple[float, float, float] | None) -> None:
+    c = math.radians(m.GCrs)
+    vel = np.array([m.Spd * math.cos(c), m.Spd * math.sin(c), m.VZ], dtype=float)
+    h, v, s = acc if acc is not None else (math.nan, math.nan, math.nan)
+    gate.fix(out, m.get_type(), GnssFix(
+        boot_time_s(m), float(m.Lat), float(m.Lng), float(m.Alt), vel, float(h), float(v),
+        float(s), int(m.Status), int(m.NSats)))

@@ -1,0 +1,192 @@
+"""Autopilot log files: which format a file is, the record accounting shared by the ULog and
+DataFlash readers, and a finite source over a whole log read at once.
+
+Formats (``log_format``), by magic bytes first and the file name second:
+
+- ``"ulog"``: PX4 ULog, starts with ``b"ULog"`` then ``0x01 0x12 0x35`` (``.ulg``);
+- ``"dataflash"``: ArduPilot DataFlash binary log, records start with ``0xA3 0x95`` (``.bin``);
+- ``"tlog"``: MAVLink telemetry log, an 8-byte big-endian µs time then a MAVLink 1 (``0xFE``)
+  or 2 (``0xFD``) packet (``.tlog``);
+- ``"can"``: a python-can log (``.asc .blf .log .trc .csv``, optionally ``.gz``).
+
+Accounting (``Gate``): every record of a log counts once under ``received`` and once under
+exactly one of ``accepted``, ``ignored`` (a valid record the reader does not use) or
+``rejected.<reason>``, so ``received == accepted + ignored + sum(rejected)`` when a reader
+returns. See ``docs/logs.md``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+
+from drivers.samples import Counters, GnssFix, ImuSample, Item
+
+ULOG_MAGIC = b"ULog\x01\x12\x35"
+DATAFLASH_MAGIC = b"\xa3\x95"
+AUTOPILOT_FORMATS = ("ulog", "dataflash")
+_log = logging.getLogger(__name__)
+
+
+def log_format(path: str | Path) -> str:
+    """``"ulog"``, ``"dataflash"``, ``"tlog"`` or ``"can"``: the magic bytes decide for ULog
+    and DataFlash, else the name (``.ulg``, ``.bin``, ``.tlog``, a python-can suffix; a
+    trailing ``.gz`` is looked through). An unreadable file raises OSError; a name no format
+    claims raises ValueError listing the known ones."""
+    p = Path(path)
+    with p.open("rb") as f:
+        head = f.read(16)
+    if head.startswith(ULOG_MAGIC):
+        return "ulog"
+    if head.startswith(DATAFLASH_MAGIC):
+        return "dataflash"
+    name = p.name.lower()
+    if name.endswith(".ulg"):
+        return "ulog"
+    if name.endswith(".bin"):
+        return "dataflash"
+    if len(head) > 8 and head[8] in (0xFE, 0xFD):
+        return "tlog"
+    from drivers.replay import log_kind
+
+    try:
+        return log_kind(p)
+    except ValueError:
+        raise ValueError(f"{path}: unknown log format; expected a PX4 ULog (.ulg), an "
+                         "ArduPilot DataFlash log (.bin), a MAVLink .tlog or a python-can log"
+                         ) from None
+
+
+class Gate:
+    """Counts records into ``counters`` and checks each stream's time: a record is accepted
+    only if its time and values are finite and its time is later than the last accepted time
+    of the same stream (else ``rejected.invalid`` / ``rejected.time_backwards``)."""
+
+    def __init__(self, counters: Counters) -> None:
+        self.counters = counters
+        self._last: dict[str, float] = {}
+        self._index: dict[str, int] = {}
+
+    def ignore(self, n: int = 1) -> None:
+        """``n`` valid records the reader does not use."""
+        self.counters.inc("received", n)
+        self.counters.inc("ignored", n)
+
+    def reject(self, reason: str, n: int = 1) -> None:
+        self.counters.inc("received", n)
+        self.counters.reject(reason, n)
+
+    def _admit(self, stream: str, t_s: float, values: np.ndarray) -> int | None:
+        """The stream's running index of an accepted record, or None (rejection counted)."""
+        if not (math.isfinite(t_s) and np.all(np.isfinite(values))):
+            self.reject("invalid")
+            return None
+        if t_s <= self._last.get(stream, -math.inf):
+            self.reject("time_backwards")
+            return None
+        self._last[stream] = t_s
+        self.counters.inc("received")
+        self.counters.inc("accepted")
+        i = self._index.get(stream, 0) + 1
+        self._index[stream] = i
+        return i
+
+    def imu(self, out: list[Item], stream: str, t_s: float, accel: np.ndarray,
+            gyro: np.ndarray, *, temperature_c: float = math.nan,
+            flags: frozenset[str] = frozenset()) -> None:
+        """Append an ``ImuSample`` (FRD specific force m/s², rate rad/s) if admitted."""
+        i = self._admit(stream, t_s, np.concatenate((accel, gyro)))
+        if i is None:
+            return
+        self.counters.inc("samples")
+        for f in flags:
+            self.counters.flag(f)
+        out.append(ImuSample(t_s, accel, gyro, temperature_c, flags, i, stream))
+
+    def fix(self, out: list[Item], stream: str, fix: GnssFix) -> None:
+        """Append a ``GnssFix`` if its fix type is ≥ 2 (else ``no_fix``), its position is in
+        range (|lat| ≤ 90°, |lon| ≤ 180°, finite height; else ``invalid``) and admitted."""
+        if fix.fix_type < 2:
+            self.reject("no_fix")
+            return
+        if not (abs(fix.lat_deg) <= 90 and abs(fix.lon_deg) <= 180):
+            self.reject("invalid")
+            return
+        if self._admit(stream, fix.t_s, np.array([fix.alt_m])) is None:
+            return
+        self.counters.inc("fixes")
+        out.append(fix)
+
+
+def in_time_order(items: list[Item]) -> list[Item]:
+    """Items sorted by time (stable: equal times keep reading order)."""
+    return sorted(items, key=lambda it: it.t_s)
+
+
+def pick_instance(kind: str, path: str | Path, available: list[int],
+                  requested: int | None) -> int:
+    """The instance to read: ``requested`` if given (ValueError naming the available ones if
+    absent), else the lowest (the autopilot's primary); the choice is logged."""
+    if not available:
+        raise ValueError(f"{path}: no {kind} records in the log")
+    if requested is None:
+        chosen = min(available)
+        _log.info("%s: %s instance %d (first of %s)", path, kind, chosen, sorted(available))
+        return chosen
+    if requested not in available:
+        raise ValueError(f"{path}: {kind} instance {requested} not in the log; available: "
+                         f"{', '.join(map(str, sorted(available)))}")
+    _log.info("%s: %s instance %d (requested)", path, kind, requested)
+    return requested
+
+
+def read_autopilot_log(path: str | Path, *, counters: Counters,
+                       imu_instance: int | None = None) -> list[Item]:
+    """The IMU samples and GNSS fixes of a ULog or DataFlash log, in boot-time order."""
+    fmt = log_format(path)
+    if fmt == "ulog":
+        from drivers.ulog import read_ulog
+
+        return read_ulog(path, counters=counters, imu_instance=imu_instance)
+    if fmt == "dataflash":
+        from drivers.dataflash import read_dataflash
+
+        return read_dataflash(path, counters=counters, imu_instance=imu_instance)
+    raise ValueError(f"{path}: a {fmt} log, not one of {', '.join(AUTOPILOT_FORMATS)}")
+
+
+class AutopilotLogSource:
+    """A ULog or DataFlash log as a finite source (``open``/``poll``/``close``/``counters``/
+    ``eof``): ``open`` reads the whole file, ``poll`` hands out up to ``batch`` items in
+    boot-time order."""
+
+    kind = "autopilot_log"
+
+    def __init__(self, *, path: str | Path, imu_instance: int | None = None,
+                 batch: int = 4096) -> None:
+        self.path = Path(path)
+        self.imu_instance = imu_instance
+        self.batch = batch
+        self.counters = Counters()
+        self._items: list[Item] = []
+        self._pos = 0
+        self.eof = False
+
+    def open(self) -> None:
+        self._items = read_autopilot_log(self.path, counters=self.counters,
+                                         imu_instance=self.imu_instance)
+        self._pos = 0
+
+    def poll(self, timeout_s: float = 0.0) -> list[Item]:
+        out = self._items[self._pos:self._pos + self.batch]
+        self._pos += len(out)
+        if self._pos >= len(self._items):
+            self.eof = True
+        return out
+
+    def close(self) -> None:
+        self._items = []
+        self.eof = True
