@@ -1,6 +1,7 @@
-"""``sinsd decode FILE [--json]``: decode a bridge CAN log or a MAVLink .tlog and print one
-line per accepted IMU sample, one per GNSS fix, and a final summary (a bridge engineer's
-debugging tool). Uses exactly the decoders the daemon runs."""
+"""``sinsd decode FILE [--json]``: decode a bridge CAN log, a MAVLink .tlog, a PX4 ULog or an
+ArduPilot DataFlash log and print one line per accepted IMU sample, one per GNSS fix, and a
+final summary (a bridge engineer's debugging tool). Uses exactly the decoders the daemon runs;
+autopilot logs are read by ``drivers.ulog``/``drivers.dataflash`` (see ``docs/logs.md``)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import argparse
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", metavar="FILE",
-                        help="python-can log (.asc .blf .log .trc .csv) or MAVLink .tlog")
+                        help="python-can log (.asc .blf .log .trc .csv), MAVLink .tlog, "
+                             "PX4 ULog (.ulg) or ArduPilot DataFlash (.bin)")
     parser.add_argument("--json", action="store_true", help="JSON lines")
     parser.add_argument("--signing-key", metavar="KEYFILE",
                         help="MAVLink 2 signing key file (unsigned packets are then rejected)")
@@ -30,8 +32,13 @@ def run(args: argparse.Namespace) -> int:
 
         key = read_key_file(args.signing_key)
     try:
-        src = ReplaySource(path=args.file, speed=None, signing_key=key,
-                           imu_message=args.imu_message)
+        from drivers.logformat import AUTOPILOT_FORMATS, AutopilotLogSource, log_format
+
+        if log_format(args.file) in AUTOPILOT_FORMATS:
+            src = AutopilotLogSource(path=args.file)
+        else:
+            src = ReplaySource(path=args.file, speed=None, signing_key=key,
+                               imu_message=args.imu_message)
         src.open()
     except (OSError, ValueError) as e:
         print(f"sinsd decode: {e}", file=sys.stderr)
