@@ -8,10 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from drivers.mavlink import TlogWriter, mavlink
+from drivers.mavlink import mavlink
 from drivers.reference import euler_from_quaternion, interp, read_reference
 from drivers.replay import ReplaySource
 from drivers.samples import GnssFix, ImuSample
+from drivers.tlog import TlogWriter
 
 from .conftest import real_log
 
