@@ -194,10 +194,8 @@ class ReplaySource:
         if self.gnss_decoder is None:
             return self.decoder.counters
         c = Counters()
-        for k, v in self.decoder.counters.items():
-            c.inc(k, v)
-        for k, v in self.gnss_decoder.counters.items():
-            c.inc("gnss." + k, v)
+        c.merge(self.decoder.counters)
+        c.merge(self.gnss_decoder.counters, prefix="gnss.")
         c.inc("gnss.imu_ignored", self._imu_ignored)
         return c
 

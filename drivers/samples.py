@@ -7,7 +7,7 @@ Vectors are body axes (FRD) after the configured mounting rotation.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -109,6 +109,11 @@ def _num(x: float) -> float | None:
     return None if x != x else x
 
 
+# The counters every source has from the start (see :class:`Counters`).
+SOURCE_COUNTERS = ("received", "accepted", "ignored", "samples", "fixes", "missing_samples",
+                   "reconnects", "bus_errors")
+
+
 class Counters(Mapping[str, int]):
     """Counters a source keeps, as a flat mapping of dotted names to ints.
 
@@ -121,17 +126,19 @@ class Counters(Mapping[str, int]):
     ``saturated`` or a bridge flag name), ``bridge.<flag>`` (rising edges of BRIDGE_FLAGS bits),
     ``diag.<bit>`` (rising edges of DIAG_STAT bits).
 
+    ``rejections`` is the total counted by :meth:`reject` (kept apart from the names, so a
+    merged or prefixed copy keeps it): a consumer asks it, not the key names.
+
     Frame arithmetic, exact at any time for the bridge decoder:
     ``received == accepted + ignored + sum(rejected) + pending`` (``pending`` = halves still
     waiting for their partner; zero after ``flush()``).
     """
 
-    __slots__ = ("_c",)
+    __slots__ = ("_c", "_rejections")
 
-    def __init__(self) -> None:
-        self._c: dict[str, int] = dict.fromkeys(
-            ("received", "accepted", "ignored", "samples", "fixes", "missing_samples",
-             "reconnects", "bus_errors"), 0)
+    def __init__(self, keys: Iterable[str] = SOURCE_COUNTERS) -> None:
+        self._c: dict[str, int] = dict.fromkeys(keys, 0)
+        self._rejections = 0
 
     def __getitem__(self, key: str) -> int:
         return self._c[key]
@@ -150,6 +157,12 @@ class Counters(Mapping[str, int]):
 
     def reject(self, reason: str, n: int = 1) -> None:
         self.inc("rejected." + reason, n)
+        self._rejections += n
+
+    @property
+    def rejections(self) -> int:
+        """Everything :meth:`reject` counted (including merged counters' rejections)."""
+        return self._rejections
 
     def flag(self, name: str, n: int = 1) -> None:
         self.inc("flagged." + name, n)
@@ -207,6 +220,10 @@ class Counters(Mapping[str, int]):
                 "rejected": self.rejected, "flagged": {"alarm": 0, **self.flagged},
                 "missing_samples": self.missing_samples}
 
-    def merge(self, other: Counters) -> None:
+    def merge(self, other: Mapping[str, int], prefix: str = "") -> None:
+        """Add ``other``'s counts (names prefixed by ``prefix``) and, if it is a ``Counters``,
+        its rejections."""
         for k, v in other.items():
-            self.inc(k, v)
+            self.inc(prefix + k, int(v))
+        if isinstance(other, Counters):
+            self._rejections += other._rejections

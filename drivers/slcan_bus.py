@@ -7,9 +7,10 @@ a profile of the daemon on a pty, 80 % of its CPU. This bus reads whatever is wa
 (Lawicel ASCII: ``tIIILDD…\\r``, ``TIIIIIIIILDD…\\r``, ``r``/``R`` remote frames), same
 ``C``/``S<n>``/``O`` opening sequence, no answers expected.
 
-Lines that are not frames (acknowledgements, bells, garbage) are skipped and counted in
-``malformed``; a frame whose length or hex is wrong is skipped and counted too — the bridge
-decoder never sees a frame the wire did not carry.
+Lines that are not frames (acknowledgements, bells, garbage) are skipped and counted as
+``malformed`` in the bus's ``counters`` (a :class:`drivers.samples.Counters`, given by the
+caller so the count survives reconnects); a frame whose length or hex is wrong is skipped and
+counted too — the bridge decoder never sees a frame the wire did not carry.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from typing import Any
 
 import can
 
+from drivers.samples import Counters
+
 BITRATE_CODES = {10_000: 0, 20_000: 1, 50_000: 2, 100_000: 3, 125_000: 4, 250_000: 5,
                  500_000: 6, 800_000: 7, 1_000_000: 8}
 MAX_LINE = 64  # longest classic slcan line is 1 + 8 + 1 + 16 = 26 characters
@@ -31,7 +34,8 @@ class BufferedSlcanBus(can.BusABC):
     """slcan on a tty or pty path (``channel``), read in blocks."""
 
     def __init__(self, channel: str, *, bitrate: int | None = None,
-                 tty_baudrate: int = 115200, **kwargs: Any) -> None:
+                 tty_baudrate: int = 115200, counters: Counters | None = None,
+                 **kwargs: Any) -> None:
         import serial
 
         self.channel_info = f"sinsd_slcan {channel}"
@@ -39,7 +43,8 @@ class BufferedSlcanBus(can.BusABC):
         self._fd = self._ser.fileno()
         self._buf = b""
         self._frames: collections.deque[can.Message] = collections.deque()
-        self.malformed = 0
+        self.counters = Counters(("malformed",)) if counters is None else counters
+        self.counters.inc("malformed", 0)
         self._write(b"C")
         if bitrate is not None:
             if bitrate not in BITRATE_CODES:
@@ -47,6 +52,11 @@ class BufferedSlcanBus(can.BusABC):
             self._write(b"S%d" % BITRATE_CODES[bitrate])
         self._write(b"O")
         super().__init__(channel=channel, **kwargs)
+
+    @property
+    def malformed(self) -> int:
+        """Lines skipped because they are not frames."""
+        return self.counters["malformed"]
 
     def _write(self, cmd: bytes) -> None:
         os.write(self._fd, cmd + b"\r")
@@ -68,12 +78,12 @@ class BufferedSlcanBus(can.BusABC):
         self._buf = lines.pop()
         if len(self._buf) > MAX_LINE:  # no terminator for too long: garbage
             self._buf = b""
-            self.malformed += 1
+            self.counters.inc("malformed")
         for line in lines:
             m = _parse(line, now)
             if m is None:
                 if line not in (b"", b"\x07", b"z", b"Z"):
-                    self.malformed += 1
+                    self.counters.inc("malformed")
             else:
                 self._frames.append(m)
 
@@ -123,8 +133,10 @@ def _parse(line: bytes, t: float) -> can.Message | None:
         return None
 
 
-def make_bus(*, interface: str, channel: str, **kwargs: Any) -> can.BusABC:
-    """A ``bus_factory`` for the CAN source: ``sinsd_slcan`` here, anything else python-can."""
+def make_bus(*, interface: str, channel: str, counters: Counters | None = None,
+             **kwargs: Any) -> can.BusABC:
+    """A ``bus_factory`` for the CAN source: ``sinsd_slcan`` here (counting its malformed
+    lines in ``counters``), anything else python-can (``kwargs`` are its bus options)."""
     if interface == "sinsd_slcan":
-        return BufferedSlcanBus(channel, **kwargs)
+        return BufferedSlcanBus(channel, counters=counters, **kwargs)
     return can.Bus(interface=interface, channel=channel, **kwargs)

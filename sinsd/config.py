@@ -1,4 +1,4 @@
-"""The daemon's configuration: pydantic models of the TOML file (issue 6), loaded once.
+"""The daemon's configuration: pydantic models of the TOML file, loaded once.
 
 Every table forbids unknown keys. A bad file raises :class:`ConfigError`, whose message names
 each offending key by its dotted path (``filter.kind``) and, where the set is finite, the
@@ -8,8 +8,10 @@ Units follow the package conventions (SI inside); degrees, mg and °/s appear on
 name says so (``lat_deg``, ``gyro_lsb_dps``). Relative paths are taken as given (relative to the
 daemon's working directory); the systemd unit passes absolute ones.
 
-``load_config(None)`` returns the embedded default, ``sinsd/data/sitl.toml`` — a copy of
-``config/sitl.toml`` that a test keeps identical.
+``load_config(None)`` returns the embedded default, ``sinsd/data/sitl.toml`` (``config/sitl.toml``
+links to it). Defaults come from their one home: the filter kinds and their options from
+:mod:`sinsd.filters.registry`, the IMU error prior from :data:`sinsd.sensors.TABLE1`, the ADIS16354
+scales from :mod:`drivers.adis16354`, the initial fix from :data:`sinsd.earth.DEFAULT_ORIGIN`.
 """
 
 from __future__ import annotations
@@ -30,11 +32,23 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    ValidationInfo,
     field_validator,
     model_validator,
 )
 
-FilterKind = Literal["ekf", "ukf", "ckf", "sckf", "pf", "mpf"]
+from drivers.adis16354 import GYRO_RANGES_DPS, AdisScale
+from sinsd.earth import DEFAULT_ORIGIN
+from sinsd.filters.registry import (
+    OPTIONS,
+    REGISTRY,
+    FilterOptionError,
+    FilterOptions,
+    check_option,
+)
+from sinsd.sensors import TABLE1
+
+FilterKind = Literal[tuple(REGISTRY)]  # type: ignore[valid-type]
 ImuSource = Literal["can", "mavlink", "replay", "sim"]
 GnssSource = Literal["mavlink", "config", "sim"]
 OverrunPolicy = Literal["warn", "skip", "fallback"]
@@ -181,11 +195,11 @@ class ImuConfig(_Section):
 
 class GnssFixConfig(_Section):
     """Initial conditions given in the config (or by the simulator's start). Sigmas are the
-    1-σ initial uncertainties handed to the filter (SPEC §4 defaults)."""
+    1-σ initial uncertainties handed to the filter."""
 
-    lat_deg: Annotated[float, Field(ge=-90, le=90)] = 56.47
-    lon_deg: Annotated[float, Field(ge=-180, le=180)] = 84.95
-    alt_m: float = 150.0  # ellipsoidal height
+    lat_deg: Annotated[float, Field(ge=-90, le=90)] = DEFAULT_ORIGIN.lat_deg
+    lon_deg: Annotated[float, Field(ge=-180, le=180)] = DEFAULT_ORIGIN.lon_deg
+    alt_m: float = DEFAULT_ORIGIN.alt_m  # ellipsoidal height
     velocity_ned_mps: Vec3 = (0.0, 0.0, 0.0)
     euler_deg: Vec3 = (0.0, 0.0, 0.0)  # [roll, pitch, yaw], ZYX, body FRD -> NED
     position_sigma_m: Axis3 = (3.0, 3.0, 5.0)
@@ -242,31 +256,35 @@ class MountingConfig(_Section):
         return quat.dcm(quat.from_euler(*np.radians(self.euler_deg)))
 
 
+_ADIS = AdisScale()
+
+
 class SensorConfig(_Section):
-    """The IMU's error model and scaling. Defaults: the paper's Table 1 (SPEC §4) and the
-    ADIS16354 scales (SPEC §5.1). Means and SDs take a scalar (all axes) or a triple.
+    """The IMU's error model and scaling. Defaults: the paper's Table 1
+    (:data:`sinsd.sensors.TABLE1`) and the ADIS16354 scales at ±300 °/s
+    (:class:`drivers.adis16354.AdisScale`). Means and SDs take a scalar (all axes) or a triple.
 
     Noise SDs are of one reading (accel m/s², gyro rad/s); biases in m/s² and rad/s; scale
     factors dimensionless; ``tau_*_s`` are Gauss–Markov correlation times (s). Names match
-    :class:`sinsd.models.paper.SensorErrors` so the mapping is one to one.
+    :class:`sinsd.sensors.SensorErrors` so the mapping is one to one.
     """
 
-    accel_noise_sd: Axis3 = (0.00170,) * 3
-    gyro_noise_sd: Axis3 = (0.00375,) * 3
-    accel_scale_mean: Axis3 = (0.01200,) * 3
-    gyro_scale_mean: Axis3 = (0.00200,) * 3
-    accel_bias_mean: Axis3 = (-0.02000,) * 3
-    gyro_bias_mean: Axis3 = (-0.00250,) * 3
-    accel_scale_sd: Axis3 = (0.00200,) * 3
-    gyro_scale_sd: Axis3 = (0.00020,) * 3
-    accel_bias_sd: Axis3 = (0.03000,) * 3
-    gyro_bias_sd: Axis3 = (0.00300,) * 3
-    tau_scale_s: PosFloat = 3 * 3600.0
-    tau_bias_s: PosFloat = 3 * 3600.0
-    gyro_lsb_dps: PosFloat = 0.07326  # °/s per LSB (±300 °/s range)
-    accel_lsb_mg: PosFloat = 0.4672  # mg per LSB
-    temp_lsb_degc: PosFloat = 0.1453  # °C per LSB, 0 LSB = 25 °C
-    supply_lsb_mv: PosFloat = 1.8315  # mV per LSB
+    accel_noise_sd: Axis3 = (TABLE1.accel_noise_sd,) * 3
+    gyro_noise_sd: Axis3 = (TABLE1.gyro_noise_sd,) * 3
+    accel_scale_mean: Axis3 = (TABLE1.accel_scale_mean,) * 3
+    gyro_scale_mean: Axis3 = (TABLE1.gyro_scale_mean,) * 3
+    accel_bias_mean: Axis3 = (TABLE1.accel_bias_mean,) * 3
+    gyro_bias_mean: Axis3 = (TABLE1.gyro_bias_mean,) * 3
+    accel_scale_sd: Axis3 = (TABLE1.accel_scale_sd,) * 3
+    gyro_scale_sd: Axis3 = (TABLE1.gyro_scale_sd,) * 3
+    accel_bias_sd: Axis3 = (TABLE1.accel_bias_sd,) * 3
+    gyro_bias_sd: Axis3 = (TABLE1.gyro_bias_sd,) * 3
+    tau_scale_s: PosFloat = TABLE1.tau_scale_s
+    tau_bias_s: PosFloat = TABLE1.tau_bias_s
+    gyro_lsb_dps: PosFloat = GYRO_RANGES_DPS[300]  # °/s per LSB (±300 °/s range)
+    accel_lsb_mg: PosFloat = _ADIS.accel_lsb_mg  # mg per LSB
+    temp_lsb_degc: PosFloat = _ADIS.temp_lsb_c  # °C per LSB, 0 LSB = 25 °C
+    supply_lsb_mv: PosFloat = _ADIS.supply_lsb_v * 1e3  # mV per LSB
     mounting: MountingConfig = Field(default_factory=MountingConfig)
 
     @field_validator("accel_noise_sd", "gyro_noise_sd", "accel_scale_sd", "gyro_scale_sd",
@@ -282,27 +300,45 @@ class SensorConfig(_Section):
 
 class FilterConfig(_Section):
     """``rate_hz``: epochs per second of sensor time. ``budget_ms``: compute deadline of one
-    step. ``on_overrun``: what an overrun does (SPEC §6.1). ``q_accel`` (m/s²)²/s and
+    step. ``on_overrun``: what an overrun does (``docs/daemon.md``). ``q_accel`` (m/s²)²/s and
     ``q_gyro`` (rad/s)²/s: PSDs of the specific-force and rate random walks.
     ``obs_floor_accel_mps2``/``obs_floor_gyro_radps``: lower bound on the SD of an epoch's
     mean observation (per-sample SD / √count is floored at this). ``seed``: the filter's
     random generator (particle filters), so runs and replays are reproducible.
-    ``attitude_jitter``: ``mpf`` only, SD in rad/√s of the random walk added to its
-    particles' attitude (``sinsd.filters.mpf``), at most 1; unset = the filter's default;
-    ignored by the other filters."""
+
+    ``particles``, ``resampling``, ``roughening``, ``attitude_jitter``: the filter options of
+    :mod:`sinsd.filters.registry` (allowed values and defaults there); unset = the kind's
+    default. Each filter (``kind``, and ``fallback`` when it runs) takes the options it has
+    and ignores the others."""
 
     kind: FilterKind = "sckf"
     rate_hz: PosFloat = 1.0
     budget_ms: PosFloat = 200.0
     on_overrun: OverrunPolicy = "warn"
     fallback: FilterKind = "ekf"
-    particles: Annotated[int, Field(ge=1)] = 100
-    attitude_jitter: Annotated[float, Field(ge=0, le=1.0)] | None = None
+    particles: int | None = None
+    resampling: str | None = None
+    roughening: float | None = None
+    attitude_jitter: float | None = None
     seed: Annotated[int, Field(ge=0)] = 0
     q_accel: NonNegFloat = 1e-4
     q_gyro: NonNegFloat = 1e-6
     obs_floor_accel_mps2: NonNegFloat = 5e-5
     obs_floor_gyro_radps: NonNegFloat = 5e-5
+
+    @field_validator(*OPTIONS, mode="before")
+    @classmethod
+    def _filter_option(cls, v: Any, info: ValidationInfo) -> Any:
+        try:
+            check_option(info.field_name, v)
+        except FilterOptionError as exc:
+            raise ValueError(exc.detail) from None  # the key and the value are added
+        return v
+
+    def filter_options(self) -> FilterOptions:
+        """The registry's options as set here (None = the kind's default)."""
+        return FilterOptions(particles=self.particles, resampling=self.resampling,
+                             roughening=self.roughening, attitude_jitter=self.attitude_jitter)
 
     @model_validator(mode="after")
     def _fallback_differs(self) -> FilterConfig:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -9,9 +11,23 @@ WGS84_A = 6378137.0  # semi-major axis, m
 WGS84_F = 1.0 / 298.257223563  # flattening
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)  # first eccentricity squared
 WGS84_GM = 3.986004418e14  # m^3/s^2
-OMEGA_E = 7.292115e-5  # Earth rotation rate, rad/s (SPEC §1)
+OMEGA_E = 7.292115e-5  # Earth rotation rate, rad/s (docs/conventions.md)
 GAMMA_E = 9.7803253359  # normal gravity at the equator, m/s^2
 SOMIGLIANA_K = 0.00193185265241  # Somigliana constant
+
+
+class Origin(NamedTuple):
+    """A geodetic point: latitude and longitude in degrees, ellipsoidal height in m."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+# The default origin of the NED frame and initial fix: Tomsk, where the paper's authors work.
+# The configuration's ``[gnss.config]``, the models, the simulator and the study default to it.
+DEFAULT_ORIGIN = Origin(lat_deg=56.47, lon_deg=84.95, alt_m=150.0)
+
 _M = OMEGA_E**2 * WGS84_A**2 * WGS84_A * (1 - WGS84_F) / WGS84_GM  # ω²a²b/GM
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from sinsd.config import Config, ConfigError, load_config, parse_config
+from sinsd.earth import DEFAULT_ORIGIN
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "config").glob("*.toml"))
@@ -37,7 +38,7 @@ def test_sitl_contents() -> None:
     assert cfg.imu.can.interface == "virtual"
     assert cfg.gnss.source == "config"
     assert (cfg.gnss.config.lat_deg, cfg.gnss.config.lon_deg, cfg.gnss.config.alt_m) == (
-        56.47, 84.95, 150.0)
+        DEFAULT_ORIGIN)
     assert cfg.filter.kind == "sckf"
     assert cfg.zenoh.mode == "peer" and cfg.zenoh.listen == ["tcp/127.0.0.1:7447"]
     assert cfg.zenoh.config_file == ""
@@ -99,11 +100,14 @@ def _error(data: dict) -> ConfigError:
     ({"bogus": {}}, "bogus", "allowed keys: vehicle, imu, gnss, sensor, filter, zenoh"),
     ({"filter": {"rate_hz": 0}}, "filter.rate_hz", "greater than 0"),
     ({"filter": {"rate_hz": float("nan")}}, "filter.rate_hz", "finite"),
-    ({"filter": {"particles": 0}}, "filter.particles", "greater than or equal to 1"),
-    ({"filter": {"attitude_jitter": -0.01}}, "filter.attitude_jitter",
-     "greater than or equal to 0"),
-    ({"filter": {"attitude_jitter": float("inf")}}, "filter.attitude_jitter", "finite"),
-    ({"filter": {"attitude_jitter": 2.0}}, "filter.attitude_jitter", "less than or equal to 1"),
+    ({"filter": {"particles": 0}}, "filter.particles", "expected an integer >= 1 (got 0)"),
+    ({"filter": {"particles": 2.5}}, "filter.particles", "expected an integer >= 1"),
+    ({"filter": {"resampling": "best"}}, "filter.resampling",
+     "expected one of: systematic, stratified, residual, multinomial (got 'best')"),
+    ({"filter": {"roughening": -1.0}}, "filter.roughening", "expected a finite number >= 0"),
+    ({"filter": {"attitude_jitter": -0.01}}, "filter.attitude_jitter", "in [0, 1]"),
+    ({"filter": {"attitude_jitter": float("inf")}}, "filter.attitude_jitter", "in [0, 1]"),
+    ({"filter": {"attitude_jitter": 2.0}}, "filter.attitude_jitter", "in [0, 1]"),
     ({"filter": {"on_overrun": "fallback", "fallback": "sckf"}}, "filter.fallback",
      "must differ"),
     ({"imu": {"replay": {"speed": "fast"}}}, "imu.replay.speed", "expected one of: max"),
@@ -201,4 +205,33 @@ def test_attitude_jitter_reaches_the_mpf() -> None:
     assert f.attitude_jitter == 0.02  # type: ignore[attr-defined]
     st = settings_from_config(parse_config({"filter": {"kind": "mpf"}}))
     assert default_filter_factory("mpf", SinsModel(), st).attitude_jitter == 1e-2  # type: ignore[attr-defined]
+    assert default_filter_factory("sckf", SinsModel(), st).name == "sckf"
+
+
+def test_defaults_come_from_their_one_home() -> None:
+    """[sensor] defaults are the paper's Table 1, the initial fix is the default origin, the
+    filter kinds are the registry's and the particle count is the kind's registry default."""
+    from sinsd.filters.registry import REGISTRY
+    from sinsd.models.paper import SinsModel
+    from sinsd.runtime.pipeline import default_filter_factory
+    from sinsd.runtime.settings import sensor_errors, settings_from_config
+    from sinsd.sensors import TABLE1, SensorErrors, vec3
+
+    cfg = parse_config({})
+    got = sensor_errors(cfg)
+    for name in SensorErrors.__dataclass_fields__:
+        assert (vec3(getattr(got, name)) == vec3(getattr(TABLE1, name))).all(), name
+    g = cfg.gnss.config
+    assert (g.lat_deg, g.lon_deg, g.alt_m) == DEFAULT_ORIGIN
+    err = _error({"filter": {"kind": "kf"}})
+    assert dict(err.problems)["filter.kind"].startswith("expected one of: " + ", ".join(REGISTRY))
+    for kind in ("pf", "mpf"):
+        st = settings_from_config(parse_config({"filter": {"kind": kind}}))
+        f = default_filter_factory(kind, SinsModel(), st)
+        assert f.particles == REGISTRY[kind].default_particles  # type: ignore[attr-defined]
+    st = settings_from_config(parse_config({"filter": {"kind": "pf", "particles": 7,
+                                                       "resampling": "residual",
+                                                       "attitude_jitter": 0.02}}))
+    f = default_filter_factory("pf", SinsModel(), st)  # takes what it has, ignores the rest
+    assert (f.particles, f.resampling) == (7, "residual")  # type: ignore[attr-defined]
     assert default_filter_factory("sckf", SinsModel(), st).name == "sckf"

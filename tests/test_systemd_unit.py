@@ -1,4 +1,4 @@
-"""systemd/sinsd.service: the directives issue 6 requires, its exposure score, and that the
+"""systemd/sinsd.service: the directives the daemon requires, its exposure score, and that the
 Python stack runs under MemoryDenyWriteExecute."""
 
 from __future__ import annotations

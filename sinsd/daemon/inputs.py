@@ -2,8 +2,9 @@
 ``drivers.SOURCES`` (an adapter: the drivers take keyword options, the config has tables).
 
 :class:`Inputs` polls the IMU source (waiting up to the timeout) and the GNSS source (not
-waiting) and reports every source's counters flat, prefixed by its role and kind
-(``imu.can.rejected.crc``, ``gnss.mavlink.rejected.bad_data``). When IMU and GNSS come over
+waiting) and reports every source's counters in one :class:`drivers.samples.Counters`, flat,
+prefixed by its role and kind (``imu.can.rejected.crc``, ``gnss.mavlink.rejected.bad_data``),
+with the slcan bus's malformed lines as ``imu.slcan.malformed``. When IMU and GNSS come over
 the same MAVLink URL, one source serves both. A replay reads recorded logs only: GNSS comes
 from a separate GNSS .tlog (``imu.replay.gnss_path``, merged into the replay source), from
 the log itself (a .tlog) or the config, never from a live link. IMU samples from a source
@@ -12,6 +13,7 @@ whose role is not ``imu`` are dropped and counted (:meth:`Inputs.poll`).
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import time
@@ -20,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from drivers.samples import without_imu
+from drivers.samples import Counters, without_imu
 from sinsd.config import Config, ConfigError
 
 log = logging.getLogger(__name__)
@@ -60,8 +62,11 @@ def _mavlink(link, cfg: Config, role: str, **extra: Any):
                                  record_path=_record_path(cfg, ".tlog", role), **kw, **extra)
 
 
-def make_sources(cfg: Config) -> list[tuple[str, Any]]:
-    """(role, source) pairs for a configuration; the first is the IMU source."""
+def make_sources(cfg: Config, *, bus_counters: Counters | None = None
+                 ) -> list[tuple[str, Any]]:
+    """(role, source) pairs for a configuration; the first is the IMU source.
+    ``bus_counters`` receives the counts of the CAN bus itself (the slcan bus's malformed
+    lines)."""
     from drivers import get_source
 
     imu, gnss = cfg.imu, cfg.gnss
@@ -73,7 +78,7 @@ def make_sources(cfg: Config) -> list[tuple[str, Any]]:
         src = get_source("can")(interface=c.interface, channel=c.channel, bitrate=c.bitrate,
                                 bus_options=dict(c.options), scale=_scale(cfg), mounting=mount,
                                 record_path=_record_path(cfg, ".blf", "imu"),
-                                bus_factory=make_bus)
+                                bus_factory=functools.partial(make_bus, counters=bus_counters))
     elif imu.source == "mavlink":
         src = _mavlink(imu.mavlink, cfg, "imu")
     elif imu.source == "replay":
@@ -110,15 +115,22 @@ def make_sources(cfg: Config) -> list[tuple[str, Any]]:
 
 @dataclass
 class Inputs:
-    """The opened sources of one configuration."""
+    """The opened sources of one configuration. ``groups``: further counters by prefix
+    (the CAN bus's, ``imu.slcan.``)."""
 
     sources: list[tuple[str, Any]]
     clock: Callable[[], float] = time.monotonic
+    groups: list[tuple[str, Counters]] = field(default_factory=list)
     _counters: dict[str, int] = field(default_factory=dict)
 
     @classmethod
     def open(cls, cfg: Config) -> Inputs:
-        srcs = make_sources(cfg)
+        groups: list[tuple[str, Counters]] = []
+        bus_counters = None
+        if cfg.imu.source == "can" and cfg.imu.can.interface == "sinsd_slcan":
+            bus_counters = Counters(("malformed",))
+            groups.append(("imu.slcan.", bus_counters))
+        srcs = make_sources(cfg, bus_counters=bus_counters)
         opened = []
         try:
             for role, s in srcs:
@@ -128,7 +140,7 @@ class Inputs:
             for _, s in opened:
                 s.close()
             raise
-        return cls(opened)
+        return cls(opened, groups=groups)
 
     def poll(self, timeout_s: float) -> list:
         """What every source has, the IMU source first (it alone may wait ``timeout_s``).
@@ -151,13 +163,14 @@ class Inputs:
         """The IMU source is exhausted (replay, or a simulation of fixed duration)."""
         return bool(getattr(self.sources[0][1], "eof", False))
 
-    def counters(self) -> dict[str, int]:
-        out: dict[str, int] = {}
+    def counters(self) -> Counters:
+        """Every source's counters (and their rejections), prefixed ``<role>.<kind>.``."""
+        out = Counters(())
         for role, s in self.sources:
-            kind = getattr(s, "kind", "source")
-            for k, v in s.counters.items():
-                out[f"{role}.{kind}.{k}"] = int(v)
-        out.update(self._counters)
+            out.merge(s.counters, prefix=f"{role}.{getattr(s, 'kind', 'source')}.")
+        for prefix, c in self.groups:
+            out.merge(c, prefix=prefix)
+        out.merge(self._counters)
         return out
 
     def close(self) -> None:

@@ -8,7 +8,7 @@ the same under systemd and in a terminal.
 The environment is read once, by :meth:`Notifier.from_env` (or :func:`watchdog_interval`);
 the constructor takes explicit values so tests need no environment.
 
-Protocol as the daemon uses it (SPEC §6, issue 6): ``READY=1`` once sources and Zenoh are
+Protocol as the daemon uses it (``docs/daemon.md``): ``READY=1`` once sources and Zenoh are
 open; ``WATCHDOG=1`` from the epoch loop at about half of ``WATCHDOG_USEC``; on SIGHUP
 ``RELOADING=1`` with ``MONOTONIC_USEC=…`` then ``READY=1``; ``STOPPING=1`` on SIGTERM;
 ``STATUS=…`` free text for ``systemctl status``.

@@ -14,6 +14,12 @@ sources close (flushing the recorder), Zenoh closes, exit 0.
 
 Signal handlers only set flags; the loop acts on them between polls (a poll waits at most
 ``POLL_S``), so a step is never interrupted.
+
+Counters: one :class:`~sinsd.runtime.counters.CounterSink` (``Daemon.counters``) shared with
+the runtime; it reads the sources' and the publisher's counters (``publish.*``) at each
+snapshot and holds the daemon's own (``publish.rejected``, ``reloads.*``). Sources or a
+publisher replaced on reload have their final counts folded in, so every counter stays
+monotonic. Names: ``docs/counters.md``.
 """
 
 from __future__ import annotations
@@ -29,7 +35,8 @@ from typing import IO, Any
 
 from sinsd.config import Config, ConfigError, load_config
 from sinsd.daemon.sdnotify import Notifier, watchdog_interval
-from sinsd.runtime.pipeline import Output, Runtime, check_filters
+from sinsd.runtime.counters import CounterSink
+from sinsd.runtime.pipeline import Output, Runtime
 from sinsd.runtime.settings import settings_from_config
 
 log = logging.getLogger(__name__)
@@ -79,6 +86,8 @@ class Daemon:
         self.inputs: Any = None
         self.publisher: Any = None
         self.runtime: Runtime | None = None
+        self.counters = CounterSink()
+        self.counters.declare("publish.rejected", "reloads.ok", "reloads.failed")
 
     # --- control -----------------------------------------------------------------------
     def request_stop(self, *_: object) -> None:
@@ -105,14 +114,15 @@ class Daemon:
 
     def run(self) -> int:
         settings = settings_from_config(self.cfg)
-        check_filters(settings)
-        self.runtime = Runtime(settings, clock=self.clock)
+        self.runtime = Runtime(settings, clock=self.clock, counters=self.counters)
         self.inputs = self._open_inputs(self.cfg)
         try:
             self.publisher = self._open_publisher(self.cfg)
         except BaseException:
             self.inputs.close()
             raise
+        self.counters.attach_source(lambda: self.inputs.counters())
+        self.counters.attach(lambda: self.publisher.counters(), prefix="publish.")
         self.notifier.ready(f"running {settings.kind} at {settings.rate_hz:g} Hz, "
                             f"publishing under {self.cfg.prefix}")
         log.info("sinsd running: %s, prefix %s", settings.kind, self.cfg.prefix)
@@ -132,7 +142,6 @@ class Daemon:
     def _once(self) -> None:
         items = self.inputs.poll(POLL_S)
         rt = self.runtime
-        rt.set_source_counters(self.inputs.counters())
         now = self.clock()
         for out in rt.feed(items, now):
             self.emit(out)
@@ -155,8 +164,7 @@ class Daemon:
                                            latency_ms=(self.clock() - out.closed_at) * 1e3))
             pub.publish(health_payload(out))
         except ValueError as exc:  # a payload the schema refuses: a bug, never a crash
-            c = self.runtime.counters
-            c["publish.rejected"] = c.get("publish.rejected", 0) + 1
+            self.counters.inc("publish.rejected")
             log.error("epoch %d: payload rejected: %s", out.epoch, exc)
         if out.kind != "epoch":
             return
@@ -185,7 +193,6 @@ class Daemon:
         try:
             new = load_config(self.config_path)
             settings = settings_from_config(new)
-            check_filters(settings)
         except (ConfigError, ValueError) as exc:
             self._count_reload("failed")
             log.error("reload rejected, keeping the running configuration: %s", exc)
@@ -195,6 +202,7 @@ class Daemon:
         try:
             if any(getattr(new, s) != getattr(old, s) for s in (*INPUT_SECTIONS, "sensor")):
                 self.inputs.close()
+                self.counters.fold(self.inputs.counters())
                 try:
                     self.inputs = self._open_inputs(new)
                 except Exception:
@@ -202,6 +210,7 @@ class Daemon:
                     raise
             if any(getattr(new, s) != getattr(old, s) for s in PUBLISH_SECTIONS):
                 self.publisher.close()
+                self.counters.fold(self.publisher.counters(), prefix="publish.")
                 try:
                     self.publisher = self._open_publisher(new)
                 except Exception:
@@ -220,8 +229,7 @@ class Daemon:
         return True
 
     def _count_reload(self, outcome: str) -> None:
-        c = self.runtime.counters
-        c["reloads." + outcome] = c.get("reloads." + outcome, 0) + 1
+        self.counters.inc("reloads." + outcome)
 
     def shutdown(self) -> None:
         self.notifier.stopping()

@@ -1,4 +1,4 @@
-"""Payloads (SPEC §6.2) from a runtime :class:`~sinsd.runtime.pipeline.Output`. Pure.
+"""Payloads (``docs/zenoh.md``) from a runtime :class:`~sinsd.runtime.pipeline.Output`. Pure.
 
 Sigmas are square roots of the covariance diagonal; lat/lon/alt convert the NED position
 about the estimate's origin (the initial fix); ``euler_deg`` is [roll, pitch, yaw] (ZYX).

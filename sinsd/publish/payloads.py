@@ -1,4 +1,4 @@
-"""The Zenoh payloads of SPEC §6.2 as pydantic models. Field names are the contract.
+"""The Zenoh payloads (``docs/zenoh.md``) as pydantic models. Field names are the contract.
 
 Every payload carries ``schema`` (``sinsd.<kind>/1``), ``t`` (sensor time of the epoch's close,
 s), ``epoch`` (index, from 0) and ``filter`` (name of the filter that produced it). Values are
@@ -86,9 +86,10 @@ class Timing(_Payload):
 
 
 class Health(_Payload):
-    """``<prefix>/health``: state (SPEC §6.1), counters by name (bad frames by reason, gaps,
-    rejected messages, repairs, …; monotonic since start) and the last step's NIS (None
-    before the first update)."""
+    """``<prefix>/health``: state (``docs/daemon.md``), every counter of the daemon by name
+    (bad frames by reason, gaps, rejected messages, repairs, publisher drops, …; monotonic
+    since start; ``docs/counters.md``) and the last step's NIS (None before the first
+    update)."""
 
     schema_: Literal["sinsd.health/1"] = Field("sinsd.health/1", alias="schema")
     state: HealthState

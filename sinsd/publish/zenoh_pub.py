@@ -1,4 +1,4 @@
-"""The Zenoh side of the daemon (SPEC §6.2): publishers, the status queryable, liveliness.
+"""The Zenoh side of the daemon (``docs/zenoh.md``): publishers, the status queryable, liveliness.
 
 :class:`Publisher` owns one session. ``publish(payload)`` is all the filter loop ever calls and
 it never waits for the network: it stores the payload as the latest of its kind (for the
@@ -177,6 +177,13 @@ class Publisher:
     @property
     def dropped(self) -> int:
         return self.stats().dropped
+
+    def counters(self) -> dict[str, int]:
+        """The monotonic counts of :meth:`stats` by name (``published``, ``sent``,
+        ``dropped``, ``errors``), for the daemon's counter sink."""
+        st = self.stats()
+        return {"published": st.published, "sent": st.sent, "dropped": st.dropped,
+                "errors": st.errors}
 
     # --- background ------------------------------------------------------------------------
 

@@ -1,4 +1,4 @@
-"""The deadline monitor (SPEC §6.1): each step's compute time against a budget.
+"""The deadline monitor (``docs/daemon.md``): each step's compute time against a budget.
 
 The clock is injected (monotonic seconds). The monitor only measures and counts; what an
 overrun *does* (``warn`` | ``skip`` | ``fallback``) is decided by the pipeline, which reads

@@ -1,4 +1,5 @@
-"""Epochs on sensor time (SPEC §6.1): samples in, closed epochs out. No I/O, no clock of its own.
+"""Epochs on sensor time (``docs/daemon.md``): samples in, closed epochs out. No I/O, no
+clock of its own.
 
 Epoch ``k`` covers sensor time ``[k/rate, (k+1)/rate)``. It closes when the first sample at or
 after its end arrives; its observation is the mean of its valid samples, ``y = [accel (3)

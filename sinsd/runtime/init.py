@@ -1,10 +1,11 @@
-"""Initial conditions (issue 6): from the config at once, or from the first good GNSS fix.
+"""Initial conditions: from the config at once, or from the first good GNSS fix.
 
 With ``mode = "gnss"`` the pipeline stays in WAIT_INIT until a fix is 3-D (``fix_type`` ≥ 3)
 with a known horizontal accuracy at most ``min_accuracy_m`` and (when known) a velocity
-accuracy at most ``max_velocity_accuracy_mps``. The fix becomes the NED origin (SPEC §1): the
-estimate starts at r = 0. Attitude comes from the newest external attitude prior (MAVLink
-ATTITUDE_QUATERNION) when one arrived, else from the config's Euler angles.
+accuracy at most ``max_velocity_accuracy_mps``. The fix becomes the NED origin
+(``docs/conventions.md``): the estimate starts at r = 0. Attitude comes from the newest
+external attitude prior (MAVLink ATTITUDE_QUATERNION) when one arrived, else from the
+config's Euler angles.
 
 Items are duck-typed: a fix has ``lat_deg, lon_deg, alt_m, velocity_ned_mps, h_acc_m, v_acc_m,
 vel_acc_mps, fix_type``; an attitude prior has ``quaternion`` and ``sigma_rad``.

@@ -1,4 +1,4 @@
-"""The runtime pipeline: items in, one output per closed epoch out (SPEC §6.1). No I/O.
+"""The runtime pipeline: items in, one output per closed epoch out (``docs/daemon.md``). No I/O.
 
 ``Runtime.feed(items, now)`` takes what the sources polled (IMU samples, GNSS fixes, attitude
 priors, duck-typed, in stream order) and returns an :class:`Output` for every epoch they
@@ -18,10 +18,13 @@ Per epoch:
    converting the belief through its mean and covariance.
 4. The guard: a step that raises or leaves a non-finite or non-PD estimate re-initialises the
    filter from the last good estimate with the covariance × ``reinit_inflation``.
-5. Health: DEGRADED for an epoch with an overrun, a skipped update, a re-initialisation,
-   covariance repairs, rejected samples, source rejections, a gap, or fewer valid samples
-   than ``min_sample_fraction`` of the recent nominal count; else RUNNING. STALE while no
-   sample arrived for ``stale_timeout_s`` (host time), until samples return.
+5. Health: DEGRADED for an epoch with one of the :class:`~sinsd.runtime.counters.Reason` s
+   (an overrun, a skipped update, a re-initialisation, covariance repairs, rejected samples,
+   source rejections, a gap, or fewer valid samples than ``min_sample_fraction`` of the
+   recent nominal count); else RUNNING. STALE while no sample arrived for
+   ``stale_timeout_s`` (host time), until samples return.
+6. Counters: all in one :class:`~sinsd.runtime.counters.CounterSink` (``Runtime.counters``),
+   whose snapshot every output carries.
 
 Determinism: given the same items in the same order the outputs are identical (the
 particle filters' generator is seeded from ``settings.seed`` at initialisation), except for
@@ -33,15 +36,17 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from sinsd.filters import PARTICLE_FILTERS
+from sinsd.earth import DEFAULT_ORIGIN
 from sinsd.filters.base import Filter, FilterError
+from sinsd.filters.registry import FilterOptions, filter_entry
 from sinsd.models.paper import ModelParams, SinsModel, initial_state
+from sinsd.runtime.counters import CounterSink, Reason
 from sinsd.runtime.deadline import DeadlineMonitor
 from sinsd.runtime.epochs import Epoch, EpochBuilder
 from sinsd.runtime.guard import belief_problem, inflated
@@ -64,8 +69,7 @@ class Settings:
     on_overrun: str = "warn"
     budget_ms: float = 200.0
     rate_hz: float = 1.0
-    particles: int = 100
-    attitude_jitter: float | None = None  # mpf only; None = its default
+    filter_options: FilterOptions = field(default_factory=FilterOptions)
     seed: int = 0
     sensor: SensorErrors = field(default_factory=SensorErrors)
     q_accel: float = ModelParams.q_accel
@@ -73,7 +77,7 @@ class Settings:
     obs_floor: tuple[float, ...] = (5e-5,) * 3 + (5e-5,) * 3  # SD floor [accel, gyro]
     init_mode: str = "config"
     config_ic: InitialConditions = field(default_factory=lambda: InitialConditions(
-        56.47, 84.95, 150.0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (3.0, 3.0, 5.0),
+        *DEFAULT_ORIGIN, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (3.0, 3.0, 5.0),
         (0.1, 0.1, 0.1), (math.radians(1.0),) * 3))
     min_accuracy_m: float = 5.0
     max_velocity_accuracy_mps: float = 0.5
@@ -83,29 +87,18 @@ class Settings:
     min_sample_fraction: float = 0.9
     reinit_inflation: float = 10.0
 
+    def __post_init__(self) -> None:
+        filter_entry(self.kind)
+        filter_entry(self.fallback)
+
 
 FilterFactory = Callable[[str, SinsModel, Settings], Filter]
 
 
 def default_filter_factory(name: str, model: SinsModel, settings: Settings) -> Filter:
-    """``make_filter`` from the registry; particle filters get ``settings.particles``, the
-    ``mpf`` also ``settings.attitude_jitter``."""
-    from sinsd.filters import make_filter
-
-    if name not in PARTICLE_FILTERS:
-        return make_filter(name, model)
-    jitter = settings.attitude_jitter if name == "mpf" else None
-    return make_filter(name, model, particles=settings.particles, attitude_jitter=jitter)
-
-
-def check_filters(settings: Settings) -> None:
-    """Raise ValueError naming the key if a configured filter is not in this build."""
-    from sinsd.filters import FILTERS
-
-    for key, name in (("filter.kind", settings.kind), ("filter.fallback", settings.fallback)):
-        if name not in FILTERS and (key == "filter.kind" or settings.on_overrun == "fallback"):
-            raise ValueError(f"{key}: filter {name!r} is not available in this build; "
-                             f"available: {', '.join(FILTERS)}")
+    """Filter ``name`` from the registry with the options of ``settings.filter_options``
+    that it takes."""
+    return filter_entry(name).build(model, settings.filter_options.for_kind(name))
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,23 +124,28 @@ class Output:
     updated: bool
     closed_at: float
     counters: dict[str, int]
-    degraded: tuple[str, ...] = ()
+    degraded: tuple[Reason, ...] = ()
 
 
 class Runtime:
     """The pipeline's state between epochs (see the module docstring)."""
 
     def __init__(self, settings: Settings, *, clock: Callable[[], float],
-                 filter_factory: FilterFactory = default_filter_factory) -> None:
+                 filter_factory: FilterFactory = default_filter_factory,
+                 counters: CounterSink | None = None) -> None:
         self.settings = settings
         self.clock = clock
         self._factory = filter_factory
         self.builder = EpochBuilder(settings.rate_hz)
         self.initializer = self._make_initializer(settings)
         self.deadline = DeadlineMonitor(settings.budget_ms, settings.on_overrun, clock)
-        self.counters: dict[str, int] = dict.fromkeys(
-            ("epochs", "steps", "updates", "skipped_updates", "fallbacks", "reinits",
-             "repairs", "stale", "recoveries", "init"), 0)
+        self.counters = CounterSink() if counters is None else counters
+        self.counters.declare("epochs", "steps", "updates", "skipped_updates", "fallbacks",
+                              "reinits", "repairs", "stale", "recoveries", "init")
+        # Read at each snapshot: the builder and initializer may be replaced by reconfigure.
+        self.counters.attach(lambda: self.builder.counters)
+        self.counters.attach(lambda: self.initializer.counters)
+        self.counters.attach(lambda: {"overruns": self.deadline.overruns_total})
         self.state = WAIT_INIT
         self.model: SinsModel | None = None
         self.filter: Filter | None = None
@@ -162,7 +160,6 @@ class Runtime:
         self._epoch_base: int | None = None
         self._last_epoch = -1
         self._nis: float | None = None
-        self._source_counters: dict[str, int] = {}
         self._source_rejected_seen = 0
         self._started = clock()
         self._stale_reported: float | None = None
@@ -198,21 +195,16 @@ class Runtime:
             self.initializer = init
         model_changed = (new.sensor, new.q_accel, new.q_gyro) != (old.sensor, old.q_accel,
                                                                    old.q_gyro)
-        # A particle option rebuilds the filter only if the configured filter takes it.
-        particles_changed = new.kind in PARTICLE_FILTERS and new.particles != old.particles
-        jitter_changed = new.kind == "mpf" and new.attitude_jitter != old.attitude_jitter
+        # An option rebuilds the filter only if the configured filter takes it.
+        options_changed = (new.filter_options.for_kind(new.kind)
+                           != old.filter_options.for_kind(new.kind))
         if self.filter is not None and (model_changed or new.kind != old.kind
-                                        or particles_changed or jitter_changed):
+                                        or options_changed):
             x, P = self.filter.mean_cov(self.belief)
             if model_changed:
                 self.model = self._make_model(self.origin)
             self.filter = self._factory(new.kind, self.model, new)
             self.belief = self.filter.initialize(x, P, rng=self.rng)
-
-    def set_source_counters(self, counters: Mapping[str, int]) -> None:
-        """The sources' counters (flat, e.g. ``can.rejected.crc``), reported in health; new
-        ``.rejected.`` counts since the previous epoch make that epoch DEGRADED."""
-        self._source_counters = dict(counters)
 
     # --- items in --------------------------------------------------------------------------
     def feed(self, items: Iterable, now: float) -> list[Output]:
@@ -243,7 +235,7 @@ class Runtime:
             return None
         if self.state != STALE:
             self.state = STALE
-            self.counters["stale"] += 1
+            self.counters.inc("stale")
         elif self._stale_reported is not None and now - self._stale_reported < 1.0:
             return None
         self._stale_reported = now
@@ -261,25 +253,25 @@ class Runtime:
 
     def _on_epoch(self, ep: Epoch) -> Output:
         c = self.counters
-        c["epochs"] += 1
+        c.inc("epochs")
         if self.state == STALE:
-            c["recoveries"] += 1
+            c.inc("recoveries")
         number = self._epoch_number(ep)
-        reasons: list[str] = []
+        reasons: list[Reason] = []
         if not ep.partial and not ep.gap:
             self._recent.append(ep.count)
         nominal = max(self._recent) if self._recent else 0
         if ep.y is None:
-            reasons.append("no_samples")
+            reasons.append(Reason.NO_SAMPLES)
         elif not ep.partial and ep.count < self.settings.min_sample_fraction * nominal:
-            reasons.append("few_samples")
+            reasons.append(Reason.FEW_SAMPLES)
         if ep.rejected:
-            reasons.append("rejected_samples")
+            reasons.append(Reason.REJECTED_SAMPLES)
         if ep.gap or ep.partial:
-            reasons.append("gap")
-        src_rej = sum(v for k, v in self._source_counters.items() if ".rejected." in k)
+            reasons.append(Reason.GAP)
+        src_rej = c.rejections()
         if src_rej > self._source_rejected_seen:
-            reasons.append("source_rejections")
+            reasons.append(Reason.SOURCE_REJECTIONS)
         self._source_rejected_seen = src_rej
 
         if self.filter is None:
@@ -292,7 +284,7 @@ class Runtime:
 
     def _make_model(self, origin: tuple[float, float, float] | None) -> SinsModel:
         s = self.settings
-        lat, _, h = origin if origin is not None else (56.47, 0.0, 150.0)
+        lat, _, h = origin if origin is not None else DEFAULT_ORIGIN
         return SinsModel(ModelParams(lat0_rad=math.radians(lat), h0_m=h, sensor=s.sensor,
                                      q_accel=s.q_accel, q_gyro=s.q_gyro))
 
@@ -300,7 +292,7 @@ class Runtime:
         return self.model.obs_noise_cov(count, floor_sd=np.asarray(self.settings.obs_floor))
 
     def _initialise(self, ic: InitialConditions, ep: Epoch, number: int,
-                    reasons: list[str]) -> Output:
+                    reasons: list[Reason]) -> Output:
         s = self.settings
         self.origin = (ic.lat_deg, ic.lon_deg, ic.alt_m)
         self.model = self._make_model(self.origin)
@@ -310,14 +302,14 @@ class Runtime:
                                q=np.asarray(ic.q), y0=ep.y, pos_sd=np.asarray(ic.pos_sd),
                                vel_sd=np.asarray(ic.vel_sd), att_sd_rad=np.asarray(ic.att_sd_rad),
                                accel_sd=s.accel_sd_init, rate_sd=s.rate_sd_init)
-        self.counters["init"] += 1
+        self.counters.inc("init")
         self.belief = self.filter.initialize(x0, P0, rng=self.rng)
         self.t = ep.t_end
         self._good = (x0, P0, ep.t_end)
         self._pub = (x0, P0)
         return self._run_step(ep, number, reasons, predict=False)
 
-    def _step(self, ep: Epoch, number: int, reasons: list[str]) -> Output:
+    def _step(self, ep: Epoch, number: int, reasons: list[Reason]) -> Output:
         if ep.restart:
             # The time base changed: the estimate's time is meaningless on the new one.
             self._reinit("time_base", reasons)
@@ -327,18 +319,17 @@ class Runtime:
                                 reasons=reasons)
         return self._run_step(ep, number, reasons, predict=True)
 
-    def _reinit(self, reason: str, reasons: list[str]) -> None:
+    def _reinit(self, reason: str, reasons: list[Reason]) -> None:
         x, P, t = self._good
         x, P = inflated(x, P, self.settings.reinit_inflation)
         self.belief = self.filter.initialize(x, P, rng=self.rng)
         self.t = t
         self._pub = (x, P)
-        self.counters["reinits"] += 1
-        key = "reinits." + reason
-        self.counters[key] = self.counters.get(key, 0) + 1
-        reasons.append("reinit")
+        self.counters.inc("reinits")
+        self.counters.inc("reinits." + reason)
+        reasons.append(Reason.REINIT)
 
-    def _run_step(self, ep: Epoch, number: int, reasons: list[str], *, predict: bool
+    def _run_step(self, ep: Epoch, number: int, reasons: list[Reason], *, predict: bool
                   ) -> Output:
         c, s, f, dl = self.counters, self.settings, self.filter, self.deadline
         skip = s.on_overrun == "skip" and self._skip_next
@@ -363,10 +354,10 @@ class Runtime:
             problem = "filter_error"
             log.warning("filter %s failed at t=%.3f: %s", f.name, ep.t_end, exc)
         step_ms = dl.elapsed_ms(t0)
-        c["steps"] += 1
+        c.inc("steps")
         if skip and ep.y is not None:
-            c["skipped_updates"] += 1
-            reasons.append("skipped_update")
+            c.inc("skipped_updates")
+            reasons.append(Reason.SKIPPED_UPDATE)
             self._skip_next = False
         valid = True
         if problem is not None:
@@ -378,18 +369,18 @@ class Runtime:
             self._good = (x, P, ep.t_end)
             self._pub = (x, P)
             if updated:
-                c["updates"] += 1
+                c.inc("updates")
                 self._nis = float(diag.nis)
                 n_rep = sum(diag.repairs.values())
                 if n_rep:
-                    c["repairs"] += n_rep
+                    c.inc("repairs", n_rep)
                     for k, v in diag.repairs.items():
-                        c["repairs." + k] = c.get("repairs." + k, 0) + v
-                    reasons.append("repairs")
+                        c.inc("repairs." + k, v)
+                    reasons.append(Reason.REPAIRS)
         overrun = dl.record(step_ms)
         name = f.name
         if overrun:
-            reasons.append("overrun")
+            reasons.append(Reason.OVERRUN)
             if s.on_overrun == "skip":
                 self._skip_next = True
             elif s.on_overrun == "fallback" and f.name != s.fallback:
@@ -405,28 +396,19 @@ class Runtime:
         self.belief = new.initialize(x, P, rng=self.rng)
         log.warning("deadline overrun: falling back from %s to %s", self.filter.name, new.name)
         self.filter = new
-        self.counters["fallbacks"] += 1
+        self.counters.inc("fallbacks")
 
     # --- outputs ---------------------------------------------------------------------------
-    def all_counters(self) -> dict[str, int]:
-        out: dict[str, int] = {}
-        out.update(self.builder.counters)
-        out.update(self.initializer.counters)
-        out.update(self.counters)
-        out["overruns"] = self.deadline.overruns_total
-        out.update(self._source_counters)
-        return out
-
     def _output(self, kind: str, number: int, t: float, ep: Epoch | None, closed_at: float,
-                *, valid: bool = True, reasons: list[str] | None = None, step_ms: float = 0.0,
+                *, valid: bool = True, reasons: list[Reason] | None = None,
+                step_ms: float = 0.0,
                 overrun: bool = False, updated: bool = False,
                 filter_name: str | None = None) -> Output:
         reasons = list(dict.fromkeys(reasons or ()))
         if kind == "epoch" and self.filter is not None:
             self.state = DEGRADED if reasons else RUNNING
             for r in reasons:
-                key = "degraded." + r
-                self.counters[key] = self.counters.get(key, 0) + 1
+                self.counters.inc(f"degraded.{r}")
         x = P = None
         if self.filter is not None and kind == "epoch":
             x, P = self._pub
@@ -436,7 +418,7 @@ class Runtime:
                       x=x, P=P, origin=self.origin, samples=ep.count if ep is not None else 0,
                       nis=self._nis, step_ms=step_ms, budget_ms=self.deadline.budget_ms,
                       overrun=overrun, overruns_total=self.deadline.overruns_total,
-                      updated=updated, closed_at=closed_at, counters=self.all_counters(),
+                      updated=updated, closed_at=closed_at, counters=self.counters.snapshot(),
                       degraded=tuple(reasons))
 
 

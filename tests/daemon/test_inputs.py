@@ -33,12 +33,35 @@ def test_gnss_sim_needs_the_simulated_imu():
         make_sources(_cfg(imu={"source": "can"}, gnss={"source": "sim"}))
 
 
-def test_can_source_uses_the_block_reading_slcan_factory():
-    from drivers.slcan_bus import make_bus
+def test_slcan_bus_malformed_lines_reach_the_counters():
+    """The block-reading slcan bus serves ``interface = "sinsd_slcan"`` and its malformed
+    lines are counted with the sources' counters (so they reach health.counters)."""
+    import os
+    import tty
 
-    (_, src), = make_sources(_cfg(imu={"source": "can", "can": {"interface": "sinsd_slcan",
-                                                                  "channel": "/dev/null"}}))
-    assert src._factory is make_bus
+    from drivers.slcan_bus import BufferedSlcanBus
+    from sinsd.daemon.inputs import Inputs
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    try:
+        inp = Inputs.open(_cfg(imu={"source": "can", "can": {
+            "interface": "sinsd_slcan", "channel": os.ttyname(slave)}}))
+        try:
+            assert isinstance(inp.sources[0][1].bus, BufferedSlcanBus)
+            assert inp.counters()["imu.slcan.malformed"] == 0
+            os.read(master, 100)  # the opening sequence
+            os.write(master, b"nonsense\rt0A19ZZ\r")
+            for _ in range(20):
+                inp.poll(0.05)
+                if inp.counters()["imu.slcan.malformed"] == 2:
+                    break
+            assert inp.counters()["imu.slcan.malformed"] == 2
+        finally:
+            inp.close()
+    finally:
+        for fd in (master, slave):
+            os.close(fd)
 
 
 def test_replay_config_takes_gnss_from_a_tlog_or_the_config(tmp_path):

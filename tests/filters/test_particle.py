@@ -111,7 +111,8 @@ def test_registry_and_options() -> None:
     f = make_filter("pf", m, particles=123, resampling="residual", roughening=0.1)
     assert isinstance(f, PF) and f.particles == 123 and f.resampling == "residual"
     assert make_filter("mpf", m).particles == 100
-    assert make_filter("sckf", m, particles=5).name == "sckf"  # ignored by Kalman filters
+    with pytest.raises(ValueError, match="particles: filter 'sckf' does not take it"):
+        make_filter("sckf", m, particles=5)
     with pytest.raises(ValueError, match="mpf"):
         make_filter("nope", m)
     with pytest.raises(ValueError, match="systematic"):
@@ -427,8 +428,8 @@ def test_attitude_jitter_option() -> None:
     for bad in (-1.0, float("nan"), float("inf"), "x", "0.01", True):
         with pytest.raises(ValueError, match="attitude_jitter"):
             make_filter("mpf", m, attitude_jitter=bad)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="mpf only"):
-        make_filter("sckf", m, attitude_jitter=0.01)
+    with pytest.raises(ValueError, match="attitude_jitter: filter 'pf' does not take it"):
+        make_filter("pf", m, attitude_jitter=0.01)
 
 
 class _GeneralModel:

@@ -1,4 +1,4 @@
-"""Payload models (SPEC §6.2) and their committed JSON Schemas."""
+"""Payload models (docs/zenoh.md) and their committed JSON Schemas."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from sinsd.publish import payloads as P
 from sinsd.publish import schemas as S
 from tests.publish import samples
 
-SPEC_FIELDS = {
+TOPIC_FIELDS = {
     "pose": {"position_ned_m", "position_sigma_m", "lat_deg", "lon_deg", "alt_m",
              "velocity_ned_mps", "velocity_sigma_mps", "quaternion", "euler_deg", "valid"},
     "bias": {"accel_bias_mps2", "gyro_bias_radps", "accel_scale", "gyro_scale",
@@ -23,11 +23,11 @@ SPEC_FIELDS = {
 COMMON = {"schema", "t", "epoch", "filter"}
 
 
-@pytest.mark.parametrize("topic", list(SPEC_FIELDS))
+@pytest.mark.parametrize("topic", list(TOPIC_FIELDS))
 def test_wire_fields_are_the_contract(topic: str) -> None:
     payload = samples.ALL[topic](3)
     wire = json.loads(P.to_json(payload))
-    assert set(wire) == SPEC_FIELDS[topic] | COMMON
+    assert set(wire) == TOPIC_FIELDS[topic] | COMMON
     assert wire["schema"] == f"sinsd.{topic}/1"
     assert (wire["t"], wire["epoch"], wire["filter"]) == (3.0, 3, "sckf")
     assert next(iter(wire)) == "schema"
@@ -35,7 +35,7 @@ def test_wire_fields_are_the_contract(topic: str) -> None:
     assert P.TOPICS[topic] is type(payload)
 
 
-@pytest.mark.parametrize("topic", list(SPEC_FIELDS))
+@pytest.mark.parametrize("topic", list(TOPIC_FIELDS))
 def test_round_trip(topic: str) -> None:
     payload = samples.ALL[topic](7)
     assert P.parse_payload(P.to_json(payload)) == payload
@@ -95,11 +95,11 @@ def _schema(name: str) -> dict:
     return json.loads((S.SCHEMA_DIR / name).read_text(encoding="utf-8"))
 
 
-@pytest.mark.parametrize("topic", list(SPEC_FIELDS))
+@pytest.mark.parametrize("topic", list(TOPIC_FIELDS))
 def test_samples_validate_against_committed_schema(topic: str) -> None:
     schema = _schema(f"{topic}.json")
     assert S.validate(json.loads(P.to_json(samples.ALL[topic](4))), schema) == []
-    assert set(schema["required"]) == SPEC_FIELDS[topic] | COMMON
+    assert set(schema["required"]) == TOPIC_FIELDS[topic] | COMMON
 
 
 def test_status_validates_against_committed_schema() -> None:

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sinsd.earth import earth_rate_ned, normal_gravity
+from sinsd.earth import DEFAULT_ORIGIN, earth_rate_ned, normal_gravity
 from sinsd.filters import FilterError, make_filter
 from sinsd.sensors import TABLE1
 
@@ -36,9 +36,9 @@ class Sample:
 
 @dataclass(frozen=True)
 class Fix:
-    lat_deg: float = 56.47
-    lon_deg: float = 84.95
-    alt_m: float = 150.0
+    lat_deg: float = DEFAULT_ORIGIN.lat_deg
+    lon_deg: float = DEFAULT_ORIGIN.lon_deg
+    alt_m: float = DEFAULT_ORIGIN.alt_m
     velocity_ned_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
     h_acc_m: float = 1.5
     v_acc_m: float = 2.5
@@ -49,8 +49,8 @@ class Fix:
 
 def static_reading() -> np.ndarray:
     """Y of a level IMU at rest at Tomsk with Table 1 mean errors, [accel, gyro]."""
-    g = float(normal_gravity(math.radians(56.47), 150.0))
-    w = earth_rate_ned(math.radians(56.47))
+    g = float(normal_gravity(math.radians(DEFAULT_ORIGIN.lat_deg), DEFAULT_ORIGIN.alt_m))
+    w = earth_rate_ned(math.radians(DEFAULT_ORIGIN.lat_deg))
     s = TABLE1
     acc = (1 + s.accel_scale_mean) * np.array([0.0, 0.0, -g]) + s.accel_bias_mean
     gyr = (1 + s.gyro_scale_mean) * w + s.gyro_bias_mean

@@ -8,7 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sinsd.runtime import DEGRADED, RUNNING, STALE, WAIT_INIT, Runtime, Settings
+from drivers.samples import Counters
+from sinsd.earth import DEFAULT_ORIGIN
+from sinsd.filters.registry import FilterOptions
+from sinsd.runtime import DEGRADED, RUNNING, STALE, WAIT_INIT, Reason, Runtime, Settings
 from sinsd.state import R
 from tests.runtime.fakes import FakeClock, Fix, SlowFilter, samples
 
@@ -46,7 +49,7 @@ def test_config_init_runs_from_the_first_epoch_with_r_scaled_by_count():
     outs = feed_seconds(rt, clock, 0.0, 3.1)
     assert [o.epoch for o in outs] == list(range(6))
     assert outs[0].state == RUNNING and outs[0].valid
-    assert outs[0].origin == (56.47, 84.95, 150.0)
+    assert outs[0].origin == DEFAULT_ORIGIN
     assert np.isfinite(outs[-1].x).all()
     assert all(o.samples == 50 for o in outs)
     # R = per-sample variance / count (the floor is below it here)
@@ -68,7 +71,7 @@ def test_gnss_init_waits_for_a_good_3d_fix_and_takes_it_as_origin():
     clock.advance(0.1)
     rt.feed([Fix(fix_type=2), Fix(h_acc_m=10.0), Fix(h_acc_m=float("nan")),
              Fix(vel_acc_mps=5.0)], clock())
-    c = rt.all_counters()
+    c = rt.counters.snapshot()
     assert (c["gnss.rejected.not_3d"], c["gnss.rejected.accuracy"],
             c["gnss.rejected.velocity_accuracy"]) == (1, 2, 1)
     outs = feed_seconds(rt, clock, 1.1, 2.1)
@@ -158,12 +161,35 @@ def test_few_samples_and_source_rejections_degrade():
     kept = ss[:20] + ss[40:]  # 30 of 50 in epoch [2, 2.5)
     clock.advance(0.6)
     outs = rt.feed(kept, clock())
-    assert "few_samples" in outs[-1].degraded
-    rt.set_source_counters({"imu.can.rejected.crc": 3})
+    assert Reason.FEW_SAMPLES in outs[-1].degraded
+    src = Counters()
+    rt.counters.attach_source(lambda: src, prefix="imu.can.")
+    src.reject("crc", 3)
     outs = feed_seconds(rt, clock, 2.6, 3.6)
-    assert "source_rejections" in outs[0].degraded
+    assert Reason.SOURCE_REJECTIONS in outs[0].degraded
     assert outs[-1].state == RUNNING
     assert outs[-1].counters["imu.can.rejected.crc"] == 3
+
+
+def test_source_rejections_come_from_the_typed_total_not_key_names():
+    """A counter whose name merely contains ``.rejected.`` does not degrade an epoch; a
+    rejection counted by ``Counters.reject`` does, whatever its name after prefixing."""
+    rt, clock, _ = make()
+    feed_seconds(rt, clock, 0.0, 1.0)
+    src = Counters()
+    rt.counters.attach_source(lambda: src, prefix="gnss.")
+    src.inc("looks.rejected.like_one", 5)
+    outs = feed_seconds(rt, clock, 1.0, 2.0)
+    assert all(Reason.SOURCE_REJECTIONS not in o.degraded for o in outs)
+    assert outs[-1].counters["gnss.looks.rejected.like_one"] == 5
+    merged = Counters(())
+    merged.merge(src, prefix="x.")  # a merged copy keeps the typed total
+    src.reject("bad_data")
+    merged.merge(src, prefix="y.")
+    assert merged.rejections == 1
+    outs = feed_seconds(rt, clock, 2.0, 3.0)
+    assert Reason.SOURCE_REJECTIONS in outs[0].degraded
+    assert outs[-1].counters["degraded.source_rejections"] == 1
 
 
 def test_same_items_same_outputs_whatever_the_batching():
@@ -195,13 +221,20 @@ def test_reconfigure_rebuilds_only_for_options_the_filter_takes():
     rt, clock, made = make()
     feed_seconds(rt, clock, 0.0, 1.1)
     n = len(made)
-    rt.reconfigure(replace(rt.settings, particles=500, attitude_jitter=0.02))
+    rt.reconfigure(replace(rt.settings, filter_options=FilterOptions(particles=500,
+                                                                     attitude_jitter=0.02)))
     assert len(made) == n  # sckf: both ignored
     rt.reconfigure(replace(rt.settings, kind="mpf"))
     assert len(made) == n + 1 and made[-1].name == "mpf"
-    rt.reconfigure(replace(rt.settings, attitude_jitter=0.03))
+    rt.reconfigure(replace(rt.settings, filter_options=FilterOptions(particles=500,
+                                                                     attitude_jitter=0.03)))
     assert len(made) == n + 2
-    rt.reconfigure(replace(rt.settings, particles=200))
+    rt.reconfigure(replace(rt.settings, filter_options=FilterOptions(particles=200,
+                                                                     attitude_jitter=0.03)))
     assert len(made) == n + 3
+    rt.reconfigure(replace(rt.settings, kind="pf"))
+    assert len(made) == n + 4
+    rt.reconfigure(replace(rt.settings, filter_options=FilterOptions(particles=200)))
+    assert len(made) == n + 4  # pf takes no attitude_jitter
     rt.reconfigure(replace(rt.settings, budget_ms=100.0))
-    assert len(made) == n + 3
+    assert len(made) == n + 4

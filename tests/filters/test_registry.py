@@ -1,0 +1,49 @@
+"""The filter registry: one entry per kind, its options with defaults and validation."""
+
+from __future__ import annotations
+
+import inspect
+
+import pytest
+
+from sinsd.filters import FILTERS, OPTIONS, REGISTRY, FilterOptions, filter_entry, make_filter
+from sinsd.models.paper import SinsModel
+
+
+def test_every_kind_is_registered_with_the_options_its_constructor_takes() -> None:
+    assert list(REGISTRY) == ["ekf", "ukf", "ckf", "sckf", "pf", "mpf"] == list(FILTERS)
+    for name, entry in REGISTRY.items():
+        params = inspect.signature(entry.cls).parameters
+        assert set(entry.options) == set(OPTIONS) & set(params), name
+        for opt in entry.options:
+            assert params[opt].kind is inspect.Parameter.KEYWORD_ONLY
+
+
+def test_defaults_are_what_the_filter_gets_when_unset() -> None:
+    m = SinsModel()
+    for name in ("pf", "mpf"):
+        entry = REGISTRY[name]
+        f = make_filter(name, m)
+        for opt, default in entry.defaults.items():
+            assert getattr(f, opt) == default, (name, opt)
+    assert REGISTRY["pf"].default_particles == 1000 and REGISTRY["mpf"].default_particles == 100
+    assert REGISTRY["sckf"].default_particles is None
+
+
+def test_errors_name_the_option_and_the_allowed_values() -> None:
+    with pytest.raises(ValueError, match="expected one of: ekf, ukf, ckf, sckf, pf, mpf"):
+        filter_entry("kf")
+    with pytest.raises(ValueError, match="resampling: expected one of: systematic, stratified"):
+        FilterOptions(resampling="best")
+    with pytest.raises(ValueError, match=r"attitude_jitter: expected a number in \[0, 1\]"):
+        FilterOptions(attitude_jitter=1.5)
+    with pytest.raises(ValueError, match=r"particles: filter 'ekf' does not take it \(its "
+                                         r"options: none\)"):
+        make_filter("ekf", SinsModel(), particles=10)
+
+
+def test_options_for_a_kind_drop_what_it_does_not_take() -> None:
+    opts = FilterOptions(particles=50, roughening=0.1, attitude_jitter=0.02)
+    assert opts.for_kind("sckf") == {}
+    assert opts.for_kind("pf") == {"particles": 50, "resampling": None, "roughening": 0.1}
+    assert opts.for_kind("mpf")["attitude_jitter"] == 0.02
