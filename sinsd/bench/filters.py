@@ -24,7 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"comma-separated filter names (default {DEFAULT_FILTERS})")
     p.add_argument("--steps", type=int, default=300, help="timed steps per filter (>= 200)")
     p.add_argument("--particles", default="",
-                   help="particle counts for particle filters, e.g. 100,1000 (keys name@N)")
+                   help="particle counts for particle filters, e.g. 100,1000 (keys name@N; "
+                        "default: the filter's registry default)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--io", action="store_true",
                    help="also time the inputs and outputs: bridge frame decoding and MAVLink "
@@ -55,20 +56,17 @@ def machine_info() -> dict[str, object]:
 def time_filter(name: str, *, steps: int, particles: int | None, seed: int
                 ) -> dict[str, float]:
     """Median, p99 and spread (IQR) of the step time in ms for one filter."""
-    from sinsd.filters import FILTERS, make_filter
+    from sinsd.filters import make_filter
     from sinsd.models.paper import SinsModel
     from sinsd.sim.scenario import make_run
 
     model = SinsModel()
     rng = np.random.default_rng(seed)
     run = make_run(model, "circle", rng, duration_s=float(steps + WARMUP))
-    if name not in FILTERS:
-        raise SystemExit(f"sinsd bench: unknown filter {name!r}; expected one of: "
-                         f"{', '.join(FILTERS)}")
-    if particles is None:
-        f = make_filter(name, model)
-    else:
-        f = make_filter(name, model, particles=particles)  # type: ignore[call-arg]
+    try:
+        f = make_filter(name, model, particles=particles)
+    except ValueError as exc:
+        raise SystemExit(f"sinsd bench: {exc}") from None
     b = f.initialize(run.x0, run.P0, rng=rng)
     b, _ = f.update(b, run.y[0], run.R, rng=rng)
     times = []
@@ -82,10 +80,6 @@ def time_filter(name: str, *, steps: int, particles: int | None, seed: int
     q25, q50, q75, q99 = np.percentile(a, [25, 50, 75, 99])
     return {"median_ms": float(q50), "p99_ms": float(q99), "iqr_ms": float(q75 - q25),
             "steps": int(a.size)}
-
-
-def _takes_particles(name: str) -> bool:
-    return name in ("pf", "mpf")
 
 
 def run_daemon_benchmarks(args: argparse.Namespace) -> int:
@@ -117,7 +111,6 @@ def run_daemon_benchmarks(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     if args.daemon:
-        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
         return run_daemon_benchmarks(args)
     if args.steps < 200:
         raise SystemExit("sinsd bench: --steps must be >= 200")
@@ -127,12 +120,18 @@ def run(args: argparse.Namespace) -> int:
             raise SystemExit("sinsd bench: --no-filters goes with --io")
         print(json.dumps({"io": io, "machine": machine_info()}) if args.json else format_io(io))
         return 0
+    from sinsd.filters import filter_entry
+
     names = [n.strip() for n in args.filters.split(",") if n.strip()]
     counts = [int(c) for c in args.particles.split(",") if c.strip()] if args.particles else []
     results: dict[str, dict[str, float]] = {}
     for name in names:
-        if _takes_particles(name):
-            for n in counts or [100]:
+        try:
+            entry = filter_entry(name)
+        except ValueError as exc:
+            raise SystemExit(f"sinsd bench: {exc}") from None
+        if entry.takes("particles"):
+            for n in counts or [entry.default_particles]:
                 results[f"{name}@{n}"] = time_filter(name, steps=args.steps, particles=n,
                                                      seed=args.seed)
         else:

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
 
 from sinsd import __version__
+from sinsd.blas import default_single_thread
 
 # name -> (module, one-line help). Keep sorted by the order a user meets them.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -38,20 +38,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
-def _single_threaded_blas() -> None:
-    """Pin BLAS/OpenMP pools to one thread unless the user chose otherwise.
-
-    The filters work on 28 × 28 matrices and batched small products: on a 2-core flight
-    computer a second BLAS thread only contends with the daemon's own threads (measured
-    10–40× slower particle steps under load) and makes step times jittery. Set before numpy
-    is first imported, which is why it lives at the entry point and nowhere else.
-    """
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
-
-
 def main(argv: list[str] | None = None) -> int:
-    _single_threaded_blas()
+    default_single_thread()  # before numpy is first imported (sinsd.blas)
     argv = sys.argv[1:] if argv is None else argv
     command = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(command if command in COMMANDS else None)

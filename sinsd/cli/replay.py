@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from sinsd.cli.run import run_daemon, setup_logging, single_thread_blas
+from sinsd.cli.run import run_daemon, setup_logging
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -64,7 +64,6 @@ def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None):
 
 
 def run(args: argparse.Namespace) -> int:
-    single_thread_blas()
     from sinsd.config import ConfigError, load_config
 
     setup_logging(args.log_level)

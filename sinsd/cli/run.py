@@ -20,16 +20,6 @@ def open_estimates(path: str | None):
     return open(path, "w", encoding="utf-8") if path else None
 
 
-def single_thread_blas() -> None:
-    """One BLAS thread, unless the environment says otherwise. The daemon's matrices are
-    28 × 28 to 28 × 84: a threaded BLAS only adds contention with the input and Zenoh threads
-    (p99 step times several times the median on 2 cores). Must run before numpy is imported."""
-    import os
-
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
-
-
 def setup_logging(level: str) -> None:
     import logging
 
@@ -59,7 +49,6 @@ def run_daemon(cfg, args: argparse.Namespace, *, config_path) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    single_thread_blas()
     from sinsd.config import ConfigError, load_config
 
     setup_logging(args.log_level)

@@ -54,8 +54,7 @@ def run(args: argparse.Namespace) -> int:
         from sinsd.study.pipeline import run_pipeline
 
         summary = run_pipeline(config, args.out, workers=args.workers,
-                               particles=args.particles, explicit=args.filters is not None,
-                               t_start=t_start)
+                               particles=args.particles, t_start=t_start)
     except ValueError as e:
         print(f"sinsd study: {e}", file=sys.stderr)
         return 2

@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sinsd import quat
-from sinsd.earth import earth_rate_ned, normal_gravity, normal_gravity_dh
+from sinsd.earth import DEFAULT_ORIGIN, earth_rate_ned, normal_gravity, normal_gravity_dh
 from sinsd.sensors import SensorErrors, vec3
 from sinsd.state import BA, BW, N_OBS, N_STATE, SA, SW, A, Q, R, V, W
 
@@ -62,8 +62,8 @@ class ModelParams:
         below anything physical, and the estimate is renormalised every step.
     """
 
-    lat0_rad: float = math.radians(56.47)
-    h0_m: float = 150.0
+    lat0_rad: float = math.radians(DEFAULT_ORIGIN.lat_deg)
+    h0_m: float = DEFAULT_ORIGIN.alt_m
     sensor: SensorErrors = field(default_factory=SensorErrors)
     q_accel: float = 1e-4
     q_gyro: float = 1e-6

@@ -37,6 +37,9 @@ from drivers.bridge import (
     word14,
 )
 from drivers.samples import Counters, GnssFix, Item
+from sinsd.earth import DEFAULT_ORIGIN
+
+_LAT0, _LON0, _H0 = DEFAULT_ORIGIN
 
 CHUNK_SAMPLES = 256  # fixed generation chunk: results do not depend on how time is sliced
 FRAME_DTYPE = tuple[float, int, bytes]  # (sim time s, CAN id, data)
@@ -85,7 +88,7 @@ class SimBridge:
 
     def __init__(self, *, scenario: str = "circle", seed: int = 0, sensor=None,
                  scale: AdisScale | None = None, smpl_prd: int = 0x01,
-                 lat0_deg: float = 56.47, h0_m: float = 150.0, ctr0: int = 0,
+                 lat0_deg: float = _LAT0, h0_m: float = _H0, ctr0: int = 0,
                  time0_us: int = 0, temperature_c: float = 30.0, supply_v: float = 5.0,
                  bridge_flags: int = 0, diag_stat: int = 0, noise: bool = True,
                  faults: FaultPlan | None = None, keep_readings: bool = False) -> None:
@@ -232,8 +235,8 @@ class SimMavlink:
                  imu_message: str = "SCALED_IMU", imu_rate_hz: float = 100.0,
                  gnss_rate_hz: float = 5.0,
                  gnss_messages: tuple[str, ...] = ("GPS_RAW_INT", "GPS_INPUT"),
-                 att_rate_hz: float = 10.0, lat0_deg: float = 56.47, lon0_deg: float = 84.95,
-                 h0_m: float = 150.0, boot_offset_s: float = 10.0) -> None:
+                 att_rate_hz: float = 10.0, lat0_deg: float = _LAT0, lon0_deg: float = _LON0,
+                 h0_m: float = _H0, boot_offset_s: float = 10.0) -> None:
         from sinsd.sensors import TABLE1
         from sinsd.sim.imu import draw_errors
 
@@ -334,8 +337,8 @@ class SimSource:
 
     def __init__(self, *, scenario: str = "circle", seed: int = 0, speed: float | None = 1.0,
                  duration_s: float | None = None, sensor=None, scale: AdisScale | None = None,
-                 faults: FaultPlan | None = None, lat0_deg: float = 56.47,
-                 lon0_deg: float = 84.95, h0_m: float = 150.0, gnss: bool = True,
+                 faults: FaultPlan | None = None, lat0_deg: float = _LAT0,
+                 lon0_deg: float = _LON0, h0_m: float = _H0, gnss: bool = True,
                  gnss_period_s: float = 1.0, channel: str | None = None,
                  record_path: str | None = None, clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep) -> None:

@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_ivp
 
 from sinsd import quat
-from sinsd.earth import earth_rate_ned, normal_gravity
+from sinsd.earth import DEFAULT_ORIGIN, earth_rate_ned, normal_gravity
 from sinsd.state import N_STATE, A, Q, R, V, W
 
 Array = NDArray[np.float64]
@@ -81,8 +81,9 @@ SCENARIOS: dict[str, ScenarioSpec] = {
 }
 
 
-def trajectory(scenario: str, t: ArrayLike, *, lat0_rad: float = math.radians(56.47),
-               h0_m: float = 150.0) -> Truth:
+def trajectory(scenario: str, t: ArrayLike, *,
+               lat0_rad: float = math.radians(DEFAULT_ORIGIN.lat_deg),
+               h0_m: float = DEFAULT_ORIGIN.alt_m) -> Truth:
     """Evaluate scenario ``accel``, ``circle`` or ``static`` at times ``t`` (s, ≥ 0)."""
     try:
         spec = SCENARIOS[scenario]

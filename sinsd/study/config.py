@@ -15,6 +15,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from sinsd.earth import DEFAULT_ORIGIN
+from sinsd.filters.registry import REGISTRY
 from sinsd.models.paper import ModelParams
 from sinsd.sensors import TABLE1, TABLE2, SensorErrors
 from sinsd.sim.scenario import InitialSigmas
@@ -37,9 +39,8 @@ class StudyConfig:
     """Everything the study needs; units in the names (SI inside)."""
 
     scenarios: tuple[str, ...] = ("accel", "circle")
-    # Filters of the default study. Names that are not registered in sinsd.filters.FILTERS
-    # (the particle filters until their branch lands) are skipped and listed in the summary.
-    filters: tuple[str, ...] = ("ekf", "ukf", "ckf", "sckf", "pf", "mpf")
+    # Filters of the default study: every registered kind (sinsd.filters.REGISTRY).
+    filters: tuple[str, ...] = tuple(REGISTRY)
     # Particle counts per particle filter; an empty tuple means "the filter's default N".
     particles: dict[str, tuple[int, ...]] = field(
         default_factory=lambda: {"pf": (100,), "mpf": (100,)})
@@ -52,9 +53,9 @@ class StudyConfig:
         default_factory=lambda: {"table1": TABLE1, "table2": TABLE2})
     tau_scale_s: float = 3 * 3600.0
     tau_bias_s: float = 3 * 3600.0
-    lat_deg: float = 56.47
-    lon_deg: float = 84.95
-    h_m: float = 150.0
+    lat_deg: float = DEFAULT_ORIGIN.lat_deg
+    lon_deg: float = DEFAULT_ORIGIN.lon_deg
+    h_m: float = DEFAULT_ORIGIN.alt_m
     ic: InitialSigmas = field(default_factory=InitialSigmas)
     # Model tuning defaults are the model's own (one source of truth).
     q_accel: float = ModelParams.q_accel

@@ -28,7 +28,7 @@ def output_files(scenarios: tuple[str, ...]) -> list[str]:
 
 
 def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
-                 particles: tuple[int, ...] | None = None, explicit: bool = False,
+                 particles: tuple[int, ...] | None = None,
                  progress: bool | None = None, t_start: float | None = None) -> dict:
     """Run the study and write every output into ``out``; returns summary.json's content."""
     t0 = time.perf_counter() if t_start is None else t_start
@@ -36,8 +36,7 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()
-    specs, skipped = resolve_filters(config.filters, config.particles, particles,
-                                     explicit=explicit)
+    specs = resolve_filters(config.filters, config.particles, particles)
     if not specs:
         raise ValueError("no filter to run")
     t1 = time.perf_counter()
@@ -62,7 +61,6 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
         "scenarios": scen_json,
         "filters_run": [s.label for s in specs],
         "particles_override": list(particles) if particles else None,
-        "skipped_filters": skipped,
         "workers": workers,
         "load_average": [float(v) for v in load0],
         "timing_s": {"setup": t1 - t0, "runs_filters_references": t2 - t1,

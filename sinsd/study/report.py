@@ -233,9 +233,6 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
              f"in the workers, parent {summary['cpu_s']['parent']:.1f} s). Every filter and "
              "the baseline see the same truths, sensor errors, noises and initial "
              "conditions in a run (common random numbers).\n")
-    if summary.get("skipped_filters"):
-        L.append("Not registered in `sinsd.filters` and therefore not run: "
-                 + ", ".join(f"`{n}`" for n in summary["skipped_filters"]) + ".\n")
     L.append("**Definitions.** RMSE = sqrt(mean over the runs of |r̂ − r|²), 3-D, at the "
              f"last epoch (t = {T:g} s; the JSON key is `rmse_60s_m`). The paper's Table 3 "
              "reports the *experiment* (Table 2 sensor, 50 runs), not its simulation. "

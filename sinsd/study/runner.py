@@ -9,8 +9,6 @@ other filters or scenarios were selected. Worker functions are module-level (spa
 from __future__ import annotations
 
 import functools
-import inspect
-import sys
 import time
 import zlib
 from dataclasses import dataclass
@@ -19,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sinsd import quat
+from sinsd.filters import Filter, filter_entry, make_filter
 from sinsd.models.paper import ModelParams, SinsModel
 from sinsd.sim.scenario import MonteCarloRun, make_run
 from sinsd.study.config import StudyConfig
@@ -49,73 +48,25 @@ class FilterSpec:
     particles: int | None = None
 
 
-def takes_particles(name: str) -> bool:
-    """Whether filter ``name`` is built with a particle count (``particles=`` keyword)."""
-    from sinsd.filters import FILTERS
-
-    try:
-        return "particles" in inspect.signature(FILTERS[name]).parameters
-    except (TypeError, ValueError):
-        return False
-
-
-def default_particles(name: str) -> int | None:
-    """The particle filter's own default N (its ``particles`` keyword default)."""
-    from sinsd.filters import FILTERS
-
-    p = inspect.signature(FILTERS[name]).parameters.get("particles")
-    if p is not None and isinstance(p.default, int):
-        return p.default
-    for attr in ("default_particles", "particles"):
-        v = getattr(FILTERS[name], attr, None)
-        if isinstance(v, int):
-            return v
-    v = getattr(sys.modules.get(FILTERS[name].__module__), "DEFAULT_PARTICLES", None)
-    return v if isinstance(v, int) else None
-
-
 def resolve_filters(names: tuple[str, ...], config_particles: dict[str, tuple[int, ...]],
-                    particles_override: tuple[int, ...] | None, *, explicit: bool
-                    ) -> tuple[list[FilterSpec], list[str]]:
-    """Study rows for ``names``; returns (specs, skipped names).
-
-    An unregistered name is an error when the user named it (``explicit``) and is skipped
-    (and reported) when it comes from the default configuration.
-    """
-    from sinsd.filters import FILTERS
-
+                    particles_override: tuple[int, ...] | None) -> list[FilterSpec]:
+    """Study rows for ``names``: one per Kalman filter, one per N for a filter that takes
+    ``particles`` (N from ``particles_override``, else ``config_particles[name]``, else the
+    registry's default). An unregistered name raises ``ValueError`` naming the kinds."""
     specs: list[FilterSpec] = []
-    skipped: list[str] = []
     for name in names:
-        if name not in FILTERS:
-            if explicit:
-                raise ValueError(f"unknown filter {name!r}; registered: {', '.join(FILTERS)}")
-            skipped.append(name)
-            continue
-        if not takes_particles(name):
+        entry = filter_entry(name)
+        if not entry.takes("particles"):
             specs.append(FilterSpec(name, name))
             continue
-        counts = particles_override or config_particles.get(name) or ()
-        if not counts:
-            n = default_particles(name)
-            if n is None:
-                raise ValueError(f"filter {name!r} takes particles and has no default N; "
-                                 "give --particles")
-            counts = (n,)
+        counts = particles_override or config_particles.get(name) or (entry.default_particles,)
         specs.extend(FilterSpec(f"{name}@{n}", name, int(n)) for n in counts)
-    return specs, skipped
+    return specs
 
 
-def build_filter(spec: FilterSpec, model: SinsModel):
-    """The filter of ``spec``; a particle count goes through ``make_filter(..., particles=N)``
-    (or the class itself while ``make_filter`` does not take the keyword yet)."""
-    from sinsd.filters import FILTERS, PARTICLE_FILTERS, make_filter
-
-    if spec.particles is None:
-        return make_filter(spec.name, model)
-    if spec.name in PARTICLE_FILTERS:
-        return make_filter(spec.name, model, particles=spec.particles)
-    return FILTERS[spec.name](model, particles=spec.particles)  # another registered kind
+def build_filter(spec: FilterSpec, model: SinsModel) -> Filter:
+    """The filter of ``spec`` from the registry (``particles`` = the row's N)."""
+    return make_filter(spec.name, model, particles=spec.particles)
 
 
 # ------------------------------------------------------------------ runs and seeds

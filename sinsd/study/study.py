@@ -8,18 +8,16 @@ worker count: results are bit-identical for any ``workers``.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import multiprocessing as mp
-import os
 import sys
-from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
+from sinsd.blas import single_threaded
 from sinsd.models.paper import SinsModel
 from sinsd.sim.scenario import MonteCarloRun
 from sinsd.study import bounds
@@ -27,8 +25,6 @@ from sinsd.study.config import StudyConfig
 from sinsd.study.runner import FilterSpec, FilterTask, RunResult, make_runs, run_task
 
 Array = NDArray[np.float64]
-
-_BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 @dataclass
@@ -42,21 +38,6 @@ class ScenarioResult:
     observability: dict
     filters: dict[str, list[RunResult]] = field(default_factory=dict)
     filter_cpu_s: dict[str, float] = field(default_factory=dict)  # worker CPU per row
-
-
-@contextlib.contextmanager
-def _single_threaded_blas() -> Iterator[None]:
-    """Children inherit the environment at spawn: one BLAS thread per worker process."""
-    old = {k: os.environ.get(k) for k in _BLAS_ENV}
-    os.environ.update({k: "1" for k in _BLAS_ENV})
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def _tasks(config: StudyConfig, specs: list[FilterSpec], scenario: str,
@@ -94,7 +75,8 @@ def run_study(config: StudyConfig, specs: list[FilterSpec], *, workers: int = 2,
     from tqdm import tqdm
 
     bar = tqdm(total=total, unit="run", desc="study", disable=not progress, file=sys.stderr)
-    with _single_threaded_blas(), ProcessPoolExecutor(
+    # Children inherit the environment at spawn: one BLAS thread per worker process.
+    with single_threaded(), ProcessPoolExecutor(
             max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
         futures = {pool.submit(run_task, t): t for t in tasks}
         # The batched references run in the parent while the workers start and run.

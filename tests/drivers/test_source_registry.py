@@ -8,6 +8,7 @@ import pytest
 from drivers import SOURCES, get_source
 from drivers.can_source import CanBridgeSource
 from drivers.samples import Counters, GnssFix, ImuSample
+from sinsd.earth import DEFAULT_ORIGIN
 from sinsd.sim.bridge import SimBridge, SimSource
 
 
@@ -119,7 +120,7 @@ def test_sim_source_paced_by_injected_clock():
     imu = [s for s in items if isinstance(s, ImuSample)]
     fixes = [f for f in items if isinstance(f, GnssFix)]
     assert len(imu) == round(3.0 * 819.2)
-    assert len(fixes) == 3 and abs(fixes[0].lat_deg - 56.47) < 1e-3
+    assert len(fixes) == 3 and abs(fixes[0].lat_deg - DEFAULT_ORIGIN.lat_deg) < 1e-3
     assert isinstance(src.counters, Counters) and not src.counters.rejected
 
 

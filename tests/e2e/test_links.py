@@ -13,6 +13,7 @@ from drivers.bridge import BridgeDecoder
 from drivers.can_source import CanBridgeSource
 from drivers.mavlink import MavlinkSource
 from drivers.samples import GnssFix, ImuSample
+from sinsd.earth import DEFAULT_ORIGIN
 from sinsd.sim.bridge import SimBridge
 from tests.conftest import PYTHON
 
@@ -106,7 +107,7 @@ def test_mavlink_udp_unsigned(subprocess_env, tmp_path):
     assert len(imu) >= 150 and len(fixes) >= 10
     assert imu[0].source == "SCALED_IMU"
     assert np.all(np.diff([s.t_s for s in imu]) > 0)
-    assert abs(fixes[0].lat_deg - 56.47) < 1e-3 and fixes[0].fix_type == 3
+    assert abs(fixes[0].lat_deg - DEFAULT_ORIGIN.lat_deg) < 1e-3 and fixes[0].fix_type == 3
     assert not src.counters.rejected
     # what was recorded replays to the same samples
     from drivers.replay import ReplaySource

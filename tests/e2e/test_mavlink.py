@@ -13,6 +13,7 @@ import socket
 import numpy as np
 import pytest
 
+from sinsd.earth import DEFAULT_ORIGIN
 from sinsd.publish.payloads import TOPICS
 from tests.e2e.procs import (
     Notify,
@@ -91,7 +92,7 @@ def test_initialised_from_gnss_and_pose_inside_3_sigma_of_truth(run):
     assert len(poses) >= 10
     t_sim = np.array([p["t"] for p in poses]) - BOOT_OFFSET_S
     truth = trajectory("static", t_sim)
-    lat0, lon0 = math.radians(56.47), math.radians(84.95)
+    lat0, lon0 = math.radians(DEFAULT_ORIGIN.lat_deg), math.radians(DEFAULT_ORIGIN.lon_deg)
     for p, r_true in zip(poses, truth.r_ned, strict=True):
         r = geodetic_to_ned(math.radians(p["lat_deg"]), math.radians(p["lon_deg"]),
                             p["alt_m"], lat0, lon0, 150.0)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sinsd import cli, quat
-from sinsd.earth import earth_rate_ned, normal_gravity
+from sinsd.earth import DEFAULT_ORIGIN, earth_rate_ned, normal_gravity
 from sinsd.models.paper import SinsModel
 from sinsd.sensors import TABLE1
 from sinsd.sim.imu import draw_errors, gauss_markov_path, simulate_readings
@@ -20,7 +20,7 @@ from sinsd.sim.truth import trajectory
 def test_truth_satisfies_navigation_equations(scenario):
     """Central differences of the truth's velocity equal g + C(Q) f − 2 ω_ie × v, and of its
     quaternion ½ Ω(ω_nb) Q: the truth is the paper's eq. (1) with constant f_b, ω_nb."""
-    lat = np.radians(56.47)
+    lat = np.radians(DEFAULT_ORIGIN.lat_deg)  # trajectory()'s default
     t = np.linspace(1.0, 59.0, 30)
     h = 1e-3
     tr, tp, tm = (trajectory(scenario, tt) for tt in (t, t + h, t - h))

@@ -29,7 +29,7 @@ def study():
     config = dataclasses.replace(StudyConfig(), runs=M, duration_s=T, seed=11,
                                  filters=("ukf", "ckf", "sckf"))
     model = SinsModel(config.model_params())
-    specs, _ = resolve_filters(config.filters, {}, None, explicit=True)
+    specs = resolve_filters(config.filters, {}, None)
     results = run_study(config, specs, workers=2, progress=False)
     out = {}
     for scen, r in results.items():

@@ -1,5 +1,5 @@
-"""The study's configuration file and the filter rows (particle filters appear when
-registered, with '<name>@<N>' labels)."""
+"""The study's configuration file and the filter rows (from the filter registry; particle
+filters with '<name>@<N>' labels)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,9 @@ import re
 import numpy as np
 import pytest
 
-from sinsd import filters
-from sinsd.filters.sigma import CKF
+from sinsd.earth import DEFAULT_ORIGIN
+from sinsd.filters import PF, REGISTRY
+from sinsd.models.paper import SinsModel
 from sinsd.sensors import TABLE1, TABLE2
 from sinsd.study.config import DEFAULT_CONFIG_PATH, StudyConfig, load_config
 from sinsd.study.runner import build_filter, resolve_filters, run_seeds
@@ -58,51 +59,31 @@ def test_seeds_do_not_depend_on_the_selection():
         [s.generate_state(2).tolist() for s in sb]
 
 
-class FakePF(CKF):
-    """Stands in for a particle filter: takes ``particles`` like pf/mpf will."""
-
-    name = "fakepf"
-
-    def __init__(self, model, *, particles: int = 250) -> None:
-        super().__init__(model)
-        self.particles = particles
+def test_default_study_runs_every_registered_filter():
+    specs = resolve_filters(StudyConfig().filters, StudyConfig().particles, None)
+    assert [s.label for s in specs] == ["ekf", "ukf", "ckf", "sckf", "pf@100", "mpf@100"]
+    assert StudyConfig().filters == tuple(REGISTRY)
 
 
-@pytest.fixture
-def with_fake_pf(monkeypatch):
-    monkeypatch.setitem(filters.FILTERS, "fakepf", FakePF)
-    yield
-
-
-def test_default_study_skips_unregistered_particle_filters():
-    specs, skipped = resolve_filters(StudyConfig().filters, StudyConfig().particles, None,
-                                     explicit=False)
-    labels = [s.label for s in specs]
-    assert labels[:4] == ["ekf", "ukf", "ckf", "sckf"]
-    for name in ("pf", "mpf"):
-        if name in filters.FILTERS:
-            assert any(lbl.startswith(name + "@") for lbl in labels)
-        else:
-            assert name in skipped
-
-
-def test_particle_rows(with_fake_pf):
-    specs, _ = resolve_filters(("ekf", "fakepf"), {}, None, explicit=True)
-    assert [s.label for s in specs] == ["ekf", "fakepf@250"]  # the filter's default N
-    specs, _ = resolve_filters(("ekf", "fakepf"), {"fakepf": (100,)}, None, explicit=True)
-    assert [s.label for s in specs] == ["ekf", "fakepf@100"]
-    specs, _ = resolve_filters(("ekf", "fakepf"), {"fakepf": (100,)}, (10, 1000),
-                               explicit=True)
-    assert [s.label for s in specs] == ["ekf", "fakepf@10", "fakepf@1000"]
+def test_particle_rows_follow_the_registry():
+    specs = resolve_filters(("ekf", "pf", "mpf"), {}, None)
+    assert [s.label for s in specs] == [  # the registry's default N
+        "ekf", f"pf@{REGISTRY['pf'].default_particles}",
+        f"mpf@{REGISTRY['mpf'].default_particles}"]
+    specs = resolve_filters(("ekf", "mpf"), {"mpf": (50,)}, None)
+    assert [s.label for s in specs] == ["ekf", "mpf@50"]
+    specs = resolve_filters(("sckf", "pf"), {"pf": (50,)}, (10, 20))
+    assert [s.label for s in specs] == ["sckf", "pf@10", "pf@20"]
     from sinsd.models.paper import SinsModel
 
     f = build_filter(specs[2], SinsModel())
-    assert isinstance(f, FakePF) and f.particles == 1000
+    assert isinstance(f, PF) and f.particles == 20
+    assert build_filter(specs[0], SinsModel()).name == "sckf"
 
 
-def test_explicit_unknown_filter_raises():
-    with pytest.raises(ValueError, match="registered"):
-        resolve_filters(("ekf", "nosuch"), {}, None, explicit=True)
+def test_unknown_filter_raises_naming_the_registered_ones():
+    with pytest.raises(ValueError, match=r"nosuch.*expected one of: ekf, ukf, ckf, sckf, pf, mpf"):
+        resolve_filters(("ekf", "nosuch"), {}, None)
 
 
 def test_config_dict_is_json_ready():
@@ -111,28 +92,19 @@ def test_config_dict_is_json_ready():
     d = StudyConfig().to_dict()
     json.dumps(d, allow_nan=False)
     assert d["tables"]["table1"]["gyro_bias_sd"] == 0.003
-    assert np.isclose(d["lat_deg"], 56.47)
+    assert np.isclose(d["lat_deg"], DEFAULT_ORIGIN.lat_deg)
 
 
-def test_particle_filter_runs_through_the_worker_task(with_fake_pf):
+def test_particle_filter_runs_through_the_worker_task():
     """The worker entry point builds a '<name>@<N>' row and hands it a per-run generator."""
     import dataclasses
 
-    from sinsd.models.paper import SinsModel
     from sinsd.study.runner import FilterSpec, FilterTask, make_runs, run_task
 
     config = dataclasses.replace(StudyConfig(), runs=2, duration_s=3.0)
     runs = make_runs(config, SinsModel(config.model_params()), "accel")
-    seen = []
-
-    class Probe(FakePF):
-        def step(self, b, dt, y, R, *, rng=None):
-            seen.append(rng)
-            return super().step(b, dt, y, R, rng=rng)
-
-    filters.FILTERS["fakepf"] = Probe
-    spec = FilterSpec("fakepf@7", "fakepf", 7)
+    spec = FilterSpec("mpf@40", "mpf", 40)
     scen, label, res, _ = run_task(FilterTask(config, spec, "accel", (0, 1), tuple(runs)))
-    assert (scen, label) == ("accel", "fakepf@7")
+    assert (scen, label) == ("accel", "mpf@40")
     assert [r.failure for r in res] == [None, None]
-    assert all(isinstance(g, np.random.Generator) for g in seen)
+    assert all(r.ess is not None for r in res)  # particle diagnostics: it ran with particles

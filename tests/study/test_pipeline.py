@@ -91,10 +91,10 @@ def test_every_output_file_and_field(cli_study):
 
 def test_workers_invariance_and_seed_reproducibility(cli_study, small_config, tmp_path):
     ref = json.loads((cli_study / "summary.json").read_text())
-    one = run_pipeline(small_config, tmp_path / "w1", workers=1, explicit=True)
+    one = run_pipeline(small_config, tmp_path / "w1", workers=1)
     assert _numbers(one) == _numbers(ref)  # bit-identical: 1 worker vs 2 workers
     other = run_pipeline(dataclasses.replace(small_config, seed=8), tmp_path / "s8",
-                         workers=2, explicit=True)
+                         workers=2)
     a = ref["scenarios"]["accel"]["filters"]["ckf"]["rmse_60s_m"]
     assert other["scenarios"]["accel"]["filters"]["ckf"]["rmse_60s_m"] != a
 
