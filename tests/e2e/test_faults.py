@@ -62,6 +62,9 @@ def test_bad_frames_of_every_kind_are_counted(run):
     assert c["imu.can.rejected.unpaired"] + c["imu.can.rejected.partner_rejected"] > 0
     assert c["imu.can.flagged.alarm"] > 0 and c["rejected.flagged"] > 0  # EA-bit samples
     assert c["degraded.source_rejections"] > 0
+    # every counter that exists is in health: the slcan bus's and the publisher's too
+    assert c["imu.slcan.malformed"] >= 0
+    assert c["publish.published"] > 0 and c["publish.dropped"] >= 0 and c["publish.errors"] >= 0
     assert run["rc"] == 0 and run["took"] < 2.0
 
 
