@@ -233,9 +233,6 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
              f"in the workers, parent {summary['cpu_s']['parent']:.1f} s). Every filter and "
              "the baseline see the same truths, sensor errors, noises and initial "
              "conditions in a run (common random numbers).\n")
-    if summary.get("skipped_filters"):
-        L.append("Not registered in `sinsd.filters` and therefore not run: "
-                 + ", ".join(f"`{n}`" for n in summary["skipped_filters"]) + ".\n")
     L.append("**Definitions.** RMSE = sqrt(mean over the runs of |r̂ − r|²), 3-D, at the "
              f"last epoch (t = {T:g} s; JSON keys `rmse_final_m` at `t_final_s`; "
              "`rmse_60s_m` is the RMSE at t = 60 s, the time of the paper's Table 3, and "
