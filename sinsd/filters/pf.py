@@ -14,11 +14,12 @@ innovation is y − Σ wᵢ h(xᵢ⁻) under the predicted weights, with covaria
 Σ wᵢ (h(xᵢ⁻) − ŷ)(h(xᵢ⁻) − ŷ)ᵀ + R.
 
 Particles are stored component-first, ``xt`` of shape (n, N) with one contiguous row per
-state component (the model's ``*_components`` primitives work on rows; models without them,
-such as the linear-Gaussian reference, go through their (N, n) methods). On the 28-state
-model the filter collapses (SPEC §2): the 6-D IMU observation is far sharper than the
-one-step prior on a and ω, so ESS ≈ 1 for any affordable N. It is here as the paper's
-baseline; :mod:`sinsd.filters.mpf` is the particle filter that works on this model.
+state component; the model is reached through :mod:`sinsd.filters.pf_kernels` (the model's
+fast row-arithmetic kernels where declared, its reference methods otherwise). On the
+28-state model the filter collapses (docs/filters.md): the 6-D IMU observation is far
+sharper than the one-step prior on a and ω, so ESS ≈ 1 for any affordable N. It is here as
+the paper's baseline; :mod:`sinsd.filters.mpf` is the particle filter that works on this
+model.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import scipy.linalg as sla
 
 from sinsd.filters.base import Array, Filter, FilterError, StateSpaceModel, StepDiagnostics
 from sinsd.filters.linalg import safe_cholesky, symmetrize
+from sinsd.filters.pf_kernels import kernels_for
 from sinsd.filters.resampling import (
     effective_sample_size,
     get_resampler,
@@ -40,7 +42,7 @@ from sinsd.filters.resampling import (
 )
 
 DEFAULT_PARTICLES = 1000
-# Resample when ESS < ESS_FRACTION · N (SPEC §3).
+# Resample when ESS < ESS_FRACTION · N.
 ESS_FRACTION = 0.5
 
 
@@ -105,8 +107,41 @@ def innovation_stats(yt: Array, w: Array, y: Array, R: Array
     return nu, S, float(nu @ sla.cho_solve(cS, nu, check_finite=False))
 
 
+class WeightedBelief:
+    """What the particle filters' beliefs share: normalised ``log_weights`` (N,), the
+    ``estimate`` (mean, cov) an update stored before resampling, the model's ``normalize``
+    for a mean computed here, and :meth:`_sample_moments` (the belief's own mean and
+    covariance) behind ``mean``/``cov`` when no estimate was stored."""
+
+    log_weights: Array
+    estimate: tuple[Array, Array] | None
+    normalize: Callable[[Array], Array] | None
+
+    @property
+    def weights(self) -> Array:
+        return np.exp(self.log_weights)
+
+    def _sample_moments(self) -> tuple[Array, Array]:
+        raise NotImplementedError
+
+    @cached_property
+    def _moments(self) -> tuple[Array, Array]:
+        if self.estimate is not None:
+            return self.estimate
+        m, P = self._sample_moments()
+        return (m if self.normalize is None else self.normalize(m)), P
+
+    @property
+    def mean(self) -> Array:
+        return self._moments[0]
+
+    @property
+    def cov(self) -> Array:
+        return self._moments[1]
+
+
 @dataclass(frozen=True, eq=False)
-class ParticleBelief:
+class ParticleBelief(WeightedBelief):
     """Weighted particles: ``xt`` (n, N) component-first, ``log_weights`` (N,) normalised.
 
     ``particles`` is the (N, n) view. ``mean``/``cov`` come from ``estimate`` when the
@@ -122,24 +157,8 @@ class ParticleBelief:
     def particles(self) -> Array:
         return self.xt.T
 
-    @property
-    def weights(self) -> Array:
-        return np.exp(self.log_weights)
-
-    @cached_property
-    def _moments(self) -> tuple[Array, Array]:
-        if self.estimate is not None:
-            return self.estimate
-        m, P = weighted_moments(self.xt, self.weights)
-        return (m if self.normalize is None else self.normalize(m)), P
-
-    @property
-    def mean(self) -> Array:
-        return self._moments[0]
-
-    @property
-    def cov(self) -> Array:
-        return self._moments[1]
+    def _sample_moments(self) -> tuple[Array, Array]:
+        return weighted_moments(self.xt, self.weights)
 
 
 class PF(Filter):
@@ -154,26 +173,7 @@ class PF(Filter):
         self.resampling = resampling
         self._resample = get_resampler(resampling)
         self.roughening = check_roughening(roughening)
-        # Component-first fast path when the model offers it (SinsModel does).
-        self._prop_c = getattr(model, "propagate_components", None)
-        self._noise_c = getattr(model, "sample_process_noise_components", None)
-        self._obs_c = getattr(model, "observe_components", None)
-
-    # ------------------------------------------------------------------ model adapters
-    def _propagate(self, xt: Array, dt: float) -> Array:
-        if self._prop_c is not None:
-            return self._prop_c(xt, dt)
-        return np.ascontiguousarray(np.asarray(self.model.propagate(xt.T, dt)).T)
-
-    def _noise(self, xt: Array, dt: float, rng: np.random.Generator) -> Array:
-        if self._noise_c is not None:
-            return self._noise_c(xt, dt, rng)
-        return np.asarray(self.model.sample_process_noise(xt.T, dt, rng)).T
-
-    def _observe(self, xt: Array) -> Array:
-        if self._obs_c is not None:
-            return self._obs_c(xt)
-        return np.ascontiguousarray(np.asarray(self.model.observe(xt.T)).T)
+        self._kernels = kernels_for(model)
 
     def _normalize(self, xt: Array) -> Array:
         self.model.normalize(xt.T)  # in place through the (N, n) view
@@ -198,8 +198,8 @@ class PF(Filter):
                 rng: np.random.Generator | None = None) -> ParticleBelief:
         rng = require_rng(rng, self.name)
         xt = belief.xt
-        out = self._propagate(xt, dt)
-        out += self._noise(xt, dt, rng)  # Q_d evaluated at the pre-propagation particle
+        out = self._kernels.propagate(xt, dt)
+        out += self._kernels.noise(xt, dt, rng)  # Q_d evaluated at the pre-propagation particle
         return ParticleBelief(self._normalize(out), belief.log_weights,
                               normalize=self.model.normalize)
 
@@ -208,7 +208,7 @@ class PF(Filter):
                ) -> tuple[ParticleBelief, StepDiagnostics]:
         rng = require_rng(rng, self.name)
         xt, lw = belief.xt, belief.log_weights
-        yt = self._observe(xt)
+        yt = self._kernels.observe(xt)
         w_prior = np.exp(lw)
         nu, S, nis = innovation_stats(yt, w_prior, y, R)
         LR = np.linalg.cholesky(np.asarray(R, float))

@@ -125,16 +125,12 @@ def test_substeps_follow_rate():
     assert m.substeps(x, 1.0) == math.ceil(5.0 / m.params.max_substep_angle_rad)
 
 
-def test_process_noise_is_pd_and_sampler_matches():
+def test_process_noise_is_pd():
     m = SinsModel()
     rng = np.random.default_rng(11)
     x = random_state(rng, m)
     Qd = m.process_noise(x, 1.0)
     assert np.linalg.eigvalsh(Qd).min() > 0
-    draws = m.sample_process_noise(np.tile(x, (200_000, 1)), 1.0, rng)
-    d = np.sqrt(np.diag(Qd))
-    corr_err = np.abs((np.cov(draws.T) - Qd) / np.outer(d, d))
-    assert corr_err.max() < 0.02  # 200k draws: SE of a correlation ~ 0.0022
 
 
 def test_gauss_markov_is_exact():

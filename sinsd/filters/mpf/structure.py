@@ -1,0 +1,54 @@
+"""Which model structures the MPF knows: a model type declared in :data:`STRUCTURES` gets
+its structured predict and proposal; any other model takes the MPF's general path (full F,
+G, H through the model's reference methods)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import numpy as np
+
+from sinsd.filters.base import Array
+from sinsd.filters.mpf.belief import Joint
+from sinsd.filters.mpf.moves import AttitudeJitter
+from sinsd.filters.mpf.paper import PaperStructure, Proposal
+from sinsd.filters.mpf.partition import Partition
+from sinsd.models.paper import SinsModel
+
+
+class Structure(Protocol):
+    """What a model structure offers the MPF (see :class:`PaperStructure`)."""
+
+    @property
+    def partition(self) -> Partition:
+        """The partition the structure is written for (and the MPF's default)."""
+        ...
+
+    def static_prior(self) -> tuple[Array, Array, Array]:
+        """(indices, mean, SD) of the states with a known stationary prior."""
+        ...
+
+    def predict(self, X: Array, P: Array, dt: float, jitter: AttitudeJitter
+                ) -> tuple[Array, Joint] | None:
+        """(X⁺, joint covariances in blocks), or None to use the general path."""
+        ...
+
+    def propose(self, m: Array, jt: Any, y: Array, R: Array, rng: np.random.Generator,
+                repairs: dict[str, int]) -> Proposal | None:
+        """The proposal from the joint ``jt`` this structure's predict made, or None."""
+        ...
+
+    def whitened_update(self, X: Array, P: Array, nu: Array, R: Array
+                        ) -> tuple[Array, Array, Array]:
+        """(S, L_S, L_S⁻¹ [ν, C P]) of the per-particle KF update."""
+        ...
+
+
+STRUCTURES: dict[type, Callable[[Any], Structure]] = {SinsModel: PaperStructure}
+
+
+def structure_for(model: object) -> Structure | None:
+    """The structure :data:`STRUCTURES` declares for the model's type, or None."""
+    make = STRUCTURES.get(type(model))
+    return None if make is None else make(model)
