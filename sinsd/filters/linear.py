@@ -41,6 +41,10 @@ class LinearGaussianModel:
     def process_noise_factor(self, x: Array, dt: float) -> Array:
         return self.G
 
+    def sample_process_noise(self, X: Array, dt: float, rng: np.random.Generator) -> Array:
+        X = np.atleast_2d(X)
+        return rng.standard_normal((X.shape[0], self.G.shape[1])) @ self.G.T
+
     @staticmethod
     def normalize(x: Array) -> Array:
         return x
