@@ -24,6 +24,21 @@ def _run_filter(f, run, seed: int):
     return b
 
 
+def _final_moments(f, x0, P0, ys, R, seeds) -> tuple[np.ndarray, np.ndarray, list]:
+    """Final (means, covariances) of one run of filter f over ``ys`` per seed, and every
+    step's ESS."""
+    means, covs, ess = [], [], []
+    for seed in seeds:
+        g = np.random.default_rng(seed)
+        b = f.initialize(x0, P0, rng=g)
+        for yk in ys:
+            b, d = f.step(b, 1.0, yk, R, rng=g)
+            ess.append(d.ess)
+        means.append(b.mean)
+        covs.append(b.cov)
+    return np.array(means), np.array(covs), ess
+
+
 def _cv_model() -> tuple[LinearGaussianModel, np.ndarray, np.ndarray, np.ndarray]:
     F = np.array([[1.0, 1.0], [0.0, 1.0]])
     Qd = 0.05 * np.array([[1 / 3, 1 / 2], [1 / 2, 1.0]])
@@ -43,16 +58,8 @@ def test_pf_matches_kalman_filter_mean() -> None:
     for yk in ys:
         xk, Pk = kalman_step(xk, Pk, model.F, Qd, H, R, yk)
     f = make_filter("pf", model, particles=10_000)
-    means, covs = [], []
-    for seed in range(8):
-        g = np.random.default_rng(100 + seed)
-        b = f.initialize(x0, P0, rng=g)
-        for yk in ys:
-            b, d = f.step(b, 1.0, yk, R, rng=g)
-            assert d.ess is not None and 1.0 <= d.ess <= 10_000
-        means.append(b.mean)
-        covs.append(b.cov)
-    means = np.array(means)
+    means, covs, ess = _final_moments(f, x0, P0, ys, R, range(100, 108))
+    assert all(e is not None and 1.0 <= e <= 10_000 for e in ess)
     se = means.std(axis=0, ddof=1)  # Monte Carlo SE of one PF run
     assert np.all(np.abs(means.mean(axis=0) - xk) < 3 * se / np.sqrt(len(means)))
     assert np.all(np.abs(means - xk) < 3 * se + 1e-12)
@@ -70,15 +77,7 @@ def test_mpf_on_coupled_linear_model_matches_kf() -> None:
     for yk in ys:
         xk, Pk = kalman_step(xk, Pk, F, Qd, H, R2, yk)
     f = MPF(model, particles=2000, partition=PART, roughening=0.0)
-    means, covs = [], []
-    for seed in range(6):
-        g = np.random.default_rng(50 + seed)
-        b = f.initialize(x0, P0, rng=g)
-        for yk in ys:
-            b, _ = f.step(b, 1.0, yk, R2, rng=g)
-        means.append(b.mean)
-        covs.append(b.cov)
-    means = np.array(means)
+    means, covs, _ = _final_moments(f, x0, P0, ys, R2, range(50, 56))
     se = means.std(axis=0, ddof=1)
     assert np.all(np.abs(means.mean(axis=0) - xk) < 3 * se / np.sqrt(len(means)) + 1e-12)
     assert np.all(se < 0.05 * np.sqrt(np.diag(Pk)))
