@@ -22,14 +22,10 @@ def dcm(q: ArrayLike) -> NDArray:
 
 
 def rotate(q: NDArray, v: NDArray) -> NDArray:
-    """C(Q) v for batched ``q (..., 4)`` and ``v (..., 3)`` without forming C (same algebra)."""
-    q0, q1, q2, q3 = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    """C(Q) v for batched ``q (..., 4)`` and ``v (..., 3)``: row i is Σⱼ C_ij v_j."""
+    C = dcm(q)
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack([
-        (q0*q0 + q1*q1 - q2*q2 - q3*q3)*x + 2*(q1*q2 - q0*q3)*y + 2*(q1*q3 + q0*q2)*z,
-        2*(q1*q2 + q0*q3)*x + (q0*q0 - q1*q1 + q2*q2 - q3*q3)*y + 2*(q2*q3 - q0*q1)*z,
-        2*(q1*q3 - q0*q2)*x + 2*(q2*q3 + q0*q1)*y + (q0*q0 - q1*q1 - q2*q2 + q3*q3)*z,
-    ], -1)
+    return np.stack([C[..., i, 0]*x + C[..., i, 1]*y + C[..., i, 2]*z for i in range(3)], -1)
 
 
 def rotate_t(q: NDArray, v: NDArray) -> NDArray:

@@ -1,45 +1,31 @@
-"""The filter interface shared by every filter (SPEC §3).
+"""The filter interface shared by every filter.
 
-Filters hold configuration only; a *belief* (mean and covariance, or a factor, or particles)
-is a value passed in and returned (STYLE lesson 1). Every ``update`` returns the diagnostics
-of SPEC §3: innovation, its covariance, NIS, the smallest diagonal element of the
-covariance's triangular factor, repair counts and, for particle filters, the ESS.
+Filters hold configuration and a :class:`sinsd.models.base.Model`; a *belief* (mean and
+covariance, or a factor, or particles) is a value passed in and returned, never stored.
+Covariances live in the model's tangent space (``model.dim``); means are states
+(``model.n``). Every ``update`` returns :class:`StepDiagnostics`: innovation, its covariance,
+NIS, the smallest diagonal element of the covariance's triangular factor, the repairs counted
+in that step and, for particle filters, the ESS (``docs/filters.md``).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import ClassVar, Protocol
+from typing import ClassVar
 
 import numpy as np
-from numpy.typing import NDArray
 
-Array = NDArray[np.float64]
+from sinsd.filters.linalg import Array, FilterError, safe_cholesky, symmetrize
+from sinsd.models.base import Model
 
-
-class FilterError(RuntimeError):
-    """A filter cannot continue: non-finite numbers or a covariance beyond repair."""
-
-
-class StateSpaceModel(Protocol):
-    """What a filter needs of a model; :class:`sinsd.models.paper.SinsModel` is the real one."""
-
-    n: int
-
-    def propagate(self, x: Array, dt: float) -> Array: ...
-    def propagate_jacobian(self, x: Array, dt: float) -> tuple[Array, Array]: ...
-    def observe(self, x: Array) -> Array: ...
-    def observe_jacobian(self, x: Array) -> Array: ...
-    def process_noise_factor(self, x: Array, dt: float) -> Array: ...
-    def sample_process_noise(self, X: Array, dt: float, rng: np.random.Generator
-                             ) -> Array: ...
-    def normalize(self, x: Array) -> Array: ...
+# The name the particle filters and the registry type their model with.
+StateSpaceModel = Model
 
 
 @dataclass(frozen=True, slots=True)
 class Gaussian:
-    """Mean ``x`` (n,) and covariance ``P`` (n, n); ``L`` caches a lower factor of P."""
+    """Mean ``x`` (n,) and covariance ``P`` (dim, dim); ``L`` caches a lower factor of P."""
 
     x: Array
     P: Array
@@ -56,10 +42,10 @@ class Gaussian:
 
 @dataclass(frozen=True, slots=True)
 class StepDiagnostics:
-    """What one update reports (SPEC §3; STYLE lesson 8)."""
+    """What one update reports."""
 
-    innovation: Array  # y − ŷ, (6,)
-    innovation_cov: Array  # S, (6, 6)
+    innovation: Array  # y − ŷ, (n_obs,)
+    innovation_cov: Array  # S, (n_obs, n_obs)
     nis: float  # νᵀ S⁻¹ ν
     min_factor_diag: float  # smallest diagonal of the posterior covariance's lower factor
     repairs: dict[str, int] = field(default_factory=dict)  # this step's repairs by kind
@@ -71,13 +57,21 @@ class Filter(ABC):
 
     name: ClassVar[str]
 
-    def __init__(self, model: StateSpaceModel) -> None:
+    def __init__(self, model: Model) -> None:
         self.model = model
 
-    @abstractmethod
     def initialize(self, x0: Array, P0: Array, *, rng: np.random.Generator | None = None
                    ) -> object:
-        """Belief from a mean and covariance."""
+        """Belief from a mean x0 (n,) and covariance P0 (dim, dim): P0 symmetrised and
+        factored (:func:`sinsd.filters.linalg.safe_cholesky`, repairs allowed), x0 projected
+        onto the manifold; the belief type is :meth:`_belief`'s."""
+        repairs: dict[str, int] = {}
+        L, P = safe_cholesky(symmetrize(np.asarray(P0, float), repairs), repairs)
+        return self._belief(self.model.normalize(np.asarray(x0, float).copy()), P, L)
+
+    def _belief(self, x: Array, P: Array, L: Array) -> object:
+        """The filter's belief for mean x, covariance P = L Lᵀ (default :class:`Gaussian`)."""
+        return Gaussian(x, P, L)
 
     @abstractmethod
     def predict(self, belief: object, dt: float, *, rng: np.random.Generator | None = None
@@ -98,3 +92,6 @@ class Filter(ABC):
     def mean_cov(belief: object) -> tuple[Array, Array]:
         """(mean, covariance) of any belief."""
         return belief.mean, belief.cov  # type: ignore[attr-defined]
+
+
+__all__ = ["Array", "Filter", "FilterError", "Gaussian", "StateSpaceModel", "StepDiagnostics"]

@@ -1,8 +1,10 @@
 """Extended Kalman filter (Sage & Melsa) with analytic Jacobians and the Joseph-form update.
 
-Predict:  x⁻ = f(x),  P⁻ = F P Fᵀ + G Gᵀ          (F: exact Jacobian of the one-epoch map)
-Update:   S = H P⁻ Hᵀ + R,  K = P⁻ Hᵀ S⁻¹,  x = x⁻ + K ν,
-          P = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ       (Joseph form: PSD for any K)
+On the model's tangent space (``docs/filters.md``)::
+
+    predict:  x⁻ = f(x),  P⁻ = F P Fᵀ + G Gᵀ       (F: exact Jacobian of the one-epoch map)
+    update:   ν = y − h(x⁻),  S = H P⁻ Hᵀ + R,  K = P⁻ Hᵀ S⁻¹,  x = x⁻ ⊕ K ν,
+              P = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ    (Joseph form: PSD for any K)
 """
 
 from __future__ import annotations
@@ -16,12 +18,6 @@ from sinsd.filters.linalg import min_diag, safe_cholesky, symmetrize
 
 class EKF(Filter):
     name = "ekf"
-
-    def initialize(self, x0: Array, P0: Array, *, rng: np.random.Generator | None = None
-                   ) -> Gaussian:
-        repairs: dict[str, int] = {}
-        L, P = safe_cholesky(symmetrize(np.asarray(P0, float), repairs), repairs)
-        return Gaussian(self.model.normalize(np.asarray(x0, float).copy()), P, L)
 
     def predict(self, belief: Gaussian, dt: float, *, rng: np.random.Generator | None = None
                 ) -> Gaussian:
@@ -40,9 +36,9 @@ class EKF(Filter):
         S = H @ PHt + R
         cS = sla.cho_factor(S, lower=True, check_finite=False)
         K = sla.cho_solve(cS, PHt.T, check_finite=False).T
-        IKH = np.eye(x.size) - K @ H
+        IKH = np.eye(self.model.dim) - K @ H
         P = IKH @ P @ IKH.T + K @ R @ K.T
-        x = self.model.normalize(x + K @ nu)
+        x = self.model.normalize(self.model.retract(x, K @ nu))
         P = symmetrize(P, repairs)
         L, P = safe_cholesky(P, repairs)
         nis = float(nu @ sla.cho_solve(cS, nu, check_finite=False))

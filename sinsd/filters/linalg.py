@@ -6,9 +6,12 @@ import numpy as np
 import scipy.linalg as sla
 from numpy.typing import NDArray
 
-from sinsd.filters.base import FilterError
-
 Array = NDArray[np.float64]
+
+
+class FilterError(RuntimeError):
+    """A filter cannot continue: non-finite numbers or a covariance beyond repair."""
+
 
 # Relative asymmetry above which symmetrising counts as a repair. Below it the asymmetry is
 # rounding of a formula symmetric in exact arithmetic, and symmetrising is part of the formula.
@@ -29,7 +32,7 @@ def symmetrize(P: Array, repairs: dict[str, int]) -> Array:
 def safe_cholesky(P: Array, repairs: dict[str, int]) -> tuple[Array, Array]:
     """Lower factor L with L Lᵀ = P, computed on the correlation matrix D⁻¹PD⁻¹.
 
-    The 28-state covariance spans ~20 orders of magnitude (position m² to quaternion-norm
+    The paper model's covariance spans ~20 orders of magnitude (position m² to quaternion-norm
     variance); factorising the correlation matrix keeps the Cholesky well conditioned. If it
     still fails, eigenvalues of the correlation matrix are clamped to ``EIG_FLOOR`` and a
     ``jitter`` repair is counted. Returns (L, P) where P is the (possibly repaired) matrix.

@@ -1,12 +1,14 @@
 """A linear-Gaussian state-space model and the plain Kalman filter, as references.
 
 Every Kalman-type filter must reproduce :func:`kalman_step` on :class:`LinearGaussianModel`
-(STYLE lesson 9); the particle filters are checked against it within Monte Carlo error.
+(exactly, up to rounding); the particle filters are checked against it within Monte Carlo
+error.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,38 +18,64 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class LinearGaussianModel:
-    """x_{k+1} = F x_k + G w,  y = H x + v,  w ~ N(0, I), v ~ N(0, R)."""
+    """x_{k+1} = F x_k + G w,  y = H x + v,  w ~ N(0, I), v ~ N(0, R): a
+    :class:`sinsd.models.base.Model` on a plain vector (⊕ = +, ⊖ = −), with no inputs."""
 
     F: Array
     H: Array
     G: Array
+    name: ClassVar[str] = "linear"
 
     @property
     def n(self) -> int:
         return self.F.shape[0]
 
-    def propagate(self, x: Array, dt: float) -> Array:
+    @property
+    def dim(self) -> int:
+        return self.F.shape[0]
+
+    @property
+    def n_obs(self) -> int:
+        return self.H.shape[0]
+
+    @staticmethod
+    def retract(x: Array, dx: Array) -> Array:
+        return np.asarray(x, dtype=float) + dx
+
+    @staticmethod
+    def difference(x: Array, y: Array) -> Array:
+        return np.asarray(x, dtype=float) - y
+
+    @staticmethod
+    def mean(X: Array, w: Array | None = None) -> Array:
+        return X.mean(axis=0) if w is None else w @ X
+
+    @staticmethod
+    def normalize(x: Array) -> Array:
+        return x
+
+    def propagate(self, x: Array, dt: float, u: object = None) -> Array:
         return np.asarray(x) @ self.F.T
 
-    def propagate_jacobian(self, x: Array, dt: float) -> tuple[Array, Array]:
-        return self.propagate(x, dt), self.F.copy()
+    def propagate_jacobian(self, x: Array, dt: float, u: object = None
+                           ) -> tuple[Array, Array]:
+        x = np.asarray(x)
+        return self.propagate(x, dt), np.broadcast_to(self.F, (*x.shape[:-1], *self.F.shape)
+                                                     ).copy()
+
+    def process_noise_factor(self, x: Array, dt: float, u: object = None) -> Array:
+        return np.broadcast_to(self.G, (*np.shape(x)[:-1], *self.G.shape))
 
     def observe(self, x: Array) -> Array:
         return np.asarray(x) @ self.H.T
 
     def observe_jacobian(self, x: Array) -> Array:
-        return self.H.copy()
-
-    def process_noise_factor(self, x: Array, dt: float) -> Array:
-        return self.G
+        return np.broadcast_to(self.H, (*np.shape(x)[:-1], *self.H.shape)).copy()
 
     def sample_process_noise(self, X: Array, dt: float, rng: np.random.Generator) -> Array:
+        """Draws G w for a batch (N, n) (the particle filters' process noise)."""
         X = np.atleast_2d(X)
         return rng.standard_normal((X.shape[0], self.G.shape[1])) @ self.G.T
-
-    @staticmethod
-    def normalize(x: Array) -> Array:
-        return x
 
 
 def kalman_step(x: Array, P: Array, F: Array, Qd: Array, H: Array, R: Array, y: Array

@@ -1,13 +1,14 @@
 """Square-root cubature Kalman filter (Arasaratnam & Haykin 2009, 2008).
 
-The covariance is kept as a lower-triangular factor S (P = S Sᵀ) and changed only by QR
-(Tria); after ``initialize`` no Cholesky of a full covariance is ever taken. With m = 2n
-cubature points and weighted centred matrices χ* = (X⁻ − x⁻)ᵀ/√m:
+The covariance is kept as a lower-triangular factor S (P = S Sᵀ, dim × dim) and changed
+only by QR (Tria); after ``initialize`` no Cholesky of a full covariance is ever taken. With
+m = 2·dim cubature points Xᵢ = x ⊕ S ξᵢ, equal weights, and weighted centred matrices
+χ* = (X⁻ ⊖ x⁻)ᵀ/√m:
 
-    predict:  S⁻ = Tria([χ*, G])                                  (a 28 × 59 QR)
-    update:   𝒳 = (X − x⁻)ᵀ/√m,  𝒵 = (Z − ẑ)ᵀ/√m,  S_zz = Tria([𝒵, S_R]),
+    predict:  x⁻ = mean(X⁻),  S⁻ = Tria([χ*, G])             (a 28 × 59 QR for the paper model)
+    update:   𝒳 = (X ⊖ x⁻)ᵀ/√m,  𝒵 = (Z − ẑ)ᵀ/√m,  S_zz = Tria([𝒵, S_R]),
               P_xz = 𝒳 𝒵ᵀ,  K = (P_xz / S_zzᵀ) / S_zz,
-              x = x⁻ + K ν,  S = Tria([𝒳 − K 𝒵, K S_R]),  NIS = ‖S_zz⁻¹ ν‖²
+              x = x⁻ ⊕ K ν,  S = Tria([𝒳 − K 𝒵, K S_R]),  NIS = ‖S_zz⁻¹ ν‖²
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ import numpy as np
 import scipy.linalg as sla
 
 from sinsd.filters.base import Array, Filter, StepDiagnostics
-from sinsd.filters.linalg import min_diag, safe_cholesky, symmetrize, tria
+from sinsd.filters.linalg import min_diag, tria
+from sinsd.models.base import Model
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,34 +43,31 @@ class SqrtGaussian:
 class SCKF(Filter):
     name = "sckf"
 
-    def __init__(self, model) -> None:
+    def __init__(self, model: Model) -> None:
         super().__init__(model)
-        n = model.n
-        e = math.sqrt(n) * np.eye(n)
+        dim = model.dim
+        e = math.sqrt(dim) * np.eye(dim)
         self._xi = np.vstack([e, -e])
-        self._sqrt_m = math.sqrt(2 * n)
+        self._sqrt_m = math.sqrt(2 * dim)
 
-    def initialize(self, x0: Array, P0: Array, *, rng: np.random.Generator | None = None
-                   ) -> SqrtGaussian:
-        repairs: dict[str, int] = {}
-        L, _ = safe_cholesky(symmetrize(np.asarray(P0, float), repairs), repairs)
-        return SqrtGaussian(self.model.normalize(np.asarray(x0, float).copy()), L)
+    def _belief(self, x: Array, P: Array, L: Array) -> SqrtGaussian:
+        return SqrtGaussian(x, L)
 
     def predict(self, belief: SqrtGaussian, dt: float, *,
                 rng: np.random.Generator | None = None) -> SqrtGaussian:
-        Xp = self.model.propagate(belief.x + self._xi @ belief.S.T, dt)
-        x = Xp.mean(axis=0)
-        chi = (Xp - x).T / self._sqrt_m
+        Xp = self.model.propagate(self.model.retract(belief.x, self._xi @ belief.S.T), dt)
+        x = self.model.mean(Xp)
+        chi = self.model.difference(Xp, x).T / self._sqrt_m
         G = self.model.process_noise_factor(belief.x, dt)
         return SqrtGaussian(x, tria(np.hstack([chi, G])))
 
     def update(self, belief: SqrtGaussian, y: Array, R: Array, *,
                rng: np.random.Generator | None = None) -> tuple[SqrtGaussian, StepDiagnostics]:
         x0, S = belief.x, belief.S
-        X = x0 + self._xi @ S.T
+        X = self.model.retract(x0, self._xi @ S.T)
         Z = self.model.observe(X)
         z = Z.mean(axis=0)
-        Xc = (X - x0).T / self._sqrt_m
+        Xc = self.model.difference(X, x0).T / self._sqrt_m
         Zc = (Z - z).T / self._sqrt_m
         SR = np.linalg.cholesky(R)  # R is the (small, diagonal) observation noise, not P
         Szz = tria(np.hstack([Zc, SR]))
@@ -77,7 +76,7 @@ class SCKF(Filter):
                                                            check_finite=False),
                                  lower=True, trans="T", check_finite=False).T
         nu = y - z
-        x = self.model.normalize(x0 + K @ nu)
+        x = self.model.normalize(self.model.retract(x0, K @ nu))
         Snew = tria(np.hstack([Xc - K @ Zc, K @ SR]))
         e = sla.solve_triangular(Szz, nu, lower=True, check_finite=False)
         return SqrtGaussian(x, Snew), StepDiagnostics(nu, Szz @ Szz.T, float(e @ e),

@@ -1,20 +1,20 @@
 """Sigma-point Kalman filters: the cubature KF and the unscented KF share everything but the
-point set (STYLE lesson 5).
+point set.
 
-With unit points ξᵢ and weights (wᵐ, wᶜ), points X = x̂ + L ξ (L Lᵀ = P) and centred moments:
+With unit points ξᵢ (m, dim) and weights (wᵐ, wᶜ), points Xᵢ = x̂ ⊕ L ξᵢ (L Lᵀ = P), and
+deviations taken on the tangent space with ⊖::
 
-    predict:  X⁻ = f(X),  x⁻ = Σ wᵐ X⁻,  P⁻ = Σ wᶜ (X⁻ − x⁻)(X⁻ − x⁻)ᵀ + G Gᵀ
+    predict:  X⁻ = f(X),  x⁻ = mean(X⁻, wᵐ),  D = X⁻ ⊖ x⁻,  P⁻ = Dᵀ diag(wᶜ) D + G Gᵀ
     update:   points redrawn from (x⁻, P⁻);  Z = h(X),  ẑ = Σ wᵐ Z,
-              P_zz = Σ wᶜ (Z − ẑ)(Z − ẑ)ᵀ + R,  P_xz = Σ wᶜ (X − x⁻)(Z − ẑ)ᵀ,
-              K = P_xz P_zz⁻¹,  x = x⁻ + K ν,  P = P⁻ − K P_zz Kᵀ
+              P_zz = Σ wᶜ (Z − ẑ)(Z − ẑ)ᵀ + R,  P_xz = Σ wᶜ (X ⊖ x⁻)(Z − ẑ)ᵀ,
+              K = P_xz P_zz⁻¹,  x = x⁻ ⊕ K ν,  P = P⁻ − K P_zz Kᵀ
 
-CKF (Arasaratnam & Haykin 2009): 2n points √n[I, −I], weights 1/(2n).
+CKF (Arasaratnam & Haykin 2009): 2·dim points √dim [I, −I], weights 1/(2·dim).
 
-UKF (Julier & Uhlmann 2000, scaled UT): 2n+1 points at ±√(n+λ) with λ = α²(n+κ) − n.
-We use α = 1, κ = 0, β = 2: λ = 0, so wᵐ₀ = 0, wᶜ₀ = β = 2, wᵢ = 1/(2n). No weight is
-negative, so P⁻ is a sum of PSD terms. The common α = 1e-3 gives wᵐ₀ ≈ −10⁶ at n = 28 and
-Julier's κ = 3 − n gives −8.3; both broke the covariance in trials (NOTES). With this choice
-the UKF is the CKF plus a centre point carrying β's fourth-moment correction.
+UKF (Julier & Uhlmann 2000, scaled UT): 2·dim + 1 points at ±√(dim + λ), λ = α²(dim + κ) − dim,
+with α = 1, κ = 0, β = 2: λ = 0, so wᵐ₀ = 0, wᶜ₀ = β = 2, wᵢ = 1/(2·dim). No weight is negative,
+so P⁻ is a sum of PSD terms; the UKF is the CKF plus a centre point carrying β's
+fourth-moment correction (``docs/filters.md`` says why the common α and κ are not used).
 """
 
 from __future__ import annotations
@@ -26,27 +26,22 @@ import scipy.linalg as sla
 
 from sinsd.filters.base import Array, Filter, Gaussian, StepDiagnostics
 from sinsd.filters.linalg import min_diag, safe_cholesky, symmetrize
+from sinsd.models.base import Model
 
 
 class SigmaPointFilter(Filter):
     """Shared predict/update; subclasses define :meth:`unit_points`."""
 
-    def __init__(self, model) -> None:
+    def __init__(self, model: Model) -> None:
         super().__init__(model)
-        self._xi, self._wm, self._wc = self.unit_points(model.n)
+        self._xi, self._wm, self._wc = self.unit_points(model.dim)
 
-    def unit_points(self, n: int) -> tuple[Array, Array, Array]:
-        """(ξ (m, n), wᵐ (m,), wᶜ (m,))."""
+    def unit_points(self, dim: int) -> tuple[Array, Array, Array]:
+        """(ξ (m, dim), wᵐ (m,), wᶜ (m,))."""
         raise NotImplementedError
 
     def _points(self, x: Array, L: Array) -> Array:
-        return x + self._xi @ L.T
-
-    def initialize(self, x0: Array, P0: Array, *, rng: np.random.Generator | None = None
-                   ) -> Gaussian:
-        repairs: dict[str, int] = {}
-        L, P = safe_cholesky(symmetrize(np.asarray(P0, float), repairs), repairs)
-        return Gaussian(self.model.normalize(np.asarray(x0, float).copy()), P, L)
+        return self.model.retract(x, self._xi @ L.T)
 
     def _factor(self, belief: Gaussian, repairs: dict[str, int]) -> tuple[Array, Array]:
         if belief.L is not None:
@@ -57,8 +52,8 @@ class SigmaPointFilter(Filter):
                 ) -> Gaussian:
         L, _ = self._factor(belief, {})
         Xp = self.model.propagate(self._points(belief.x, L), dt)
-        x = self._wm @ Xp
-        D = Xp - x
+        x = self.model.mean(Xp, self._wm)
+        D = self.model.difference(Xp, x)
         G = self.model.process_noise_factor(belief.x, dt)
         P = (D.T * self._wc) @ D + G @ G.T
         return Gaussian(x, P)
@@ -72,13 +67,13 @@ class SigmaPointFilter(Filter):
         Z = self.model.observe(X)
         z = self._wm @ Z
         DZ = Z - z
-        DX = X - belief.x
+        DX = self.model.difference(X, belief.x)
         Pzz = (DZ.T * self._wc) @ DZ + R
         Pxz = (DX.T * self._wc) @ DZ
         cS = sla.cho_factor(Pzz, lower=True, check_finite=False)
         K = sla.cho_solve(cS, Pxz.T, check_finite=False).T
         nu = y - z
-        x = self.model.normalize(belief.x + K @ nu)
+        x = self.model.normalize(self.model.retract(belief.x, K @ nu))
         P = symmetrize(P - K @ Pzz @ K.T, repairs)
         Lp, P = safe_cholesky(P, repairs)
         nis = float(nu @ sla.cho_solve(cS, nu, check_finite=False))
@@ -88,9 +83,9 @@ class SigmaPointFilter(Filter):
 class CKF(SigmaPointFilter):
     name = "ckf"
 
-    def unit_points(self, n: int) -> tuple[Array, Array, Array]:
-        e = math.sqrt(n) * np.eye(n)
-        w = np.full(2 * n, 1.0 / (2 * n))
+    def unit_points(self, dim: int) -> tuple[Array, Array, Array]:
+        e = math.sqrt(dim) * np.eye(dim)
+        w = np.full(2 * dim, 1.0 / (2 * dim))
         return np.vstack([e, -e]), w, w
 
 
@@ -100,11 +95,11 @@ class UKF(SigmaPointFilter):
     beta = 2.0
     kappa = 0.0
 
-    def unit_points(self, n: int) -> tuple[Array, Array, Array]:
-        lam = self.alpha**2 * (n + self.kappa) - n
-        e = math.sqrt(n + lam) * np.eye(n)
-        wi = 1.0 / (2.0 * (n + lam))
-        wm = np.concatenate([[lam / (n + lam)], np.full(2 * n, wi)])
+    def unit_points(self, dim: int) -> tuple[Array, Array, Array]:
+        lam = self.alpha**2 * (dim + self.kappa) - dim
+        e = math.sqrt(dim + lam) * np.eye(dim)
+        wi = 1.0 / (2.0 * (dim + lam))
+        wm = np.concatenate([[lam / (dim + lam)], np.full(2 * dim, wi)])
         wc = wm.copy()
         wc[0] += 1.0 - self.alpha**2 + self.beta
-        return np.vstack([np.zeros(n), e, -e]), wm, wc
+        return np.vstack([np.zeros(dim), e, -e]), wm, wc

@@ -1,32 +1,22 @@
-"""The 28-state SINS model (SPEC §2, paper eqs. 1–2): dynamics, observation, noise, Jacobians.
+"""The paper's 28-state SINS model: dynamics (eq. 1), IMU observation (eq. 2), noise, Jacobians.
 
-Everything is batched on the leading axis: ``propagate`` takes ``(28,)`` or ``(N, 28)`` and
-serves one EKF mean, 57 sigma points and 10⁵ particles through the same code.
+The state is a plain vector (:mod:`sinsd.state` names its blocks; ``docs/model.md`` gives the
+layout with units and the derivation of each piece below), so x ⊕ δ = x + δ, x ⊖ y = x − y
+and ``dim = n = 28``. Every method is batched on the leading axis: ``(28,)`` or ``(N, 28)``,
+one EKF mean, 57 sigma points or 10⁵ particles through the same code.
 
-Continuous dynamics (paper eq. 1, with the Gauss–Markov sign fixed, SPEC §2)::
+Continuous dynamics::
 
     ṙ = v
     v̇ = g_n(r) + C(Q) a − 2 ω_ie^n × v
     Q̇ = ½ Ω(ω) Q
-    ȧ = w_a,  ω̇ = w_ω                         (random walks, PSD q_a, q_ω)
-    ṡ = −(s − s̄)/τ_s + w_s,  ḃ = −(b − b̄)/τ_b + w_b   (first-order Gauss–Markov)
+    ȧ = w_a,  ω̇ = w_ω                                     (random walks, PSD q_a, q_ω)
+    ṡ = −(s − s̄)/τ_s + w_s,  ḃ = −(b − b̄)/τ_b + w_b      (first-order Gauss–Markov)
 
-The Gauss–Markov processes revert to the configured prior mean s̄, b̄ (the sensor table's
-"mean"); with a zero mean this is exactly SPEC's ṡ = −s/τ + w. Their driving noise is chosen
-so the stationary SD equals the configured SD: q = 2σ²/τ, discretised exactly as
-Φ = e^(−dt/τ), Q_d = σ²(1 − e^(−2dt/τ)).
-
-Observation (paper eq. 2, with Earth rate added to the gyro channel)::
+Observation (the IMU reading, with Earth rate in the gyro channel)::
 
     Y_a = (I + S_a) a + b_a + n_a
     Y_ω = (I + S_ω)(ω + C(Q)ᵀ ω_ie^n) + b_ω + n_ω
-
-Propagation over one epoch holds a and ω constant (their random walks have zero-mean
-increments) and integrates (r, v, Q) with classical RK4 in M sub-steps, where M is chosen so
-no sub-step turns more than ``max_substep_angle_rad``. The one-epoch transition Jacobian is
-the exact derivative of that discrete map (tangent-linear RK4), not a first-order
-approximation, so the EKF and the Cramér–Rao bound linearise the same map the sigma-point
-filters and particles go through.
 """
 
 from __future__ import annotations
@@ -49,17 +39,23 @@ Array = NDArray[np.float64]
 # Heights (m above the ellipsoid) outside which gravity is held at its value at the bound.
 GRAVITY_H_MIN_M = -10_000.0
 GRAVITY_H_MAX_M = 100_000.0
+# Columns of the process-noise factor G: 9 specific-force chain, 6 rate chain, 12
+# Gauss–Markov, 1 quaternion norm.
+N_NOISE = 31
 
 
 @dataclass(frozen=True)
 class ModelParams:
     """Configuration of the model. Tuning values are ours, not the paper's (it gives none).
 
+    lat0_rad, h0_m: latitude (rad) and height (m) of the NED origin.
     q_accel: PSD of the specific-force random walk, (m/s²)²/s.
     q_gyro: PSD of the angular-rate random walk, (rad/s)²/s.
-    q_norm_sd: SD per √s of a process noise along the quaternion itself. It keeps the 4×4
-        quaternion block of P positive definite (the attitude has 3 DOF); its size is far
-        below anything physical, and the estimate is renormalised every step.
+    q_norm_sd: SD per √s of a process noise along the quaternion itself, keeping the 4×4
+        quaternion block of P positive definite (the attitude has 3 degrees of freedom).
+    earth_rate_in_obs: add C(Q)ᵀ ω_ie^n to the gyro observation.
+    max_substep_angle_rad: largest turn |ω|·h of one RK4 sub-step, rad.
+    min_substeps: least number of RK4 sub-steps per epoch.
     """
 
     lat0_rad: float = math.radians(56.47)
@@ -74,10 +70,14 @@ class ModelParams:
 
 
 class SinsModel:
-    """The model as plain functions of a parameter set; holds no estimate."""
+    """The paper model as a :class:`sinsd.models.base.Model`: functions of a parameter set,
+    holding no estimate."""
 
     __slots__ = ("_g_poly", "_gm_mean", "_gm_sd", "_gm_tau", "_rd_range", "_w_ie", "params")
+    name = "paper"
     n = N_STATE
+    dim = N_STATE
+    n_obs = N_OBS
 
     def __init__(self, params: ModelParams | None = None) -> None:
         self.params = params or ModelParams()
@@ -93,7 +93,22 @@ class SinsModel:
         self._g_poly = (float(normal_gravity(lat, h0)), c1, float(c2))
         self._rd_range = (h0 - GRAVITY_H_MAX_M, h0 - GRAVITY_H_MIN_M)
 
-    # ------------------------------------------------------------------ helpers
+    # ------------------------------------------------------------------ the state space
+    @staticmethod
+    def retract(x: Array, dx: Array) -> Array:
+        """x ⊕ δ = x + δ."""
+        return np.asarray(x, dtype=float) + dx
+
+    @staticmethod
+    def difference(x: Array, y: Array) -> Array:
+        """x ⊖ y = x − y."""
+        return np.asarray(x, dtype=float) - y
+
+    @staticmethod
+    def mean(X: Array, w: Array | None = None) -> Array:
+        """Σᵢ wᵢ Xᵢ (w = None: equal weights)."""
+        return X.mean(axis=0) if w is None else w @ X
+
     @staticmethod
     def normalize(x: Array) -> Array:
         """x with its quaternion scaled to unit norm (in place; also returned)."""
@@ -101,6 +116,7 @@ class SinsModel:
         x[..., Q] = q / np.linalg.norm(q, axis=-1, keepdims=True)
         return x
 
+    # ------------------------------------------------------------------ helpers
     @property
     def earth_rate(self) -> Array:
         """ω_ie^n, rad/s."""
@@ -111,18 +127,39 @@ class SinsModel:
         return normal_gravity(self.params.lat0_rad, self.params.h0_m - np.asarray(r_down))
 
     def substeps(self, x: Array, dt: float) -> int:
-        """Sub-steps M so that |ω|·dt/M <= max_substep_angle over the whole batch."""
+        """Sub-steps M = max(min_substeps, ⌈max |ω|·|dt| / max_substep_angle⌉) over the batch."""
         w = np.asarray(x)[..., W]
         rate = float(np.sqrt(np.max(np.sum(w * w, axis=-1)))) if w.size else 0.0
         m = math.ceil(rate * abs(dt) / self.params.max_substep_angle_rad) if rate > 0 else 1
         return max(self.params.min_substeps, m, 1)
 
+    def _gm_phi(self, dt: float) -> Array:
+        """Gauss–Markov transition φ = e^(−|dt|/τ), (12,)."""
+        return np.exp(-abs(dt) / self._gm_tau)
+
+    def _gm_decay(self, s: Array, dt: float) -> Array:
+        """Gauss–Markov mean over dt: s⁺ = s̄ + φ (s − s̄), s = x[..., 16:28]."""
+        return self._gm_mean + self._gm_phi(dt) * (s - self._gm_mean)
+
+    def _gm_noise_sd(self, dt: float) -> Array:
+        """Gauss–Markov increment SD over dt: σ √(1 − e^(−2|dt|/τ)), (12,)."""
+        return self._gm_sd * np.sqrt(-np.expm1(-2.0 * abs(dt) / self._gm_tau))
+
+    @staticmethod
+    def _no_inputs(u: object) -> None:
+        if u is not None:
+            raise ValueError("the paper model takes no epoch inputs (its IMU reading is the "
+                             f"observation): u must be None, got {type(u).__name__}")
+
     # ------------------------------------------------------------------ dynamics
     def _f_components(self, z: list, a: list, w: list) -> list:
-        """ż for z = (r, v, Q) as 10 components, constant a, ω (eq. 1).
+        """ż = f(z) for z = (r, v, Q) as 10 components, a and ω held.
 
-        Written with arithmetic only, so each component may be a Python float (one state) or
-        a contiguous row of a batch (component-first layout): the same algebra serves both.
+        Arithmetic only, so each component may be a Python float or a row of a batch
+        (component-first layout): the same operations in the same order either way.
+        v̇ uses C(Q) a / |Q|², a pure rotation even where an RK4 stage leaves |Q| ≠ 1:
+        C(Q) a = (q0² − |q_v|²) a + 2 (q_v·a) q_v + 2 q0 (q_v × a). Gravity is the quadratic
+        c0 + c1 r_D + c2 r_D² with r_D clamped to the heights [GRAVITY_H_MIN_M, GRAVITY_H_MAX_M].
         """
         _, _, rd, vn, ve, vd, q0, q1, q2, q3 = z
         ax, ay, az = a
@@ -130,13 +167,8 @@ class SinsModel:
         wn, wdn = self._w_ie[0], self._w_ie[2]
         c0, c1, c2 = self._g_poly
         lo, hi = self._rd_range
-        # Normal gravity's height series holds for |h| << a; beyond the clamp (h outside
-        # [−10 km, 100 km]) it would feed the vertical channel's instability to overflow.
         rdc = min(max(rd, lo), hi) if isinstance(rd, float) else np.clip(rd, lo, hi)
         g = c0 + (c1 + c2 * rdc) * rdc
-        # C(Q) a / |Q|² = [(q0² − |q_v|²) a + 2 (q_v·a) q_v + 2 q0 (q_v × a)] / |Q|²: a pure
-        # rotation even where an RK4 stage leaves |Q| ≠ 1 (by ~1e-3 at 0.15 rad/s), which
-        # would otherwise scale the gravity-cancelling specific force.
         q00 = q0 * q0
         qvv = q1 * q1 + q2 * q2 + q3 * q3
         inv = 1.0 / (q00 + qvv)
@@ -157,57 +189,54 @@ class SinsModel:
                 0.5 * (-q2 * wx + q1 * wy + q0 * wz)]
 
     def _f(self, z: Array, a: Array, w: Array) -> Array:
-        """Time derivative of z = (r, v, Q) (``(..., 10)``) for constant a, ω (eq. 1)."""
+        """ż = f(z), ``(..., 10)``, for z = (r, v, Q) ``(..., 10)`` and a, ω ``(..., 3)``."""
         zt, at, wt = np.moveaxis(z, -1, 0), np.moveaxis(a, -1, 0), np.moveaxis(w, -1, 0)
         return np.stack(self._f_components(list(zt), list(at), list(wt)), axis=-1)
 
-    def _jac_single(self, z: list, a: list, w: list) -> Array:
-        """∂ż/∂(r, v, Q, a, ω) for one state (10 × 16), built from floats (EKF hot path)."""
+    def _jac_components(self, z: list, a: list, w: list) -> Array:
+        """∂ż/∂(r, v, Q, a, ω), ``(N, 10, 16)``, from component rows (N,) of z, a and ω.
+
+        With n = |Q|²: ∂(C a/n)/∂Q = (∂(C a)/∂Q)/n − (C a)(2Q)ᵀ/n², where
+        ∂(C a)/∂q0 = 2(q0 a + q_v × a) and ∂(C a)/∂q_v = 2(q_vᵀa I + q_v aᵀ − a q_vᵀ − q0[a×]);
+        ∂v̇/∂a = C/n; ∂Q̇/∂Q = ½Ω(ω), ∂Q̇/∂ω = ½Ξ(Q); ∂v̇_D/∂r_D = c1 + 2 c2 r_D inside the
+        gravity clamp, 0 outside; the Coriolis term gives the constant −2[ω_ie×] block.
+        """
         _, _, rd, _, _, _, q0, q1, q2, q3 = z
         ax, ay, az = a
-        wx, wy, wz = w
         wn, wdn = float(self._w_ie[0]), float(self._w_ie[2])
         _, c1, c2 = self._g_poly
         lo, hi = self._rd_range
-        dg = c1 + 2 * c2 * rd if lo < rd < hi else 0.0
-        # ∂(C(Q)a)/∂Q (NOTES): columns q0 | q_v.
+        q = np.stack(z[6:10], axis=-1)
+        J = np.zeros((q.shape[0], 10, 16))
+        J[:, 0:3, 3:6] = np.eye(3)
+        J[:, 3, 4] = 2 * wdn
+        J[:, 4, 3] = -2 * wdn
+        J[:, 4, 5] = 2 * wn
+        J[:, 5, 4] = -2 * wn
+        J[:, 5, 2] = np.where((lo < rd) & (rd < hi), c1 + 2 * c2 * rd, 0.0)
         qa = q1 * ax + q2 * ay + q3 * az
         d0 = [2 * (q0 * ax + q2 * az - q3 * ay), 2 * (q0 * ay + q3 * ax - q1 * az),
               2 * (q0 * az + q1 * ay - q2 * ax)]
-        qv = (q1, q2, q3)
-        av = (ax, ay, az)
+        qv, av = (q1, q2, q3), (ax, ay, az)
         sk = ((0.0, -az, ay), (az, 0.0, -ax), (-ay, ax, 0.0))
-        dq = [[2 * ((qa if i == j else 0.0) + qv[i] * av[j] - av[i] * qv[j] - q0 * sk[i][j])
-               for j in range(3)] for i in range(3)]
-        C = [[q0*q0 + q1*q1 - q2*q2 - q3*q3, 2*(q1*q2 - q0*q3), 2*(q1*q3 + q0*q2)],
-             [2*(q1*q2 + q0*q3), q0*q0 - q1*q1 + q2*q2 - q3*q3, 2*(q2*q3 - q0*q1)],
-             [2*(q1*q3 - q0*q2), 2*(q2*q3 + q0*q1), q0*q0 - q1*q1 - q2*q2 + q3*q3]]
-        # v̇ uses C(Q) a / n with n = |Q|²: ∂/∂Q = (∂(C a)/∂Q)/n − (C a)(2Q)ᵀ/n².
+        C = quat.dcm(q)
         inv = 1.0 / (q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-        ca = [C[i][0] * ax + C[i][1] * ay + C[i][2] * az for i in range(3)]
-        qq = (q0, q1, q2, q3)
-        d0 = [d0[i] * inv - 2.0 * ca[i] * q0 * inv * inv for i in range(3)]
-        dq = [[dq[i][j] * inv - 2.0 * ca[i] * qq[j + 1] * inv * inv for j in range(3)]
-              for i in range(3)]
-        C = [[c * inv for c in row] for row in C]
-        z3 = [0.0, 0.0, 0.0]
-        h = 0.5
-        rows = [
-            [0, 0, 0, 1, 0, 0, 0, 0, 0, 0, *z3, *z3],
-            [0, 0, 0, 0, 1, 0, 0, 0, 0, 0, *z3, *z3],
-            [0, 0, 0, 0, 0, 1, 0, 0, 0, 0, *z3, *z3],
-            [0, 0, 0, 0, 2 * wdn, 0, d0[0], *dq[0], *C[0], *z3],
-            [0, 0, 0, -2 * wdn, 0, 2 * wn, d0[1], *dq[1], *C[1], *z3],
-            [0, 0, dg, 0, -2 * wn, 0, d0[2], *dq[2], *C[2], *z3],
-            [0, 0, 0, 0, 0, 0, 0, -h * wx, -h * wy, -h * wz, *z3, -h * q1, -h * q2, -h * q3],
-            [0, 0, 0, 0, 0, 0, h * wx, 0, h * wz, -h * wy, *z3, h * q0, -h * q3, h * q2],
-            [0, 0, 0, 0, 0, 0, h * wy, -h * wz, 0, h * wx, *z3, h * q3, h * q0, -h * q1],
-            [0, 0, 0, 0, 0, 0, h * wz, h * wy, -h * wx, 0, *z3, -h * q2, h * q1, h * q0],
-        ]
-        return np.array(rows, dtype=float)
+        for i in range(3):
+            ca = C[:, i, 0] * ax + C[:, i, 1] * ay + C[:, i, 2] * az
+            J[:, 3 + i, 6] = d0[i] * inv - 2.0 * ca * q0 * inv * inv
+            for j in range(3):
+                dq = 2 * ((qa if i == j else 0.0) + qv[i] * av[j] - av[i] * qv[j]
+                          - q0 * sk[i][j])
+                J[:, 3 + i, 7 + j] = dq * inv - 2.0 * ca * qv[j] * inv * inv
+        J[:, 3:6, 10:13] = C * inv[:, None, None]
+        J[:, 6:10, 6:10] = 0.5 * quat.omega_matrix(np.stack(w, axis=-1))
+        J[:, 6:10, 13:16] = 0.5 * quat.xi_matrix(q)
+        return J
 
     def _jac_f(self, z: Array, a: Array, w: Array) -> Array:
-        """∂ż/∂(r, v, Q, a, ω): ``(..., 10, 16)``, analytic (NOTES: EKF Jacobians)."""
+        """∂ż/∂(r, v, Q, a, ω), ``(..., 10, 16)``: the same derivative as
+        :meth:`_jac_components`, written on whole arrays (used by the particle filters'
+        batched kernels; equal to it to rounding)."""
         batch = z.shape[:-1]
         J = np.zeros((*batch, 10, 16))
         q = z[..., 6:10]
@@ -229,28 +258,26 @@ class SinsModel:
         J[..., 6:10, 13:16] = 0.5 * quat.xi_matrix(q)
         return J
 
-    def propagate(self, x: Array, dt: float) -> Array:
-        """x(t + dt) from x(t), batched ``(..., 28)`` (RK4 on (r, v, Q); exact GM decay)."""
+    def propagate(self, x: Array, dt: float, u: object = None) -> Array:
+        """x(t + dt) from x(t), ``(..., 28)``.
+
+        (r, v, Q): M = :meth:`substeps` classical RK4 steps of h = dt/M of ż = f(z) with a, ω
+        held; a, ω unchanged; Gauss–Markov states s⁺ = s̄ + φ (s − s̄), φ = e^(−|dt|/τ).
+        """
+        self._no_inputs(u)
         x = np.asarray(x, dtype=float)
-        out = x.copy()
-        m = self.substeps(x, dt)
+        X = x.reshape(-1, N_STATE)
+        xt = np.ascontiguousarray(X.T)  # component-first
+        z = list(xt[:10])
+        a, w = list(xt[A]), list(xt[W])
+        m = self.substeps(X, dt)
         h = dt / m
-        if x.ndim == 1:
-            z = x[:10].tolist()
-            a, w = x[A].tolist(), x[W].tolist()
-            for _ in range(m):
-                z = self._rk4_components(z, a, w, h)
-            out[:10] = z
-        else:
-            xt = np.ascontiguousarray(np.moveaxis(x, -1, 0))  # component-first
-            z = list(xt[:10])
-            a, w = list(xt[A]), list(xt[W])
-            for _ in range(m):
-                z = self._rk4_components(z, a, w, h)
-            out[..., :10] = np.stack(z, axis=-1)
-        phi = np.exp(-abs(dt) / self._gm_tau)
-        out[..., 16:] = self._gm_mean + phi * (x[..., 16:] - self._gm_mean)
-        return out
+        for _ in range(m):
+            z = self._rk4_components(z, a, w, h)
+        out = X.copy()
+        out[:, :10] = np.stack(z, axis=-1)
+        out[:, 16:] = self._gm_decay(X[:, 16:], dt)
+        return out.reshape(x.shape)
 
     def _rk4_components(self, z: list, a: list, w: list, h: float) -> list:
         """One classical RK4 step of ż = f(z) on component lists."""
@@ -262,41 +289,43 @@ class SinsModel:
         return [zi + (h / 6.0) * (p + 2.0 * q + 2.0 * r + s)
                 for zi, p, q, r, s in zip(z, k1, k2, k3, k4, strict=True)]
 
-    def propagate_jacobian(self, x: Array, dt: float) -> tuple[Array, Array]:
-        """(x(t + dt), F) with F = ∂x(t+dt)/∂x(t), the exact Jacobian of :meth:`propagate`.
+    def propagate_jacobian(self, x: Array, dt: float, u: object = None
+                           ) -> tuple[Array, Array]:
+        """(x(t + dt), F) with F = ∂x(t + dt)/∂x(t), the exact Jacobian of :meth:`propagate`.
 
-        Tangent-linear RK4: with E = [[S], [0, I₆]] (16 × 16) the sensitivity of the stage
-        argument to (z₀, a, ω), each stage's derivative is dk = J_f(stage) · E. One state
-        only (the EKF and the CRB call it per state); ``_jac_f`` is the batched twin.
+        ``(28,)`` → ((28,), (28, 28)); ``(N, 28)`` → ((N, 28), (N, 28, 28)). Tangent-linear
+        RK4: the sensitivity S = ∂z/∂(z₀, a, ω) (10 × 16) is carried through the same
+        stages, each stage's derivative being J_f(stage) · E with E = [[S], [0, I₆]]. a and
+        ω are held (identity rows), the Gauss–Markov rows are diag(φ).
         """
+        self._no_inputs(u)
         x = np.asarray(x, dtype=float)
-        a, w = x[A].tolist(), x[W].tolist()
-        z = x[:10].copy()
-        S = np.zeros((10, 16))
-        S[:, :10] = np.eye(10)
-        E = np.zeros((16, 16))
-        E[10:, 10:] = np.eye(6)
-        m = self.substeps(x, dt)
-        h = dt / m
-        f, jac = self._f_components, self._jac_single
+        X = x.reshape(-1, N_STATE)
+        nb = X.shape[0]
+        at, wt = list(X[:, A].T), list(X[:, W].T)
+        S = np.zeros((nb, 10, 16))
+        S[:, :, :10] = np.eye(10)
+        E = np.zeros((nb, 16, 16))
+        E[:, 10:, 10:] = np.eye(6)
+        m = self.substeps(X, dt)
 
         def stage(zs: Array, Ss: Array) -> tuple[Array, Array]:
-            E[:10] = Ss
-            zl = zs.tolist()
-            return np.array(f(zl, a, w)), jac(zl, a, w) @ E
+            E[:, :10] = Ss
+            zl = list(zs.T)
+            return (np.stack(self._f_components(zl, at, wt), axis=-1),
+                    self._jac_components(zl, at, wt) @ E)
 
-        z, S = _rk4_tangent(z, S, stage, h, m)
-        out = x.copy()
-        out[:10] = z
-        phi = np.exp(-abs(dt) / self._gm_tau)
-        out[16:] = self._gm_mean + phi * (x[16:] - self._gm_mean)
-        F = np.zeros((N_STATE, N_STATE))
-        F[:10, :16] = S
+        z, S = _rk4_tangent(X[:, :10], S, stage, dt / m, m)
+        out = X.copy()
+        out[:, :10] = z
+        out[:, 16:] = self._gm_decay(X[:, 16:], dt)
+        F = np.zeros((nb, N_STATE, N_STATE))
+        F[:, :10, :16] = S
         idx = np.arange(10, 16)
-        F[idx, idx] = 1.0
+        F[:, idx, idx] = 1.0
         idx = np.arange(16, 28)
-        F[idx, idx] = phi
-        return out, F
+        F[:, idx, idx] = self._gm_phi(dt)
+        return out.reshape(x.shape), F.reshape(*x.shape[:-1], N_STATE, N_STATE)
 
     # ------------------------------------------------------------------ observation
     def _w_ib(self, x: Array) -> Array:
@@ -307,17 +336,16 @@ class SinsModel:
         return x[..., W] + quat.rotate_t(q, np.broadcast_to(self._w_ie, (*q.shape[:-1], 3)))
 
     def observe(self, x: Array) -> Array:
-        """h(x) = [(I + S_a) a + b_a, (I + S_ω) ω_ib + b_ω], ``(..., 6)`` (eq. 2)."""
+        """h(x) = [(I + S_a) a + b_a, (I + S_ω) ω_ib + b_ω], ``(..., 6)``, m/s² and rad/s."""
         x = np.asarray(x, dtype=float)
         ya = (1.0 + x[..., SA]) * x[..., A] + x[..., BA]
         yw = (1.0 + x[..., SW]) * self._w_ib(x) + x[..., BW]
         return np.concatenate([ya, yw], axis=-1)
 
     def observe_jacobian(self, x: Array) -> Array:
-        """H = ∂h/∂x, ``(..., 6, 28)``, analytic."""
+        """H = ∂h/∂x, ``(..., 6, 28)``: diagonal in a, s_a, ω, s_ω, identity in b_a, b_ω, and
+        ∂y_ω/∂Q = (I + S_ω) ∂(C(Q)ᵀ ω_ie^n)/∂Q."""
         x = np.asarray(x, dtype=float)
-        if x.ndim == 1:
-            return self._observe_jacobian_single(x)
         batch = x.shape[:-1]
         H = np.zeros((*batch, N_OBS, N_STATE))
         i3 = np.arange(3)
@@ -331,37 +359,6 @@ class SinsModel:
             q = x[..., Q]
             u = np.broadcast_to(self._w_ie, (*batch, 3))
             H[..., 3:6, Q] = (1.0 + x[..., SW])[..., :, None] * _d_rotate_t_dq(q, u)
-        return H
-
-    def _observe_jacobian_single(self, x: Array) -> Array:
-        """H for one state from floats (the EKF hot path); equals the batched formula."""
-        H = np.zeros((N_OBS, N_STATE))
-        xl = x.tolist()
-        q0, q1, q2, q3 = xl[6:10]
-        ux, uy, uz = self._w_ie.tolist() if self.params.earth_rate_in_obs else (0.0, 0.0, 0.0)
-        C = _dcm_rows(q0, q1, q2, q3)
-        # C(Q)ᵀ u
-        cu = [C[0][i] * ux + C[1][i] * uy + C[2][i] * uz for i in range(3)]
-        for i in range(3):
-            H[i, 10 + i] = 1.0 + xl[16 + i]
-            H[i, 16 + i] = xl[10 + i]
-            H[i, 22 + i] = 1.0
-            H[3 + i, 13 + i] = 1.0 + xl[19 + i]
-            H[3 + i, 19 + i] = xl[13 + i] + cu[i]
-            H[3 + i, 25 + i] = 1.0
-        if self.params.earth_rate_in_obs:
-            u = (ux, uy, uz)
-            qv = (q1, q2, q3)
-            qu = q1 * ux + q2 * uy + q3 * uz
-            # q_v × u
-            cr = (q2 * uz - q3 * uy, q3 * ux - q1 * uz, q1 * uy - q2 * ux)
-            sk = ((0.0, -uz, uy), (uz, 0.0, -ux), (-uy, ux, 0.0))
-            for i in range(3):
-                k = 1.0 + xl[19 + i]
-                H[3 + i, 6] = k * 2.0 * (q0 * u[i] - cr[i])
-                for j in range(3):
-                    H[3 + i, 7 + j] = k * 2.0 * ((qu if i == j else 0.0) + qv[i] * u[j]
-                                                 - u[i] * qv[j] + q0 * sk[i][j])
         return H
 
     def obs_noise_cov(self, count: int = 1, floor_sd: Array | None = None) -> Array:
@@ -380,36 +377,38 @@ class SinsModel:
         """
         return _chain_factors(self.params.q_accel, self.params.q_gyro, abs(float(dt)))
 
-    def process_noise_factor(self, x: Array, dt: float) -> Array:
-        """G (28 × 31) with Q_d = G Gᵀ, evaluated at the state x (one state, not a batch).
+    def process_noise_factor(self, x: Array, dt: float, u: object = None) -> Array:
+        """G with Q_d = G Gᵀ over dt, at the state x: ``(28,)`` → (28, 31), ``(N, 28)`` →
+        (N, 28, 31).
 
-        Columns: 9 for the specific-force random walk and its once/twice integrated effect on
-        v and r (rotated to nav by C(Q)); 6 for the angular-rate walk and its integrated
-        effect on Q (through ½Ξ(Q)); 12 exact Gauss–Markov increments; 1 along Q for the
-        quaternion-norm term.
+        Columns 0–8: the specific-force walk per axis i (column 3i + j, row j of the a-chain
+        factor) on a, and rotated to nav by C(Q) on v and r; 9–14: the rate walk per axis
+        (column 9 + 2i + j) on ω and through ½Ξ(Q) on Q; 15–26: the exact Gauss–Markov
+        increments; 27: q_norm_sd √|dt| along Q/|Q|.
         """
+        self._no_inputs(u)
         x = np.asarray(x, dtype=float)
+        X = x.reshape(-1, N_STATE)
+        nb = X.shape[0]
         la, lw = self._chain_factors(dt)
-        q = x[Q]
-        q0, q1, q2, q3 = q.tolist()
-        C = np.array(_dcm_rows(q0, q1, q2, q3))
-        Xi = 0.5 * np.array([[-q1, -q2, -q3], [q0, -q3, q2], [q3, q0, -q1], [-q2, q1, q0]])
-        G = np.zeros((N_STATE, 31))
-        # a-chain: column 3i+j drives axis i with row j of the factor.
-        G[A.start + _I3[:, None], 3 * _I3[:, None] + _I3[None, :]] = la[0][None, :]
-        G[V, :9] = (C[:, :, None] * la[1][None, None, :]).reshape(3, 9)
-        G[R, :9] = (C[:, :, None] * la[2][None, None, :]).reshape(3, 9)
-        G[W.start + _I3[:, None], 9 + 2 * _I3[:, None] + np.arange(2)[None, :]] = lw[0][None, :]
-        G[Q, 9:15] = (Xi[:, :, None] * lw[1][None, None, :]).reshape(4, 6)
-        gm = self._gm_sd * np.sqrt(-np.expm1(-2.0 * abs(dt) / self._gm_tau))
-        G[_I12 + 16, _I12 + 15] = gm
-        G[Q, 27] = self.params.q_norm_sd * math.sqrt(abs(dt)) * q / np.linalg.norm(q)
-        return G
+        q = X[:, Q]
+        C = quat.dcm(q)
+        Xi = 0.5 * quat.xi_matrix(q)
+        G = np.zeros((nb, N_STATE, N_NOISE))
+        G[:, A.start + _I3[:, None], 3 * _I3[:, None] + _I3[None, :]] = la[0][None, :]
+        G[:, V, :9] = (C[:, :, :, None] * la[1]).reshape(nb, 3, 9)
+        G[:, R, :9] = (C[:, :, :, None] * la[2]).reshape(nb, 3, 9)
+        G[:, W.start + _I3[:, None], 9 + 2 * _I3[:, None] + np.arange(2)[None, :]] = lw[0]
+        G[:, Q, 9:15] = (Xi[:, :, :, None] * lw[1]).reshape(nb, 4, 6)
+        G[:, _I12 + 16, _I12 + 15] = self._gm_noise_sd(dt)
+        G[:, Q, 27] = (self.params.q_norm_sd * math.sqrt(abs(dt))
+                       * q / np.linalg.norm(q, axis=-1, keepdims=True))
+        return G.reshape(*x.shape[:-1], N_STATE, N_NOISE)
 
     def process_noise(self, x: Array, dt: float) -> Array:
-        """Q_d = G Gᵀ (28 × 28) at state x."""
+        """Q_d = G Gᵀ at state x, ``(..., 28, 28)``."""
         G = self.process_noise_factor(x, dt)
-        return G @ G.T
+        return G @ np.swapaxes(G, -1, -2)
 
     def sample_process_noise(self, X: Array, dt: float, rng: np.random.Generator) -> Array:
         """Draws of the process noise for a batch ``(N, 28)``, rotated per particle by C(Q_i)."""
@@ -695,12 +694,6 @@ def _rk4_tangent(z: Array, S: Array, stage: Callable[[Array, Array], tuple[Array
         S = S + (h / 6.0) * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
     return z, S
 
-
-def _dcm_rows(q0: float, q1: float, q2: float, q3: float) -> list[list[float]]:
-    """C(Q) as nested lists of floats (one state)."""
-    return [[q0*q0 + q1*q1 - q2*q2 - q3*q3, 2*(q1*q2 - q0*q3), 2*(q1*q3 + q0*q2)],
-            [2*(q1*q2 + q0*q3), q0*q0 - q1*q1 + q2*q2 - q3*q3, 2*(q2*q3 - q0*q1)],
-            [2*(q1*q3 - q0*q2), 2*(q2*q3 + q0*q1), q0*q0 - q1*q1 - q2*q2 + q3*q3]]
 
 
 _I3 = np.arange(3)

@@ -17,9 +17,10 @@ from sinsd.earth import (
     normal_gravity,
     normal_gravity_dh,
 )
-from sinsd.models.paper import SinsModel
+from sinsd.models.base import Model
+from sinsd.models.paper import ModelParams, SinsModel
 from sinsd.sim.truth import trajectory
-from sinsd.state import N_STATE
+from sinsd.state import N_OBS, N_STATE
 
 
 def random_state(rng: np.random.Generator, model: SinsModel) -> np.ndarray:
@@ -62,27 +63,76 @@ def test_observation_jacobian_matches_central_differences(seed):
     np.testing.assert_allclose(H, Hd, rtol=1e-5, atol=1e-9)
 
 
-def test_batched_jacobian_equals_single():
+def test_conforms_to_the_model_protocol():
+    m = SinsModel()
+    assert isinstance(m, Model)
+    assert (m.name, m.n, m.dim, m.n_obs) == ("paper", N_STATE, N_STATE, N_OBS)
+    x = random_state(np.random.default_rng(1), m)
+    assert m.propagate(x, 1.0).shape == (m.n,)
+    xp, F = m.propagate_jacobian(x, 1.0)
+    assert xp.shape == (m.n,) and F.shape == (m.dim, m.dim)
+    assert m.process_noise_factor(x, 1.0).shape[0] == m.dim
+    assert m.observe(x).shape == (m.n_obs,)
+    assert m.observe_jacobian(x).shape == (m.n_obs, m.dim)
+
+
+def test_paper_model_takes_no_epoch_inputs():
+    m = SinsModel()
+    x = random_state(np.random.default_rng(2), m)
+    for call in (m.propagate, m.propagate_jacobian, m.process_noise_factor):
+        with pytest.raises(ValueError, match="u must be None"):
+            call(x, 1.0, np.zeros(6))
+
+
+def test_retract_difference_round_trip_and_mean():
+    m = SinsModel()
+    rng = np.random.default_rng(4)
+    X = np.array([random_state(rng, m) for _ in range(6)])
+    D = rng.normal(size=(6, m.dim))
+    np.testing.assert_array_equal(m.difference(m.retract(X, D), X), m.retract(X, D) - X)
+    np.testing.assert_allclose(m.difference(m.retract(X, D), X), D, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(m.retract(X[0], m.difference(X[1], X[0])), X[1], rtol=1e-15)
+    w = rng.dirichlet(np.ones(6))
+    np.testing.assert_allclose(m.mean(X, w), np.sum(w[:, None] * X, axis=0), rtol=1e-14)
+    np.testing.assert_array_equal(m.mean(X), X.mean(axis=0))
+
+
+@pytest.mark.parametrize(("dt", "min_substeps"), [(1.0, 1), (0.02, 1), (1.0, 3)])
+def test_batched_reference_equals_per_state_bit_for_bit(dt, min_substeps):
+    """f, F, G, h and H of a batch are the per-state results, to the bit: one reference
+    serves the EKF's single state, the sigma points and the study's batches."""
+    m = SinsModel(ModelParams(min_substeps=min_substeps))
+    rng = np.random.default_rng(3)
+    X = np.array([random_state(rng, m) for _ in range(9)])
+    X[:, 13:16] = rng.normal(0, 0.03, (9, 3))  # same sub-step count for all
+    X[4, 2] = 2e5  # below the gravity clamp
+    assert all(m.substeps(x, dt) == m.substeps(X, dt) for x in X)
+    xb, Fb = m.propagate_jacobian(X, dt)
+    pairs = [(m.propagate(X, dt), [m.propagate(x, dt) for x in X]),
+             (xb, [m.propagate_jacobian(x, dt)[0] for x in X]),
+             (Fb, [m.propagate_jacobian(x, dt)[1] for x in X]),
+             (m.process_noise_factor(X, dt), [m.process_noise_factor(x, dt) for x in X]),
+             (m.observe(X), [m.observe(x) for x in X]),
+             (m.observe_jacobian(X), [m.observe_jacobian(x) for x in X])]
+    for batch, single in pairs:
+        np.testing.assert_array_equal(batch, np.array(single))
+    np.testing.assert_array_equal(xb, m.propagate(X, dt))
+
+
+def test_array_form_jacobian_equals_reference():
+    """``_jac_f`` (the whole-array form the particle filters' kernels use) and the batched
+    tangent-linear step agree with the reference to rounding."""
     m = SinsModel()
     rng = np.random.default_rng(7)
     X = np.array([random_state(rng, m) for _ in range(4)])
+    X[:, 13:16] = rng.normal(0, 0.1, (4, 3))
     Jb = m._jac_f(X[:, :10], X[:, 10:13], X[:, 13:16])
-    for k in range(4):
-        Js = m._jac_single(X[k, :10].tolist(), X[k, 10:13].tolist(), X[k, 13:16].tolist())
-        np.testing.assert_allclose(Jb[k], Js, rtol=1e-12, atol=1e-12)
-
-
-def test_batched_propagation_equals_single():
-    m = SinsModel()
-    rng = np.random.default_rng(3)
-    X = np.array([random_state(rng, m) for _ in range(57)])
-    X[:, 13:16] = rng.normal(0, 0.1, (57, 3))  # same sub-step count for all
-    batch = m.propagate(X, 1.0)
-    for k in (0, 28, 56):
-        single = SinsModel(m.params).propagate(X[k], 1.0)
-        # same algebra; the sub-step count of a batch follows its fastest member
-        if m.substeps(X, 1.0) == m.substeps(X[k], 1.0):
-            np.testing.assert_allclose(batch[k], single, rtol=1e-13, atol=1e-12)
+    Jr = m._jac_components(list(X[:, :10].T), list(X[:, 10:13].T), list(X[:, 13:16].T))
+    np.testing.assert_allclose(Jb, Jr, rtol=1e-12, atol=1e-12 * np.abs(Jr).max())
+    xk, Fk = m.propagate_jacobian_batch(X, 1.0)
+    xr, Fr = m.propagate_jacobian(X, 1.0)
+    np.testing.assert_allclose(xk, xr, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(Fk, Fr, rtol=1e-12, atol=1e-12 * np.abs(Fr).max())
 
 
 def _reference_step(model: SinsModel, x: np.ndarray, dt: float, hz: int = 1000) -> np.ndarray:
