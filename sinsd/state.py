@@ -1,4 +1,4 @@
-"""The 28-state layout (SPEC §2), named once.
+"""The paper model's 28-state layout, named once (``docs/model.md`` for the equations).
 
 Each block is a slice into the state vector ``x`` (shape ``(..., 28)``):
 

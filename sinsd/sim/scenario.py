@@ -3,8 +3,9 @@
 One run = a truth trajectory at the epoch times, one draw of the IMU's scale factors and
 biases (with Gauss–Markov drift), one observation per epoch (the paper's 1 Hz data: one
 reading with the table's noise SD) and initial conditions "as a GNSS receiver would give
-them" (SPEC §4 defaults). All randomness from the injected Generator, in a fixed order, so
-common random numbers follow from reusing a run across filters.
+them" (the defaults of :class:`InitialSigmas`, ``docs/study.md``). All randomness from the
+injected Generator, in a fixed order, so common random numbers follow from reusing a run
+across filters.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class InitialSigmas:
-    """Initial-condition SDs (SPEC §4 defaults; the paper gives no numbers)."""
+    """Initial-condition SDs (our defaults; the paper gives no numbers)."""
 
     pos_sd_m: tuple[float, float, float] = (3.0, 3.0, 5.0)  # N, E, D
     vel_sd_mps: float = 0.1

@@ -1,4 +1,4 @@
-"""Truth trajectories of the paper's two motions (SPEC §4).
+"""Truth trajectories of the paper's two motions (and a static one); ``docs/study.md``.
 
 The paper defines its motions by what the IMU senses: "uniformly accelerated motion with an
 *apparent* acceleration (specific force) of 1 m/s² along two axes" and "circular motion with a

@@ -1,5 +1,6 @@
 """References the filters are judged against, batched over runs: the baseline (direct
-integration, SPEC §4), the posterior Cramér–Rao bound and the observability rank."""
+integration of the model, ``docs/study.md``), the posterior Cramér–Rao bound and the
+observability rank."""
 
 from __future__ import annotations
 

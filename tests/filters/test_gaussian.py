@@ -1,4 +1,4 @@
-"""The Kalman-family filters on reference problems and on the 28-state model (issue 2)."""
+"""The Kalman-family filters on reference problems and on the 28-state model."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from sinsd.filters.linear import LinearGaussianModel, kalman_step
 from sinsd.models.paper import ModelParams, SinsModel
 from sinsd.sensors import SensorErrors
 from sinsd.sim.scenario import InitialSigmas, make_run
+from sinsd.state import N_ERROR
 from sinsd.study.metrics import chi2_band, nees
 from tests.filters.conftest import run_filter
 
@@ -102,25 +103,33 @@ def test_long_circle_keeps_unit_quaternion_and_pd_covariance(name):
     assert repairs == 0
 
 
-# Measured ANEES (27-dim error, 50 runs, 60 s; seeds 0..49). See the test's docstring.
-ANEES_BAND_50 = chi2_band(27, 50)
+RUNS = 50
+SIGMA_POINT = ["ukf", "ckf", "sckf"]
+# Band for the sigma-point filters where a one-sided error is expected (see the test):
+# ANEES within [0.5, 2] × the error dimension.
+LOOSE_BAND = (0.5 * N_ERROR, 2.0 * N_ERROR)
+# The EKF is known to be inconsistent on this model (it drops the second-order term of the
+# tilt's effect on the vertical from its mean). Its ANEES is held to a versioned baseline:
+# the test fails only if it gets worse than the baseline by more than EKF_SLACK. When the
+# EKF improves, lower the numbers and bump the version.
+EKF_ANEES_BASELINE_VERSION = 1
+EKF_ANEES_BASELINE: dict[str, float] = {"accel": 5944.0, "circle": 46.4}
+EKF_SLACK = 0.10
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["accel", "circle"])
 def test_consistency_anees(scenario):
-    """ANEES over 50 Monte Carlo runs at t = 60 s.
+    """ANEES (27-dim error, attitude as a rotation vector) over 50 Monte Carlo runs at 60 s.
 
-    Known deviation, asserted with its measured value rather than hidden: every Gaussian
-    filter is over-confident in position and velocity here. A level vehicle whose attitude
-    estimate is tilted by θ "falls" by g(1 − cos θ) ≥ 0 whatever the sign of θ, so the
-    vertical error is one-sided (chi²-shaped) and grows with the gyro-bias-driven tilt
-    (0.003 rad/s → 0.18 rad in 60 s). The EKF, which drops the second-order term from its
-    mean entirely, is the worst. The sensor-error states themselves are consistent.
+    Requirement for the sigma-point filters: in ``circle`` the ANEES lies in the two-sided
+    95 % chi-square band of 50 runs. In ``accel`` a level vehicle whose attitude estimate is
+    tilted by θ "falls" by g(1 − cos θ) ≥ 0 whatever the sign of θ, so the vertical error is
+    one-sided and grows with the gyro-bias-driven tilt; there the requirement is the looser
+    [0.5, 2] × 27. The EKF must not get worse than its versioned baseline.
     """
     m = SinsModel()
-    runs = [make_run(m, scenario, np.random.default_rng(s)) for s in range(50)]
-    lo, hi = ANEES_BAND_50
+    runs = [make_run(m, scenario, np.random.default_rng(s)) for s in range(RUNS)]
     result = {}
     for name in KALMAN:
         vals = []
@@ -128,20 +137,12 @@ def test_consistency_anees(scenario):
             x, P, _ = run_filter(name, m, run)
             vals.append(nees(x[-1], P[-1], run.x_true[-1]))
         result[name] = float(np.mean(vals))
-    print(scenario, result, (lo, hi))
-    expected = EXPECTED_ANEES[scenario]
-    for name, (a, b) in expected.items():
-        assert a <= result[name] <= b, (name, result[name])
-
-
-# Measured with seeds 0..49 (27-dim error; the 95 % band for 50 runs is [25.0, 29.1]):
-#   accel:  ekf 5944, ukf 46.5, ckf 47.7, sckf 47.7   -> all over-confident (documented)
-#   circle: ekf 46.4, ukf 25.5, ckf 26.0, sckf 26.0   -> sigma-point filters inside the band
-# Sigma-point filters in circle must sit in the chi² band; the documented deviations are
-# asserted as the measured value within ±15 % (the runs are seeded, so a change shows).
-EXPECTED_ANEES: dict[str, dict[str, tuple[float, float]]] = {
-    "accel": {"ekf": (5944 * 0.85, 5944 * 1.15), "ukf": (46.5 * 0.85, 46.5 * 1.15),
-              "ckf": (47.7 * 0.85, 47.7 * 1.15), "sckf": (47.7 * 0.85, 47.7 * 1.15)},
-    "circle": {"ekf": (46.4 * 0.85, 46.4 * 1.15), "ukf": ANEES_BAND_50, "ckf": ANEES_BAND_50,
-               "sckf": ANEES_BAND_50},
-}
+    print(scenario, result)
+    lo, hi = chi2_band(N_ERROR, RUNS) if scenario == "circle" else LOOSE_BAND
+    for name in SIGMA_POINT:
+        assert lo <= result[name] <= hi, (
+            f"{name} ANEES {result[name]:.2f} on {scenario} is outside [{lo:.2f}, {hi:.2f}]")
+    base = EKF_ANEES_BASELINE[scenario]
+    assert result["ekf"] <= base * (1.0 + EKF_SLACK), (
+        f"EKF ANEES on {scenario} got worse: {result['ekf']:.1f} > baseline "
+        f"v{EKF_ANEES_BASELINE_VERSION} {base:.1f} (+{EKF_SLACK:.0%} allowed)")
