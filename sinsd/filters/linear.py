@@ -13,11 +13,13 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from sinsd.models.base import VectorState
+
 Array = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class LinearGaussianModel:
+class LinearGaussianModel(VectorState):
     """x_{k+1} = F x_k + G w,  y = H x + v,  w ~ N(0, I), v ~ N(0, R): a
     :class:`sinsd.models.base.Model` on a plain vector (⊕ = +, ⊖ = −), with no inputs."""
 
@@ -37,18 +39,6 @@ class LinearGaussianModel:
     @property
     def n_obs(self) -> int:
         return self.H.shape[0]
-
-    @staticmethod
-    def retract(x: Array, dx: Array) -> Array:
-        return np.asarray(x, dtype=float) + dx
-
-    @staticmethod
-    def difference(x: Array, y: Array) -> Array:
-        return np.asarray(x, dtype=float) - y
-
-    @staticmethod
-    def mean(X: Array, w: Array | None = None) -> Array:
-        return X.mean(axis=0) if w is None else w @ X
 
     @staticmethod
     def normalize(x: Array) -> Array:

@@ -80,3 +80,25 @@ class Model(Protocol):
     def observe_jacobian(self, x: Array) -> Array:
         """H = ∂h/∂δx: (..., n) → (..., n_obs, dim)."""
         ...
+
+
+class VectorState:
+    """Retraction, difference and mean of a state that is a plain vector (``dim == n``):
+    x ⊕ δ = x + δ, x ⊖ y = x − y, mean = Σ wᵢ Xᵢ. A mixin for such models."""
+
+    __slots__ = ()
+
+    @staticmethod
+    def retract(x: Array, dx: Array) -> Array:
+        """x ⊕ δ = x + δ."""
+        return np.asarray(x, dtype=float) + dx
+
+    @staticmethod
+    def difference(x: Array, y: Array) -> Array:
+        """x ⊖ y = x − y."""
+        return np.asarray(x, dtype=float) - y
+
+    @staticmethod
+    def mean(X: Array, w: Array | None = None) -> Array:
+        """Σᵢ wᵢ Xᵢ (w = None: equal weights)."""
+        return X.mean(axis=0) if w is None else w @ X

@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 from sinsd import quat
 from sinsd.earth import earth_rate_ned, normal_gravity, normal_gravity_dh
+from sinsd.models.base import VectorState
 from sinsd.sensors import SensorErrors, vec3
 from sinsd.state import BA, BW, N_OBS, N_STATE, SA, SW, A, Q, R, V, W
 
@@ -69,7 +70,7 @@ class ModelParams:
     min_substeps: int = 1
 
 
-class SinsModel:
+class SinsModel(VectorState):
     """The paper model as a :class:`sinsd.models.base.Model`: functions of a parameter set,
     holding no estimate."""
 
@@ -94,21 +95,6 @@ class SinsModel:
         self._rd_range = (h0 - GRAVITY_H_MAX_M, h0 - GRAVITY_H_MIN_M)
 
     # ------------------------------------------------------------------ the state space
-    @staticmethod
-    def retract(x: Array, dx: Array) -> Array:
-        """x ⊕ δ = x + δ."""
-        return np.asarray(x, dtype=float) + dx
-
-    @staticmethod
-    def difference(x: Array, y: Array) -> Array:
-        """x ⊖ y = x − y."""
-        return np.asarray(x, dtype=float) - y
-
-    @staticmethod
-    def mean(X: Array, w: Array | None = None) -> Array:
-        """Σᵢ wᵢ Xᵢ (w = None: equal weights)."""
-        return X.mean(axis=0) if w is None else w @ X
-
     @staticmethod
     def normalize(x: Array) -> Array:
         """x with its quaternion scaled to unit norm (in place; also returned)."""

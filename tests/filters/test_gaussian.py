@@ -7,6 +7,7 @@ import pytest
 
 from sinsd.filters import FILTERS, make_filter
 from sinsd.filters.linear import LinearGaussianModel, kalman_step
+from sinsd.models.base import Model
 from sinsd.models.paper import ModelParams, SinsModel
 from sinsd.sensors import SensorErrors
 from sinsd.sim.scenario import InitialSigmas, make_run
@@ -31,6 +32,7 @@ def test_linear_gaussian_equals_plain_kalman(name):
     G = 0.3 * rng.normal(size=(n, n))
     R = np.diag(rng.uniform(0.1, 1.0, m))
     model = LinearGaussianModel(F, H, G)
+    assert isinstance(model, Model) and (model.dim, model.n_obs) == (n, m)
     x_ref, P_ref = rng.normal(size=n), np.eye(n)
     f = FILTERS[name](model)
     b = f.initialize(x_ref, P_ref)
