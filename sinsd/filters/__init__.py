@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from sinsd.filters.base import Filter, FilterError, Gaussian, StateSpaceModel, StepDiagnostics
+from sinsd.filters.base import Filter, FilterError, Gaussian, StepDiagnostics
 from sinsd.filters.ekf import EKF
 from sinsd.filters.mpf import MPF, MixtureBelief, Partition
 from sinsd.filters.pf import PF, ParticleBelief
@@ -20,8 +20,31 @@ from sinsd.filters.registry import (
 )
 from sinsd.filters.sckf import SCKF, SqrtGaussian
 from sinsd.filters.sigma import CKF, UKF
+from sinsd.models.base import Model
 
-__all__ = ["CKF", "EKF", "FILTERS", "MPF", "OPTIONS", "PF", "REGISTRY", "SCKF", "UKF", "Filter",
-           "FilterEntry", "FilterError", "FilterOptionError", "FilterOptions", "Gaussian",
-           "MixtureBelief", "ParticleBelief", "Partition", "SqrtGaussian", "StateSpaceModel",
-           "StepDiagnostics", "check_option", "filter_entry", "make_filter"]
+__all__ = [
+    "CKF",
+    "EKF",
+    "FILTERS",
+    "MPF",
+    "OPTIONS",
+    "PF",
+    "REGISTRY",
+    "SCKF",
+    "UKF",
+    "Filter",
+    "FilterEntry",
+    "FilterError",
+    "FilterOptionError",
+    "FilterOptions",
+    "Gaussian",
+    "MixtureBelief",
+    "Model",
+    "ParticleBelief",
+    "Partition",
+    "SqrtGaussian",
+    "StepDiagnostics",
+    "check_option",
+    "filter_entry",
+    "make_filter",
+]

@@ -31,7 +31,7 @@ from functools import cached_property
 import numpy as np
 import scipy.linalg as sla
 
-from sinsd.filters.base import Array, Filter, FilterError, StateSpaceModel, StepDiagnostics
+from sinsd.filters.base import Array, Filter, FilterError, StepDiagnostics
 from sinsd.filters.linalg import safe_cholesky, symmetrize
 from sinsd.filters.pf_kernels import kernels_for
 from sinsd.filters.resampling import (
@@ -40,6 +40,7 @@ from sinsd.filters.resampling import (
     normalize_log_weights,
     roughen,
 )
+from sinsd.models.base import Model
 
 DEFAULT_PARTICLES = 1000
 # Resample when ESS < ESS_FRACTION · N.
@@ -166,7 +167,7 @@ class PF(Filter):
 
     name = "pf"
 
-    def __init__(self, model: StateSpaceModel, *, particles: int | None = None,
+    def __init__(self, model: Model, *, particles: int | None = None,
                  resampling: str = "systematic", roughening: float | None = None) -> None:
         super().__init__(model)
         self.particles = check_particles(particles, DEFAULT_PARTICLES)

@@ -18,7 +18,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from sinsd.filters.base import Array, StateSpaceModel
+from sinsd.filters.base import Array
+from sinsd.models.base import Model
 from sinsd.models.paper import SinsModel
 from sinsd.state import BA, BW, N_OBS, N_STATE, SA, SW, A, Q, R, V, W
 
@@ -49,7 +50,7 @@ class Kernels(Protocol):
 class GeneralKernels:
     """Kernels through the model's reference methods (any model)."""
 
-    model: StateSpaceModel
+    model: Model
 
     def propagate(self, xt: Array, dt: float) -> Array:
         return np.ascontiguousarray(np.asarray(self.model.propagate(xt.T, dt)).T)
@@ -165,7 +166,7 @@ class PaperKernels:
 KERNELS: dict[type, Callable[[Any], Kernels]] = {SinsModel: PaperKernels}
 
 
-def kernels_for(model: StateSpaceModel) -> Kernels:
+def kernels_for(model: Model) -> Kernels:
     """The model's fast kernels if :data:`KERNELS` declares them, else the general ones."""
     fast = KERNELS.get(type(model))
     return GeneralKernels(model) if fast is None else fast(model)

@@ -23,15 +23,16 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 
-from sinsd.filters import mpf as _mpf
 from sinsd.filters import pf as _pf
-from sinsd.filters.base import Filter, StateSpaceModel
+from sinsd.filters.base import Filter
 from sinsd.filters.ekf import EKF
 from sinsd.filters.mpf import MPF
+from sinsd.filters.mpf import filter as _mpf
 from sinsd.filters.pf import PF
 from sinsd.filters.resampling import RESAMPLERS
 from sinsd.filters.sckf import SCKF
 from sinsd.filters.sigma import CKF, UKF
+from sinsd.models.base import Model
 
 OptionValue = int | float | str
 
@@ -142,7 +143,7 @@ class FilterEntry:
             out[k] = v
         return out
 
-    def build(self, model: StateSpaceModel, given: Mapping[str, OptionValue | None]) -> Filter:
+    def build(self, model: Model, given: Mapping[str, OptionValue | None]) -> Filter:
         return self.cls(model, **self.resolve(given))  # type: ignore[arg-type]
 
 
@@ -171,7 +172,7 @@ def filter_entry(name: str) -> FilterEntry:
                          f"{', '.join(REGISTRY)}") from None
 
 
-def make_filter(name: str, model: StateSpaceModel, *, particles: int | None = None,
+def make_filter(name: str, model: Model, *, particles: int | None = None,
                 resampling: str | None = None, roughening: float | None = None,
                 attitude_jitter: float | None = None) -> Filter:
     """Instantiate filter ``name`` with the options of the module docstring (``None`` = the

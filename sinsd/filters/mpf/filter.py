@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sinsd.filters.base import Array, Filter, FilterError, StateSpaceModel, StepDiagnostics
+from sinsd.filters.base import Array, Filter, FilterError, StepDiagnostics
 from sinsd.filters.linalg import (
     batched_factor,
     batched_symmetrize,
@@ -68,6 +68,7 @@ from sinsd.filters.resampling import (
     get_resampler,
     normalize_log_weights,
 )
+from sinsd.models.base import Model
 
 DEFAULT_PARTICLES = 100
 DEFAULT_ROUGHENING = 0.5
@@ -85,7 +86,7 @@ class MPF(Filter):
 
     name = "mpf"
 
-    def __init__(self, model: StateSpaceModel, *, particles: int | None = None,
+    def __init__(self, model: Model, *, particles: int | None = None,
                  resampling: str = "systematic", roughening: float | None = None,
                  attitude_jitter: float | None = None, partition: Partition | None = None,
                  structured: bool = True) -> None:
