@@ -219,31 +219,6 @@ class SinsModel(VectorState):
         J[:, 6:10, 13:16] = 0.5 * quat.xi_matrix(q)
         return J
 
-    def _jac_f(self, z: Array, a: Array, w: Array) -> Array:
-        """∂ż/∂(r, v, Q, a, ω), ``(..., 10, 16)``: the same derivative as
-        :meth:`_jac_components`, written on whole arrays (used by the particle filters'
-        batched kernels; equal to it to rounding)."""
-        batch = z.shape[:-1]
-        J = np.zeros((*batch, 10, 16))
-        q = z[..., 6:10]
-        J[..., 0:3, 3:6] = np.eye(3)
-        rd = z[..., 2]
-        inside = (rd > self._rd_range[0]) & (rd < self._rd_range[1])
-        J[..., 5, 2] = np.where(inside, self._g_poly[1] + 2.0 * self._g_poly[2] * rd, 0.0)
-        wn, wd = self._w_ie[0], self._w_ie[2]
-        J[..., 3, 4] = 2.0 * wd
-        J[..., 4, 3] = -2.0 * wd
-        J[..., 4, 5] = 2.0 * wn
-        J[..., 5, 4] = -2.0 * wn
-        n = np.sum(q * q, axis=-1)[..., None, None]
-        C = quat.dcm(q)
-        ca = C @ a[..., :, None]  # (..., 3, 1)
-        J[..., 3:6, 6:10] = _d_rotate_dq(q, a) / n - 2.0 * ca * q[..., None, :] / n**2
-        J[..., 3:6, 10:13] = C / n
-        J[..., 6:10, 6:10] = 0.5 * quat.omega_matrix(w)
-        J[..., 6:10, 13:16] = 0.5 * quat.xi_matrix(q)
-        return J
-
     def propagate(self, x: Array, dt: float, u: object = None) -> Array:
         """x(t + dt) from x(t), ``(..., 28)``.
 

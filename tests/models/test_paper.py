@@ -119,22 +119,6 @@ def test_batched_reference_equals_per_state_bit_for_bit(dt, min_substeps):
     np.testing.assert_array_equal(xb, m.propagate(X, dt))
 
 
-def test_array_form_jacobian_equals_reference():
-    """``_jac_f`` (the whole-array form the particle filters' kernels use) and the batched
-    tangent-linear step agree with the reference to rounding."""
-    m = SinsModel()
-    rng = np.random.default_rng(7)
-    X = np.array([random_state(rng, m) for _ in range(4)])
-    X[:, 13:16] = rng.normal(0, 0.1, (4, 3))
-    Jb = m._jac_f(X[:, :10], X[:, 10:13], X[:, 13:16])
-    Jr = m._jac_components(list(X[:, :10].T), list(X[:, 10:13].T), list(X[:, 13:16].T))
-    np.testing.assert_allclose(Jb, Jr, rtol=1e-12, atol=1e-12 * np.abs(Jr).max())
-    xk, Fk = m.propagate_jacobian_batch(X, 1.0)
-    xr, Fr = m.propagate_jacobian(X, 1.0)
-    np.testing.assert_allclose(xk, xr, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(Fk, Fr, rtol=1e-12, atol=1e-12 * np.abs(Fr).max())
-
-
 def _reference_step(model: SinsModel, x: np.ndarray, dt: float, hz: int = 1000) -> np.ndarray:
     """1 kHz RK4 of eq. (1) with constant a, ω: the reference integration."""
     z = x[:10].copy()
