@@ -34,6 +34,7 @@ from scipy.integrate import solve_ivp
 
 from sinsd import quat
 from sinsd.earth import earth_rate_ned, normal_gravity
+from sinsd.sim import manoeuvre
 from sinsd.state import N_STATE, A, Q, R, V, W
 
 Array = NDArray[np.float64]
@@ -79,19 +80,26 @@ SCENARIOS: dict[str, ScenarioSpec] = {
                            (CIRCLE_ACCEL_MPS2 / CIRCLE_RATE_RADPS, 0.0, 0.0)),
     "static": ScenarioSpec((0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
 }
+# Every scenario name: the constant-input ones above, then the manoeuvres of
+# :mod:`sinsd.sim.manoeuvre` (closed-form motion, no integration).
+SCENARIO_NAMES: tuple[str, ...] = (*SCENARIOS, *manoeuvre.MANOEUVRES)
 
 
 def trajectory(scenario: str, t: ArrayLike, *, lat0_rad: float = math.radians(56.47),
                h0_m: float = 150.0) -> Truth:
-    """Evaluate scenario ``accel``, ``circle`` or ``static`` at times ``t`` (s, ≥ 0)."""
-    try:
-        spec = SCENARIOS[scenario]
-    except KeyError:
+    """Evaluate a scenario of :data:`SCENARIO_NAMES` at times ``t`` (s, ≥ 0): ``accel``,
+    ``circle`` or ``static`` (constant f_b and ω_nb, integrated) or a manoeuvre ``copter`` or
+    ``car`` (closed-form motion, :mod:`sinsd.sim.manoeuvre`)."""
+    if scenario not in SCENARIO_NAMES:
         raise ValueError(f"unknown scenario {scenario!r}; expected one of: "
-                         f"{', '.join(SCENARIOS)}") from None
+                         f"{', '.join(SCENARIO_NAMES)}")
     t = np.atleast_1d(np.asarray(t, dtype=float))
     if t.size and (t.min() < 0 or not np.all(np.isfinite(t))):
         raise ValueError("trajectory times must be finite and >= 0")
+    if scenario in manoeuvre.MANOEUVRES:
+        return Truth(scenario, t, *manoeuvre.evaluate(scenario, t, lat0_rad=lat0_rad,
+                                                      h0_m=h0_m))
+    spec = SCENARIOS[scenario]
     t_end = float(t.max()) if t.size else 0.0
     # Solve to a horizon that doubles as needed, so a simulator asking for successive chunks
     # of a long run reuses one cached solution (amortised linear, not quadratic, time).
