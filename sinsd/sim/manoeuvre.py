@@ -19,20 +19,25 @@ of Euler angles with rates (φ̇, θ̇, ψ̇) is
 
 ``copter`` — a climbing figure-eight flown by a multirotor (period T = 16 s, Ω = 2π/T):
 
-    r_s = [A sin Ωt,  B sin 2Ωt,  −H (1 − cos Ωt)],   A = 20 m, B = 7 m, H = 7.5 m
+    r_s = P(u),  P(u) = [A sin u,  B sin 2u,  −H (1 − cos u)],   A = 20 m, B = 7 m, H = 7.5 m
 
-(it climbs 15 m over one lobe and descends over the other), plus vibration as real motion,
-r_vib,i = −(a_i / ω_v²) sin(ω_v t + ϕ_i) with ω_v = 2π·120 Hz, a = [0.3, 0.3, 0.5] m/s²
-and ϕ = [0, 2π/3, 4π/3], so r = r_s + r_vib and r̈_vib,i = a_i sin(ω_v t + ϕ_i). The attitude is the
-thrust-aligned one of the smooth motion: yaw along the horizontal velocity,
-ψ = atan2(v_s,E, v_s,N) (continuous: the heading of the eight spans less than a turn around
-ψ_c = −90°), and the body z axis along τ = [0, 0, g₀] − a_s (g₀ = 9.80665 m/s²), which fixes
-roll (the coordinated-turn bank) and pitch (nose down to accelerate). Its rate follows from
-the jerk: ż_b = (I − z_b z_bᵀ) τ̇ / |τ|, τ̇ = −r⃛_s, ω_x = −y_b·ż_b, ω_y = x_b·ż_b and
-ω_z = (ψ̇ cos θ − ω_y sin φ) / cos φ, with ψ̇ = (v_N a_E − v_E a_N) / (v_N² + v_E²).
-On top sits a coning motion Q = Q_f ⊗ exp(ρ), ρ = ε [cos ω_c t, sin ω_c t, 0] with
-ε = 0.5 mrad and ω_c = 2π·10 Hz, whose body rate is ω_c = J_r(ρ) ρ̇ (J_r the right Jacobian
-of SO(3)), so ω_nb = exp(ρ)ᵀ ω_f + ω_c. The motion is periodic and defined for all t.
+(it climbs 15 m over one lobe and descends over the other), entered from hover by the time
+warp u = Ω σ(t), σ̇ = S(t / 6 s) (S the septic smoothstep below; σ = t − 3 s once airborne),
+so the copter starts at rest, level, with zero rate; v_s = P′ u̇, a_s = P″ u̇² + P′ ü and
+r⃛_s = P‴ u̇³ + 3 P″ u̇ ü + P′ u⃛. On top, vibration as real motion,
+r_vib,i = −σ̇ (a_i / ω_v²) sin(ω_v t + ϕ_i) with ω_v = 2π·120 Hz, a = [0.3, 0.3, 0.5] m/s²
+and ϕ = [0, 2π/3, 4π/3] (so r̈_vib,i = a_i sin(ω_v t + ϕ_i) once airborne); r = r_s + r_vib.
+
+The attitude is the thrust-aligned one of the smooth motion: yaw along the path's
+horizontal tangent, ψ = atan2(P′_E, P′_N) (continuous: the heading of the eight spans less
+than a turn around ψ_c = −90°), ψ̇ = u̇ (P′_N P″_E − P′_E P″_N) / (P′_N² + P′_E²), and the
+body z axis along τ = [0, 0, g₀] − a_s (g₀ = 9.80665 m/s²), which fixes roll (the
+coordinated-turn bank) and pitch (nose down to accelerate). Its rate follows from the jerk:
+ż_b = (I − z_b z_bᵀ) τ̇ / |τ|, τ̇ = −r⃛_s, ω_x = −y_b·ż_b, ω_y = x_b·ż_b and
+ω_z = (ψ̇ cos θ − ω_y sin φ) / cos φ. On top sits a coning motion Q = Q_f ⊗ exp(ρ),
+ρ = ε σ̇ [cos ω_c t, sin ω_c t, 0] with ε = 0.5 mrad and ω_c = 2π·10 Hz, whose body rate is
+J_r(ρ) ρ̇ (J_r the right Jacobian of SO(3)), so ω_nb = exp(ρ)ᵀ ω_f + J_r(ρ) ρ̇. The motion is
+periodic after the take-off and defined for all t ≥ 0.
 
 ``car`` — a 120 s drive on a level road, repeated (each lap starts where the last ended,
 heading unchanged): speed s(t) and yaw rate ψ̇(t) are piecewise-constant levels joined by
