@@ -1,0 +1,391 @@
+"""The navigation model: the IMU as the input, pre-integrated at the sensor's own rate.
+
+State x (22 parameters; :data:`P` … :data:`BG` name the blocks)::
+
+    p (3) NED position, m          v (3) NED velocity, m/s       q (4) body→NED quaternion
+    s_a (3) accel scale factors    s_g (3) gyro scale factors
+    b_a (3) accel biases, m/s²     b_g (3) gyro biases, rad/s
+
+Tangent (error) vector δx (21): (δp, δv, δθ, δs_a, δs_g, δb_a, δb_g), with the attitude
+error a right (body-frame) rotation vector: q ⊕ δθ = q ⊗ Exp(δθ), and x ⊖ y = Log(q_y⁻¹ ⊗ q_x)
+for the attitude, differences elsewhere.
+
+Frames, gravity and Earth rate are those of the paper model (docs/conventions.md): a local NED
+frame fixed to the Earth at the origin (it turns with ω_ie, no transport rate), normal gravity
+g_n = [0, 0, γ(h₀ − p_D)]. With the epoch's increments (ΔR, Δv, Δp, Δm) of
+:mod:`sinsd.models.preintegration`, corrected to first order for the state's own sensor
+errors, R_i = C(q_i) and T the epoch length (docs/nav-model.md)::
+
+    R_j = Exp(−ω_ie T) R_i ΔR
+    v_j = v_i + R_i Δv − [ω_ie×] R_i Δm + g T − 2 ω_ie × (v_i T + R_i Δp + ½ g T²)
+    p_j = p_i + v_i T + ½ g T² + R_i Δp − [ω_ie×] R_i Δn − ω_ie × (v_i + (R_i Δv + g T)/3) T²
+    e_j = ē + φ (e_i − ē),  φ = e^(−T/τ)           (scale factors and biases, Gauss–Markov)
+
+The Earth's rotation within the epoch enters through the moments Δm and Δn; dropping them
+would bias the velocity by ~g ω_ie T/2 per epoch and the position by ~g ω_ie T³/6. The model
+has no observation of its own (``n_obs = 0``): the IMU is its input; aiding (GNSS, zero
+velocity) comes as measurements.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sinsd import quat
+from sinsd.earth import earth_rate_ned, normal_gravity, normal_gravity_dh
+from sinsd.models.preintegration import (
+    Increments,
+    preintegrate,
+    psd_from_sample_sd,
+    skew,
+    so3_exp,
+    so3_right_jacobian,
+)
+from sinsd.sensors import SensorErrors, vec3
+
+Array = NDArray[np.float64]
+
+# State blocks (x, 22) and tangent blocks (δx, 21).
+P, V, Q = slice(0, 3), slice(3, 6), slice(6, 10)
+SA, SG, BA, BG = slice(10, 13), slice(13, 16), slice(16, 19), slice(19, 22)
+ERR = slice(10, 22)  # the sensor errors (s_a, s_g, b_a, b_g)
+DP, DV, DTH = slice(0, 3), slice(3, 6), slice(6, 9)
+DSA, DSG, DBA, DBG = slice(9, 12), slice(12, 15), slice(15, 18), slice(18, 21)
+DERR = slice(9, 21)
+N_PARAM, N_TANGENT = 22, 21
+BLOCKS: dict[str, slice] = {"p": P, "v": V, "q": Q, "s_a": SA, "s_g": SG, "b_a": BA, "b_g": BG}
+TANGENT_BLOCKS: dict[str, slice] = {"p": DP, "v": DV, "theta": DTH, "s_a": DSA, "s_g": DSG,
+                                    "b_a": DBA, "b_g": DBG}
+
+# Heights (m above the ellipsoid) outside which gravity is held at its value at the bound.
+GRAVITY_H_MIN_M = -10_000.0
+GRAVITY_H_MAX_M = 100_000.0
+
+
+@dataclass(frozen=True, slots=True)
+class ImuEpoch:
+    """One epoch's IMU samples, the model's input ``u``.
+
+    ``t`` (K,) sensor time, s; ``gyro`` (K, 3) rad/s and ``accel`` (K, 3) m/s², raw body-frame
+    readings (mounting applied). The epoch runs from ``t0`` (the previous epoch's last sample
+    time) to ``t[-1]``; ``gyro0``/``accel0`` is the sample at ``t0`` when known.
+    """
+
+    t: Array
+    gyro: Array
+    accel: Array
+    t0: float
+    gyro0: Array | None = None
+    accel0: Array | None = None
+    _memo: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t0) if self.t.size else 0.0
+
+
+@dataclass(frozen=True)
+class NavParams:
+    """Configuration of the navigation model.
+
+    ``sample_rate_hz``: the rate at which ``sensor``'s per-sample noise SDs hold (the paper's
+    Table 1 is the ADIS16354 at 819.2 SPS); the model turns them into white-noise densities
+    N = σ²/f so any sample rate gets the covariance it should. ``sample_kind``: ``"point"``
+    (instantaneous samples, integrated by the trapezoid between samples) or ``"mean"``
+    (each sample the mean over the interval it ends). ``relinearize_sd``: re-integrate the
+    samples when the state's sensor errors move more than this many prior SDs from the
+    linearisation point of the cached increments.
+    """
+
+    lat0_rad: float = math.radians(56.47)
+    h0_m: float = 150.0
+    sensor: SensorErrors = field(default_factory=SensorErrors)
+    sample_rate_hz: float = 819.2
+    sample_kind: str = "point"
+    relinearize_sd: float = 0.5
+
+
+class NavModel:
+    """The IMU-as-input navigation model (see the module docstring); holds no estimate."""
+
+    name = "nav"
+    n = N_PARAM
+    dim = N_TANGENT
+    n_obs = 0
+
+    __slots__ = ("_c1", "_gm_mean", "_gm_sd", "_gm_tau", "_psd", "_w_ie", "params")
+
+    def __init__(self, params: NavParams | None = None) -> None:
+        self.params = params or NavParams()
+        s = self.params.sensor
+        self._w_ie = earth_rate_ned(self.params.lat0_rad)
+        # Sensor errors in state order (s_a, s_g, b_a, b_g).
+        self._gm_mean = np.concatenate([vec3(s.accel_scale_mean), vec3(s.gyro_scale_mean),
+                                        vec3(s.accel_bias_mean), vec3(s.gyro_bias_mean)])
+        self._gm_sd = np.concatenate([vec3(s.accel_scale_sd), vec3(s.gyro_scale_sd),
+                                      vec3(s.accel_bias_sd), vec3(s.gyro_bias_sd)])
+        self._gm_tau = np.repeat([s.tau_scale_s, s.tau_scale_s, s.tau_bias_s, s.tau_bias_s], 3)
+        self._psd = (psd_from_sample_sd(vec3(s.gyro_noise_sd), self.params.sample_rate_hz),
+                     psd_from_sample_sd(vec3(s.accel_noise_sd), self.params.sample_rate_hz))
+        self._c1 = -float(normal_gravity_dh(self.params.lat0_rad, self.params.h0_m))
+
+    # ------------------------------------------------------------------ manifold
+    @staticmethod
+    def normalize(x: Array) -> Array:
+        """x with its quaternion scaled to unit norm (in place; also returned)."""
+        q = x[..., Q]
+        x[..., Q] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        return x
+
+    def retract(self, x: Array, dx: Array) -> Array:
+        """x ⊕ δ: additive but for q ⊗ Exp(δθ)."""
+        x = np.asarray(x, dtype=float)
+        dx = np.asarray(dx, dtype=float)
+        out = np.empty((*np.broadcast_shapes(x.shape[:-1], dx.shape[:-1]), N_PARAM))
+        out[..., P] = x[..., P] + dx[..., DP]
+        out[..., V] = x[..., V] + dx[..., DV]
+        out[..., Q] = quat.multiply(x[..., Q], quat.from_rotvec(dx[..., DTH]))
+        out[..., ERR] = x[..., ERR] + dx[..., DERR]
+        return out
+
+    def difference(self, x: Array, y: Array) -> Array:
+        """x ⊖ y: differences but for Log(q_y⁻¹ ⊗ q_x)."""
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        out = np.empty((*np.broadcast_shapes(x.shape[:-1], y.shape[:-1]), N_TANGENT))
+        out[..., DP] = x[..., P] - y[..., P]
+        out[..., DV] = x[..., V] - y[..., V]
+        out[..., DTH] = quat.to_rotvec(quat.multiply(quat.conjugate(y[..., Q]), x[..., Q]))
+        out[..., DERR] = x[..., ERR] - y[..., ERR]
+        return out
+
+    def mean(self, X: Array, w: Array) -> Array:
+        """Weighted mean on the manifold: arithmetic for p, v and the errors; for q the
+        point q̄ with Σ wᵢ Log(q̄⁻¹ ⊗ qᵢ) = 0, by Gauss–Newton from the sign-aligned chordal
+        mean, to |step| < 1e-12 rad (at most ten iterations)."""
+        X = np.asarray(X, dtype=float)
+        w = np.asarray(w, dtype=float)
+        out = w @ X
+        q = X[:, Q]
+        sign = np.where(q @ q[int(np.argmax(w))] < 0.0, -1.0, 1.0)
+        qm = (w * sign) @ q
+        qm = qm / np.linalg.norm(qm)
+        for _ in range(10):
+            d = w @ quat.to_rotvec(quat.multiply(quat.conjugate(qm), q))
+            qm = quat.multiply(qm, quat.from_rotvec(d))
+            qm = qm / np.linalg.norm(qm)
+            if float(d @ d) < 1e-24:
+                break
+        out[Q] = qm
+        return out
+
+    # ------------------------------------------------------------------ input
+    def increments(self, u: ImuEpoch, x_lin: Array) -> Increments:
+        """The epoch's increments at a linearisation point near the sensor errors of
+        ``x_lin`` (22,): the cached ones if within ``relinearize_sd`` prior SDs, else
+        re-integrated at ``x_lin``'s errors."""
+        memo = u._memo
+        err = np.asarray(x_lin, float)[ERR]
+        inc = memo.get("inc")
+        if inc is not None:
+            lin = np.concatenate([inc.lin_a[3:], inc.lin_g[3:], inc.lin_a[:3], inc.lin_g[:3]])
+            if np.all(np.abs(err - lin) <= self.params.relinearize_sd * self._gm_sd):
+                return inc
+        if u.t.size == 0:
+            raise ValueError("the nav model needs the epoch's IMU samples (got none)")
+        inc = preintegrate(u.t, u.gyro, u.accel, t0=u.t0, gyro0=u.gyro0, accel0=u.accel0,
+                           b_g=err[9:12], s_g=err[3:6], b_a=err[6:9], s_a=err[0:3],
+                           gyro_psd=self._psd[0], accel_psd=self._psd[1],
+                           kind=self.params.sample_kind)
+        memo["inc"] = inc
+        return inc
+
+    def _lin_point(self, x: Array) -> Array:
+        return x if x.ndim == 1 else np.mean(x, axis=0)
+
+    def _corrections(self, inc: Increments, x: Array) -> tuple[Array, Array]:
+        """(δg, δa) (…, 6): the state's gyro errors (b_g, s_g) and accelerometer errors
+        (b_a, s_a) minus the increments' linearisation point."""
+        dg = np.concatenate([x[..., BG], x[..., SG]], axis=-1) - inc.lin_g
+        da = np.concatenate([x[..., BA], x[..., SA]], axis=-1) - inc.lin_a
+        return dg, da
+
+    def gravity(self, p_down: Array | float) -> Array:
+        """γ at height h₀ − p_D (held beyond [−10 km, 100 km]), m/s²."""
+        h = np.clip(self.params.h0_m - np.asarray(p_down, float), GRAVITY_H_MIN_M,
+                    GRAVITY_H_MAX_M)
+        return normal_gravity(self.params.lat0_rad, h)
+
+    # ------------------------------------------------------------------ dynamics
+    def propagate(self, x: Array, dt: float, u: object = None) -> Array:
+        """x(t + T) from x(t), batched ``(..., 22)``; ``u`` is the epoch's :class:`ImuEpoch`
+        (``dt`` must equal its duration)."""
+        x = np.asarray(x, dtype=float)
+        epoch = _require_epoch(u, dt)
+        inc = self.increments(epoch, self._lin_point(x))
+        return self._propagate(x, inc)[0]
+
+    def _propagate(self, x: Array, inc: Increments) -> tuple[Array, dict]:
+        T = inc.dt
+        dg, da = self._corrections(inc, x)
+        phi_g = dg @ inc.J_R_g.T  # (…, 3)
+        dv = inc.dv + dg @ inc.J_v_g.T + da @ inc.J_v_a.T
+        dp = inc.dp + dg @ inc.J_p_g.T + da @ inc.J_p_a.T
+        q_i = x[..., Q]
+        R_i = quat.dcm(q_i)
+        w = self._w_ie
+        gam = self.gravity(x[..., 2])
+        g = np.zeros((*x.shape[:-1], 3))
+        g[..., 2] = gam
+        Rdv = np.einsum("...ij,...j->...i", R_i, dv)
+        Rdp = np.einsum("...ij,...j->...i", R_i, dp)
+        Rdm = R_i @ inc.dm
+        v_i = x[..., V]
+        out = np.empty_like(x)
+        out[..., V] = (v_i + Rdv - np.cross(w, Rdm) + g * T
+                       - 2.0 * np.cross(w, v_i * T + Rdp + 0.5 * g * T * T))
+        out[..., P] = (x[..., P] + v_i * T + 0.5 * g * T * T + Rdp - np.cross(w, R_i @ inc.dn)
+                       - np.cross(w, v_i + (Rdv + g * T) / 3.0) * T * T)
+        q_dR = _dcm_to_quat(inc.dR)
+        q_e = quat.from_rotvec(-w * T)
+        q_j = quat.multiply(q_e, quat.multiply(q_i, quat.multiply(q_dR, quat.from_rotvec(phi_g))))
+        out[..., Q] = q_j / np.linalg.norm(q_j, axis=-1, keepdims=True)
+        phi = np.exp(-abs(T) / self._gm_tau)
+        out[..., ERR] = self._gm_mean + phi * (x[..., ERR] - self._gm_mean)
+        return out, {"R_i": R_i, "dv": dv, "dp": dp, "phi_g": phi_g, "phi": phi, "gam": gam}
+
+    def propagate_jacobian(self, x: Array, dt: float, u: object = None
+                           ) -> tuple[Array, Array]:
+        """(x(t + T), F) for one state; F = ∂(x⁺ ⊖ x̄⁺)/∂(x ⊖ x̄), 21 × 21 (first order in
+        the sensor-error corrections and in ω_ie)."""
+        x = np.asarray(x, dtype=float)
+        epoch = _require_epoch(u, dt)
+        inc = self.increments(epoch, x)
+        out, k = self._propagate(x, inc)
+        T = inc.dt
+        R_i, dv, dp = k["R_i"], k["dv"], k["dp"]
+        W = skew(self._w_ie)
+        F = np.zeros((N_TANGENT, N_TANGENT))
+        i3 = np.eye(3)
+        dgam = self._c1 if GRAVITY_H_MIN_M < self.params.h0_m - x[2] < GRAVITY_H_MAX_M else 0.0
+        # position
+        F[DP, DP] = i3
+        F[2, 2] += 0.5 * T * T * dgam
+        F[DP, DV] = T * i3 - W * T * T
+        F[DP, DTH] = -R_i @ skew(dp) + W @ R_i @ (skew(inc.dn) + skew(dv) * (T * T / 3.0))
+        # velocity
+        F[DV, DV] = i3 - 2.0 * W * T
+        F[5, 2] = T * dgam
+        F[DV, DTH] = (-R_i @ skew(dv) + W @ R_i @ skew(inc.dm) + 2.0 * W @ R_i @ skew(dp))
+        # attitude: R_j = E R_i Exp(δθ) ΔR' → δθ_j = ΔR'ᵀ δθ_i + J_r(φ_g) J^R δg
+        dR = inc.dR @ so3_exp(k["phi_g"])
+        F[DTH, DTH] = dR.T
+        JrJ = so3_right_jacobian(k["phi_g"]) @ inc.J_R_g
+        # sensor-error columns: (b_g, s_g) and (b_a, s_a) blocks of the increments' Jacobians
+        RJvg, RJpg = R_i @ inc.J_v_g, R_i @ inc.J_p_g
+        RJva, RJpa = R_i @ inc.J_v_a, R_i @ inc.J_p_a
+        k3 = T * T / 3.0
+        for cols, blk in ((DBG, slice(0, 3)), (DSG, slice(3, 6))):
+            F[DP, cols] = RJpg[:, blk] - k3 * W @ RJvg[:, blk]
+            F[DV, cols] = RJvg[:, blk] - 2.0 * W @ RJpg[:, blk]
+            F[DTH, cols] = JrJ[:, blk]
+        for cols, blk in ((DBA, slice(0, 3)), (DSA, slice(3, 6))):
+            F[DP, cols] = RJpa[:, blk] - k3 * W @ RJva[:, blk]
+            F[DV, cols] = RJva[:, blk] - 2.0 * W @ RJpa[:, blk]
+        idx = np.arange(9, 21)
+        F[idx, idx] = k["phi"]
+        return out, F
+
+    def process_noise_factor(self, x: Array, dt: float, u: object = None) -> Array:
+        """G (21 × 21) with Q_d = G Gᵀ at the state x: the increments' noise (δθ in the body
+        at the epoch's end, δv and δp rotated to NED by R_i) and the exact Gauss–Markov
+        increments σ √(1 − e^(−2T/τ))."""
+        x = np.asarray(x, dtype=float)
+        epoch = _require_epoch(u, dt)
+        inc = self.increments(epoch, x)
+        R_i = quat.dcm(x[Q])
+        L = _psd_factor(inc.cov)  # rows (θ, v, p)
+        G = np.zeros((N_TANGENT, N_TANGENT))
+        G[DTH, :9] = L[0:3]
+        G[DV, :9] = R_i @ L[3:6]
+        G[DP, :9] = R_i @ L[6:9]
+        gm = self._gm_sd * np.sqrt(-np.expm1(-2.0 * abs(inc.dt) / self._gm_tau))
+        G[np.arange(9, 21), np.arange(9, 21)] = gm
+        return G
+
+    # ------------------------------------------------------------------ observation
+    def observe(self, x: Array) -> Array:
+        """The model has no observation of its own: ``(..., 0)``."""
+        x = np.asarray(x, dtype=float)
+        return np.zeros((*x.shape[:-1], 0))
+
+    def observe_jacobian(self, x: Array) -> Array:
+        x = np.asarray(x, dtype=float)
+        return np.zeros((*x.shape[:-1], 0, N_TANGENT))
+
+    # ------------------------------------------------------------------ initial belief
+    def initial_belief(self, *, r_ned: Array, v_ned: Array, q: Array, pos_sd: Array | float,
+                       vel_sd: Array | float, att_sd_rad: Array | float
+                       ) -> tuple[Array, Array]:
+        """(x₀, P₀): the given position, velocity and attitude with their SDs (attitude as a
+        body rotation vector), sensor errors at the table's mean and SD."""
+        x = np.zeros(N_PARAM)
+        x[P], x[V] = r_ned, v_ned
+        x[Q] = np.asarray(q, float) / np.linalg.norm(q)
+        x[ERR] = self._gm_mean
+        sd = np.concatenate([vec3(pos_sd), vec3(vel_sd), vec3(att_sd_rad), self._gm_sd])
+        return x, np.diag(sd**2)
+
+    @property
+    def sensor_error_mean(self) -> Array:
+        """Prior mean of (s_a, s_g, b_a, b_g)."""
+        return self._gm_mean.copy()
+
+    @property
+    def sensor_error_sd(self) -> Array:
+        """Prior (and stationary Gauss–Markov) SD of (s_a, s_g, b_a, b_g)."""
+        return self._gm_sd.copy()
+
+
+def _require_epoch(u: object, dt: float) -> ImuEpoch:
+    if not isinstance(u, ImuEpoch):
+        raise TypeError(f"the nav model's input is the epoch's ImuEpoch, got {type(u).__name__}")
+    if abs(u.duration - dt) > 1e-9 * max(1.0, abs(dt)):
+        raise ValueError(f"dt ({dt} s) differs from the epoch's sample span ({u.duration} s)")
+    return u
+
+
+def _psd_factor(S: Array) -> Array:
+    """A square root L (L Lᵀ = S) of a symmetric PSD matrix: Cholesky, else eigenvalues."""
+    try:
+        return np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        w, U = np.linalg.eigh(0.5 * (S + S.T))
+        return U * np.sqrt(np.clip(w, 0.0, None))
+
+
+def _dcm_to_quat(C: Array) -> Array:
+    """Unit quaternion (scalar first, q0 ≥ 0) of a rotation matrix (Shepperd's method)."""
+    C = np.asarray(C, dtype=float)
+    tr = np.trace(C)
+    cand = np.array([tr, C[0, 0], C[1, 1], C[2, 2]])
+    i = int(np.argmax(cand))
+    if i == 0:
+        s = 2.0 * math.sqrt(1.0 + tr)
+        q = [0.25 * s, (C[2, 1] - C[1, 2]) / s, (C[0, 2] - C[2, 0]) / s, (C[1, 0] - C[0, 1]) / s]
+    elif i == 1:
+        s = 2.0 * math.sqrt(1.0 + C[0, 0] - C[1, 1] - C[2, 2])
+        q = [(C[2, 1] - C[1, 2]) / s, 0.25 * s, (C[0, 1] + C[1, 0]) / s, (C[0, 2] + C[2, 0]) / s]
+    elif i == 2:
+        s = 2.0 * math.sqrt(1.0 + C[1, 1] - C[0, 0] - C[2, 2])
+        q = [(C[0, 2] - C[2, 0]) / s, (C[0, 1] + C[1, 0]) / s, 0.25 * s, (C[1, 2] + C[2, 1]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + C[2, 2] - C[0, 0] - C[1, 1])
+        q = [(C[1, 0] - C[0, 1]) / s, (C[0, 2] + C[2, 0]) / s, (C[1, 2] + C[2, 1]) / s, 0.25 * s]
+    q = np.array(q)
+    q = q if q[0] >= 0 else -q
+    return q / np.linalg.norm(q)
