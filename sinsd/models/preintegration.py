@@ -198,8 +198,7 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     Jr = so3_right_jacobian(theta)
     Rp = np.empty((K + 1, 3, 3))  # R_k, k = 0..K
     Rp[0] = np.eye(3)
-    for k in range(K):  # sequential by nature; 3 × 3 products only
-        Rp[k + 1] = Rp[k] @ dR_k[k]
+    Rp[1:] = _prefix_products(dR_k)
     Rk = Rp[:-1]
     dt2 = dt * dt
     wxa = np.cross(w_bar, a_bar)
@@ -208,13 +207,13 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     if kind == "point":  # sculling: rate and force varying linearly over the interval
         c = c + (dt2 / 12.0)[:, None] * (np.cross(w_bar, a_hat - a_start)
                                          - np.cross(w_hat - w_start, a_bar))
-    Rc = np.einsum("kij,kj->ki", Rk, c)
+    Rc = _matvec(Rk, c)
     # Position within the interval: ∫∫ of the same expansion, ½ ā dt² + ⅙ dt³ ω̄ × ā
     # (− dt² Δa/12 for samples varying linearly).
     s_in = 0.5 * dt2[:, None] * a_bar + (dt2 * dt / 6.0)[:, None] * wxa
     if kind == "point":
         s_in = s_in - (dt2 / 12.0)[:, None] * (a_hat - a_start)
-    Rs = np.einsum("kij,kj->ki", Rk, s_in)
+    Rs = _matvec(Rk, s_in)
     V = np.vstack([np.zeros(3), np.cumsum(Rc, axis=0)])  # V_k, k = 0..K
     dpos = V[:-1] * dt[:, None] + Rs
     P = np.vstack([np.zeros(3), np.cumsum(dpos, axis=0)])
@@ -229,7 +228,7 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     # [Bpg, Bpa]].
     Gam = Rp[1:] @ Jr  # (K, 3, 3)
     RK = Rp[-1]
-    B_tg = np.einsum("ji,kjl->kil", RK, Gam)  # R_Kᵀ Γ_k
+    B_tg = RK.T @ Gam  # R_Kᵀ Γ_k
     B_vg = -skew(dv - V[1:]) @ Gam
     lever = dp - P[1:] - V[1:] * (T - tau[1:])[:, None]
     B_pg = -skew(lever) @ Gam
@@ -240,8 +239,9 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     apsd = np.broadcast_to(np.asarray(accel_psd, float), (3,))
     Bg = np.concatenate([B_tg, B_vg, B_pg], axis=1)  # (K, 9, 3)
     Ba = np.concatenate([np.zeros((K, 3, 3)), B_va, B_pa], axis=1)
-    cov = (np.einsum("kia,ka,kja->ij", Bg, dt[:, None] * gpsd, Bg)
-           + np.einsum("kia,ka,kja->ij", Ba, dt[:, None] * apsd, Ba))
+    Mg = (Bg * np.sqrt(dt[:, None] * gpsd)[:, None, :]).transpose(1, 0, 2).reshape(9, -1)
+    Ma = (Ba * np.sqrt(dt[:, None] * apsd)[:, None, :]).transpose(1, 0, 2).reshape(9, -1)
+    cov = Mg @ Mg.T + Ma @ Ma.T
     cov = 0.5 * (cov + cov.T)
 
     # Jacobians: w_g,k = −D_k dt_k δg, w_a,k = −E_k dt_k δa, and the sculling term
@@ -257,6 +257,21 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     J_p_a = -np.sum(B_pa @ Ed, axis=0) + np.sum(B_pa @ sc_a, axis=0)
     return Increments(T, RK, dv, dp, dm, dn, J_R_g, J_v_g, J_v_a, J_p_g, J_p_a, cov, lin_g, lin_a,
                       K)
+
+
+def _matvec(M: Array, v: Array) -> Array:
+    """M_k v_k for ``(K, 3, 3)`` and ``(K, 3)``."""
+    return (M @ v[:, :, None])[:, :, 0]
+
+
+def _prefix_products(M: Array) -> Array:
+    """P_k = M_0 M_1 … M_k for ``(K, 3, 3)`` (an inclusive scan in log₂ K batched steps)."""
+    P = M.copy()
+    d = 1
+    while d < P.shape[0]:
+        P[d:] = P[:-d] @ P[d:]
+        d *= 2
+    return P
 
 
 def psd_from_sample_sd(sd: float | Array, rate_hz: float) -> Array:
