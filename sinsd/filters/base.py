@@ -71,19 +71,29 @@ class Filter(ABC):
         return Gaussian(x, P, L)
 
     @abstractmethod
-    def predict(self, belief: object, dt: float, *, rng: np.random.Generator | None = None
-                ) -> object:
-        """Belief propagated over ``dt`` seconds."""
+    def predict(self, belief: object, dt: float, *, u: object = None,
+                rng: np.random.Generator | None = None) -> object:
+        """Belief propagated over ``dt`` seconds with the epoch's model inputs ``u`` (None
+        for a model without inputs, e.g. the paper model; the epoch's IMU samples for the
+        nav model)."""
 
     @abstractmethod
     def update(self, belief: object, y: Array, R: Array, *,
                rng: np.random.Generator | None = None) -> tuple[object, StepDiagnostics]:
         """Belief conditioned on observation ``y`` with noise covariance ``R``."""
 
-    def step(self, belief: object, dt: float, y: Array, R: Array, *,
+    def step(self, belief: object, dt: float, y: Array, R: Array, *, u: object = None,
              rng: np.random.Generator | None = None) -> tuple[object, StepDiagnostics]:
-        """One epoch: predict over ``dt`` then update with ``y``."""
-        return self.update(self.predict(belief, dt, rng=rng), y, R, rng=rng)
+        """One epoch: predict over ``dt`` (inputs ``u``) then update with ``y``; a model
+        without an observation of its own (``n_obs == 0``) is only predicted, and its
+        diagnostics carry an empty innovation."""
+        pred = self.predict(belief, dt, u=u, rng=rng)
+        if self.model.n_obs == 0:
+            _, P = self.mean_cov(pred)
+            L = np.linalg.cholesky(0.5 * (P + P.T))
+            return pred, StepDiagnostics(np.zeros(0), np.zeros((0, 0)), 0.0,
+                                         float(np.min(np.diag(L))), {})
+        return self.update(pred, y, R, rng=rng)
 
     @staticmethod
     def mean_cov(belief: object) -> tuple[Array, Array]:

@@ -19,10 +19,10 @@ from sinsd.filters.linalg import min_diag, safe_cholesky, symmetrize
 class EKF(Filter):
     name = "ekf"
 
-    def predict(self, belief: Gaussian, dt: float, *, rng: np.random.Generator | None = None
-                ) -> Gaussian:
-        x, F = self.model.propagate_jacobian(belief.x, dt)
-        G = self.model.process_noise_factor(belief.x, dt)
+    def predict(self, belief: Gaussian, dt: float, *, u: object = None,
+                rng: np.random.Generator | None = None) -> Gaussian:
+        x, F = self.model.propagate_jacobian(belief.x, dt, u)
+        G = self.model.process_noise_factor(belief.x, dt, u)
         P = F @ belief.P @ F.T + G @ G.T
         return Gaussian(x, P)
 

@@ -195,8 +195,11 @@ class PF(Filter):
         lw = np.full(self.particles, -np.log(self.particles))
         return ParticleBelief(xt, lw, normalize=self.model.normalize)
 
-    def predict(self, belief: ParticleBelief, dt: float, *,
+    def predict(self, belief: ParticleBelief, dt: float, *, u: object = None,
                 rng: np.random.Generator | None = None) -> ParticleBelief:
+        if u is not None:
+            raise ValueError(f"{self.name}: models with epoch inputs (the nav model) are not "
+                             "supported by the particle filters yet")
         rng = require_rng(rng, self.name)
         xt = belief.xt
         out = self._kernels.propagate(xt, dt)

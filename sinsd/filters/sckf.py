@@ -53,12 +53,12 @@ class SCKF(Filter):
     def _belief(self, x: Array, P: Array, L: Array) -> SqrtGaussian:
         return SqrtGaussian(x, L)
 
-    def predict(self, belief: SqrtGaussian, dt: float, *,
+    def predict(self, belief: SqrtGaussian, dt: float, *, u: object = None,
                 rng: np.random.Generator | None = None) -> SqrtGaussian:
-        Xp = self.model.propagate(self.model.retract(belief.x, self._xi @ belief.S.T), dt)
+        Xp = self.model.propagate(self.model.retract(belief.x, self._xi @ belief.S.T), dt, u)
         x = self.model.mean(Xp)
         chi = self.model.difference(Xp, x).T / self._sqrt_m
-        G = self.model.process_noise_factor(belief.x, dt)
+        G = self.model.process_noise_factor(belief.x, dt, u)
         return SqrtGaussian(x, tria(np.hstack([chi, G])))
 
     def update(self, belief: SqrtGaussian, y: Array, R: Array, *,

@@ -48,13 +48,13 @@ class SigmaPointFilter(Filter):
             return belief.L, belief.P
         return safe_cholesky(belief.P, repairs)
 
-    def predict(self, belief: Gaussian, dt: float, *, rng: np.random.Generator | None = None
-                ) -> Gaussian:
+    def predict(self, belief: Gaussian, dt: float, *, u: object = None,
+                rng: np.random.Generator | None = None) -> Gaussian:
         L, _ = self._factor(belief, {})
-        Xp = self.model.propagate(self._points(belief.x, L), dt)
+        Xp = self.model.propagate(self._points(belief.x, L), dt, u)
         x = self.model.mean(Xp, self._wm)
         D = self.model.difference(Xp, x)
-        G = self.model.process_noise_factor(belief.x, dt)
+        G = self.model.process_noise_factor(belief.x, dt, u)
         P = (D.T * self._wc) @ D + G @ G.T
         return Gaussian(x, P)
 

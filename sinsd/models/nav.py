@@ -163,12 +163,13 @@ class NavModel:
         out[..., DERR] = x[..., ERR] - y[..., ERR]
         return out
 
-    def mean(self, X: Array, w: Array) -> Array:
+    def mean(self, X: Array, w: Array | None = None) -> Array:
         """Weighted mean on the manifold: arithmetic for p, v and the errors; for q the
         point q̄ with Σ wᵢ Log(q̄⁻¹ ⊗ qᵢ) = 0, by Gauss–Newton from the sign-aligned chordal
-        mean, to |step| < 1e-12 rad (at most ten iterations)."""
+        mean, to |step| < 1e-12 rad (at most ten iterations); ``w`` None: equal weights."""
         X = np.asarray(X, dtype=float)
-        w = np.asarray(w, dtype=float)
+        w = (np.full(X.shape[0], 1.0 / X.shape[0]) if w is None
+             else np.asarray(w, dtype=float))
         out = w @ X
         q = X[:, Q]
         sign = np.where(q @ q[int(np.argmax(w))] < 0.0, -1.0, 1.0)

@@ -88,7 +88,7 @@ class SlowFilter:
     def initialize(self, x0, P0, *, rng=None):
         return self.inner.initialize(x0, P0, rng=rng)
 
-    def predict(self, b, dt, *, rng=None):
+    def predict(self, b, dt, *, u=None, rng=None):
         return self.inner.predict(b, dt, rng=rng)
 
     def update(self, b, y, R, *, rng=None):

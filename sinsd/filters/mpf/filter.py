@@ -181,8 +181,11 @@ class MPF(Filter):
         P = np.broadcast_to(P0, (n, *P0.shape))
         return self._resolve(self._belief(X, P, np.full(n, -np.log(n)), pending=True), rng)
 
-    def predict(self, belief: MixtureBelief, dt: float, *,
+    def predict(self, belief: MixtureBelief, dt: float, *, u: object = None,
                 rng: np.random.Generator | None = None) -> MixtureBelief:
+        if u is not None:
+            raise ValueError(f"{self.name}: models with epoch inputs (the nav model) are not "
+                             "supported by the particle filters yet")
         rng = require_rng(rng, self.name)
         belief = self._resolve(belief, rng)  # two predicts in a row: draw without y
         if self._structure is not None:
