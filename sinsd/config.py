@@ -178,7 +178,7 @@ class ImuSimConfig(_Section):
     frames straight to the bridge decoder, without a bus.
     ``realtime``: pace samples on the wall clock (False = as fast as the daemon consumes)."""
 
-    scenario: Literal["static", "accel", "circle"] = "circle"
+    scenario: Literal["static", "accel", "circle", "copter", "car"] = "circle"
     seed: Annotated[int, Field(ge=0)] = 0
     sample_rate_hz: PosFloat = 819.2
     via: Literal["can", "direct"] = "can"

@@ -14,7 +14,9 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", default="circle", choices=("accel", "circle", "static"))
+    from sinsd.sim.truth import SCENARIO_NAMES
+
+    parser.add_argument("--scenario", default="circle", choices=SCENARIO_NAMES)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--duration", type=float, default=60.0, metavar="S",
                         help="sim seconds to send (inf: until interrupted)")
