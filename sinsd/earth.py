@@ -11,7 +11,7 @@ WGS84_A = 6378137.0  # semi-major axis, m
 WGS84_F = 1.0 / 298.257223563  # flattening
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)  # first eccentricity squared
 WGS84_GM = 3.986004418e14  # m^3/s^2
-OMEGA_E = 7.292115e-5  # Earth rotation rate, rad/s (WGS-84)
+OMEGA_E = 7.292115e-5  # Earth rotation rate, rad/s (docs/conventions.md)
 GAMMA_E = 9.7803253359  # normal gravity at the equator, m/s^2
 SOMIGLIANA_K = 0.00193185265241  # Somigliana constant
 
