@@ -63,6 +63,13 @@ _CHUNK = r"[A-Za-z0-9_.\-]+"
 _PREFIX = rf"^{_CHUNK}(/{_CHUNK})*$"
 
 
+
+def _all_positive(v: tuple[float, ...]) -> tuple[float, ...]:
+    """``v`` if every element is finite and > 0, else the validation error."""
+    if not all(x > 0 and math.isfinite(x) for x in v):
+        raise ValueError("every element must be finite and > 0")
+    return v
+
 class ConfigError(ValueError):
     """A configuration that cannot be used. ``problems`` holds (dotted key, message) pairs."""
 
@@ -220,9 +227,7 @@ class GnssFixConfig(_Section):
     @field_validator("position_sigma_m", "velocity_sigma_mps", "attitude_sigma_deg")
     @classmethod
     def _positive(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
-        if not all(x > 0 and math.isfinite(x) for x in v):
-            raise ValueError("every element must be finite and > 0")
-        return v
+        return _all_positive(v)
 
 
 class GnssConfig(_Section):
@@ -302,9 +307,7 @@ class SensorConfig(_Section):
                      "accel_bias_sd", "gyro_bias_sd")
     @classmethod
     def _positive(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
-        if not all(x > 0 and math.isfinite(x) for x in v):
-            raise ValueError("every element must be finite and > 0")
-        return v
+        return _all_positive(v)
 
 
 # --- [filter] ----------------------------------------------------------------------------

@@ -38,6 +38,14 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def subcommand_main(name: str, argv: list[str] | None = None) -> int:
+    """Run one subcommand alone, as ``python -m sinsd.cli.<name>`` does (tests spawn them so)."""
+    module = importlib.import_module(COMMANDS[name][0])
+    parser = argparse.ArgumentParser(prog=f"sinsd {name}", description=COMMANDS[name][1])
+    module.add_arguments(parser)
+    return int(module.run(parser.parse_args(argv)) or 0)
+
+
 def main(argv: list[str] | None = None) -> int:
     default_single_thread()  # before numpy is first imported (sinsd.blas)
     argv = sys.argv[1:] if argv is None else argv

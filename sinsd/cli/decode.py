@@ -99,10 +99,10 @@ def _print(args: argparse.Namespace, src) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m sinsd.cli.decode``: the subcommand alone (tests spawn it this way)."""
-    parser = argparse.ArgumentParser(prog="sinsd decode", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
+    """``python -m sinsd.cli.decode``: the subcommand alone."""
+    from sinsd.cli import subcommand_main
+
+    return subcommand_main("decode", argv)
 
 
 if __name__ == "__main__":

@@ -256,10 +256,10 @@ def _mavlink_sink(args, key):
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m sinsd.cli.sim``: the subcommand alone (tests spawn it this way)."""
-    parser = argparse.ArgumentParser(prog="sinsd sim", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
+    """``python -m sinsd.cli.sim``: the subcommand alone."""
+    from sinsd.cli import subcommand_main
+
+    return subcommand_main("sim", argv)
 
 
 if __name__ == "__main__":

@@ -47,6 +47,14 @@ DEFAULT_PARTICLES = 1000
 ESS_FRACTION = 0.5
 
 
+def refuse_inputs(u: object, name: str) -> None:
+    """The particle filters propagate models without epoch inputs only (not yet the nav
+    model): a ``u`` is refused with a clear error rather than ignored."""
+    if u is not None:
+        raise ValueError(f"{name}: models with epoch inputs (the nav model) are not "
+                         "supported by the particle filters yet")
+
+
 def require_rng(rng: np.random.Generator | None, name: str) -> np.random.Generator:
     """Particle filters draw; every draw comes from the caller's Generator (determinism)."""
     if rng is None:
@@ -197,9 +205,7 @@ class PF(Filter):
 
     def predict(self, belief: ParticleBelief, dt: float, *, u: object = None,
                 rng: np.random.Generator | None = None) -> ParticleBelief:
-        if u is not None:
-            raise ValueError(f"{self.name}: models with epoch inputs (the nav model) are not "
-                             "supported by the particle filters yet")
+        refuse_inputs(u, self.name)
         rng = require_rng(rng, self.name)
         xt = belief.xt
         out = self._kernels.propagate(xt, dt)

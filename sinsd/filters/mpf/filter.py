@@ -60,6 +60,7 @@ from sinsd.filters.pf import (
     check_particles,
     check_roughening,
     factor_min_diag,
+    refuse_inputs,
     require_rng,
 )
 from sinsd.filters.pf_kernels import per_state
@@ -183,9 +184,7 @@ class MPF(Filter):
 
     def predict(self, belief: MixtureBelief, dt: float, *, u: object = None,
                 rng: np.random.Generator | None = None) -> MixtureBelief:
-        if u is not None:
-            raise ValueError(f"{self.name}: models with epoch inputs (the nav model) are not "
-                             "supported by the particle filters yet")
+        refuse_inputs(u, self.name)
         rng = require_rng(rng, self.name)
         belief = self._resolve(belief, rng)  # two predicts in a row: draw without y
         if self._structure is not None:
