@@ -184,33 +184,15 @@ class Counters(Mapping[str, int]):
         p = prefix + "."
         return {k[len(p):]: v for k, v in self._c.items() if k.startswith(p)}
 
-    @property
-    def received(self) -> int:
-        return self._c["received"]
-
-    @property
-    def accepted(self) -> int:
-        return self._c["accepted"]
-
-    @property
-    def rejected(self) -> dict[str, int]:
-        return self.group("rejected")
-
-    @property
-    def flagged(self) -> dict[str, int]:
-        return self.group("flagged")
-
-    @property
-    def bridge_flags(self) -> dict[str, int]:
-        return self.group("bridge")
-
-    @property
-    def missing_samples(self) -> int:
-        return self._c["missing_samples"]
-
-    @property
-    def reconnects(self) -> int:
-        return self._c["reconnects"]
+    # Totals and groups by name (the dotted keys above), read-only.
+    received = property(lambda self: self._c["received"], doc="every unit offered")
+    accepted = property(lambda self: self._c["accepted"], doc="units passed on")
+    missing_samples = property(lambda self: self._c["missing_samples"],
+                               doc="samples lost, from counter gaps")
+    reconnects = property(lambda self: self._c["reconnects"], doc="link re-opens")
+    rejected = property(lambda self: self.group("rejected"), doc="rejections by reason")
+    flagged = property(lambda self: self.group("flagged"), doc="flags by name")
+    bridge_flags = property(lambda self: self.group("bridge"), doc="bridge flag counts")
 
     def as_dict(self) -> dict[str, int | dict[str, int]]:
         """Nested, JSON-ready: top-level ints plus ``rejected``/``flagged``/``bridge`` objects."""
