@@ -17,6 +17,8 @@ class AffineModel:
     """
 
     name = "affine"
+    dim = 4
+    n_obs = 2
 
     def __init__(self, coupled: bool) -> None:
         self.coupled = coupled
