@@ -9,19 +9,34 @@ On the model's tangent space (``docs/filters.md``)::
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 import scipy.linalg as sla
 
+from sinsd.filters import ekf_paper
 from sinsd.filters.base import Array, Filter, Gaussian, StepDiagnostics
 from sinsd.filters.linalg import min_diag, safe_cholesky, symmetrize
+from sinsd.models.base import Model
+from sinsd.models.paper import SinsModel
 
 
 class EKF(Filter):
     name = "ekf"
 
+    def __init__(self, model: Model) -> None:
+        super().__init__(model)
+        # The paper model's float kernels (same bits as its batched reference, without a
+        # batch of one's numpy overhead); any other model through the protocol.
+        if type(model) is SinsModel:
+            self._F = partial(ekf_paper.propagate_jacobian, model)
+            self._H = partial(ekf_paper.observe_jacobian, model)
+        else:
+            self._F, self._H = model.propagate_jacobian, model.observe_jacobian
+
     def predict(self, belief: Gaussian, dt: float, *, u: object = None,
                 rng: np.random.Generator | None = None) -> Gaussian:
-        x, F = self.model.propagate_jacobian(belief.x, dt, u)
+        x, F = self._F(belief.x, dt, u)
         G = self.model.process_noise_factor(belief.x, dt, u)
         P = F @ belief.P @ F.T + G @ G.T
         return Gaussian(x, P)
@@ -30,7 +45,7 @@ class EKF(Filter):
                rng: np.random.Generator | None = None) -> tuple[Gaussian, StepDiagnostics]:
         repairs: dict[str, int] = {}
         x, P = belief.x, belief.P
-        H = self.model.observe_jacobian(x)
+        H = self._H(x)
         nu = y - self.model.observe(x)
         PHt = P @ H.T
         S = H @ PHt + R
