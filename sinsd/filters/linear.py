@@ -62,11 +62,6 @@ class LinearGaussianModel(VectorState):
     def observe_jacobian(self, x: Array) -> Array:
         return np.broadcast_to(self.H, (*np.shape(x)[:-1], *self.H.shape)).copy()
 
-    def sample_process_noise(self, X: Array, dt: float, rng: np.random.Generator) -> Array:
-        """Draws G w for a batch (N, n) (the particle filters' process noise)."""
-        X = np.atleast_2d(X)
-        return rng.standard_normal((X.shape[0], self.G.shape[1])) @ self.G.T
-
 
 def kalman_step(x: Array, P: Array, F: Array, Qd: Array, H: Array, R: Array, y: Array
                 ) -> tuple[Array, Array]:
