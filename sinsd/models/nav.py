@@ -88,6 +88,29 @@ class ImuEpoch:
         return float(self.t[-1] - self.t0) if self.t.size else 0.0
 
 
+def split_epochs(t: Array, gyro: Array, accel: Array, *, t0: float, epoch_s: float = 1.0
+                 ) -> list[ImuEpoch]:
+    """The samples after ``t0`` cut into consecutive epochs of ``epoch_s`` seconds.
+
+    Epoch i holds the samples with ``t0 + i·epoch_s < t ≤ t0 + (i+1)·epoch_s`` (at least one;
+    the last may be shorter); each epoch starts at the previous epoch's last sample time and
+    carries that sample as ``gyro0``/``accel0``. ``t`` (K,) s, increasing; ``gyro``/``accel``
+    (K, 3)."""
+    t = np.asarray(t, dtype=float)
+    out: list[ImuEpoch] = []
+    start, prev, k, i = float(t0), None, int(np.searchsorted(t, t0, side="right")), 1
+    while k < t.size:
+        j = int(np.searchsorted(t, t0 + i * epoch_s, side="right"))
+        i += 1
+        if j <= k:
+            continue
+        g0 = None if prev is None else gyro[prev]
+        a0 = None if prev is None else accel[prev]
+        out.append(ImuEpoch(t[k:j], gyro[k:j], accel[k:j], start, g0, a0))
+        start, prev, k = float(t[j - 1]), j - 1, j
+    return out
+
+
 @dataclass(frozen=True)
 class NavParams:
     """Configuration of the navigation model.

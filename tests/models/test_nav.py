@@ -254,3 +254,15 @@ def test_bad_input_is_a_clear_error():
     with pytest.raises(ValueError, match="non-decreasing"):
         preintegrate(np.array([1.0, 0.5]), np.zeros((2, 3)), np.zeros((2, 3)), t0=0.0, b_g=Z3,
                      s_g=Z3, b_a=Z3, s_a=Z3, gyro_psd=0.0, accel_psd=0.0)
+
+
+def test_split_epochs_covers_every_sample_once_and_chains_the_boundaries():
+    from sinsd.models.nav import split_epochs
+
+    t = np.array([0.0, 0.3, 0.6, 0.9, 1.0, 1.4, 3.2, 3.5])
+    g = np.arange(24, dtype=float).reshape(8, 3)
+    eps = split_epochs(t, g, -g, t0=0.0)
+    assert [list(e.t) for e in eps] == [[0.3, 0.6, 0.9, 1.0], [1.4], [3.2, 3.5]]
+    assert [e.t0 for e in eps] == [0.0, 1.0, 1.4]
+    assert eps[0].gyro0 is None and np.array_equal(eps[1].gyro0, g[4])
+    assert np.array_equal(eps[2].accel0, -g[5])
