@@ -1,0 +1,141 @@
+"""GNSS position and velocity as measurements of the nav model's state (docs/aiding.md).
+
+The receiver reports the antenna's position and velocity. With the antenna at the body-frame
+lever arm ℓ (m) from the IMU, the state x = (p, v, q, s_a, s_g, b_a, b_g) predicts::
+
+    p_ant = p + R ℓ                       (NED, m)
+    v_ant = v + R (ω_eb × ℓ),  ω_eb = (ω̃ − b_g) / (1 + s_g) − Rᵀ ω_ie      (NED, m/s)
+
+with R = C(q) body→NED and ω̃ the gyro reading at the fix's time (rad/s). The tangent-space
+Jacobians (attitude error a right rotation vector, R ⊕ δθ = R Exp(δθ)) are::
+
+    ∂p_ant/∂δp = I,   ∂p_ant/∂δθ = −R [ℓ×]
+    ∂v_ant/∂δv = I,   ∂v_ant/∂δθ = −R [(ω_eb × ℓ)×] + R [ℓ×] [(Rᵀ ω_ie)×]
+    ∂v_ant/∂δb_g = R [ℓ×] / (1 + s_g),   ∂v_ant/∂δs_g = R [ℓ×] diag(ω̂_ib / (1 + s_g))
+
+(from ω × ℓ = −[ℓ×] ω and ∂ω̂/∂b_g = −I/(1+s_g), ∂ω̂/∂s_g = −diag(ω̂)/(1+s_g)).
+
+Noise: the receiver's 1-σ accuracies with floors, σ_p = max(h_acc, floor_p) horizontally and
+max(v_acc, floor_p) vertically, σ_v = max(s_acc, floor_v) on each axis; an unknown (NaN)
+accuracy takes the configured default.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sinsd import quat
+from sinsd.earth import geodetic_to_ned
+from sinsd.models.nav import BG, DBG, DP, DSG, DTH, DV, N_TANGENT, SG, V
+from sinsd.models.nav import P as POS
+from sinsd.models.nav import Q as QUAT
+from sinsd.models.preintegration import skew
+
+Array = NDArray[np.float64]
+
+KINDS = ("position", "velocity")
+
+
+@dataclass(frozen=True, slots=True)
+class GnssNoise:
+    """Floors and defaults of the fix's 1-σ accuracies: m for position, m/s for velocity."""
+
+    position_floor_m: float = 0.5
+    velocity_floor_mps: float = 0.3
+    default_h_acc_m: float = 2.5
+    default_v_acc_m: float = 5.0
+    default_s_acc_mps: float = 0.5
+
+    def position_sd(self, h_acc_m: float, v_acc_m: float) -> Array:
+        """(σ_N, σ_E, σ_D), m."""
+        h = self.default_h_acc_m if not math.isfinite(h_acc_m) else h_acc_m
+        v = self.default_v_acc_m if not math.isfinite(v_acc_m) else v_acc_m
+        f = self.position_floor_m
+        return np.array([max(h, f), max(h, f), max(v, f)])
+
+    def velocity_sd(self, s_acc_mps: float) -> Array:
+        """(σ_vN, σ_vE, σ_vD), m/s."""
+        s = self.default_s_acc_mps if not math.isfinite(s_acc_mps) else s_acc_mps
+        return np.full(3, max(s, self.velocity_floor_mps))
+
+
+@dataclass(frozen=True)
+class NavGnssMeasurement:
+    """One fix's position or velocity as a function of nav states (see the module docstring).
+
+    ``kind``: ``"position"`` or ``"velocity"``; ``lever_arm_b`` (3,) m; ``gyro_radps`` (3,)
+    the gyro reading at the fix's time (used by the velocity's lever-arm term);
+    ``w_ie_ned`` (3,) the Earth rate in the NED frame, rad/s."""
+
+    kind: str
+    lever_arm_b: Array
+    gyro_radps: Array
+    w_ie_ned: Array
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS} (got {self.kind!r})")
+
+    @property
+    def dim(self) -> int:
+        return 3
+
+    def _omega_eb(self, x: Array, R: Array) -> tuple[Array, Array]:
+        """(ω̂_ib, ω_eb) (…, 3): the corrected body rate and the rate relative to the Earth."""
+        w_ib = (self.gyro_radps - x[..., BG]) / (1.0 + x[..., SG])
+        w_ie_b = np.einsum("...ji,j->...i", R, self.w_ie_ned)
+        return w_ib, w_ib - w_ie_b
+
+    def observe(self, x: Array) -> Array:
+        """Predicted antenna position (NED m) or velocity (NED m/s), (…, 3) for x (…, 22)."""
+        x = np.asarray(x, dtype=float)
+        R = quat.dcm(x[..., QUAT])
+        ell = np.asarray(self.lever_arm_b, float)
+        if self.kind == "position":
+            return x[..., POS] + R @ ell
+        _, w_eb = self._omega_eb(x, R)
+        return x[..., V] + np.einsum("...ij,...j->...i", R, np.cross(w_eb, ell))
+
+    def jacobian(self, x: Array) -> Array:
+        """∂h/∂δx (3, 21) at one state x (22,)."""
+        x = np.asarray(x, dtype=float)
+        R = quat.dcm(x[QUAT])
+        ell = np.asarray(self.lever_arm_b, float)
+        H = np.zeros((3, N_TANGENT))
+        if self.kind == "position":
+            H[:, DP] = np.eye(3)
+            H[:, DTH] = -R @ skew(ell)
+            return H
+        w_ib, w_eb = self._omega_eb(x, R)
+        one_s = 1.0 + x[SG]
+        RL = R @ skew(ell)
+        H[:, DV] = np.eye(3)
+        H[:, DTH] = -R @ skew(np.cross(w_eb, ell)) + RL @ skew(R.T @ self.w_ie_ned)
+        H[:, DBG] = RL / one_s
+        H[:, DSG] = RL * (w_ib / one_s)
+        return H
+
+
+def fix_to_ned(lat_deg: float, lon_deg: float, alt_m: float,
+               origin: tuple[float, float, float]) -> Array:
+    """A fix's geodetic position (deg, deg, ellipsoid m) in the NED frame of ``origin``
+    (lat0 deg, lon0 deg, h0 m): the exact ECEF difference rotated to NED at the origin."""
+    lat0, lon0, h0 = origin
+    return np.asarray(geodetic_to_ned(math.radians(lat_deg), math.radians(lon_deg), alt_m,
+                                      math.radians(lat0), math.radians(lon0), h0), dtype=float)
+
+
+def innovation_test_ratio(nu: Array, S: Array, gate_sd: float) -> float:
+    """The innovation test ratio r = νᵀ S⁻¹ ν / (gate² · m); the measurement passes when r ≤ 1
+    (a gate of ``gate_sd`` standard deviations per component, in the χ² sense)."""
+    nu = np.asarray(nu, float)
+    L = np.linalg.cholesky(0.5 * (S + S.T))
+    z = np.linalg.solve(L, nu)
+    return float(z @ z) / (gate_sd**2 * nu.size)
+
+
+__all__ = ["KINDS", "GnssNoise", "NavGnssMeasurement", "fix_to_ned", "innovation_test_ratio"]
