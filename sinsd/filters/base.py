@@ -17,7 +17,7 @@ from typing import ClassVar
 import numpy as np
 
 from sinsd.filters.linalg import Array, FilterError, safe_cholesky, symmetrize
-from sinsd.models.base import Model
+from sinsd.models.base import Measurement, Model
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,8 +79,10 @@ class Filter(ABC):
 
     @abstractmethod
     def update(self, belief: object, y: Array, R: Array, *,
-               rng: np.random.Generator | None = None) -> tuple[object, StepDiagnostics]:
-        """Belief conditioned on observation ``y`` with noise covariance ``R``."""
+               rng: np.random.Generator | None = None,
+               measurement: Measurement | None = None) -> tuple[object, StepDiagnostics]:
+        """Belief conditioned on observation ``y`` with noise covariance ``R``: of the
+        model's own observation, or of ``measurement`` (z = h(x) + v) when given."""
 
     def step(self, belief: object, dt: float, y: Array, R: Array, *, u: object = None,
              rng: np.random.Generator | None = None) -> tuple[object, StepDiagnostics]:

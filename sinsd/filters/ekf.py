@@ -17,7 +17,7 @@ import scipy.linalg as sla
 from sinsd.filters import ekf_paper
 from sinsd.filters.base import Array, Filter, Gaussian, StepDiagnostics
 from sinsd.filters.linalg import min_diag, safe_cholesky, symmetrize
-from sinsd.models.base import Model
+from sinsd.models.base import Measurement, Model
 from sinsd.models.paper import SinsModel
 
 
@@ -42,11 +42,16 @@ class EKF(Filter):
         return Gaussian(x, P)
 
     def update(self, belief: Gaussian, y: Array, R: Array, *,
-               rng: np.random.Generator | None = None) -> tuple[Gaussian, StepDiagnostics]:
+               rng: np.random.Generator | None = None,
+               measurement: Measurement | None = None) -> tuple[Gaussian, StepDiagnostics]:
         repairs: dict[str, int] = {}
         x, P = belief.x, belief.P
-        H = self._H(x)
-        nu = y - self.model.observe(x)
+        if measurement is None:
+            H = self._H(x)
+            nu = y - self.model.observe(x)
+        else:
+            H = measurement.jacobian(x)
+            nu = y - measurement.observe(x)
         PHt = P @ H.T
         S = H @ PHt + R
         cS = sla.cho_factor(S, lower=True, check_finite=False)

@@ -40,7 +40,7 @@ from sinsd.filters.resampling import (
     normalize_log_weights,
     roughen,
 )
-from sinsd.models.base import Model
+from sinsd.models.base import Measurement, Model
 
 DEFAULT_PARTICLES = 1000
 # Resample when ESS < ESS_FRACTION · N.
@@ -214,11 +214,13 @@ class PF(Filter):
                               normalize=self.model.normalize)
 
     def update(self, belief: ParticleBelief, y: Array, R: Array, *,
-               rng: np.random.Generator | None = None
+               rng: np.random.Generator | None = None,
+               measurement: Measurement | None = None
                ) -> tuple[ParticleBelief, StepDiagnostics]:
         rng = require_rng(rng, self.name)
         xt, lw = belief.xt, belief.log_weights
-        yt = self._kernels.observe(xt)
+        yt = (self._kernels.observe(xt) if measurement is None
+              else np.ascontiguousarray(np.asarray(measurement.observe(xt.T)).T))
         w_prior = np.exp(lw)
         nu, S, nis = innovation_stats(yt, w_prior, y, R)
         LR = np.linalg.cholesky(np.asarray(R, float))

@@ -21,7 +21,7 @@ import scipy.linalg as sla
 
 from sinsd.filters.base import Array, Filter, StepDiagnostics
 from sinsd.filters.linalg import min_diag, tria
-from sinsd.models.base import Model
+from sinsd.models.base import Measurement, Model
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,10 +62,12 @@ class SCKF(Filter):
         return SqrtGaussian(x, tria(np.hstack([chi, G])))
 
     def update(self, belief: SqrtGaussian, y: Array, R: Array, *,
-               rng: np.random.Generator | None = None) -> tuple[SqrtGaussian, StepDiagnostics]:
+               rng: np.random.Generator | None = None,
+               measurement: Measurement | None = None
+               ) -> tuple[SqrtGaussian, StepDiagnostics]:
         x0, S = belief.x, belief.S
         X = self.model.retract(x0, self._xi @ S.T)
-        Z = self.model.observe(X)
+        Z = (self.model if measurement is None else measurement).observe(X)
         z = Z.mean(axis=0)
         Xc = self.model.difference(X, x0).T / self._sqrt_m
         Zc = (Z - z).T / self._sqrt_m

@@ -26,7 +26,7 @@ import scipy.linalg as sla
 
 from sinsd.filters.base import Array, Filter, Gaussian, StepDiagnostics
 from sinsd.filters.linalg import min_diag, safe_cholesky, symmetrize
-from sinsd.models.base import Model
+from sinsd.models.base import Measurement, Model
 
 
 class SigmaPointFilter(Filter):
@@ -59,12 +59,13 @@ class SigmaPointFilter(Filter):
         return Gaussian(x, P)
 
     def update(self, belief: Gaussian, y: Array, R: Array, *,
-               rng: np.random.Generator | None = None) -> tuple[Gaussian, StepDiagnostics]:
+               rng: np.random.Generator | None = None,
+               measurement: Measurement | None = None) -> tuple[Gaussian, StepDiagnostics]:
         repairs: dict[str, int] = {}
         P = symmetrize(belief.P, repairs)
         L, P = safe_cholesky(P, repairs)
         X = self._points(belief.x, L)
-        Z = self.model.observe(X)
+        Z = (self.model if measurement is None else measurement).observe(X)
         z = self._wm @ Z
         DZ = Z - z
         DX = self.model.difference(X, belief.x)

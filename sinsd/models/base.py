@@ -22,7 +22,9 @@ model whose IMU is the input. Its Jacobian ``F`` and noise factor ``G`` (``Q_d =
 on the tangent space: ``x⁺ ⊖ x̄⁺ ≈ F (x ⊖ x̄) + G w``, ``w ~ N(0, I)``.
 
 ``observe``/``observe_jacobian`` give the model's own per-epoch measurement (the paper
-model's 6-D IMU reading); ``n_obs == 0`` for a model that has none.
+model's 6-D IMU reading); ``n_obs == 0`` for a model that has none. Any other measurement of
+the state (a GNSS fix, a zero-velocity pseudo-measurement) is a :class:`Measurement`, passed
+to a filter's ``update``.
 """
 
 from __future__ import annotations
@@ -102,3 +104,19 @@ class VectorState:
     def mean(X: Array, w: Array | None = None) -> Array:
         """Σᵢ wᵢ Xᵢ (w = None: equal weights)."""
         return X.mean(axis=0) if w is None else w @ X
+
+
+@runtime_checkable
+class Measurement(Protocol):
+    """A measurement z = h(x) + v of a model's state other than the model's own observation.
+
+    ``observe`` is batched like the model (``(..., n) → (..., dim)``); ``jacobian`` is
+    ∂h(x ⊕ δ)/∂δ at δ = 0 for one state, ``(dim, model.dim)``."""
+
+    dim: int
+
+    def observe(self, x: Array) -> Array:
+        ...
+
+    def jacobian(self, x: Array) -> Array:
+        ...

@@ -69,7 +69,7 @@ from sinsd.filters.resampling import (
     get_resampler,
     normalize_log_weights,
 )
-from sinsd.models.base import Model
+from sinsd.models.base import Measurement, Model
 
 DEFAULT_PARTICLES = 100
 DEFAULT_ROUGHENING = 0.5
@@ -209,8 +209,12 @@ class MPF(Filter):
         return self._belief(Xp, Sigma, belief.log_weights, pending=True)
 
     def update(self, belief: MixtureBelief, y: Array, R: Array, *,
-               rng: np.random.Generator | None = None
+               rng: np.random.Generator | None = None,
+               measurement: Measurement | None = None
                ) -> tuple[MixtureBelief, StepDiagnostics]:
+        if measurement is not None:
+            raise FilterError("mpf: updates with a measurement other than the model's own "
+                              "observation are not supported")
         rng = require_rng(rng, self.name)
         repairs: dict[str, int] = {}
         y = np.asarray(y, float)
