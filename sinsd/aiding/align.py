@@ -1,0 +1,130 @@
+"""Heading alignment in motion: a Gaussian sum over yaw (docs/aiding.md).
+
+A MEMS gyro cannot find north (its bias is tens of times the Earth rate), so a vehicle with
+no heading source aligns while it moves. :class:`YawBank` runs K extended Kalman filters of
+the nav model, identical but for their initial yaw ψ_k = ψ₀ + 2πk/K, each with a yaw SD
+of half the spacing; each is propagated with the same IMU epochs (the pre-integrated
+increments are shared) and updated with the same GNSS measurements. Their weights follow the
+measurements' likelihoods::
+
+    log w_k ← log w_k − ½ (ν_kᵀ S_k⁻¹ ν_k + log det S_k),   then normalised
+
+The bank's yaw is the weighted circular mean ψ̄ = atan2(Σ w_k sin ψ_k, Σ w_k cos ψ_k) and its
+SD σ_ψ² = Σ w_k (wrap(ψ_k − ψ̄)² + σ_k²). The heading is decided when σ_ψ stays below
+``accept_sd_rad`` (15° by default) for ``accept_updates`` consecutive updates; the main filter
+then starts from the most probable member. At rest the GNSS velocity carries no heading and
+the weights stay where they are; acceleration and turns decide it.
+
+The initial attitude covariance of member k is that of roll/pitch errors ``tilt_sd_rad`` and
+a yaw error σ_yaw about the NED down axis, expressed in the body frame of the nav model's
+right-perturbation: P_θ = Rᵀ diag(σ_t², σ_t², σ_yaw²) R.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sinsd import quat
+from sinsd.filters.base import Filter, Gaussian
+from sinsd.filters.registry import make_filter
+from sinsd.models.base import Measurement
+from sinsd.models.nav import DTH, ImuEpoch, NavModel
+
+Array = NDArray[np.float64]
+
+
+def wrap(a: Array | float) -> Array | float:
+    """Angle(s) wrapped to [−π, π)."""
+    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class YawBankSettings:
+    """Members, acceptance SD (rad) and the number of consecutive updates below it."""
+
+    members: int = 8
+    accept_sd_rad: float = math.radians(15.0)
+    accept_updates: int = 5
+    tilt_sd_rad: float = math.radians(2.0)
+
+
+class YawBank:
+    """A Gaussian sum over yaw of nav-model EKFs (see the module docstring)."""
+
+    def __init__(self, model: NavModel, *, r_ned: Array, v_ned: Array, roll: float,
+                 pitch: float, pos_sd: float, vel_sd: float, yaw0: float = 0.0,
+                 settings: YawBankSettings | None = None) -> None:
+        self.model = model
+        self.settings = s = settings or YawBankSettings()
+        if s.members < 2:
+            raise ValueError(f"members must be ≥ 2 (got {s.members})")
+        self.filter: Filter = make_filter("ekf", model)
+        spacing = 2 * math.pi / s.members
+        self.yaw_sd0 = spacing / 2
+        self.beliefs: list[Gaussian] = []
+        for k in range(s.members):
+            q = quat.from_euler(roll, pitch, float(wrap(yaw0 + k * spacing)))
+            x, P = model.initial_belief(r_ned=r_ned, v_ned=v_ned, q=q, pos_sd=pos_sd,
+                                        vel_sd=vel_sd, att_sd_rad=s.tilt_sd_rad)
+            R = quat.dcm(q)
+            P[DTH, DTH] = R.T @ np.diag([s.tilt_sd_rad**2, s.tilt_sd_rad**2,
+                                         self.yaw_sd0**2]) @ R
+            self.beliefs.append(self.filter.initialize(x, P))
+        self.log_weights = np.full(s.members, -math.log(s.members))
+        self._below = 0
+
+    @property
+    def weights(self) -> Array:
+        return np.exp(self.log_weights)
+
+    def yaws(self) -> Array:
+        """Each member's yaw (rad)."""
+        return np.array([float(quat.to_euler(b.x[6:10])[2]) for b in self.beliefs])
+
+    def yaw(self) -> tuple[float, float]:
+        """(ψ̄, σ_ψ) of the bank, rad (module docstring)."""
+        w, psi = self.weights, self.yaws()
+        mean = math.atan2(float(w @ np.sin(psi)), float(w @ np.cos(psi)))
+        var_k = np.array([_yaw_var(b) for b in self.beliefs])
+        var = float(w @ (np.asarray(wrap(psi - mean)) ** 2 + var_k))
+        return mean, math.sqrt(var)
+
+    def predict(self, u: ImuEpoch) -> None:
+        """Every member over the epoch ``u``."""
+        self.beliefs = [self.filter.predict(b, u.duration, u=u) for b in self.beliefs]
+
+    def update(self, y: Array, R: Array, measurement: Measurement) -> None:
+        """Every member with one measurement; weights by its likelihood."""
+        out, ll = [], np.empty(len(self.beliefs))
+        for k, b in enumerate(self.beliefs):
+            nb, d = self.filter.update(b, y, R, measurement=measurement)
+            out.append(nb)
+            _, logdet = np.linalg.slogdet(d.innovation_cov)
+            ll[k] = -0.5 * (d.nis + logdet)
+        self.beliefs = out
+        lw = self.log_weights + ll
+        lw -= lw.max()
+        lw -= math.log(float(np.exp(lw).sum()))
+        self.log_weights = lw
+        _, sd = self.yaw()
+        self._below = self._below + 1 if sd < self.settings.accept_sd_rad else 0
+
+    @property
+    def decided(self) -> bool:
+        """The heading SD has stayed below the acceptance SD long enough."""
+        return self._below >= self.settings.accept_updates
+
+    def best(self) -> Gaussian:
+        """The most probable member's belief."""
+        return self.beliefs[int(np.argmax(self.log_weights))]
+
+
+def _yaw_var(b: Gaussian) -> float:
+    """Variance (rad²) of the yaw of a nav belief: the down component of R δθ."""
+    R = quat.dcm(b.x[6:10])
+    d = R[2]
+    return float(d @ b.P[DTH, DTH] @ d)
