@@ -78,3 +78,20 @@ def test_fix_to_ned_inverts_ned_to_geodetic():
                                   origin[2])
     back = fix_to_ned(math.degrees(float(lat)), math.degrees(float(lon)), float(h), origin)
     np.testing.assert_allclose(back, r, atol=1e-6)
+
+
+def test_rest_pseudo_measurements_jacobians_match_central_differences():
+    from sinsd.aiding.zupt import ZeroRate, ZeroVelocity
+
+    rng = np.random.default_rng(8)
+    m = NavModel()
+    for h in (ZeroVelocity(), ZeroRate(W_IE)):
+        x = _state(rng)
+        eps = 1e-6
+        E = np.eye(21) * eps
+        num = (h.observe(m.retract(x, E)) - h.observe(m.retract(x, -E))).T / (2 * eps)
+        np.testing.assert_allclose(h.jacobian(x), num, atol=1e-10)
+    x = _state(rng)
+    z = ZeroRate(W_IE).observe(x)
+    w_b = quat.dcm(x[6:10]).T @ W_IE
+    np.testing.assert_allclose(z, (1 + x[13:16]) * w_b + x[19:22])

@@ -1,0 +1,61 @@
+"""Cutting an epoch's IMU samples at a measurement's time (docs/aiding.md).
+
+A GNSS fix is fused at its measurement time t_m (receive time minus the receiver's delay), not
+at the epoch boundary: the epoch [t₀, t_K] is cut into [t₀, t_m] and [t_m, t_K], the belief
+is predicted to t_m, updated, and predicted on. The cut needs a sample at t_m:
+
+- ``kind="point"`` (instantaneous samples, the trapezoid between them): the sample linearly
+  interpolated between its neighbours, which leaves the piecewise-linear rate and specific
+  force — and so the increments over the whole epoch, up to the coning and sculling terms of
+  the interval that was cut — unchanged;
+- ``kind="mean"`` (each sample the mean over the interval it ends): the sample that ends the
+  interval containing t_m, so both parts keep the interval's mean.
+
+The first part ends with the synthetic sample at t_m; the second starts from it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sinsd.models.nav import ImuEpoch
+
+Array = NDArray[np.float64]
+
+
+def cut_epoch(u: ImuEpoch, t_m: float, kind: str = "point") -> tuple[ImuEpoch, ImuEpoch]:
+    """(before, after): ``u`` cut at time ``t_m`` with ``u.t0 < t_m < u.t[-1]`` (see the
+    module docstring). Raises ValueError for a time outside the epoch."""
+    t = u.t
+    if not (u.t0 < t_m < t[-1]):
+        raise ValueError(f"cut time {t_m} is outside the epoch ({u.t0}, {t[-1]})")
+    j = int(np.searchsorted(t, t_m, side="left"))  # first sample at or after t_m
+    if t[j] == t_m:  # a sample at t_m: cut there, no synthetic sample
+        return (ImuEpoch(t[:j + 1], u.gyro[:j + 1], u.accel[:j + 1], u.t0, u.gyro0, u.accel0),
+                ImuEpoch(t[j + 1:], u.gyro[j + 1:], u.accel[j + 1:], float(t_m), u.gyro[j],
+                         u.accel[j]))
+    if kind == "mean":
+        g_m, a_m = u.gyro[j], u.accel[j]
+    else:
+        if j == 0:
+            t_prev = u.t0
+            g_prev = u.gyro0 if u.gyro0 is not None else u.gyro[0]
+            a_prev = u.accel0 if u.accel0 is not None else u.accel[0]
+        else:
+            t_prev, g_prev, a_prev = t[j - 1], u.gyro[j - 1], u.accel[j - 1]
+        w = (t_m - t_prev) / (t[j] - t_prev)
+        g_m = (1.0 - w) * np.asarray(g_prev, float) + w * u.gyro[j]
+        a_m = (1.0 - w) * np.asarray(a_prev, float) + w * u.accel[j]
+    before = ImuEpoch(np.append(t[:j], t_m), np.vstack([u.gyro[:j], g_m]),
+                      np.vstack([u.accel[:j], a_m]), u.t0, u.gyro0, u.accel0)
+    after = ImuEpoch(t[j:], u.gyro[j:], u.accel[j:], float(t_m), g_m, a_m)
+    return before, after
+
+
+def gyro_at(u: ImuEpoch, t_m: float) -> Array:
+    """The gyro reading at ``t_m`` (rad/s), linearly interpolated over the epoch's samples
+    (held beyond its ends)."""
+    t = u.t if u.gyro0 is None else np.append(u.t0, u.t)
+    g = u.gyro if u.gyro0 is None else np.vstack([u.gyro0, u.gyro])
+    return np.array([np.interp(t_m, t, g[:, i]) for i in range(3)])
