@@ -49,6 +49,8 @@ from sinsd.filters.registry import (
 from sinsd.sensors import TABLE1
 
 FilterKind = Literal[tuple(REGISTRY)]  # type: ignore[valid-type]
+ModelName = Literal["paper", "nav"]
+SampleKind = Literal["point", "mean"]
 ImuSource = Literal["can", "mavlink", "replay", "sim"]
 GnssSource = Literal["mavlink", "config", "sim"]
 OverrunPolicy = Literal["warn", "skip", "fallback"]
@@ -283,6 +285,12 @@ class SensorConfig(_Section):
     Noise SDs are of one reading (accel m/s², gyro rad/s); biases in m/s² and rad/s; scale
     factors dimensionless; ``tau_*_s`` are Gauss–Markov correlation times (s). Names match
     :class:`sinsd.sensors.SensorErrors` so the mapping is one to one.
+
+    For ``filter.model = "nav"``: ``noise_rate_hz`` is the sample rate at which the noise SDs
+    above hold (Table 1: the ADIS16354 at 819.2 SPS; the model turns them into densities
+    σ²/f, so any actual rate gets its own covariance); ``sample_kind`` is ``"point"`` for
+    instantaneous samples (the ADIS16354) or ``"mean"`` for samples that average the
+    interval they end (e.g. PX4's ``sensor_combined``).
     """
 
     accel_noise_sd: Axis3 = (TABLE1.accel_noise_sd,) * 3
@@ -301,6 +309,8 @@ class SensorConfig(_Section):
     accel_lsb_mg: PosFloat = _ADIS.accel_lsb_mg  # mg per LSB
     temp_lsb_degc: PosFloat = _ADIS.temp_lsb_c  # °C per LSB, 0 LSB = 25 °C
     supply_lsb_mv: PosFloat = _ADIS.supply_lsb_v * 1e3  # mV per LSB
+    noise_rate_hz: PosFloat = 819.2
+    sample_kind: SampleKind = "point"
     mounting: MountingConfig = Field(default_factory=MountingConfig)
 
     @field_validator("accel_noise_sd", "gyro_noise_sd", "accel_scale_sd", "gyro_scale_sd",
@@ -313,9 +323,13 @@ class SensorConfig(_Section):
 # --- [filter] ----------------------------------------------------------------------------
 
 class FilterConfig(_Section):
-    """``rate_hz``: epochs per second of sensor time. ``budget_ms``: compute deadline of one
-    step. ``on_overrun``: what an overrun does (``docs/daemon.md``). ``q_accel`` (m/s²)²/s and
-    ``q_gyro`` (rad/s)²/s: PSDs of the specific-force and rate random walks.
+    """``model``: the navigation model (``docs/daemon.md``): ``"nav"`` (the IMU as the
+    input, pre-integrated at the sensor's rate; ``docs/nav-model.md``) or ``"paper"`` (the
+    epoch's mean reading as the observation; ``docs/model.md``). The particle filters (pf,
+    mpf) run only the paper model for now. ``rate_hz``: epochs per second of sensor time.
+    ``budget_ms``: compute deadline of one step. ``on_overrun``: what an overrun does
+    (``docs/daemon.md``). ``q_accel`` (m/s²)²/s and ``q_gyro`` (rad/s)²/s: PSDs of the paper
+    model's specific-force and rate random walks.
     ``obs_floor_accel_mps2``/``obs_floor_gyro_radps``: lower bound on the SD of an epoch's
     mean observation (per-sample SD / √count is floored at this). ``seed``: the filter's
     random generator (particle filters), so runs and replays are reproducible.
@@ -325,6 +339,7 @@ class FilterConfig(_Section):
     default. Each filter (``kind``, and ``fallback`` when it runs) takes the options it has
     and ignores the others."""
 
+    model: ModelName = "nav"
     kind: FilterKind = "sckf"
     rate_hz: PosFloat = 1.0
     budget_ms: PosFloat = 200.0
@@ -359,6 +374,11 @@ class FilterConfig(_Section):
         if self.on_overrun == "fallback" and self.fallback == self.kind:
             raise _KeyedError("fallback", f"must differ from filter.kind ({self.kind!r}) when "
                               "on_overrun = \"fallback\"")
+        from sinsd.runtime.pipeline import model_filter_problem
+
+        problem = model_filter_problem(self.model, self.kind, self.fallback, self.on_overrun)
+        if problem is not None:
+            raise _KeyedError("model", problem)
         return self
 
 

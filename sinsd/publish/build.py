@@ -2,18 +2,47 @@
 
 Sigmas are square roots of the covariance diagonal; lat/lon/alt convert the NED position
 about the estimate's origin (the initial fix); ``euler_deg`` is [roll, pitch, yaw] (ZYX).
+
+The blocks are read through the layout of the output's model (:data:`LAYOUTS`): the state
+slice of each quantity in ``x`` and its slice in the covariance ``P``. The paper model's P is
+over its 28 states; the nav model's over its 21-dimensional tangent (attitude error a body
+rotation vector), so its sensor-error blocks sit one place earlier in P than in x. The paper
+model's specific-force and rate states are not published.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from sinsd import quat
 from sinsd.earth import ned_to_geodetic
+from sinsd.models import nav
 from sinsd.publish.payloads import Bias, Health, Pose, Timing
 from sinsd.state import BA, BW, SA, SW, Q, R, V
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where a model keeps what the payloads publish: (x slice, P slice) per quantity."""
+
+    r: tuple[slice, slice]
+    v: tuple[slice, slice]
+    q: slice
+    b_a: tuple[slice, slice]
+    b_g: tuple[slice, slice]
+    s_a: tuple[slice, slice]
+    s_g: tuple[slice, slice]
+
+
+LAYOUTS: dict[str, Layout] = {
+    "paper": Layout(r=(R, R), v=(V, V), q=Q, b_a=(BA, BA), b_g=(BW, BW), s_a=(SA, SA),
+                    s_g=(SW, SW)),
+    "nav": Layout(r=(nav.P, nav.DP), v=(nav.V, nav.DV), q=nav.Q, b_a=(nav.BA, nav.DBA),
+                  b_g=(nav.BG, nav.DBG), s_a=(nav.SA, nav.DSA), s_g=(nav.SG, nav.DSG)),
+}
 
 
 def _l(v: np.ndarray) -> list[float]:
@@ -24,20 +53,29 @@ def estimate_payloads(out) -> tuple[Pose, Bias] | None:
     """Pose and bias of an output that carries an estimate (else None)."""
     if out.x is None or out.P is None or out.origin is None:
         return None
+    lay = LAYOUTS[getattr(out, "model", "paper")]
     x, sd = out.x, np.sqrt(np.maximum(np.diagonal(out.P), 0.0))
+
+    def pair(b: tuple[slice, slice]) -> tuple[list[float], list[float]]:
+        return _l(x[b[0]]), _l(sd[b[1]])
+
+    r, r_sd = pair(lay.r)
     lat0, lon0, h0 = out.origin
-    lat, lon, h = ned_to_geodetic(x[R], math.radians(lat0), math.radians(lon0), h0)
+    lat, lon, h = ned_to_geodetic(x[lay.r[0]], math.radians(lat0), math.radians(lon0), h0)
     lon_deg = (math.degrees(float(lon)) + 180.0) % 360.0 - 180.0
-    q = x[Q] / np.linalg.norm(x[Q])
+    q = x[lay.q] / np.linalg.norm(x[lay.q])
+    v, v_sd = pair(lay.v)
     common = {"t": out.t, "epoch": out.epoch, "filter": out.filter}
-    pose = Pose(**common, position_ned_m=_l(x[R]), position_sigma_m=_l(sd[R]),
+    pose = Pose(**common, position_ned_m=r, position_sigma_m=r_sd,
                 lat_deg=math.degrees(float(lat)), lon_deg=lon_deg, alt_m=float(h),
-                velocity_ned_mps=_l(x[V]), velocity_sigma_mps=_l(sd[V]), quaternion=_l(q),
+                velocity_ned_mps=v, velocity_sigma_mps=v_sd, quaternion=_l(q),
                 euler_deg=_l(np.degrees(quat.to_euler(q))), valid=out.valid)
-    bias = Bias(**common, accel_bias_mps2=_l(x[BA]), accel_bias_mps2_sigma=_l(sd[BA]),
-                gyro_bias_radps=_l(x[BW]), gyro_bias_radps_sigma=_l(sd[BW]),
-                accel_scale=_l(x[SA]), accel_scale_sigma=_l(sd[SA]),
-                gyro_scale=_l(x[SW]), gyro_scale_sigma=_l(sd[SW]))
+    (ba, ba_sd), (bg, bg_sd) = pair(lay.b_a), pair(lay.b_g)
+    (sa, sa_sd), (sg, sg_sd) = pair(lay.s_a), pair(lay.s_g)
+    bias = Bias(**common, accel_bias_mps2=ba, accel_bias_mps2_sigma=ba_sd,
+                gyro_bias_radps=bg, gyro_bias_radps_sigma=bg_sd,
+                accel_scale=sa, accel_scale_sigma=sa_sd,
+                gyro_scale=sg, gyro_scale_sigma=sg_sd)
     return pose, bias
 
 

@@ -3,8 +3,13 @@ clock of its own.
 
 Epoch ``k`` covers sensor time ``[k/rate, (k+1)/rate)``. It closes when the first sample at or
 after its end arrives; its observation is the mean of its valid samples, ``y = [accel (3)
-m/s², gyro (3) rad/s]``. A sample is anything with ``t_s``, ``accel_mps2``, ``gyro_radps`` and
-``flags`` (``drivers.samples.ImuSample``, or a test's stand-in).
+m/s², gyro (3) rad/s]`` (the paper model's), and it carries the valid samples themselves
+(times, gyro, accel) with the last valid sample before them (``prev``) for the nav model's
+input (:meth:`Epoch.imu_epoch`). ``prev`` is None for the first epoch and after a restart of
+the grid (time reset or jump); across a gap or an epoch without valid samples it is the
+newest valid sample of the time base, so consecutive inputs chain without a hole. A sample
+is anything with ``t_s``, ``accel_mps2``, ``gyro_radps`` and ``flags``
+(``drivers.samples.ImuSample``, or a test's stand-in).
 
 Bad input is counted, never raised:
 
@@ -22,8 +27,8 @@ counter                what
 ``gaps``               two consecutive samples further apart than ``gap_s``
 =====================  =============================================================
 
-Per-sample work is kept to a comparison and two appends (819.2 SPS for an hour replays in
-seconds); the mean and the finiteness check are vectorised at the epoch's close.
+Per-sample work is kept to a comparison and three appends (819.2 SPS for an hour replays in
+seconds); the arrays, the mean and the finiteness check are vectorised at the epoch's close.
 """
 
 from __future__ import annotations
@@ -34,6 +39,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+
+from sinsd.models.nav import ImuEpoch
 
 Array = NDArray[np.float64]
 
@@ -49,7 +56,11 @@ class Epoch:
     start with a sample near its start (first epoch, after a gap or a restart of the grid);
     ``restart``: the time base changed before this epoch (reset or jump) — the estimate's
     previous time does not apply; ``gap``: a gap between samples ended in it;
-    ``closed_at``: monotonic time of the close (s)."""
+    ``closed_at``: monotonic time of the close (s).
+
+    ``times`` (count,) s, ``gyro`` (count, 3) rad/s, ``accel`` (count, 3) m/s²: the valid
+    samples in arrival order; ``prev`` = (time s, gyro (3,), accel (3,)) of the last valid
+    sample before them on the same time base, or None (see the module docstring)."""
 
     index: int
     t_start: float
@@ -61,6 +72,27 @@ class Epoch:
     restart: bool
     gap: bool
     closed_at: float
+    times: Array = field(default_factory=lambda: np.zeros(0))
+    gyro: Array = field(default_factory=lambda: np.zeros((0, 3)))
+    accel: Array = field(default_factory=lambda: np.zeros((0, 3)))
+    prev: tuple[float, Array, Array] | None = None
+
+    @property
+    def last_t(self) -> float | None:
+        """Time of the newest valid sample (s), None without one."""
+        return float(self.times[-1]) if self.count else None
+
+    def imu_epoch(self) -> ImuEpoch:
+        """The nav model's input: the valid samples from ``prev`` (its time ``t0`` and its
+        sample) to the last one. Without ``prev`` (first epoch, restarted grid) ``t0`` is the
+        first sample's time and no sample at ``t0`` is given, so the input covers
+        [first, last] sample time. Raises ValueError for an epoch without valid samples."""
+        if not self.count:
+            raise ValueError(f"epoch {self.index} has no valid samples")
+        if self.prev is None:
+            return ImuEpoch(self.times, self.gyro, self.accel, float(self.times[0]))
+        t0, g0, a0 = self.prev
+        return ImuEpoch(self.times, self.gyro, self.accel, t0, g0, a0)
 
 
 @dataclass
@@ -68,6 +100,7 @@ class _Open:
     index: int
     first_t: float
     restart: bool
+    ts: list = field(default_factory=list)
     acc: list = field(default_factory=list)
     gyr: list = field(default_factory=list)
     rejected: int = 0
@@ -93,6 +126,7 @@ class EpochBuilder:
         self._last_t: float | None = None
         self._backwards_run = 0
         self._restart_next = False
+        self._prev: tuple[float, Array, Array] | None = None  # newest valid sample closed
         self.last_sample_at: float | None = None  # monotonic time of the newest valid sample
 
     def _index(self, t: float) -> int:
@@ -143,6 +177,7 @@ class EpochBuilder:
                 c["rejected.flagged"] += 1
                 op.rejected += 1
                 continue
+            op.ts.append(t)
             op.acc.append(s.accel_mps2)
             op.gyr.append(s.gyro_radps)
         if placed:
@@ -154,34 +189,43 @@ class EpochBuilder:
         self._open = None
         self._restart_next = True
         self._last_t = t
+        self._prev = None
 
     def _close(self, op: _Open, now: float) -> Epoch:
         y = None
         count = 0
+        Y = np.zeros((0, 6))
+        T = np.zeros(0)
         if op.acc:
             try:
                 Y = np.hstack([np.asarray(op.acc, dtype=float),
                                np.asarray(op.gyr, dtype=float)])
+                T = np.asarray(op.ts, dtype=float)
             except (ValueError, TypeError):  # a reading that is not 3 numbers: drop it
-                Y = self._regular(op)
+                Y, T = self._regular(op)
             ok = np.isfinite(Y).all(axis=1)
             count = int(ok.sum())
             bad = len(ok) - count
             if bad:
                 self.counters["rejected.nonfinite"] += bad
                 op.rejected += bad
-                Y = Y[ok]
+                Y, T = Y[ok], T[ok]
             if count:
                 y = Y.mean(axis=0)
         t_start = op.index / self.rate_hz
         partial = op.first_t - t_start > self.gap_s
+        prev = self._prev
+        gyro, accel = Y[:, 3:], Y[:, :3]
+        if count:
+            self._prev = (float(T[-1]), gyro[-1], accel[-1])
         return Epoch(op.index, t_start, (op.index + 1) / self.rate_hz, y, count, op.rejected,
-                     partial, op.restart, op.gap, now)
+                     partial, op.restart, op.gap, now, T, gyro, accel, prev)
 
-    def _regular(self, op: _Open) -> Array:
-        """Rows of the epoch whose readings are 3 numbers each; the rest counted malformed."""
-        rows = []
-        for a, g in zip(op.acc, op.gyr, strict=True):
+    def _regular(self, op: _Open) -> tuple[Array, Array]:
+        """Rows of the epoch whose readings are 3 numbers each, with their times; the rest
+        counted malformed."""
+        rows, ts = [], []
+        for t, a, g in zip(op.ts, op.acc, op.gyr, strict=True):
             try:
                 r = np.concatenate([np.asarray(a, dtype=float).reshape(3),
                                     np.asarray(g, dtype=float).reshape(3)])
@@ -190,4 +234,5 @@ class EpochBuilder:
                 op.rejected += 1
                 continue
             rows.append(r)
-        return np.asarray(rows, dtype=float).reshape(-1, 6)
+            ts.append(t)
+        return np.asarray(rows, dtype=float).reshape(-1, 6), np.asarray(ts, dtype=float)

@@ -5,13 +5,25 @@ priors, duck-typed, in stream order) and returns an :class:`Output` for every ep
 close; ``Runtime.tick(now)`` returns a health-only output while the sensor is silent (STALE).
 ``now`` is the injected monotonic clock; the filter's step is timed with the same clock.
 
+The model is ``settings.model``: ``"nav"`` (:class:`~sinsd.models.nav.NavModel`, the IMU as
+the input, pre-integrated sample by sample) or ``"paper"``
+(:class:`~sinsd.models.paper.SinsModel`, the epoch's mean reading as the observation).
+
 Per epoch:
 
 1. WAIT_INIT until :class:`~sinsd.runtime.init.Initializer` has conditions and the epoch has
-   a valid observation; then ``initial_state`` with the epoch's mean reading as y0 and a first
-   update with it (the NED origin is the initial fix).
-2. Otherwise predict over the sensor time since the last step and update with the epoch's
-   mean (R = per-sample noise / count, floored). An epoch without valid samples predicts only.
+   a valid sample; then the initial belief (the NED origin is the initial fix). paper:
+   ``initial_state`` with the epoch's mean reading as y0 and a first update with it, the
+   belief at the epoch's end. nav: ``NavModel.initial_belief`` (sensor errors at the table's
+   prior), no step, the belief at the epoch's last valid sample.
+2. Otherwise, paper: predict over the sensor time since the last step and update with the
+   epoch's mean (R = per-sample noise / count, floored); an epoch without valid samples
+   predicts only. nav: predict with ``u = epoch.imu_epoch()`` over its span
+   (``ImuEpoch.duration``, from the previous epoch's last valid sample to this one's), and
+   the belief's time becomes the last sample's; no update (``n_obs = 0``: ``updated`` false,
+   NIS None, not a DEGRADED reason). An epoch without valid samples holds the estimate
+   (NO_SAMPLES); the next input then spans the hole from the last valid sample.
+   ``Output.t`` is the belief's time: the epoch's end (paper), its last valid sample (nav).
 3. The deadline monitor times the step. Overrun policy: ``warn`` keeps the result; ``skip``
    skips the update of the next epoch (and of this one, if its prediction alone used the
    budget) — a prediction is published; ``fallback`` switches to ``settings.fallback``,
@@ -45,7 +57,10 @@ from numpy.typing import NDArray
 from sinsd.earth import DEFAULT_ORIGIN
 from sinsd.filters.base import Filter, FilterError
 from sinsd.filters.registry import FilterOptions, filter_entry
+from sinsd.models.base import Model
+from sinsd.models.nav import ImuEpoch, NavModel, NavParams
 from sinsd.models.paper import ModelParams, SinsModel, initial_state
+from sinsd.models.preintegration import SAMPLE_KINDS
 from sinsd.runtime.counters import CounterSink, Reason
 from sinsd.runtime.deadline import DeadlineMonitor
 from sinsd.runtime.epochs import Epoch, EpochBuilder
@@ -58,12 +73,14 @@ log = logging.getLogger(__name__)
 
 WAIT_INIT, RUNNING, DEGRADED, STALE = "WAIT_INIT", "RUNNING", "DEGRADED", "STALE"
 STATES = (WAIT_INIT, RUNNING, DEGRADED, STALE)
+MODELS = ("paper", "nav")
 
 
 @dataclass(frozen=True)
 class Settings:
     """What the runtime needs of the configuration (see :func:`settings_from_config`)."""
 
+    model: str = "nav"
     kind: str = "sckf"
     fallback: str = "ekf"
     on_overrun: str = "warn"
@@ -86,16 +103,72 @@ class Settings:
     stale_timeout_s: float = 2.0
     min_sample_fraction: float = 0.9
     reinit_inflation: float = 10.0
+    sample_rate_hz: float = 819.2  # nav: the rate at which sensor's per-sample SDs hold
+    sample_kind: str = "point"  # nav: "point" (instantaneous) or "mean" samples
 
     def __post_init__(self) -> None:
         filter_entry(self.kind)
         filter_entry(self.fallback)
+        if self.model not in MODELS:
+            raise ValueError(f"filter.model must be one of {', '.join(MODELS)}, "
+                             f"got {self.model!r}")
+        if self.sample_kind not in SAMPLE_KINDS:
+            raise ValueError(f"sensor.sample_kind must be one of {', '.join(SAMPLE_KINDS)}, "
+                             f"got {self.sample_kind!r}")
+        if not self.sample_rate_hz > 0:
+            raise ValueError("sensor.noise_rate_hz must be > 0")
+        problem = model_filter_problem(self.model, self.kind, self.fallback, self.on_overrun)
+        if problem is not None:
+            raise ValueError(problem)
 
 
-FilterFactory = Callable[[str, SinsModel, Settings], Filter]
+def takes_inputs(kind: str) -> bool:
+    """Whether filter ``kind`` predicts with an epoch input ``u`` (the nav model's): one
+    prediction of a small nav belief over two samples, memoised per kind."""
+    got = _TAKES_INPUTS.get(kind)
+    if got is None:
+        entry = filter_entry(kind)
+        opts = {"particles": 8} if entry.takes("particles") else {}
+        m = NavModel()
+        x0, P0 = m.initial_belief(r_ned=np.zeros(3), v_ned=np.zeros(3),
+                                  q=np.array([1.0, 0.0, 0.0, 0.0]), pos_sd=1.0, vel_sd=0.1,
+                                  att_sd_rad=0.01)
+        f_b = np.array([0.0, 0.0, -9.8])
+        u = ImuEpoch(np.array([0.01, 0.02]), np.zeros((2, 3)), np.tile(f_b, (2, 1)), 0.0,
+                     np.zeros(3), f_b)
+        rng = np.random.default_rng(0)
+        try:
+            f = entry.build(m, opts)
+            f.predict(f.initialize(x0, P0, rng=rng), u.duration, u=u, rng=rng)
+            got = True
+        except (ValueError, TypeError, NotImplementedError, FilterError):
+            got = False
+        _TAKES_INPUTS[kind] = got
+    return got
 
 
-def default_filter_factory(name: str, model: SinsModel, settings: Settings) -> Filter:
+_TAKES_INPUTS: dict[str, bool] = {}
+
+
+def model_filter_problem(model: str, kind: str, fallback: str, on_overrun: str) -> str | None:
+    """Why ``filter.model`` cannot run with ``filter.kind`` (or with the ``filter.fallback``
+    an overrun may switch to), or None."""
+    if model != "nav":
+        return None
+    keys = [("filter.kind", kind)]
+    if on_overrun == "fallback":
+        keys.append(("filter.fallback", fallback))
+    for key, k in keys:
+        if not takes_inputs(k):
+            return (f"{key} = {k!r} cannot run filter.model = \"nav\" (the filter takes no "
+                    "IMU input yet): use ekf, ukf, ckf or sckf, or filter.model = \"paper\"")
+    return None
+
+
+FilterFactory = Callable[[str, Model, Settings], Filter]
+
+
+def default_filter_factory(name: str, model: Model, settings: Settings) -> Filter:
     """Filter ``name`` from the registry with the options of ``settings.filter_options``
     that it takes."""
     return filter_entry(name).build(model, settings.filter_options.for_kind(name))
@@ -125,6 +198,7 @@ class Output:
     closed_at: float
     counters: dict[str, int]
     degraded: tuple[Reason, ...] = ()
+    model: str = "paper"  # the layout of x and P: "paper" (28, 28) or "nav" (22, 21)
 
 
 class Runtime:
@@ -147,7 +221,7 @@ class Runtime:
         self.counters.attach(lambda: self.initializer.counters)
         self.counters.attach(lambda: {"overruns": self.deadline.overruns_total})
         self.state = WAIT_INIT
-        self.model: SinsModel | None = None
+        self.model: SinsModel | NavModel | None = None
         self.filter: Filter | None = None
         self.belief: object = None
         self.t: float | None = None  # sensor time of the belief
@@ -163,6 +237,8 @@ class Runtime:
         self._source_rejected_seen = 0
         self._started = clock()
         self._stale_reported: float | None = None
+        # (x, P, model name) to restart a changed model from (reconfigure)
+        self._carry: tuple[Array, Array, str] | None = None
 
     # --- configuration -------------------------------------------------------------------
     @staticmethod
@@ -178,13 +254,17 @@ class Runtime:
     def reconfigure(self, new: Settings) -> None:
         """Apply a reloaded configuration without losing the estimate: deadline and health
         settings at once; a new epoch rate restarts the open epoch; a new filter, sensor
-        model or process noise rebuilds the filter from the belief's mean and covariance."""
+        model, process noise or nav sample rate/kind rebuilds the filter from the belief's
+        mean and covariance. A new ``model`` (paper ↔ nav) drops the filter: the next epoch
+        with a valid sample re-initialises the new model at the current position, velocity and
+        attitude with their SDs (sensor errors back at the prior), about the same origin."""
         old, self.settings = self.settings, new
         self.deadline.budget_ms, self.deadline.policy = new.budget_ms, new.on_overrun
         if new.rate_hz != old.rate_hz:
             b = EpochBuilder(new.rate_hz)
             b.counters = self.builder.counters
             b.last_sample_at = self.builder.last_sample_at
+            b._prev = self.builder._prev  # the nav input keeps chaining on the same time base
             self.builder = b
             self._epoch_base = None
             self._recent.clear()
@@ -193,8 +273,16 @@ class Runtime:
             init = self._make_initializer(new)
             init.counters = self.initializer.counters
             self.initializer = init
-        model_changed = (new.sensor, new.q_accel, new.q_gyro) != (old.sensor, old.q_accel,
-                                                                   old.q_gyro)
+        if new.model != old.model:
+            if self.filter is not None:
+                x, P = self.filter.mean_cov(self.belief)
+                self._carry = (x, P, old.model)
+            self.filter = self.belief = self.model = None
+            return
+        model_changed = ((new.sensor, new.q_accel, new.q_gyro, new.sample_rate_hz,
+                          new.sample_kind)
+                         != (old.sensor, old.q_accel, old.q_gyro, old.sample_rate_hz,
+                             old.sample_kind))
         # An option rebuilds the filter only if the configured filter takes it.
         options_changed = (new.filter_options.for_kind(new.kind)
                            != old.filter_options.for_kind(new.kind))
@@ -275,47 +363,84 @@ class Runtime:
         self._source_rejected_seen = src_rej
 
         if self.filter is None:
-            ic = self.initializer.conditions()
+            ic, r0 = self.initializer.conditions(), np.zeros(3)
+            if self._carry is not None:
+                ic, r0 = self._carried_conditions()
             if ic is None or ep.y is None:
                 self.state = WAIT_INIT
                 return self._output("epoch", number, ep.t_end, ep, ep.closed_at)
-            return self._initialise(ic, ep, number, reasons)
+            return self._initialise(ic, ep, number, reasons, r0=r0)
         return self._step(ep, number, reasons)
 
-    def _make_model(self, origin: tuple[float, float, float] | None) -> SinsModel:
+    def _make_model(self, origin: tuple[float, float, float] | None) -> SinsModel | NavModel:
         s = self.settings
         lat, _, h = origin if origin is not None else DEFAULT_ORIGIN
+        if s.model == "nav":
+            return NavModel(NavParams(lat0_rad=math.radians(lat), h0_m=h, sensor=s.sensor,
+                                      sample_rate_hz=s.sample_rate_hz,
+                                      sample_kind=s.sample_kind))
         return SinsModel(ModelParams(lat0_rad=math.radians(lat), h0_m=h, sensor=s.sensor,
                                      q_accel=s.q_accel, q_gyro=s.q_gyro))
+
+    def _carried_conditions(self) -> tuple[InitialConditions, Array]:
+        """Initial conditions and NED position (m) from the estimate of the model a reload
+        replaced: position, velocity, attitude and their SDs, about the kept origin. The
+        paper model's attitude SD is 2 × the SD of the quaternion's vector part (first order,
+        δq_v ≈ δθ/2); the nav model's is its rotation-vector block's."""
+        x, P, old = self._carry
+        sd = np.sqrt(np.maximum(np.diagonal(P), 0.0))
+        att = sd[6:9] if old == "nav" else 2.0 * sd[7:10]
+        lat, lon, h = self.origin
+
+        def floor(v: Array) -> tuple[float, float, float]:
+            return tuple(np.maximum(v, 1e-6).tolist())  # type: ignore[return-value]
+
+        q = x[6:10] / np.linalg.norm(x[6:10])
+        ic = InitialConditions(lat, lon, h, tuple(x[3:6].tolist()), tuple(q.tolist()),
+                               floor(sd[0:3]), floor(sd[3:6]), floor(att), source="reload")
+        return ic, x[0:3].copy()
 
     def _R(self, count: int) -> Array:
         return self.model.obs_noise_cov(count, floor_sd=np.asarray(self.settings.obs_floor))
 
     def _initialise(self, ic: InitialConditions, ep: Epoch, number: int,
-                    reasons: list[Reason]) -> Output:
+                    reasons: list[Reason], *, r0: Array) -> Output:
         s = self.settings
         self.origin = (ic.lat_deg, ic.lon_deg, ic.alt_m)
         self.model = self._make_model(self.origin)
         self.filter = self._factory(s.kind, self.model, s)
         self.rng = np.random.default_rng(np.random.SeedSequence(s.seed))
-        x0, P0 = initial_state(self.model, r_ned=np.zeros(3), v_ned=np.asarray(ic.v_ned),
-                               q=np.asarray(ic.q), y0=ep.y, pos_sd=np.asarray(ic.pos_sd),
-                               vel_sd=np.asarray(ic.vel_sd), att_sd_rad=np.asarray(ic.att_sd_rad),
-                               accel_sd=s.accel_sd_init, rate_sd=s.rate_sd_init)
+        common = {"r_ned": r0, "v_ned": np.asarray(ic.v_ned), "q": np.asarray(ic.q),
+                  "pos_sd": np.asarray(ic.pos_sd), "vel_sd": np.asarray(ic.vel_sd),
+                  "att_sd_rad": np.asarray(ic.att_sd_rad)}
+        if isinstance(self.model, NavModel):
+            x0, P0 = self.model.initial_belief(**common)
+        else:
+            x0, P0 = initial_state(self.model, y0=ep.y, accel_sd=s.accel_sd_init,
+                                   rate_sd=s.rate_sd_init, **common)
+        self._carry = None
         self.counters.inc("init")
         self.belief = self.filter.initialize(x0, P0, rng=self.rng)
-        self.t = ep.t_end
-        self._good = (x0, P0, ep.t_end)
+        t = self._belief_time(ep)
+        self.t = t
+        self._good = (x0, P0, t)
         self._pub = (x0, P0)
         return self._run_step(ep, number, reasons, predict=False)
+
+    def _belief_time(self, ep: Epoch) -> float:
+        """Sensor time a belief that has taken epoch ``ep`` refers to: the epoch's end
+        (paper), its last valid sample (nav; the epoch's end without one)."""
+        if isinstance(self.model, NavModel) and ep.count:
+            return float(ep.times[-1])
+        return ep.t_end
 
     def _step(self, ep: Epoch, number: int, reasons: list[Reason]) -> Output:
         if ep.restart:
             # The time base changed: the estimate's time is meaningless on the new one.
             self._reinit("time_base", reasons)
-            self.t = ep.t_end
-            self._good = (self._good[0], self._good[1], ep.t_end)
-            return self._output("epoch", number, ep.t_end, ep, ep.closed_at, valid=False,
+            self.t = self._belief_time(ep)
+            self._good = (self._good[0], self._good[1], self.t)
+            return self._output("epoch", number, self.t, ep, ep.closed_at, valid=False,
                                 reasons=reasons)
         return self._run_step(ep, number, reasons, predict=True)
 
@@ -332,6 +457,10 @@ class Runtime:
     def _run_step(self, ep: Epoch, number: int, reasons: list[Reason], *, predict: bool
                   ) -> Output:
         c, s, f, dl = self.counters, self.settings, self.filter, self.deadline
+        nav = isinstance(self.model, NavModel)
+        if nav and predict and not ep.count:
+            # No input to propagate with: hold the estimate (NO_SAMPLES is already a reason).
+            return self._output("epoch", number, self.t, ep, ep.closed_at, reasons=reasons)
         skip = s.on_overrun == "skip" and self._skip_next
         updated = False
         problem = None
@@ -340,11 +469,14 @@ class Runtime:
         try:
             with np.errstate(all="ignore"):
                 b = self.belief
-                if predict:
+                if predict and nav:
+                    u = ep.imu_epoch()
+                    b = f.predict(b, u.duration, u=u, rng=self.rng)
+                elif predict:
                     b = f.predict(b, ep.t_end - self.t, rng=self.rng)
                     if s.on_overrun == "skip" and dl.over(dl.elapsed_ms(t0)):
                         skip = True
-                if ep.y is not None and not skip:
+                if ep.y is not None and not skip and not nav:
                     b, diag = f.update(b, ep.y, self._R(ep.count), rng=self.rng)
                     updated = True
                 x, P = f.mean_cov(b)
@@ -355,7 +487,7 @@ class Runtime:
             log.warning("filter %s failed at t=%.3f: %s", f.name, ep.t_end, exc)
         step_ms = dl.elapsed_ms(t0)
         c.inc("steps")
-        if skip and ep.y is not None:
+        if skip and ep.y is not None and not nav:
             c.inc("skipped_updates")
             reasons.append(Reason.SKIPPED_UPDATE)
             self._skip_next = False
@@ -365,8 +497,8 @@ class Runtime:
             valid = False
             updated = False
         else:
-            self.belief, self.t = b, ep.t_end
-            self._good = (x, P, ep.t_end)
+            self.belief, self.t = b, self._belief_time(ep)
+            self._good = (x, P, self.t)
             self._pub = (x, P)
             if updated:
                 c.inc("updates")
@@ -385,7 +517,9 @@ class Runtime:
                 self._skip_next = True
             elif s.on_overrun == "fallback" and f.name != s.fallback:
                 self._fall_back()
-        return self._output("epoch", number, ep.t_end, ep, ep.closed_at, valid=valid,
+        # paper: the epoch's end, also after a failed step; nav: the belief's time.
+        t_out = self.t if nav else ep.t_end
+        return self._output("epoch", number, t_out, ep, ep.closed_at, valid=valid,
                             reasons=reasons, step_ms=step_ms, overrun=overrun,
                             updated=updated, filter_name=name)
 
@@ -419,6 +553,6 @@ class Runtime:
                       nis=self._nis, step_ms=step_ms, budget_ms=self.deadline.budget_ms,
                       overrun=overrun, overruns_total=self.deadline.overruns_total,
                       updated=updated, closed_at=closed_at, counters=self.counters.snapshot(),
-                      degraded=tuple(reasons))
+                      degraded=tuple(reasons), model=self.settings.model)
 
 

@@ -30,11 +30,13 @@ def settings_from_config(cfg: Config) -> Settings:
         vel_sd=tuple(float(v) for v in c.velocity_sigma_mps),
         att_sd_rad=tuple(math.radians(v) for v in c.attitude_sigma_deg))
     return Settings(
-        kind=f.kind, fallback=f.fallback, on_overrun=f.on_overrun, budget_ms=f.budget_ms,
+        model=f.model, kind=f.kind, fallback=f.fallback, on_overrun=f.on_overrun,
+        budget_ms=f.budget_ms,
         rate_hz=f.rate_hz, filter_options=f.filter_options(), seed=f.seed,
         sensor=sensor_errors(cfg), q_accel=f.q_accel, q_gyro=f.q_gyro,
         obs_floor=(f.obs_floor_accel_mps2,) * 3 + (f.obs_floor_gyro_radps,) * 3,
         init_mode="config" if g.source == "config" else "gnss", config_ic=ic,
         min_accuracy_m=g.min_accuracy_m, max_velocity_accuracy_mps=g.max_velocity_accuracy_mps,
         stale_timeout_s=rt.stale_timeout_s, min_sample_fraction=rt.min_sample_fraction,
-        reinit_inflation=rt.reinit_inflation)
+        reinit_inflation=rt.reinit_inflation, sample_rate_hz=cfg.sensor.noise_rate_hz,
+        sample_kind=cfg.sensor.sample_kind)

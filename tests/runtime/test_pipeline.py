@@ -28,7 +28,7 @@ def make(clock=None, *, step_s=0.0, break_at=None, **kw):
         made.append(f)
         return f
 
-    s = replace(Settings(rate_hz=RATE), **kw)
+    s = replace(Settings(rate_hz=RATE, model="paper"), **kw)
     return Runtime(s, clock=clock, filter_factory=factory), clock, made
 
 
