@@ -15,7 +15,8 @@ Per epoch:
    a valid sample; then the initial belief (the NED origin is the initial fix). paper:
    ``initial_state`` with the epoch's mean reading as y0 and a first update with it, the
    belief at the epoch's end. nav: ``NavModel.initial_belief`` (sensor errors at the table's
-   prior), no step, the belief at the epoch's last valid sample.
+   prior) at the epoch's first valid sample, then a prediction through the epoch's other
+   samples: the initial conditions hold at the first sample the daemon took.
 2. Otherwise, paper: predict over the sensor time since the last step and update with the
    epoch's mean (R = per-sample noise / count, floored); an epoch without valid samples
    predicts only. nav: predict with ``u = epoch.imu_epoch()`` over its span
@@ -421,11 +422,18 @@ class Runtime:
         self._carry = None
         self.counters.inc("init")
         self.belief = self.filter.initialize(x0, P0, rng=self.rng)
-        t = self._belief_time(ep)
+        u = None
+        if isinstance(self.model, NavModel):
+            t = float(ep.times[0])
+            if ep.count > 1:
+                u = ImuEpoch(ep.times[1:], ep.gyro[1:], ep.accel[1:], t, ep.gyro[0],
+                             ep.accel[0])
+        else:
+            t = ep.t_end
         self.t = t
         self._good = (x0, P0, t)
         self._pub = (x0, P0)
-        return self._run_step(ep, number, reasons, predict=False)
+        return self._run_step(ep, number, reasons, predict=u is not None, u=u)
 
     def _belief_time(self, ep: Epoch) -> float:
         """Sensor time a belief that has taken epoch ``ep`` refers to: the epoch's end
@@ -454,8 +462,8 @@ class Runtime:
         self.counters.inc("reinits." + reason)
         reasons.append(Reason.REINIT)
 
-    def _run_step(self, ep: Epoch, number: int, reasons: list[Reason], *, predict: bool
-                  ) -> Output:
+    def _run_step(self, ep: Epoch, number: int, reasons: list[Reason], *, predict: bool,
+                  u: ImuEpoch | None = None) -> Output:
         c, s, f, dl = self.counters, self.settings, self.filter, self.deadline
         nav = isinstance(self.model, NavModel)
         if nav and predict and not ep.count:
@@ -470,7 +478,7 @@ class Runtime:
             with np.errstate(all="ignore"):
                 b = self.belief
                 if predict and nav:
-                    u = ep.imu_epoch()
+                    u = ep.imu_epoch() if u is None else u
                     b = f.predict(b, u.duration, u=u, rng=self.rng)
                 elif predict:
                     b = f.predict(b, ep.t_end - self.t, rng=self.rng)

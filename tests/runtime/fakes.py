@@ -89,22 +89,36 @@ class SlowFilter:
         return self.inner.initialize(x0, P0, rng=rng)
 
     def predict(self, b, dt, *, u=None, rng=None):
-        return self.inner.predict(b, dt, rng=rng)
-
-    def update(self, b, y, R, *, rng=None):
+        if u is None:
+            return self.inner.predict(b, dt, rng=rng)
+        # A model with an input (nav, no update): the prediction is the step that is timed
+        # and broken, counted in ``updates`` as well.
         self.clock.advance(self.step_s)
-        self.seen_R.append(R)
+        what = self._next()
+        return self._broken(self.inner.predict(b, dt, u=u, rng=rng), what)
+
+    def _next(self) -> str | None:
         k = self.updates
         self.updates += 1
         what = self.break_at.get(k)
         if what == "raise":
             raise FilterError("broken on purpose")
-        b, d = self.inner.update(b, y, R, rng=rng)
+        return what
+
+    @staticmethod
+    def _broken(b, what):
         if what == "nan":
             x = b.x.copy()
             x[0] = np.nan
             b = type(b)(x, *[getattr(b, f) for f in b.__dataclass_fields__ if f != "x"])
-        return b, d
+        return b
+
+    def update(self, b, y, R, *, rng=None):
+        self.clock.advance(self.step_s)
+        self.seen_R.append(R)
+        what = self._next()
+        b, d = self.inner.update(b, y, R, rng=rng)
+        return self._broken(b, what), d
 
     def mean_cov(self, b):
         return self.inner.mean_cov(b)
