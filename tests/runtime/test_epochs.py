@@ -87,3 +87,44 @@ def test_malformed_readings_are_dropped_and_counted():
     (e,) = b.add(ss[:50] + bad + ss[50:], now=0.0)
     assert e.count == 100 and e.rejected == 2
     assert b.counters["rejected.malformed"] == 2
+
+
+def test_epochs_carry_their_valid_samples_and_chain_to_the_previous_one():
+    ss = samples(0.0, 3.05)
+    bad = Sample(1.505, np.array([np.nan, 0, 0]), np.zeros(3))
+    flagged = Sample(1.515, np.zeros(3), np.zeros(3), frozenset({"saturated"}))
+    ss = [s for s in ss if s.t_s < 1.505] + [bad] + [s for s in ss if 1.505 <= s.t_s < 1.515] + \
+        [flagged] + [s for s in ss if s.t_s >= 1.515]
+    eps = EpochBuilder(1.0).add(ss, now=1.0)
+    e0, e1, e2 = eps
+    good1 = [s for s in ss if 1.0 <= s.t_s < 2.0 and s is not bad and s is not flagged]
+    np.testing.assert_array_equal(e1.times, [s.t_s for s in good1])
+    np.testing.assert_array_equal(e1.gyro, [s.gyro_radps for s in good1])
+    np.testing.assert_array_equal(e1.accel, [s.accel_mps2 for s in good1])
+    assert e1.count == len(e1.times) == 100 and e1.rejected == 2 and e1.last_t == good1[-1].t_s
+    assert e0.prev is None  # nothing before the first epoch
+    u = e1.imu_epoch()
+    assert u.t0 == e0.times[-1] == e1.prev[0] and u.duration == e1.times[-1] - e0.times[-1]
+    np.testing.assert_array_equal(u.gyro0, e0.gyro[-1])
+    np.testing.assert_array_equal(u.accel0, e0.accel[-1])
+    assert e2.prev[0] == e1.times[-1]
+    u0 = e0.imu_epoch()  # without a previous sample: from the first sample, none given at t0
+    assert u0.t0 == e0.times[0] and u0.gyro0 is None
+
+
+def test_a_restart_drops_the_previous_sample_a_gap_or_an_empty_epoch_keeps_it():
+    ss = samples(0.0, 1.5) + samples(1.8, 4.05)  # a 0.3 s gap
+    ss = [Sample(s.t_s, s.accel_mps2, s.gyro_radps, frozenset({"alarm"}))
+          if 2.0 <= s.t_s < 3.0 else s for s in ss]  # epoch 2 without a valid sample
+    ss += samples(500.0, 502.05)  # a forward jump: the grid restarts
+    b = EpochBuilder(1.0, max_jump_s=60.0)
+    eps = b.add(ss, now=1.0)
+    by = {e.index: e for e in eps}
+    assert by[1].gap and by[1].prev[0] == by[0].times[-1]
+    assert by[2].count == 0 and by[2].last_t is None and by[2].y is None
+    with np.testing.assert_raises(ValueError):
+        by[2].imu_epoch()
+    assert by[3].prev[0] == by[1].times[-1]  # chains over the epoch without samples
+    assert by[500].restart and by[500].prev is None
+    assert by[501].prev[0] == by[500].times[-1]
+    assert b.counters["time_jumps"] == 1 and b.counters["gaps"] == 1
