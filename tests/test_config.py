@@ -131,6 +131,13 @@ def _error(data: dict) -> ConfigError:
     ({"zenoh": {"mode": "client"}}, "zenoh.connect", "at least one endpoint"),
     ({"vehicle": {"id": "a/b"}}, "vehicle.id", "one Zenoh key chunk"),
     ({"runtime": {"stale_timeout_s": -1}}, "runtime.stale_timeout_s", "greater than 0"),
+    ({"filter": {"model": "ins"}}, "filter.model", "expected one of: paper, nav (got 'ins')"),
+    ({"filter": {"kind": "pf"}}, "filter.model", "filter.kind = 'pf' cannot run filter.model"),
+    ({"filter": {"kind": "ekf", "on_overrun": "fallback", "fallback": "mpf"}}, "filter.model",
+     "filter.fallback = 'mpf' cannot run filter.model = \"nav\""),
+    ({"sensor": {"sample_kind": "avg"}}, "sensor.sample_kind",
+     "expected one of: point, mean"),
+    ({"sensor": {"noise_rate_hz": 0}}, "sensor.noise_rate_hz", "greater than 0"),
 ])
 def test_bad_values_name_the_key(data: dict, key: str, fragment: str) -> None:
     err = _error(data)
@@ -200,10 +207,11 @@ def test_attitude_jitter_reaches_the_mpf() -> None:
     from sinsd.runtime.pipeline import default_filter_factory
     from sinsd.runtime.settings import settings_from_config
 
-    st = settings_from_config(parse_config({"filter": {"kind": "mpf", "attitude_jitter": 0.02}}))
+    st = settings_from_config(parse_config({"filter": {"model": "paper", "kind": "mpf",
+                                                       "attitude_jitter": 0.02}}))
     f = default_filter_factory("mpf", SinsModel(), st)
     assert f.attitude_jitter == 0.02  # type: ignore[attr-defined]
-    st = settings_from_config(parse_config({"filter": {"kind": "mpf"}}))
+    st = settings_from_config(parse_config({"filter": {"model": "paper", "kind": "mpf"}}))
     assert default_filter_factory("mpf", SinsModel(), st).attitude_jitter == 1e-2  # type: ignore[attr-defined]
     assert default_filter_factory("sckf", SinsModel(), st).name == "sckf"
 
@@ -226,12 +234,30 @@ def test_defaults_come_from_their_one_home() -> None:
     err = _error({"filter": {"kind": "kf"}})
     assert dict(err.problems)["filter.kind"].startswith("expected one of: " + ", ".join(REGISTRY))
     for kind in ("pf", "mpf"):
-        st = settings_from_config(parse_config({"filter": {"kind": kind}}))
+        st = settings_from_config(parse_config({"filter": {"model": "paper", "kind": kind}}))
         f = default_filter_factory(kind, SinsModel(), st)
         assert f.particles == REGISTRY[kind].default_particles  # type: ignore[attr-defined]
-    st = settings_from_config(parse_config({"filter": {"kind": "pf", "particles": 7,
+    st = settings_from_config(parse_config({"filter": {"model": "paper", "kind": "pf",
+                                                       "particles": 7,
                                                        "resampling": "residual",
                                                        "attitude_jitter": 0.02}}))
     f = default_filter_factory("pf", SinsModel(), st)  # takes what it has, ignores the rest
     assert (f.particles, f.resampling) == (7, "residual")  # type: ignore[attr-defined]
     assert default_filter_factory("sckf", SinsModel(), st).name == "sckf"
+
+
+def test_model_defaults_to_nav_and_reaches_the_runtime() -> None:
+    from sinsd.runtime.settings import settings_from_config
+
+    cfg = parse_config({})
+    assert cfg.filter.model == "nav"
+    assert (cfg.sensor.noise_rate_hz, cfg.sensor.sample_kind) == (819.2, "point")
+    st = settings_from_config(cfg)
+    assert (st.model, st.sample_rate_hz, st.sample_kind) == ("nav", 819.2, "point")
+    st = settings_from_config(parse_config({"filter": {"model": "paper", "kind": "pf"},
+                                            "sensor": {"noise_rate_hz": 200.0,
+                                                       "sample_kind": "mean"}}))
+    assert (st.model, st.kind, st.sample_rate_hz, st.sample_kind) == ("paper", "pf", 200.0,
+                                                                      "mean")
+    for path in EXAMPLES:  # every example says which model it runs
+        assert "model = " in path.read_text(encoding="utf-8"), path.name
