@@ -1,9 +1,10 @@
 """The Zenoh payloads (``docs/zenoh.md``) as pydantic models. Field names are the contract.
 
-Every payload carries ``schema`` (``sinsd.<kind>/1``), ``t`` (sensor time of the epoch's close,
-s), ``epoch`` (index, from 0) and ``filter`` (name of the filter that produced it). Values are
-finite: JSON has no NaN, and a non-finite estimate is a bug the daemon's guard must catch
-before publishing, so building such a payload raises.
+Every payload carries ``schema`` (``sinsd.<kind>/1``), ``t`` (sensor time of the estimate, s:
+the epoch's close, or with the nav model its last valid sample), ``epoch`` (index, from 0)
+and ``filter`` (name of the filter that produced it). Values are finite: JSON has no NaN, and
+a non-finite estimate is a bug the daemon's guard must catch before publishing, so building
+such a payload raises.
 
 The wire form is ``model.model_dump_json()`` (UTF-8 JSON, encoding application/json); a
 subscriber decodes with :func:`parse_payload`.
@@ -33,7 +34,8 @@ class _Payload(BaseModel):
 
     # Declared here so that ``schema`` comes first on the wire; each payload narrows it.
     schema_: str = Field(alias="schema", description="payload schema name and version")
-    t: float = Field(description="sensor time of the epoch's close, s")
+    t: float = Field(description="sensor time of the estimate, s: the epoch's close "
+                     "(paper model) or its last valid sample (nav model)")
     epoch: int = Field(ge=0, description="epoch index, from 0")
     filter: str = Field(min_length=1, description="name of the filter (ekf, ukf, ckf, ...)")
 
@@ -89,7 +91,7 @@ class Health(_Payload):
     """``<prefix>/health``: state (``docs/daemon.md``), every counter of the daemon by name
     (bad frames by reason, gaps, rejected messages, repairs, publisher drops, …; monotonic
     since start; ``docs/counters.md``) and the last step's NIS (None before the first
-    update)."""
+    update; always None with the nav model, which has no update yet)."""
 
     schema_: Literal["sinsd.health/1"] = Field("sinsd.health/1", alias="schema")
     state: HealthState
