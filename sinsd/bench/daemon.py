@@ -49,6 +49,11 @@ def _free_port() -> int:
 
 
 def _config(*, imu: str, kind: str, rate_hz: float, port: int, extra: str = "") -> str:
+    """The benchmark daemon's config: the default nav model, or the paper model for a filter
+    that does not take the nav model's input (the particle filters, for now)."""
+    from sinsd.runtime.pipeline import takes_inputs
+
+    model = "nav" if takes_inputs(kind) else "paper"
     return f"""
 [vehicle]
 id = "bench"
@@ -56,6 +61,7 @@ id = "bench"
 [gnss]
 source = "config"
 [filter]
+model = "{model}"
 kind = "{kind}"
 rate_hz = {rate_hz}
 on_overrun = "warn"

@@ -20,7 +20,8 @@ QUAT_NORM_TOL = 1e-3
 
 
 def belief_problem(x: Array, P: Array) -> str | None:
-    """None if (x, P) may be published; else a short reason (a counter name)."""
+    """None if (x, P) may be published; else a short reason (a counter name). Both models
+    keep the quaternion at ``x[6:10]``; P is the model's (28 × 28 paper, 21 × 21 nav)."""
     if not np.isfinite(x).all():
         return "nonfinite_mean"
     if not np.isfinite(P).all():
