@@ -5,8 +5,8 @@ the fixes that arrived, and returns the belief at the epoch's end. Each fix is f
 measurement time t_m = t_rx − ``delay_s``: the epoch is cut at t_m
 (:func:`sinsd.aiding.timing.cut_epoch`), the belief predicted to t_m and updated, and the rest
 of the epoch predicted. A fix whose t_m falls after the epoch waits for the next one; a fix
-whose t_m is before the belief's time (it arrived after its epoch closed) is counted ``late``
-and dropped.
+at the belief's own time is fused there; one before it (it arrived after its epoch closed)
+is counted ``late`` and dropped.
 
 Per fix, in order:
 
@@ -123,7 +123,7 @@ class GnssFusion:
         due, keep = [], []
         for f in self._pending:
             t_m = f.t_s - d
-            if t_m <= u.t0:
+            if t_m < u.t0 - 1e-9:
                 self.counters["late"] += 1
             elif t_m <= t_end:
                 due.append((t_m, f))
