@@ -232,15 +232,64 @@ class GnssFixConfig(_Section):
         return _all_positive(v)
 
 
+class GnssSimConfig(_Section):
+    """The simulated receiver (``gnss.source = "sim"``, with ``imu.source = "sim"``): fixes
+    at ``rate_hz`` with 1-σ noise, arriving ``gnss.delay_s`` after their measurement;
+    ``outages`` and ``glitches`` are lists of [start_s, end_s] and [start_s, end_s, dN_m,
+    dE_m, dD_m] in simulation seconds (docs/aiding.md)."""
+
+    rate_hz: PosFloat = 5.0
+    h_sigma_m: PosFloat = 1.5
+    v_sigma_m: PosFloat = 1.5
+    vel_sigma_mps: PosFloat = 0.1
+    outages: list[tuple[NonNegFloat, NonNegFloat]] = Field(default_factory=list)
+    glitches: list[tuple[NonNegFloat, NonNegFloat, float, float, float]] = Field(
+        default_factory=list)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> GnssSimConfig:
+        for key, spans in (("outages", self.outages), ("glitches", self.glitches)):
+            for i, span in enumerate(spans):
+                if not span[1] > span[0]:
+                    raise _KeyedError(key, f"entry {i}: the end ({span[1]}) must be after the "
+                                      f"start ({span[0]})")
+        return self
+
+
 class GnssConfig(_Section):
     """``min_accuracy_m``: a MAVLink fix initialises only if 3-D (fix_type >= 3) and its
-    horizontal accuracy (h_acc) is at most this; ``max_velocity_accuracy_mps`` likewise."""
+    horizontal accuracy (h_acc) is at most this; ``max_velocity_accuracy_mps`` likewise.
+
+    Aiding (``filter.model = "nav"``; docs/aiding.md): with ``aiding`` on and a source of
+    fixes, every fix is fused at its measurement time (receive time − ``delay_s``) with the
+    antenna at ``lever_arm_m`` (body frame, m), its noise the reported accuracies floored at
+    ``position_noise_floor_m``/``velocity_noise_floor_mps``; a receiver is used once its
+    fixes have passed the quality checks (``min_satellites``, ``max_h_acc_m``,
+    ``max_v_acc_m``, ``max_s_acc_mps``, 3-D) for ``check_pass_s``; each measurement is gated
+    at ``position_gate_sd``/``velocity_gate_sd`` standard deviations and, after
+    ``reset_after_s`` of continuous rejections, reset to the fix. ``zero_velocity``: zero
+    velocity and zero rate updates while the IMU says the vehicle is at rest."""
 
     source: GnssSource = "config"
     config: GnssFixConfig = Field(default_factory=GnssFixConfig)
     mavlink: MavlinkLink = Field(default_factory=MavlinkLink)
+    sim: GnssSimConfig = Field(default_factory=GnssSimConfig)
     min_accuracy_m: PosFloat = 5.0
     max_velocity_accuracy_mps: PosFloat = 0.5
+    aiding: bool = True
+    delay_s: NonNegFloat = 0.11
+    lever_arm_m: Vec3 = (0.0, 0.0, 0.0)
+    position_noise_floor_m: PosFloat = 0.5
+    velocity_noise_floor_mps: PosFloat = 0.3
+    position_gate_sd: PosFloat = 5.0
+    velocity_gate_sd: PosFloat = 5.0
+    reset_after_s: PosFloat = 7.0
+    check_pass_s: NonNegFloat = 10.0
+    min_satellites: Annotated[int, Field(ge=0)] = 6
+    max_h_acc_m: PosFloat = 3.0
+    max_v_acc_m: PosFloat = 5.0
+    max_s_acc_mps: PosFloat = 0.5
+    zero_velocity: bool = True
 
 
 # --- [sensor] ----------------------------------------------------------------------------
@@ -423,12 +472,19 @@ class RuntimeConfig(_Section):
     """``stale_timeout_s``: no samples for this long -> STALE. ``min_sample_fraction``: an
     epoch with fewer valid samples than this fraction of the nominal count is DEGRADED.
     ``reinit_inflation``: covariance factor when re-initialising after a NaN/broken covariance.
-    ``status_line``: print one line per epoch on stdout."""
+    ``status_line``: print one line per epoch on stdout. ``max_valid_sigma_m``: a pose
+    whose horizontal 1-σ exceeds this is published ``valid = false``; so is one that has gone
+    ``deadreckon_timeout_s`` without a fused GNSS fix (counted from its start when it never
+    had one). ``gnss_outage_after_s``: with aiding on, an epoch that long after the last
+    fused fix is DEGRADED with the reason ``gnss_outage``."""
 
     stale_timeout_s: PosFloat = 2.0
     min_sample_fraction: Annotated[float, Field(ge=0, le=1)] = 0.9
     reinit_inflation: Annotated[float, Field(ge=1)] = 10.0
     status_line: bool = True
+    max_valid_sigma_m: PosFloat = 10.0
+    deadreckon_timeout_s: PosFloat = 10.0
+    gnss_outage_after_s: PosFloat = 1.0
 
 
 # --- the whole file ----------------------------------------------------------------------

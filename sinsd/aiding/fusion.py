@@ -74,7 +74,7 @@ class AidingSettings:
 class Innovation:
     """One measurement's innovation record: ``t`` its measurement time (s), ``kind``
     ("position" | "velocity" | "zupt" | "zaru"), ν (3,), the diagonal of S (3,), the test
-    ratio, and whether it was rejected."""
+    ratio, the NIS νᵀ S⁻¹ ν, and whether it was rejected."""
 
     t: float
     kind: str
@@ -82,6 +82,7 @@ class Innovation:
     variance: Array
     test_ratio: float
     rejected: bool
+    nis: float = 0.0
 
 
 class GnssFusion:
@@ -89,14 +90,16 @@ class GnssFusion:
 
     def __init__(self, model: NavModel, filt: Filter, origin: tuple[float, float, float],
                  settings: AidingSettings | None = None,
-                 counters: dict[str, int] | None = None) -> None:
+                 counters: dict[str, int] | None = None,
+                 quality: GnssQuality | None = None) -> None:
         self.model, self.filter, self.origin = model, filt, origin
         self.settings = s = settings or AidingSettings()
         self.counters: dict[str, int] = {} if counters is None else counters
         for k in ("received", "late", "not_trusted", "zupt", "zaru",
                   *(f"{a}.{b}" for a in ("fused", "rejected", "reset") for b in KINDS)):
             self.counters.setdefault(k, 0)
-        self.quality = GnssQuality(s.checks, _Prefixed(self.counters, "check."))
+        # The receiver's checks may have run before the filter started (and earned trust).
+        self.quality = quality or GnssQuality(s.checks, Prefixed(self.counters, "check."))
         self._w_ie = earth_rate_ned(model.params.lat0_rad)
         self._g = float(normal_gravity(model.params.lat0_rad, model.params.h0_m))
         self._pending: list = []
@@ -173,7 +176,8 @@ class GnssFusion:
             r = innovation_test_ratio(d.innovation, d.innovation_cov, gate)
             rejected = r > 1.0
             self.innovations.append(Innovation(t_m, kind, d.innovation,
-                                               np.diag(d.innovation_cov).copy(), r, rejected))
+                                               np.diag(d.innovation_cov).copy(), r, rejected,
+                                               float(d.nis)))
             if not rejected:
                 belief = nb
                 c[f"fused.{kind}"] += 1
@@ -232,7 +236,8 @@ class GnssFusion:
         r = innovation_test_ratio(d.innovation, d.innovation_cov, self.settings.velocity_gate_sd)
         rejected = r > 1.0
         self.innovations.append(Innovation(t, kind, d.innovation,
-                                           np.diag(d.innovation_cov).copy(), r, rejected))
+                                           np.diag(d.innovation_cov).copy(), r, rejected,
+                                           float(d.nis)))
         if rejected:
             return belief
         self.counters[kind] += 1
@@ -243,7 +248,7 @@ class GnssFusion:
         return None if self.last_fused_t is None else t - self.last_fused_t
 
 
-class _Prefixed(dict):
+class Prefixed(dict):
     """A view of ``target`` that stores every key under ``prefix``."""
 
     def __init__(self, target: dict[str, int], prefix: str) -> None:

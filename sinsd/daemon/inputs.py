@@ -116,7 +116,8 @@ def make_sources(cfg: Config, *, bus_counters: Counters | None = None
         src = SimSource(scenario=s.scenario, seed=s.seed,
                                 speed=1.0 if s.realtime else None, sensor=sensor_errors(cfg),
                                 scale=_scale(cfg), lat0_deg=g.lat_deg, lon0_deg=g.lon_deg,
-                                h0_m=g.alt_m, gnss=gnss.source == "sim", via=s.via,
+                                h0_m=g.alt_m, gnss=gnss.source == "sim",
+                                gnss_settings=_gnss_sim_settings(cfg), via=s.via,
                                 channel=imu.can.channel,
                                 record_path=_record_path(cfg, ".blf", "imu"))
     out = [("imu", src)]
@@ -195,3 +196,16 @@ class Inputs:
                 s.close()
             except Exception:
                 log.exception("closing a source failed")
+
+
+def _gnss_sim_settings(cfg: Config):
+    """``[gnss.sim]`` as the simulated receiver's settings (its delay is ``gnss.delay_s``)."""
+    from sinsd.sim.gnss import GnssSimSettings
+
+    g = cfg.gnss
+    s = g.sim
+    return GnssSimSettings(rate_hz=s.rate_hz, h_sigma_m=s.h_sigma_m, v_sigma_m=s.v_sigma_m,
+                           vel_sigma_mps=s.vel_sigma_mps, delay_s=g.delay_s,
+                           lever_arm_m=tuple(float(v) for v in g.lever_arm_m),
+                           outages=[tuple(o) for o in s.outages],
+                           glitches=[(a, b, (n, e, d)) for a, b, n, e, d in s.glitches])

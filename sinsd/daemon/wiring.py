@@ -134,6 +134,9 @@ class Daemon:
                     self.reload()
                 self._once()
                 if self.inputs.eof or (t_end is not None and self.clock() >= t_end):
+                    if self.inputs.eof:  # the epochs still waiting for their fixes
+                        for out in self.runtime.flush():
+                            self.emit(out)
                     break
         finally:
             self.shutdown()

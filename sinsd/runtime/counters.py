@@ -33,6 +33,7 @@ class Reason(StrEnum):
     REINIT = "reinit"  # the filter was re-initialised from the last good estimate
     REPAIRS = "repairs"  # the filter repaired its covariance
     OVERRUN = "overrun"  # the step took longer than the budget
+    GNSS_OUTAGE = "gnss_outage"  # aiding configured, but no fix fused for outage_after_s
 
 
 class CounterSink:

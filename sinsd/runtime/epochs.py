@@ -129,6 +129,11 @@ class EpochBuilder:
         self._prev: tuple[float, Array, Array] | None = None  # newest valid sample closed
         self.last_sample_at: float | None = None  # monotonic time of the newest valid sample
 
+    @property
+    def newest_t(self) -> float | None:
+        """Sensor time of the newest sample placed on the grid (s), None before one."""
+        return self._last_t
+
     def _index(self, t: float) -> int:
         return math.floor(t * self.rate_hz)
 

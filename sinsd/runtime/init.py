@@ -38,6 +38,7 @@ class InitialConditions:
     vel_sd: tuple[float, float, float]
     att_sd_rad: tuple[float, float, float]
     source: str = "config"
+    t_s: float | None = None  # a fix's time stamp (receive time, s), None for the config
 
 
 class Initializer:
@@ -97,7 +98,8 @@ class Initializer:
                   v_acc if math.isfinite(v_acc) and v_acc > 0 else cfg.pos_sd[2])
         self._fix = replace(cfg, lat_deg=lat, lon_deg=((lon + 180.0) % 360.0) - 180.0,
                             alt_m=alt, v_ned=tuple(np.where(known, v, 0.0).tolist()),
-                            pos_sd=pos_sd, vel_sd=vel_sd, source="gnss")
+                            pos_sd=pos_sd, vel_sd=vel_sd, source="gnss",
+                            t_s=float(f.t_s) if hasattr(f, "t_s") else None)
 
     def conditions(self) -> InitialConditions | None:
         """The conditions to start from now, or None (WAIT_INIT)."""

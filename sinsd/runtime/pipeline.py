@@ -55,6 +55,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from sinsd.aiding.checks import GnssQuality
+from sinsd.aiding.fusion import AidingSettings, GnssFusion, Innovation, Prefixed
+from sinsd.aiding.timing import cut_epoch
 from sinsd.earth import DEFAULT_ORIGIN
 from sinsd.filters.base import Filter, FilterError
 from sinsd.filters.registry import FilterOptions, filter_entry
@@ -106,6 +109,11 @@ class Settings:
     reinit_inflation: float = 10.0
     sample_rate_hz: float = 819.2  # nav: the rate at which sensor's per-sample SDs hold
     sample_kind: str = "point"  # nav: "point" (instantaneous) or "mean" samples
+    aiding: AidingSettings | None = None  # nav: GNSS fusion (None: dead reckoning only)
+    max_valid_sigma_m: float = 10.0  # pose invalid above this horizontal 1-σ
+    deadreckon_timeout_s: float = 10.0  # pose invalid after this long without aiding
+    outage_after_s: float = 1.0  # GNSS_OUTAGE after this long without a fused fix
+    hold_margin_s: float = 0.1  # an epoch waits delay + this for its fixes to arrive
 
     def __post_init__(self) -> None:
         filter_entry(self.kind)
@@ -200,6 +208,8 @@ class Output:
     counters: dict[str, int]
     degraded: tuple[Reason, ...] = ()
     model: str = "paper"  # the layout of x and P: "paper" (28, 28) or "nav" (22, 21)
+    since_aided_s: float | None = None  # sensor s since the last fused fix (None: never)
+    innovations: tuple[Innovation, ...] = ()  # the epoch's measurement records
 
 
 class Runtime:
@@ -240,6 +250,17 @@ class Runtime:
         self._stale_reported: float | None = None
         # (x, P, model name) to restart a changed model from (reconfigure)
         self._carry: tuple[Array, Array, str] | None = None
+        self.fusion: GnssFusion | None = None
+        self._fusion_counters: dict[str, int] = {}
+        self.counters.attach(lambda: self._fusion_counters, prefix="aiding.")
+        # With aiding, the receiver's quality checks run from the first fix; a filter started
+        # from a fix waits for the receiver to be trusted.
+        self._quality = (GnssQuality(settings.aiding.checks,
+                                     Prefixed(self._fusion_counters, "check."))
+                         if settings.aiding is not None else None)
+        self._held: deque[Epoch] = deque()  # closed epochs waiting for their fixes
+        self._t_init: float | None = None  # sensor time the estimate started
+        self._innov: tuple[Innovation, ...] = ()
 
     # --- configuration -------------------------------------------------------------------
     @staticmethod
@@ -308,12 +329,39 @@ class Runtime:
                 out += self._epochs(run, now)
                 run = []
             self.initializer.offer(it)
+            if hasattr(it, "fix_type") and self._aided():
+                if self.fusion is not None:
+                    self.fusion.offer([it])
+                elif self._quality is not None:
+                    self._quality.offer(it)
         if run:
             out += self._epochs(run, now)
         return out
 
+    def _aided(self) -> bool:
+        return self.settings.aiding is not None and self.settings.model == "nav"
+
     def _epochs(self, samples: list, now: float) -> list[Output]:
-        return [self._on_epoch(ep) for ep in self.builder.add(samples, now)]
+        closed = self.builder.add(samples, now)
+        if not self._aided():
+            return [self._on_epoch(ep) for ep in closed]
+        # An epoch waits until the fixes measured inside it can have arrived: its end plus
+        # the receiver's delay and a margin, in sensor time.
+        self._held.extend(closed)
+        newest = self.builder.newest_t
+        hold = self.settings.aiding.delay_s + self.settings.hold_margin_s
+        out = []
+        while self._held and (newest is None or self._held[0].t_end + hold <= newest):
+            out.append(self._on_epoch(self._held.popleft()))
+        return out
+
+    def flush(self) -> list[Output]:
+        """The outputs of the epochs still waiting for their fixes (end of a replay, or a
+        silent sensor)."""
+        out = []
+        while self._held:
+            out.append(self._on_epoch(self._held.popleft()))
+        return out
 
     def tick(self, now: float) -> Output | None:
         """Health-only output while no sample arrived for ``stale_timeout_s``: on entering
@@ -365,6 +413,9 @@ class Runtime:
 
         if self.filter is None:
             ic, r0 = self.initializer.conditions(), np.zeros(3)
+            if (ic is not None and ic.source == "gnss" and self._aided()
+                    and self._quality is not None and not self._quality.trusted):
+                ic = None  # a fix is the origin only once the receiver is trusted
             if self._carry is not None:
                 ic, r0 = self._carried_conditions()
             if ic is None or ep.y is None:
@@ -422,18 +473,42 @@ class Runtime:
         self._carry = None
         self.counters.inc("init")
         self.belief = self.filter.initialize(x0, P0, rng=self.rng)
+        self.fusion = None
+        if self._aided():
+            self.fusion = GnssFusion(self.model, self.filter, self.origin, s.aiding,
+                                     self._fusion_counters, quality=self._quality)
         u = None
         if isinstance(self.model, NavModel):
             t = float(ep.times[0])
             if ep.count > 1:
                 u = ImuEpoch(ep.times[1:], ep.gyro[1:], ep.accel[1:], t, ep.gyro[0],
                              ep.accel[0])
+            t_fix = self._fix_time(ic)
+            if t_fix is not None:
+                # Start where the fix was measured (inside the epoch), or move the fix along
+                # its velocity to the nearest end of the epoch's samples.
+                t_start = min(max(t_fix, t), float(ep.times[-1]))
+                x0[0:3] += np.asarray(ic.v_ned) * (t_start - t_fix)
+                self.belief = self.filter.initialize(x0, P0, rng=self.rng)
+                if u is not None and t < t_start < float(u.t[-1]):
+                    _, u = cut_epoch(u, t_start, s.sample_kind)
+                elif t_start > t:
+                    u = None
+                t = t_start
         else:
             t = ep.t_end
         self.t = t
+        self._t_init = t
         self._good = (x0, P0, t)
         self._pub = (x0, P0)
         return self._run_step(ep, number, reasons, predict=u is not None, u=u)
+
+    def _fix_time(self, ic: InitialConditions) -> float | None:
+        """Measurement time of the fix the conditions come from (receive time − the receiver's
+        delay when aiding is configured), None for conditions not from a fix."""
+        if ic.source != "gnss" or ic.t_s is None or not math.isfinite(ic.t_s):
+            return None
+        return ic.t_s - (self.settings.aiding.delay_s if self.settings.aiding else 0.0)
 
     def _belief_time(self, ep: Epoch) -> float:
         """Sensor time a belief that has taken epoch ``ep`` refers to: the epoch's end
@@ -479,7 +554,16 @@ class Runtime:
                 b = self.belief
                 if predict and nav:
                     u = ep.imu_epoch() if u is None else u
-                    b = f.predict(b, u.duration, u=u, rng=self.rng)
+                    if self.fusion is not None:
+                        self.fusion.filter = f
+                        b = self.fusion.epoch(b, u, rng=self.rng)
+                        self._innov = tuple(self.fusion.innovations)
+                        fused = [r for r in self._innov if not r.rejected]
+                        updated = bool(fused)
+                        if fused:
+                            self._nis = fused[-1].nis
+                    else:
+                        b = f.predict(b, u.duration, u=u, rng=self.rng)
                 elif predict:
                     b = f.predict(b, ep.t_end - self.t, rng=self.rng)
                     if s.on_overrun == "skip" and dl.over(dl.elapsed_ms(t0)):
@@ -510,6 +594,7 @@ class Runtime:
             self._pub = (x, P)
             if updated:
                 c.inc("updates")
+            if updated and diag is not None:
                 self._nis = float(diag.nis)
                 n_rep = sum(diag.repairs.values())
                 if n_rep:
@@ -531,6 +616,24 @@ class Runtime:
                             reasons=reasons, step_ms=step_ms, overrun=overrun,
                             updated=updated, filter_name=name)
 
+    def _trust(self, t: float, valid: bool, reasons: list[Reason]) -> tuple[bool, float | None]:
+        """(valid, seconds since the last fused fix) of the estimate published at ``t``:
+        invalid when its horizontal 1-σ exceeds ``max_valid_sigma_m`` or it has gone
+        ``deadreckon_timeout_s`` without aiding (since its start when never aided); with
+        aiding configured, GNSS_OUTAGE after ``outage_after_s`` without a fused fix."""
+        s = self.settings
+        last = self.fusion.last_fused_t if self.fusion is not None else None
+        since = None if last is None else max(t - last, 0.0)
+        start = self._t_init if self._t_init is not None else t
+        unaided = since if since is not None else max(t - start, 0.0)
+        _, P = self._pub
+        sd_h = math.sqrt(max(float(P[0, 0] + P[1, 1]), 0.0))
+        if sd_h > s.max_valid_sigma_m or unaided > s.deadreckon_timeout_s:
+            valid = False
+        if self.fusion is not None and unaided > s.outage_after_s:
+            reasons.append(Reason.GNSS_OUTAGE)
+        return valid, since
+
     def _fall_back(self) -> None:
         s = self.settings
         x, P = self.filter.mean_cov(self.belief)
@@ -547,7 +650,10 @@ class Runtime:
                 overrun: bool = False, updated: bool = False,
                 filter_name: str | None = None) -> Output:
         reasons = list(dict.fromkeys(reasons or ()))
+        since_aided = None
         if kind == "epoch" and self.filter is not None:
+            valid, since_aided = self._trust(t, valid, reasons)
+            reasons = list(dict.fromkeys(reasons))
             self.state = DEGRADED if reasons else RUNNING
             for r in reasons:
                 self.counters.inc(f"degraded.{r}")
@@ -561,6 +667,8 @@ class Runtime:
                       nis=self._nis, step_ms=step_ms, budget_ms=self.deadline.budget_ms,
                       overrun=overrun, overruns_total=self.deadline.overruns_total,
                       updated=updated, closed_at=closed_at, counters=self.counters.snapshot(),
-                      degraded=tuple(reasons), model=self.settings.model)
+                      degraded=tuple(reasons), model=self.settings.model,
+                      since_aided_s=since_aided,
+                      innovations=self._innov if kind == "epoch" else ())
 
 

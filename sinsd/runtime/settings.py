@@ -5,6 +5,9 @@ from __future__ import annotations
 import math
 
 from sinsd import quat
+from sinsd.aiding.checks import GnssCheckLimits
+from sinsd.aiding.fusion import AidingSettings
+from sinsd.aiding.gnss import GnssNoise
 from sinsd.config import Config
 from sinsd.runtime.init import InitialConditions
 from sinsd.runtime.pipeline import Settings
@@ -39,4 +42,24 @@ def settings_from_config(cfg: Config) -> Settings:
         min_accuracy_m=g.min_accuracy_m, max_velocity_accuracy_mps=g.max_velocity_accuracy_mps,
         stale_timeout_s=rt.stale_timeout_s, min_sample_fraction=rt.min_sample_fraction,
         reinit_inflation=rt.reinit_inflation, sample_rate_hz=cfg.sensor.noise_rate_hz,
-        sample_kind=cfg.sensor.sample_kind)
+        sample_kind=cfg.sensor.sample_kind, aiding=aiding_settings(cfg),
+        max_valid_sigma_m=rt.max_valid_sigma_m, deadreckon_timeout_s=rt.deadreckon_timeout_s,
+        outage_after_s=rt.gnss_outage_after_s)
+
+
+def aiding_settings(cfg: Config) -> AidingSettings | None:
+    """``[gnss]``'s aiding keys, or None when aiding is off or nothing gives fixes
+    (``gnss.source = "config"``)."""
+    g = cfg.gnss
+    if not g.aiding or g.source == "config":
+        return None
+    return AidingSettings(
+        delay_s=g.delay_s, lever_arm_m=tuple(float(v) for v in g.lever_arm_m),
+        noise=GnssNoise(position_floor_m=g.position_noise_floor_m,
+                        velocity_floor_mps=g.velocity_noise_floor_mps),
+        position_gate_sd=g.position_gate_sd, velocity_gate_sd=g.velocity_gate_sd,
+        reset_after_s=g.reset_after_s,
+        checks=GnssCheckLimits(min_satellites=g.min_satellites, max_h_acc_m=g.max_h_acc_m,
+                               max_v_acc_m=g.max_v_acc_m, max_s_acc_mps=g.max_s_acc_mps,
+                               check_pass_s=g.check_pass_s),
+        zero_velocity=g.zero_velocity)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -332,8 +332,10 @@ class SimSource:
     ``CanBridgeSource``, so the daemon's in-process simulation runs the real bus and decoder
     code; ``via="direct"`` hands them to a ``BridgeDecoder`` without a bus (the same samples,
     without the bus's copying). Paced at ``speed`` × real time by the injected ``clock``
-    (None = as fast as possible, one chunk per poll). With ``gnss=True`` it also yields a
-    ``GnssFix`` of the truth (with noise) every ``gnss_period_s`` on the decoder's time base.
+    (None = as fast as possible, one chunk per poll). With ``gnss=True`` it also yields the
+    ``GnssFix`` es of a simulated receiver of the truth (:class:`sinsd.sim.gnss.GnssSim`,
+    ``gnss_settings``: rate, noise, delay, outages, glitches) on the decoder's time base, each
+    in the poll that reaches its arrival time.
     ``duration_s`` ends the stream (``eof``). ``record_path`` logs every frame the decoder
     receives (python-can's Logger, by suffix), replayable with ``sinsd replay``; the
     simulated GNSS fixes are not CAN frames and are not in it."""
@@ -344,7 +346,7 @@ class SimSource:
                  duration_s: float | None = None, sensor=None, scale: AdisScale | None = None,
                  faults: FaultPlan | None = None, lat0_deg: float = _LAT0,
                  lon0_deg: float = _LON0, h0_m: float = _H0, gnss: bool = True,
-                 gnss_period_s: float = 1.0, via: Literal["can", "direct"] = "can",
+                 gnss_settings=None, via: Literal["can", "direct"] = "can",
                  channel: str | None = None, record_path: str | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep) -> None:
@@ -354,8 +356,12 @@ class SimSource:
                                 lat0_deg=lat0_deg, h0_m=h0_m, faults=faults)
         self.speed, self.duration_s = speed, duration_s
         self.lat0_deg, self.lon0_deg, self.h0_m = lat0_deg, lon0_deg, h0_m
-        self.gnss, self.gnss_period_s = gnss, gnss_period_s
-        self._grng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
+        from sinsd.sim.gnss import GnssSim, GnssSimSettings
+
+        self.gnss = gnss
+        self._gnss_sim = GnssSim(self.bridge.truth, (lat0_deg, lon0_deg, h0_m),
+                                 np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2]),
+                                 gnss_settings or GnssSimSettings())
         self.via = via
         self._channel = channel or f"sinsd-sim-{id(self):x}"
         self._scale = scale
@@ -363,7 +369,6 @@ class SimSource:
         self._clock, self._sleep = clock, sleep
         self._t0: float | None = None
         self._sim_t = 0.0
-        self._next_fix = 0.0
         self._tx = None  # via "can": the bridge's end of the virtual bus
         self._rx = None  # via "can": the CanBridgeSource reading it
         self._logger = None  # via "direct": the recorder
@@ -421,11 +426,9 @@ class SimSource:
                 for m in msgs:
                     self._logger(m)
             out = self.decoder.feed_messages(msgs)
-        while self.gnss and self._next_fix < target:
-            out.append(sim_gnss_fix(self.bridge.truth, self._next_fix, lat0_deg=self.lat0_deg,
-                                    lon0_deg=self.lon0_deg, h0_m=self.h0_m, rng=self._grng,
-                                    t_offset_s=self.bridge.decoded_time_offset_s))
-            self._next_fix += self.gnss_period_s
+        if self.gnss:
+            off = self.bridge.decoded_time_offset_s
+            out.extend(replace(f, t_s=f.t_s + off) for f in self._gnss_sim.fixes_until(target))
         if self.eof:
             self.decoder.flush()
         return out

@@ -63,7 +63,11 @@ def test_nav_dead_reckons_the_copter_on_the_simulated_bridge(copter):
     polls, src = copter
     outs = _run(_truth_settings("copter"), polls)
     assert [o.epoch for o in outs] == list(range(20))
-    assert all(o.state == RUNNING and o.valid and o.model == "nav" for o in outs)
+    assert all(o.state == RUNNING and o.model == "nav" for o in outs)
+    # Without aiding the pose is trusted for deadreckon_timeout_s (10 s) from its start.
+    t0 = outs[0].t - outs[0].t % 1.0
+    assert [o.valid for o in outs] == [o.t - t0 <= 10.0 for o in outs]
+    assert all(o.since_aided_s is None for o in outs)
     assert all(not o.updated and o.nis is None for o in outs)
     errs = []
     for o in outs:

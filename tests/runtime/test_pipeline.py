@@ -129,7 +129,10 @@ def test_guard_reinitialises_from_the_last_good_estimate(how):
     assert rt.counters["reinits"] == 1
     key = "reinits.filter_error" if how == "raise" else "reinits.nonfinite_mean"
     assert rt.counters[key] == 1
-    assert after.valid and np.isfinite(after.x).all() and after.updated
+    # The inflated estimate is valid again unless its σ now exceeds max_valid_sigma_m.
+    sd_h = float(np.sqrt(after.P[0, 0] + after.P[1, 1]))
+    assert after.valid == (sd_h <= rt.settings.max_valid_sigma_m)
+    assert np.isfinite(after.x).all() and after.updated
     assert all(np.isfinite(o.x).all() for o in outs)
 
 

@@ -1,0 +1,100 @@
+"""The runtime with GNSS aiding on the simulated bridge (Table 1 errors, fixes at 5 Hz behind
+a 0.11-s delay, the autopilot's attitude beside each): the filter starts once the receiver
+is trusted, at the fix's measurement time, stays on the truth while
+aided, says so honestly through an outage (DEGRADED gnss_outage, valid false after the
+dead-reckoning timeout) and recovers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drivers.samples import AttitudePrior, GnssFix
+from sinsd.aiding.fusion import AidingSettings
+from sinsd.earth import DEFAULT_ORIGIN
+from sinsd.runtime import InitialConditions, Reason, Runtime, Settings
+from sinsd.sensors import SensorErrors
+from sinsd.sim.bridge import SimSource
+from sinsd.sim.gnss import GnssSimSettings
+from sinsd.sim.truth import trajectory
+from tests.runtime.fakes import FakeClock
+
+OUTAGE = (40.0, 70.0)
+SECONDS = 85.0
+
+
+@pytest.fixture(scope="module")
+def flown():
+    src = SimSource(scenario="copter", seed=4, speed=None, duration_s=SECONDS,
+                    sensor=SensorErrors(), gnss=True, via="direct",
+                    gnss_settings=GnssSimSettings(delay_s=0.11, outages=[OUTAGE]),
+                    lat0_deg=DEFAULT_ORIGIN.lat_deg, lon0_deg=DEFAULT_ORIGIN.lon_deg,
+                    h0_m=DEFAULT_ORIGIN.alt_m)
+    tr0 = trajectory("copter", np.array([0.0]))
+    ic = InitialConditions(*DEFAULT_ORIGIN, (0.0, 0.0, 0.0), tuple(tr0.q[0]), (3.0,) * 3,
+                           (0.3,) * 3, (math.radians(2.0),) * 3)
+    settings = Settings(model="nav", kind="ekf", init_mode="gnss", config_ic=ic,
+                        aiding=AidingSettings(delay_s=0.11))
+    clock = FakeClock()
+    rt = Runtime(settings, clock=clock)
+    src.open()
+    outs = []
+    while not src.eof:
+        clock.advance(0.01)
+        items = []
+        for it in src.poll():
+            items.append(it)
+            if isinstance(it, GnssFix):  # an autopilot's attitude beside each fix
+                q = trajectory("copter", np.array([src.bridge.sim_time(it.t_s)])).q[0]
+                items.append(AttitudePrior(it.t_s, q, math.radians(2.0)))
+        outs += rt.feed(items, clock())
+    outs += rt.flush()
+    src.close()
+    return outs, src, rt
+
+
+def _errors(outs, src):
+    rows = []
+    for o in outs:
+        if o.x is None:
+            continue
+        t_sim = src.bridge.sim_time(o.t)
+        tr = trajectory("copter", np.array([t_sim]))
+        # The origin is the first trusted fix; the truth's NED is about DEFAULT_ORIGIN.
+        from sinsd.aiding.gnss import fix_to_ned
+
+        off = fix_to_ned(*o.origin, tuple(DEFAULT_ORIGIN))
+        err = o.x[:3] + off - tr.r_ned[0]
+        rows.append((t_sim, float(np.linalg.norm(err[:2])), o))
+    return rows
+
+
+def test_starts_after_the_receiver_is_trusted_and_stays_on_the_truth(flown):
+    outs, src, _ = flown
+    rows = _errors(outs, src)
+    t_start = rows[0][0]
+    assert 9.0 <= t_start <= 12.0  # check_pass_s = 10 s of good fixes first
+    assert all(o.state == "WAIT_INIT" for o in outs[: int(t_start) - 1])
+    aided = [(t, e, o) for t, e, o in rows if t < OUTAGE[0] or t > OUTAGE[1] + 5.0]
+    assert max(e for _, e, _ in aided) < 3.0
+    assert all(o.valid and Reason.GNSS_OUTAGE not in o.degraded for _, _, o in aided)
+    assert all(o.updated for _, _, o in aided[1:])  # the first is the initialisation
+
+
+def test_outage_degrades_then_invalidates_then_recovers(flown):
+    outs, src, rt = flown
+    rows = _errors(outs, src)
+    inside = [(t, o) for t, _, o in rows if OUTAGE[0] + 1.5 < t < OUTAGE[1]]
+    assert inside and all(Reason.GNSS_OUTAGE in o.degraded for _, o in inside)
+    # valid while the dead reckoning is younger than the timeout (10 s), then not
+    for t, o in inside:
+        assert o.since_aided_s is not None
+        assert o.valid == (o.since_aided_s <= rt.settings.deadreckon_timeout_s), (t, o.valid)
+    assert any(not o.valid for _, o in inside)
+    back = [o for t, _, o in rows if t > OUTAGE[1] + 2.0]
+    assert back and all(o.valid for o in back)
+    c = outs[-1].counters
+    assert c["aiding.fused.position"] > 200 and c["aiding.late"] == 0
+    assert c["degraded.gnss_outage"] >= 25
