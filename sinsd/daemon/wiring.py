@@ -154,7 +154,12 @@ class Daemon:
 
     def emit(self, out: Output) -> None:
         """Publish one output; status line, estimates line and watchdog ping for epochs."""
-        from sinsd.publish.build import estimate_payloads, health_payload, timing_payload
+        from sinsd.publish.build import (
+            estimate_payloads,
+            health_payload,
+            innovations_payload,
+            timing_payload,
+        )
 
         pub = self.publisher
         try:
@@ -165,6 +170,9 @@ class Daemon:
             if out.kind == "epoch" and out.x is not None:
                 pub.publish(timing_payload(out,
                                            latency_ms=(self.clock() - out.closed_at) * 1e3))
+            inn = innovations_payload(out) if out.kind == "epoch" else None
+            if inn is not None:
+                pub.publish(inn)
             pub.publish(health_payload(out))
         except ValueError as exc:  # a payload the schema refuses: a bug, never a crash
             self.counters.inc("publish.rejected")

@@ -20,7 +20,7 @@ import numpy as np
 from sinsd import quat
 from sinsd.earth import ned_to_geodetic
 from sinsd.models import nav
-from sinsd.publish.payloads import Bias, Health, Pose, Timing
+from sinsd.publish.payloads import Bias, Health, InnovationRecord, Innovations, Pose, Timing
 from sinsd.state import BA, BW, SA, SW, Q, R, V
 
 
@@ -88,5 +88,21 @@ def timing_payload(out, *, latency_ms: float) -> Timing:
 
 def health_payload(out) -> Health:
     nis = out.nis if out.nis is not None and math.isfinite(out.nis) else None
+    since = getattr(out, "since_aided_s", None)
     return Health(t=out.t, epoch=out.epoch, filter=out.filter, state=out.state,
-                  counters={k: int(v) for k, v in out.counters.items() if v >= 0}, nis=nis)
+                  counters={k: int(v) for k, v in out.counters.items() if v >= 0}, nis=nis,
+                  degraded=[str(r) for r in getattr(out, "degraded", ())],
+                  since_aided_s=since if since is not None and math.isfinite(since) else None,
+                  gnss_checks_failed=list(getattr(out, "gnss_checks_failed", ())))
+
+
+def innovations_payload(out) -> Innovations | None:
+    """The epoch's measurement records, or None when it had none."""
+    recs = getattr(out, "innovations", ())
+    if not recs:
+        return None
+    return Innovations(t=out.t, epoch=out.epoch, filter=out.filter, records=[
+        InnovationRecord(t=r.t, kind=r.kind, innovation=_l(r.innovation),
+                         variance=_l(np.maximum(r.variance, 0.0)),
+                         test_ratio=max(float(r.test_ratio), 0.0), rejected=bool(r.rejected))
+        for r in recs])

@@ -97,6 +97,37 @@ class Health(_Payload):
     state: HealthState
     counters: dict[str, Annotated[int, Field(ge=0)]]
     nis: Annotated[float, Field(ge=0)] | None
+    degraded: list[str] = Field(default_factory=list,
+                                description="why the epoch is DEGRADED (empty otherwise): "
+                                "no_samples, gap, overrun, gnss_outage, ...")
+    since_aided_s: NonNeg | None = Field(None, description="sensor seconds since the last "
+                                         "fused GNSS fix; null before the first")
+    gnss_checks_failed: list[str] = Field(default_factory=list,
+                                          description="quality checks the newest fix failed "
+                                          "(fix_type, satellites, h_acc, v_acc, s_acc)")
+
+
+class InnovationRecord(BaseModel):
+    """One measurement of an epoch: its time (s), kind, innovation ν = z − h(x̂) and the
+    diagonal of its covariance S (units of the measurement: m, m/s or rad/s), the test ratio
+    νᵀS⁻¹ν / (gate² · 3) (rejected when > 1) and whether it was rejected."""
+
+    model_config = _MODEL_CONFIG
+
+    t: float
+    kind: Literal["position", "velocity", "zupt", "zaru"]
+    innovation: Vec3
+    variance: Annotated[list[NonNeg], Field(min_length=3, max_length=3)]
+    test_ratio: NonNeg
+    rejected: bool
+
+
+class Innovations(_Payload):
+    """``<prefix>/innovations``: every measurement fused or rejected in the epoch, in time
+    order (published only for epochs that had one)."""
+
+    schema_: Literal["sinsd.innovations/1"] = Field("sinsd.innovations/1", alias="schema")
+    records: list[InnovationRecord]
 
 
 class Status(BaseModel):
@@ -110,19 +141,22 @@ class Status(BaseModel):
     bias: Bias | None = None
     timing: Timing | None = None
     health: Health | None = None
+    innovations: Innovations | None = None
     uptime_s: NonNeg
     version: str
 
 
-Payload = Pose | Bias | Timing | Health
+Payload = Pose | Bias | Timing | Health | Innovations
 
 # key suffix under the prefix -> model; the suffix is also the Status field name.
-TOPICS: dict[str, type[Pose] | type[Bias] | type[Timing] | type[Health]] = {
+TOPICS: dict[str, type[Pose] | type[Bias] | type[Timing] | type[Health] | type[Innovations]] = {
     "pose": Pose, "bias": Bias, "timing": Timing, "health": Health,
+    "innovations": Innovations,
 }
 SCHEMAS: dict[str, type[BaseModel]] = {
     "sinsd.pose/1": Pose, "sinsd.bias/1": Bias, "sinsd.timing/1": Timing,
-    "sinsd.health/1": Health, "sinsd.status/1": Status,
+    "sinsd.health/1": Health, "sinsd.innovations/1": Innovations,
+    "sinsd.status/1": Status,
 }
 
 

@@ -210,6 +210,7 @@ class Output:
     model: str = "paper"  # the layout of x and P: "paper" (28, 28) or "nav" (22, 21)
     since_aided_s: float | None = None  # sensor s since the last fused fix (None: never)
     innovations: tuple[Innovation, ...] = ()  # the epoch's measurement records
+    gnss_checks_failed: tuple[str, ...] = ()  # the newest fix's failed quality checks
 
 
 class Runtime:
@@ -390,6 +391,7 @@ class Runtime:
 
     def _on_epoch(self, ep: Epoch) -> Output:
         c = self.counters
+        self._innov = ()
         c.inc("epochs")
         if self.state == STALE:
             c.inc("recoveries")
@@ -669,6 +671,8 @@ class Runtime:
                       updated=updated, closed_at=closed_at, counters=self.counters.snapshot(),
                       degraded=tuple(reasons), model=self.settings.model,
                       since_aided_s=since_aided,
-                      innovations=self._innov if kind == "epoch" else ())
+                      innovations=self._innov if kind == "epoch" else (),
+                      gnss_checks_failed=(self._quality.last_failed
+                                          if self._quality is not None else ()))
 
 

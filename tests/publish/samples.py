@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sinsd.publish.payloads import Bias, Health, Pose, Timing
+from sinsd.publish.payloads import Bias, Health, InnovationRecord, Innovations, Pose, Timing
 
 
 def pose(epoch: int = 0, *, filter: str = "sckf") -> Pose:
@@ -31,4 +31,13 @@ def health(epoch: int = 0, *, filter: str = "sckf") -> Health:
                   counters={"bad_crc": 0, "gaps": 1, "repairs": 0}, nis=5.8)
 
 
-ALL = {"pose": pose, "bias": bias, "timing": timing, "health": health}
+def innovations(epoch: int = 0, *, filter: str = "sckf") -> Innovations:
+    return Innovations(t=float(epoch), epoch=epoch, filter=filter, records=[
+        InnovationRecord(t=epoch - 0.31, kind="position", innovation=[0.4, -0.2, 0.9],
+                         variance=[2.5, 2.5, 2.6], test_ratio=0.02, rejected=False),
+        InnovationRecord(t=epoch - 0.31, kind="velocity", innovation=[0.05, 0.01, -0.02],
+                         variance=[0.1, 0.1, 0.1], test_ratio=0.001, rejected=False)])
+
+
+ALL = {"pose": pose, "bias": bias, "timing": timing, "health": health,
+       "innovations": innovations}

@@ -18,7 +18,8 @@ TOPIC_FIELDS = {
              "accel_bias_mps2_sigma", "gyro_bias_radps_sigma", "accel_scale_sigma",
              "gyro_scale_sigma"},
     "timing": {"step_ms", "budget_ms", "overrun", "overruns_total", "samples", "latency_ms"},
-    "health": {"state", "counters", "nis"},
+    "health": {"state", "counters", "nis", "degraded", "since_aided_s", "gnss_checks_failed"},
+    "innovations": {"records"},
 }
 COMMON = {"schema", "t", "epoch", "filter"}
 
@@ -84,7 +85,7 @@ def test_committed_schemas_are_current() -> None:
     generated = S.json_schemas()
     committed = {p.name for p in S.SCHEMA_DIR.glob("*.json")}
     assert committed == set(generated) == {"pose.json", "bias.json", "timing.json",
-                                           "health.json", "status.json"}
+                                           "health.json", "innovations.json", "status.json"}
     for name, schema in generated.items():
         on_disk = json.loads((S.SCHEMA_DIR / name).read_text(encoding="utf-8"))
         assert on_disk == schema, f"{name} is stale: run python -m sinsd.publish.schemas"
