@@ -36,7 +36,9 @@ def test_sitl_contents() -> None:
     cfg = load_config(None)
     assert cfg.imu.source == "sim" and cfg.imu.sim.via == "can"
     assert cfg.imu.can.interface == "virtual"
-    assert cfg.gnss.source == "config"
+    # Aided navigation out of the box: the simulated receiver of the simulated truth.
+    assert cfg.gnss.source == "sim" and cfg.gnss.aiding and cfg.filter.model == "nav"
+    assert cfg.imu.sim.scenario == "circle" and cfg.gnss.sim.rate_hz == 5.0
     assert (cfg.gnss.config.lat_deg, cfg.gnss.config.lon_deg, cfg.gnss.config.alt_m) == (
         DEFAULT_ORIGIN)
     assert cfg.filter.kind == "sckf"

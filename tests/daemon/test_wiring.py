@@ -66,6 +66,8 @@ class _BrokenPut:
 class _Daemon(Daemon):
     def __init__(self, listen_cfg, release: threading.Event) -> None:
         cfg = load_config(None)
+        # The test's IMU list has no GNSS: start from the config's initial conditions.
+        cfg = cfg.model_copy(update={"gnss": cfg.gnss.model_copy(update={"source": "config"})})
         super().__init__(cfg, notifier=Notifier(None))
         self._zcfg = listen_cfg.model_copy(update={"queue_size": 8})
         self._release = release
