@@ -12,7 +12,9 @@ import scipy.linalg as sla
 from numpy.typing import NDArray
 
 from sinsd import quat
+from sinsd.models.nav import ImuEpoch, NavModel
 from sinsd.models.paper import SinsModel
+from sinsd.sim.navrun import NavRun, clean_epochs
 from sinsd.sim.scenario import MonteCarloRun
 from sinsd.state import BLOCKS, A, Q, R, W
 
@@ -169,4 +171,53 @@ def observability(model: SinsModel, run: MonteCarloRun, rtol: float | None) -> d
             "null_space_by_block": weights}
 
 
-__all__ = ["baseline", "crb", "observability"]
+
+# ------------------------------------------------------------------ nav model bound
+def _nav_covariance(model: NavModel, X: Array, epochs: tuple[ImuEpoch, ...], P0: Array
+                    ) -> Array:
+    """P_k (K, 21, 21) of P_k = F P_{k−1} Fᵀ + G Gᵀ, F and G of each epoch at the state X
+    (K, 22) with the epochs' increments."""
+    P = P0.copy()
+    out = np.empty((X.shape[0], *P.shape))
+    out[0] = P
+    for k, u in enumerate(epochs, start=1):
+        _, F = model.propagate_jacobian(X[k - 1], u.duration, u)
+        G = model.process_noise_factor(X[k - 1], u.duration, u)
+        P = F @ P @ F.T + G @ G.T
+        out[k] = 0.5 * (P + P.T)
+    return out
+
+
+def nav_crb(model: NavModel, runs: list[NavRun], check: bool = True) -> tuple[Array, dict]:
+    """Cramér–Rao bound on the 3-D position RMSE of the nav model, per epoch (K,), m.
+
+    The model has no observation, so the posterior bound's information recursion reduces to
+    the covariance of the linearisation at the truth: P_k = F P_{k−1} Fᵀ + G Gᵀ, P₀ the
+    filters' prior, with F = ``propagate_jacobian`` and G = ``process_noise_factor`` at the
+    true state and the true increments (the noise-free samples with the true sensor errors,
+    pre-integrated at those errors). The truth's navigation part is the same in every run;
+    F depends on a run only through its sensor errors (the 1/(1 + s) of the corrections), so
+    one F per epoch at the runs' mean errors stands for all; the bound is
+    √trace of the position block. The first and last ``check_runs`` // 2 … runs are also
+    propagated with their own F and G, and the largest relative difference of their bound
+    from the shared one is reported (``per_run_max_rel_diff``).
+    """
+    X = np.stack([r.x_true for r in runs]).mean(axis=0)
+    X[:, 6:10] = runs[0].x_true[:, 6:10]
+    P0 = np.mean([r.P0 for r in runs], axis=0)
+    P = _nav_covariance(model, X, clean_epochs(model, runs[0], X[:, 10:]), P0)
+    out = np.sqrt(np.trace(P[:, 0:3, 0:3], axis1=-2, axis2=-1))
+    diffs = []
+    picks = sorted({0, len(runs) - 1}) if check else []
+    for r in (runs[j] for j in picks):
+        Pj = _nav_covariance(model, r.x_true, clean_epochs(model, r), r.P0)
+        cj = np.sqrt(np.trace(Pj[:, 0:3, 0:3], axis1=-2, axis2=-1))
+        diffs.append(float(np.max(np.abs(cj / out - 1.0))))
+    return out, {"method": "covariance of the linearisation at the truth (no measurements)",
+                 "process_model": "true increments: noise-free samples with the true sensor "
+                                  "errors; Gauss-Markov sensor errors",
+                 "sample_rate_hz": runs[0].rate_hz, "sample_kind": runs[0].kind,
+                 "per_run_max_rel_diff": max(diffs) if diffs else None}
+
+
+__all__ = ["baseline", "crb", "nav_crb", "observability"]

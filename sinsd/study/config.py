@@ -18,7 +18,9 @@ from typing import Any
 
 from sinsd.earth import DEFAULT_ORIGIN
 from sinsd.filters.registry import REGISTRY
+from sinsd.models.nav import NavParams
 from sinsd.models.paper import ModelParams
+from sinsd.models.preintegration import SAMPLE_KINDS
 from sinsd.sensors import TABLE1, TABLE2, SensorErrors
 from sinsd.sim.scenario import InitialSigmas
 
@@ -29,6 +31,12 @@ PAPER_TABLE3_M: dict[str, float] = {"ekf": 33.9, "ukf": 32.1, "ckf": 28.0, "sckf
 
 # The shipped study configuration (package data, so an installed wheel finds it too).
 DEFAULT_CONFIG_PATH = Path(str(resources.files("sinsd") / "data" / "study" / "paper.toml"))
+
+# The study's models: "paper" (the paper's 1-Hz data model, the reproduction) and "nav" (the
+# IMU as the input at the sensor's rate, sinsd.models.nav).
+MODELS = ("paper", "nav")
+# The rate at which the sensor tables' per-sample noise SDs hold (ADIS16354, 819.2 SPS).
+TABLE_RATE_HZ = 819.2
 
 _SENSOR_KEYS = ("accel_noise_sd", "gyro_noise_sd", "accel_scale_mean", "gyro_scale_mean",
                 "accel_bias_mean", "gyro_bias_mean", "accel_scale_sd", "gyro_scale_sd",
@@ -45,6 +53,8 @@ class StudyConfig:
     # Particle counts per particle filter; an empty tuple means "the filter's default N".
     particles: dict[str, tuple[int, ...]] = field(
         default_factory=lambda: {"pf": (100,), "mpf": (100,)})
+    # Models the filters run on; rows of "nav" are labelled "<filter>/nav".
+    models: tuple[str, ...] = ("paper",)
     runs: int = 100
     duration_s: float = 60.0
     rate_hz: float = 1.0
@@ -73,6 +83,22 @@ class StudyConfig:
     # matrix_rank default, σ_max·max(rows, cols)·eps.
     obs_rank_rtol: float | None = None
     paper_table3_m: dict[str, float] = field(default_factory=lambda: dict(PAPER_TABLE3_M))
+    # The nav model's runs: IMU sample rate, Hz, and sample kind ("mean": each sample the
+    # average over its interval; "point": instantaneous); re-linearisation threshold, SDs.
+    nav_rate_hz: float = 100.0
+    nav_sample_kind: str = "mean"
+    nav_relinearize_sd: float = NavParams.relinearize_sd
+
+    def __post_init__(self) -> None:
+        bad = [m for m in self.models if m not in MODELS]
+        if bad or not self.models:
+            raise ValueError(f"study.models: unknown or empty {list(self.models)!r}; allowed "
+                             f"values: {', '.join(MODELS)}")
+        if self.nav_sample_kind not in SAMPLE_KINDS:
+            raise ValueError(f"nav.sample_kind: {self.nav_sample_kind!r}; allowed values: "
+                             f"{', '.join(SAMPLE_KINDS)}")
+        if not (math.isfinite(self.nav_rate_hz) and self.nav_rate_hz > 0):
+            raise ValueError(f"nav.sample_rate_hz must be > 0, got {self.nav_rate_hz}")
 
     def sensor_errors(self) -> SensorErrors:
         try:
@@ -90,11 +116,20 @@ class StudyConfig:
                            earth_rate_in_obs=self.earth_rate_in_obs,
                            max_substep_angle_rad=self.max_substep_angle_rad)
 
+    def nav_params(self) -> NavParams:
+        """The nav model of the study: the table's SDs hold at 819.2 SPS (the model turns
+        them into densities), samples of kind ``nav_sample_kind``."""
+        return NavParams(lat0_rad=math.radians(self.lat_deg), h0_m=self.h_m,
+                         sensor=self.sensor_errors(), sample_rate_hz=TABLE_RATE_HZ,
+                         sample_kind=self.nav_sample_kind,
+                         relinearize_sd=self.nav_relinearize_sd)
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (sensor tables and ICs as plain mappings)."""
         d = dataclasses.asdict(self)
         d["scenarios"] = list(self.scenarios)
         d["filters"] = list(self.filters)
+        d["models"] = list(self.models)
         d["particles"] = {k: list(v) for k, v in self.particles.items()}
         d["ic"]["pos_sd_m"] = list(self.ic.pos_sd_m)
         return d
@@ -130,6 +165,7 @@ def load_config(path: str | Path | None = None) -> StudyConfig:
     strs = lambda v: tuple(str(s) for s in v)  # noqa: E731
     kw["scenarios"] = _take(study, "scenarios", "study", strs, d.scenarios)
     kw["filters"] = _take(study, "filters", "study", strs, d.filters)
+    kw["models"] = _take(study, "models", "study", strs, d.models)
     kw["runs"] = _take(study, "runs", "study", int, d.runs)
     kw["duration_s"] = _take(study, "duration_s", "study", float, d.duration_s)
     kw["rate_hz"] = _take(study, "rate_hz", "study", float, d.rate_hz)
@@ -181,6 +217,11 @@ def load_config(path: str | Path | None = None) -> StudyConfig:
                                     d.bootstrap_samples)
     kw["obs_rank_rtol"] = _take(ana, "obs_rank_rtol", "analysis",
                                 lambda v: None if v == "numpy" else float(v), d.obs_rank_rtol)
+    nav = _section(doc, "nav")
+    kw["nav_rate_hz"] = _take(nav, "sample_rate_hz", "nav", float, d.nav_rate_hz)
+    kw["nav_sample_kind"] = _take(nav, "sample_kind", "nav", str, d.nav_sample_kind)
+    kw["nav_relinearize_sd"] = _take(nav, "relinearize_sd", "nav", float,
+                                     d.nav_relinearize_sd)
     paper = _section(doc, "paper")
     kw["paper_table3_m"] = _take(paper, "table3_m", "paper",
                                  lambda v: {str(k): float(x) for k, x in v.items()},
@@ -188,9 +229,10 @@ def load_config(path: str | Path | None = None) -> StudyConfig:
 
     for name, sec in (("study", study), ("origin", origin), ("sensor", sensor),
                       ("initial", ic), ("tuning", tun), ("analysis", ana),
-                      ("paper", paper)):
+                      ("nav", nav), ("paper", paper)):
         _no_leftovers(sec, name)
-    extra = set(doc) - {"study", "origin", "sensor", "initial", "tuning", "analysis", "paper"}
+    extra = set(doc) - {"study", "origin", "sensor", "initial", "tuning", "analysis", "nav",
+                        "paper"}
     if extra:
         raise ValueError(f"unknown section(s): {', '.join(sorted(extra))}")
     return StudyConfig(**kw)
