@@ -24,6 +24,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma list of registered filters (default: the config's)")
     parser.add_argument("--particles", type=_csv(int), default=None,
                         help="N[,N...] for filters that take particles: rows '<name>@<N>'")
+    parser.add_argument("--model", type=_csv(str), default=None,
+                        help="comma list of models: paper (the paper's 1-Hz data model, the "
+                             "default: the reproduction), nav (the IMU as the input at the "
+                             "sensor's rate; rows '<filter>/nav'). pf and mpf do not take "
+                             "the nav model's input yet: their nav rows are skipped with "
+                             "the reason")
+    parser.add_argument("--nav-rate", type=float, default=None,
+                        help="nav model: IMU sample rate, Hz (default: the config's, 100)")
+    parser.add_argument("--nav-sample-kind", choices=("mean", "point"), default=None,
+                        help="nav model: samples as interval means (default) or points")
     parser.add_argument("--runs", type=int, default=None, help="Monte Carlo runs")
     parser.add_argument("--duration", type=float, default=None, help="seconds per run")
     parser.add_argument("--sensor", choices=("table1", "table2"), default=None,
@@ -43,10 +53,16 @@ def run(args: argparse.Namespace) -> int:
 
     config = load_config(args.config)
     over = {"scenarios": args.scenarios, "runs": args.runs, "duration_s": args.duration,
-            "sensor": args.sensor, "seed": args.seed}
+            "sensor": args.sensor, "seed": args.seed, "models": args.model,
+            "nav_rate_hz": args.nav_rate, "nav_sample_kind": args.nav_sample_kind}
     if args.filters is not None:
         over["filters"] = args.filters
-    config = dataclasses.replace(config, **{k: v for k, v in over.items() if v is not None})
+    try:
+        config = dataclasses.replace(config, **{k: v for k, v in over.items()
+                                                if v is not None})
+    except ValueError as e:
+        print(f"sinsd study: {e}", file=sys.stderr)
+        return 2
     if config.runs < 2:
         print("sinsd study: --runs must be >= 2", file=sys.stderr)
         return 2
@@ -69,6 +85,11 @@ def run(args: argparse.Namespace) -> int:
             else:
                 body = f"RMSE {row['rmse_final_m']:9.1f} m [{ci[0]:.1f}, {ci[1]:.1f}]"
             print(f"  {name:7s} {label:10s} {body}  failures {row['failures']}")
-        print(f"  {name:7s} {'CRB':10s}      {s['crb_60s_m']:9.1f} m   observability rank "
-              f"{s['observability_rank']}")
+        if "crb_60s_m" in s:
+            print(f"  {name:7s} {'CRB':10s}      {s['crb_60s_m']:9.1f} m   observability "
+                  f"rank {s['observability_rank']}")
+        if "nav" in s:
+            print(f"  {name:7s} {'CRB/nav':10s}      {s['nav']['crb_60s_m']:9.1f} m")
+            for label, why in s["nav"]["skipped_rows"].items():
+                print(f"  {name:7s} {label:10s} skipped: {why}")
     return 0

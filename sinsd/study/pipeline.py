@@ -18,14 +18,21 @@ from sinsd.study.config import StudyConfig
 from sinsd.study.metrics import chi2_band
 from sinsd.study.runner import resolve_filters
 from sinsd.study.study import run_study
-from sinsd.study.summary import summarize
+from sinsd.study.summary import is_nav, summarize
 
 OUTPUT_FILES = ("summary.json", "summary.md", "rmse.csv", "compute_time.png", "pareto.png")
 
 
-def output_files(scenarios: tuple[str, ...]) -> list[str]:
-    return [*OUTPUT_FILES, *(f"rmse_{s}.png" for s in scenarios),
-            *(f"nees_{s}.png" for s in scenarios)]
+def output_files(scenarios: tuple[str, ...], models: tuple[str, ...] = ("paper",)
+                 ) -> list[str]:
+    """Files a study writes: per scenario ``rmse_<s>.png``/``nees_<s>.png`` for the paper
+    model and ``rmse_<s>_nav.png``/``nees_<s>_nav.png`` for the nav model."""
+    out = list(OUTPUT_FILES)
+    for suffix, m in (("", "paper"), ("_nav", "nav")):
+        if m in models:
+            out += [f"rmse_{s}{suffix}.png" for s in scenarios]
+            out += [f"nees_{s}{suffix}.png" for s in scenarios]
+    return out
 
 
 def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
@@ -46,12 +53,22 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
     scen_json, series = summarize(config, results)
     t = {k: r.t for k, r in results.items()}
     crb = {k: r.crb for k, r in results.items()}
-    report.write_csv(out / "rmse.csv", t, series, crb)
+    nav = {k: (r.nav.t, r.nav.crb) for k, r in results.items() if r.nav is not None}
+    report.write_csv(out / "rmse.csv", t, series, crb, nav)
     for name, rows in series.items():
         meta = {"filters": scen_json[name]["filters"], "runs": config.runs}
-        report.plot_rmse(out / f"rmse_{name}.png", name, t[name], rows, crb[name], meta)
-        report.plot_nees(out / f"nees_{name}.png", name, t[name], rows,
-                         chi2_band(27, config.runs, config.ci_level), meta)
+        if "paper" in config.models:
+            prow = {k: v for k, v in rows.items() if not is_nav(k)}
+            report.plot_rmse(out / f"rmse_{name}.png", name, t[name], prow, crb[name], meta)
+            report.plot_nees(out / f"nees_{name}.png", name, t[name], prow,
+                             chi2_band(27, config.runs, config.ci_level), meta)
+        if name in nav:
+            nrow = {k: v for k, v in rows.items() if is_nav(k)}
+            tn, cn = nav[name]
+            report.plot_rmse(out / f"rmse_{name}_nav.png", f"{name}, nav model", tn, nrow,
+                             cn, meta)
+            report.plot_nees(out / f"nees_{name}_nav.png", f"{name}, nav model", tn, nrow,
+                             chi2_band(21, config.runs, config.ci_level), meta, dof=21)
     report.plot_compute_time(out / "compute_time.png", scen_json)
     report.plot_pareto(out / "pareto.png", scen_json)
     t3 = time.perf_counter()
@@ -73,7 +90,11 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
                                                for r in results.values() for s in specs))},
         "ci_method": (f"percentile bootstrap over runs, {config.bootstrap_samples} resamples,"
                       f" level {config.ci_level}"),
-        "anees_definition": "mean over runs of the 27-dim NEES at the last epoch",
+        "anees_definition": ("mean over runs of the NEES at the last epoch: 27-dim for the "
+                             "paper model, 21-dim (tangent error) for the nav rows"),
+        "row_keys": ("paper-model rows by filter label ('ekf', 'pf@100', 'baseline'); "
+                     "nav-model rows '<label>/nav' in the same scenario ('ekf/nav'), "
+                     "each row's 'model' says which"),
         "failure_definition": (f"FilterError, non-finite estimate, non-PD covariance, or "
                                f"NEES > {config.divergence_nees:g} or position error > "
                                f"{config.divergence_pos_m:g} m at any epoch"),

@@ -13,22 +13,27 @@ from pathlib import Path
 import numpy as np
 
 from sinsd.study.config import StudyConfig
-from sinsd.study.summary import BASELINE, Series
+from sinsd.study.summary import BASELINE, Series, is_nav
 
 G_NOMINAL = 9.81  # m/s², only for the order-of-magnitude dead-reckoning estimate in the text
 
 
 # ------------------------------------------------------------------ csv
 def write_csv(path: Path, t: dict[str, np.ndarray], series: dict[str, dict[str, Series]],
-              crb: dict[str, np.ndarray]) -> None:
+              crb: dict[str, np.ndarray], nav: dict[str, tuple[np.ndarray, np.ndarray]]
+              | None = None) -> None:
+    """One line per row and epoch; a nav row (``<label>/nav``) carries its own epoch times
+    and the nav model's CRB (``nav[scenario] = (t, crb)``)."""
+    nav = nav or {}
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["t_s", "scenario", "filter", "rmse_m", "crb_m"])
         for scen, rows in series.items():
             for label, s in rows.items():
-                for k, tk in enumerate(t[scen]):
+                tt, cc = nav[scen] if is_nav(label) else (t[scen], crb[scen])
+                for k, tk in enumerate(tt):
                     w.writerow([f"{tk:g}", scen, label, f"{s.rmse[k]:.6g}",
-                                f"{crb[scen][k]:.6g}"])
+                                f"{cc[k]:.6g}"])
 
 
 # ------------------------------------------------------------------ plots
@@ -86,9 +91,10 @@ def plot_rmse(path: Path, scen: str, t: np.ndarray, rows: dict[str, Series], crb
 
 
 def plot_nees(path: Path, scen: str, t: np.ndarray, rows: dict[str, Series],
-              band: tuple[float, float] | None, meta: dict) -> None:
-    """Top: 27-dim NEES (mean over runs) vs time with the chi² band. Bottom: per-block NEES
-    at the last epoch (3 dof each), which shows where an excess sits."""
+              band: tuple[float, float] | None, meta: dict, dof: int = 27) -> None:
+    """Top: ``dof``-dim NEES (mean over runs) vs time with the chi² band (27 for the paper
+    model, 21 for the nav model). Bottom: per-block NEES at the last epoch (3 dof each),
+    which shows where an excess sits."""
     plt = _plt()
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8, 8), gridspec_kw={"height_ratios": [1.4, 1]})
     vals = []
@@ -100,19 +106,19 @@ def plot_nees(path: Path, scen: str, t: np.ndarray, rows: dict[str, Series],
         vals.append(s.nees[np.isfinite(s.nees)])
     if band is not None:
         ax.axhspan(band[0], band[1], color="g", alpha=0.2,
-                   label=f"95% chi² band, 27 dof, {meta['runs']} runs")
-    ax.axhline(27, color="g", lw=0.8)
-    v = np.concatenate(vals) if vals else np.array([27.0])
+                   label=f"95% chi² band, {dof} dof, {meta['runs']} runs")
+    ax.axhline(dof, color="g", lw=0.8)
+    v = np.concatenate(vals) if vals else np.array([float(dof)])
     wide = v.size and np.nanmax(v) / max(np.nanmin(v), 1e-9) > 20
     if wide:
         ax.set_yscale("log")
     ax.set_xlabel("time, s")
-    ax.set_ylabel("NEES (27-dim), mean over runs" + (" (log)" if wide else ""))
+    ax.set_ylabel(f"NEES ({dof}-dim), mean over runs" + (" (log)" if wide else ""))
     ax.set_title(f"Filter consistency, scenario '{scen}'")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     blocks = [(k, r["nees_blocks_60s"]) for k, r in meta["filters"].items()
-              if r.get("nees_blocks_60s")]
+              if r.get("nees_blocks_60s") and k in rows]
     if blocks:
         names = list(blocks[0][1])
         x = np.arange(len(names))
@@ -250,6 +256,16 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
              "data-generating system — constant specific force and rate, Gauss–Markov sensor "
              "errors — with Jacobians at the truth, averaged over runs; the filters' own "
              "random-walk tuning is not part of the truth, so it is not in the bound.\n")
+    if "nav" in config.models:
+        L.append("**Nav rows** (`<filter>/nav`): the same filters on the navigation model, "
+                 f"whose input is the IMU sampled at {config.nav_rate_hz:g} Hz "
+                 f"(`{config.nav_sample_kind}` samples) from the same truth, with the run's "
+                 "sensor errors (the same draw as the paper row's run) and white noise of the "
+                 "table's density; no aiding, so each epoch is a prediction. Their NEES is "
+                 "21-dim (tangent error x̂ ⊖ x, attitude as a body rotation vector), their "
+                 "CRB (`CRB/nav`) the covariance of the linearisation at the truth with the "
+                 "true increments; `vs baseline` does not apply (without aiding the EKF's "
+                 "mean is direct integration).\n")
     for name, s in sc.items():
         L.append(f"## Scenario `{name}`\n")
         L.append(f"| filter | RMSE at {s['t_end_s']:g} s, m | 95 % CI, m | fail | "
@@ -258,8 +274,8 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
         L.append("|---|---|---|---|---|---|---|---|---|")
         for label, row in s["filters"].items():
             base = label.split("@")[0]
-            pap = paper.get(base)
-            if base == "pf" and pap is None:
+            pap = None if is_nav(label) else paper.get(base)
+            if base == "pf" and pap is None and not is_nav(label):
                 pap = paper.get("mpf")
             ci = row["ci95_m"]
             vb = row.get("vs_baseline")
@@ -275,7 +291,15 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
                      f"{row['failures']}/{row['failures'] + row['runs_used']} | "
                      f"{_f(pap)} | {vbs} | {_f(row.get('crb_ratio'), 3)} | {an} | "
                      f"{_f(row['step_ms_median'], 3)} |")
-        L.append(f"| CRB | {s['crb_60s_m']:.1f} | | | | | 1 | | |\n")
+        if "crb_60s_m" in s:
+            L.append(f"| CRB | {s['crb_60s_m']:.1f} | | | | | 1 | | |")
+        if "nav" in s:
+            L.append(f"| CRB/nav | {s['nav']['crb_60s_m']:.1f} | | | | | 1 | | |")
+        L.append("")
+        if "nav" in s:
+            L.extend(_interpret_nav(name, s))
+        if "observability" not in s:
+            continue
         obs = s["observability"]
         L.append(f"Observability (linearised, at the truth, over the run): rank "
                  f"**{s['observability_rank']} of {obs['n_states']}** (SVD of the "
@@ -286,7 +310,8 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
                  + ", ".join(f"{k} {v:g}" for k, v in obs["null_space_by_block"].items()
                              if v >= 0.05) + ".\n")
         L.extend(_interpret(name, s, config))
-    L.extend(_interpret_global(sc, paper, config))
+    if "paper" in config.models:
+        L.extend(_interpret_global(sc, paper, config))
     L.append("## What the paper does not state, and what we chose\n")
     L.append("Initial-condition SDs, process-noise tuning, Gauss–Markov time constants "
              "(\"several hours\"), the origin and the seed are ours; each value is marked in "
@@ -299,8 +324,34 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
 
 
 def _kf_rows(s: dict) -> dict[str, dict]:
+    """The paper model's filter rows with a usable run."""
     return {k: v for k, v in s["filters"].items()
-            if k != BASELINE and v["rmse_final_m"] is not None}
+            if k != BASELINE and not is_nav(k) and v["rmse_final_m"] is not None}
+
+
+def _interpret_nav(name: str, s: dict) -> list[str]:
+    """Lines on the nav rows: RMSE against the nav CRB and consistency (21-dim ANEES)."""
+    nav = s["nav"]
+    out = [f"*Nav model ({name}).* IMU samples at {nav['crb_info']['sample_rate_hz']:g} Hz "
+           f"({nav['crb_info']['sample_kind']} samples) as the input, no aiding; CRB "
+           f"{nav['crb_60s_m']:.0f} m at {nav['t_end_s']:g} s."]
+    rows = {k: v for k, v in s["filters"].items() if is_nav(k)}
+    for k, v in rows.items():
+        if v["rmse_final_m"] is None:
+            out.append(f" {k}: no usable run ({v['failures']} failed).")
+            continue
+        lo, hi = v["anees_band"]
+        verdict = ("inside" if lo <= v["anees"] <= hi else
+                   "above (covariance too small)" if v["anees"] > hi else
+                   "below (conservative)")
+        out.append(f" {k}: RMSE {v['rmse_final_m']:.0f} m = {v['crb_ratio']:.3f}× the bound "
+                   f"(95 % CI {v['crb_ratio_ci95'][0]:.3f}–{v['crb_ratio_ci95'][1]:.3f}); "
+                   f"ANEES {v['anees']:.1f}, {verdict} the 95 % band [{lo:.1f}, {hi:.1f}] "
+                   f"of {v['nees_dof']} dof.")
+    for k, why in nav["skipped_rows"].items():
+        out.append(f" {k} not run: {why}.")
+    out.append("\n")
+    return out
 
 
 def _interpret(name: str, s: dict, config: StudyConfig) -> list[str]:

@@ -366,7 +366,9 @@ def nav_input_refusal(spec: FilterSpec, model: NavModel) -> str | None:
         u = ImuEpoch(np.array([0.005, 0.01]), g, a, 0.0)
         filt.predict(filt.initialize(x, P, rng=rng), u.duration, u=u, rng=rng)
     except (TypeError, ValueError, NotImplementedError) as e:
-        return f"{spec.label} does not take the nav model's input yet: {e}"
+        return (f"filter {spec.name!r} does not run the nav model yet (building it on the "
+                f"model and one predict with an ImuEpoch input raised "
+                f"{type(e).__name__}: {str(e).strip()})")
     return None
 
 

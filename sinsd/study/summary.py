@@ -17,10 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from sinsd.models.nav import N_TANGENT, TANGENT_BLOCKS
 from sinsd.state import N_ERROR
 from sinsd.study.config import StudyConfig
 from sinsd.study.metrics import chi2_band
-from sinsd.study.runner import ERROR_BLOCKS, RunResult, key32
+from sinsd.study.runner import ERROR_BLOCKS, NAV_SUFFIX, RunResult, key32
 from sinsd.study.study import ScenarioResult
 
 Array = NDArray[np.float64]
@@ -82,8 +83,21 @@ def _ratio_ci(sq_f: Array, sq_b: Array, rng: np.random.Generator, config: StudyC
     return ratio, [float(np.quantile(boot, a)), float(np.quantile(boot, 1.0 - a))]
 
 
+def is_nav(label: str) -> bool:
+    """Whether study row ``label`` ran on the nav model (``"ekf/nav"``)."""
+    return label.endswith(NAV_SUFFIX)
+
+
 def _filter_row(config: StudyConfig, scen: ScenarioResult, label: str,
                 runs: list[RunResult]) -> tuple[dict, Series]:
+    """Statistics of one row. Paper rows: 27-dim NEES, the paper CRB and the baseline; nav
+    rows (``<label>/nav``): 21-dim NEES on the tangent error, the nav CRB, no baseline."""
+    nav = is_nav(label)
+    if nav:
+        assert scen.nav is not None
+        t, crb, dof, blocks_names = scen.nav.t, scen.nav.crb, N_TANGENT, TANGENT_BLOCKS
+    else:
+        t, crb, dof, blocks_names = scen.t, scen.crb, N_ERROR, ERROR_BLOCKS
     ok = [r for r in runs if r.failure is None]
     reasons: dict[str, int] = {}
     for r in runs:
@@ -91,12 +105,13 @@ def _filter_row(config: StudyConfig, scen: ScenarioResult, label: str,
             reasons[r.failure] = reasons.get(r.failure, 0) + 1
     steps = np.concatenate([r.step_s for r in runs])
     steps = steps[np.isfinite(steps)]
-    row: dict = {"rmse_60s_m": None, "rmse_final_m": None, "t_final_s": float(scen.t[-1]),
+    row: dict = {"model": "nav" if nav else "paper",
+                 "rmse_60s_m": None, "rmse_final_m": None, "t_final_s": float(t[-1]),
                  "ci95_m": None, "anees": None, "anees_band": None,
                  "step_ms_median": float(np.median(steps) * 1e3) if steps.size else None,
                  "failures": len(runs) - len(ok), "failure_reasons": reasons,
                  "runs_used": len(ok), "repairs_total": int(sum(r.repairs for r in runs))}
-    K = scen.t.size
+    K = t.size
     # RMSE over every run with a finite final estimate, failed ones included: what a
     # collapsed (non-PD) particle filter actually delivers, shown beside the strict RMSE.
     anyr = [r.pos_err_any for r in runs
@@ -121,19 +136,23 @@ def _filter_row(config: StudyConfig, scen: ScenarioResult, label: str,
     nees = np.stack([r.nees for r in ok])
     blocks = np.stack([r.nees_blocks[-1] for r in ok])
     rng = _boot_rng(config, scen.name, len(ok))
-    row.update(_rmse_keys(scen.t, rmse))
+    row.update(_rmse_keys(t, rmse))
     row["ci95_m"] = _rmse_ci(sq[:, -1], rng, config)
     row["anees"] = float(nees[:, -1].mean())
-    row["anees_band"] = list(chi2_band(N_ERROR, len(ok), config.ci_level))
+    row["nees_dof"] = dof
+    row["anees_band"] = list(chi2_band(dof, len(ok), config.ci_level))
     row["nees_time_mean"] = float(nees.mean())
     row["nees_blocks_60s"] = {name: float(v) for name, v in
-                              zip(ERROR_BLOCKS, blocks.mean(axis=0), strict=True)}
+                              zip(blocks_names, blocks.mean(axis=0), strict=True)}
     row["nees_blocks_band"] = list(chi2_band(3, len(ok), config.ci_level))
-    sq_b = np.sum(scen.baseline_err[okidx, -1] ** 2, axis=-1)
-    ratio, rci = _ratio_ci(sq[:, -1], sq_b, rng, config)
-    row["vs_baseline"] = {"rmse_ratio": ratio, "ci95": rci, "runs": len(ok)}
-    row["crb_ratio"] = float(rmse[-1] / scen.crb[-1])
-    row["crb_ratio_ci95"] = [c / float(scen.crb[-1]) for c in row["ci95_m"]]
+    if nav:  # no direct-integration reference: without aiding the EKF's mean is just that
+        row["vs_baseline"] = None
+    else:
+        sq_b = np.sum(scen.baseline_err[okidx, -1] ** 2, axis=-1)
+        ratio, rci = _ratio_ci(sq[:, -1], sq_b, rng, config)
+        row["vs_baseline"] = {"rmse_ratio": ratio, "ci95": rci, "runs": len(ok)}
+    row["crb_ratio"] = float(rmse[-1] / crb[-1])
+    row["crb_ratio_ci95"] = [c / float(crb[-1]) for c in row["ci95_m"]]
     e_end = np.stack([r.pos_err[-1] for r in ok])
     row.update(_axis_stats(e_end))
     return row, Series(rmse, nees.mean(axis=0), len(ok), rmse_all)
@@ -157,27 +176,38 @@ def summarize(config: StudyConfig, results: dict[str, ScenarioResult]
         for label, runs in scen.filters.items():
             rows[label], ser[label] = _filter_row(config, scen, label, runs)
             rows[label]["cpu_s"] = scen.filter_cpu_s.get(label)
-        sq = np.sum(scen.baseline_err**2, axis=-1)  # (M, K)
-        brm = np.sqrt(sq.mean(axis=0))
-        steps = scen.baseline_step_s
-        rows[BASELINE] = {
-            **_rmse_keys(scen.t, brm),
-            "ci95_m": _rmse_ci(sq[:, -1], _boot_rng(config, name, sq.shape[0]), config),
-            "anees": None, "anees_band": None,  # no covariance: direct integration
-            "step_ms_median": float(np.median(steps) * 1e3), "failures": 0,
-            "failure_reasons": {}, "runs_used": int(sq.shape[0]),
-            "crb_ratio": float(brm[-1] / scen.crb[-1]),
-            **_axis_stats(scen.baseline_err[:, -1])}
-        ser[BASELINE] = Series(brm, None, int(sq.shape[0]))
-        obs = scen.observability
-        practical = int(np.sum(np.asarray(obs["singular_values"]) >= 1.0))
-        out[name] = {
-            "crb_60s_m": float(scen.crb[-1]),
-            "observability_rank": int(obs["rank"]),
-            "observability": {**obs, "rank_information_ge_prior": practical},
-            "crb_info": scen.crb_info,
-            "t_end_s": float(scen.t[-1]),
-            "filters": rows,
-        }
+        entry: dict = {}
+        if scen.baseline_err is not None:
+            sq = np.sum(scen.baseline_err**2, axis=-1)  # (M, K)
+            brm = np.sqrt(sq.mean(axis=0))
+            steps = scen.baseline_step_s
+            rows[BASELINE] = {
+                "model": "paper", **_rmse_keys(scen.t, brm),
+                "ci95_m": _rmse_ci(sq[:, -1], _boot_rng(config, name, sq.shape[0]), config),
+                "anees": None, "anees_band": None,  # no covariance: direct integration
+                "step_ms_median": float(np.median(steps) * 1e3), "failures": 0,
+                "failure_reasons": {}, "runs_used": int(sq.shape[0]),
+                "crb_ratio": float(brm[-1] / scen.crb[-1]),
+                **_axis_stats(scen.baseline_err[:, -1])}
+            ser[BASELINE] = Series(brm, None, int(sq.shape[0]))
+            obs = scen.observability
+            practical = int(np.sum(np.asarray(obs["singular_values"]) >= 1.0))
+            entry.update({
+                "crb_60s_m": float(scen.crb[-1]),
+                "observability_rank": int(obs["rank"]),
+                "observability": {**obs, "rank_information_ge_prior": practical},
+                "crb_info": scen.crb_info,
+                "t_end_s": float(scen.t[-1])})
+        if scen.nav is not None:
+            entry["nav"] = {"crb_60s_m": float(scen.nav.crb[-1]),
+                            "t_end_s": float(scen.nav.t[-1]),
+                            "crb_info": scen.nav.crb_info,
+                            "skipped_rows": dict(scen.nav.skipped)}
+            entry.setdefault("t_end_s", float(scen.nav.t[-1]))
+        # Paper rows and the baseline first, then the nav rows ("<label>/nav").
+        order = sorted(rows, key=is_nav)
+        entry["filters"] = {k: rows[k] for k in order}
+        out[name] = entry
+        ser = {k: ser[k] for k in order}
         series[name] = ser
     return out, series
