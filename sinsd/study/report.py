@@ -198,7 +198,10 @@ def plot_pareto(path: Path, scen_json: dict) -> None:
             ax.errorbar(row["step_ms_median"], y, yerr=[[y - lo], [hi - y]], fmt="o",
                         color=_style(label, i)[0], capsize=3,
                         label=f"{label} ({row['failures']} failed)")
-        ax.axhline(s["crb_60s_m"], color="k", ls=":", lw=1.5, label="CRB")
+        if "crb_60s_m" in s:
+            ax.axhline(s["crb_60s_m"], color="k", ls=":", lw=1.5, label="CRB")
+        if "nav" in s:
+            ax.axhline(s["nav"]["crb_60s_m"], color="k", ls="--", lw=1.2, label="CRB/nav")
         ax.set_xscale("log")
         ax.xaxis.set_major_formatter(ticker.FormatStrFormatter("%g"))
         ax.xaxis.set_minor_formatter(ticker.NullFormatter())
