@@ -4,9 +4,11 @@ Layout, from the inside out:
 
 * ``config``   – :class:`StudyConfig`, read from the packaged ``sinsd/data/study/paper.toml``
   (paper/ours per value)
-* ``runner``   – seeds, filter rows (``"<name>@<N>"`` for particle filters), one filter over
-  one run with failure detection, the spawn-safe worker task
-* ``bounds``   – batched over runs: direct-integration baseline, posterior CRB, observability
+* ``runner``   – seeds, filter rows (``"<name>@<N>"`` for particle filters, ``"<row>/nav"`` on
+  the nav model), one filter over one run with failure detection, the spawn-safe worker
+  tasks (nav: every filter over a chunk of runs, sharing the runs' IMU epochs)
+* ``bounds``   – batched over runs: direct-integration baseline, posterior CRB, observability;
+  the nav model's CRB (covariance of the linearisation at the truth)
 * ``study``    – runs in the parent, filters in worker processes (bit-identical for any count)
 * ``summary``  – RMSE with bootstrap intervals, NEES (total and per block), failures, pairs
 * ``report``   – rmse.csv, plots, summary.md with interpretation computed from the numbers
@@ -17,4 +19,7 @@ Usage::
     sinsd study --out DIR [--config FILE.toml] [--scenarios accel,circle]
                 [--filters ekf,ukf,ckf,sckf] [--particles 100,1000] [--runs 100]
                 [--duration 60] [--sensor table1|table2] [--seed S] [--workers 2]
+                [--model paper,nav] [--nav-rate 100] [--nav-sample-kind mean|point]
+
+The nav model's runs (IMU samples from the truth) are built by ``sinsd.sim.navrun``.
 """
