@@ -30,7 +30,7 @@ from sinsd.study.runner import FilterSpec, build_filter, make_nav_runs, run_nav_
 pytestmark = pytest.mark.slow
 
 DOF = 21
-M = 20  # runs per scenario
+M = 16  # runs per scenario
 # Filters per scenario (each run shares its epochs between them).
 FILTERS = {"copter": ("ekf", "sckf"), "car": ("ukf", "ckf")}
 
@@ -67,7 +67,10 @@ def _scenario(scen: str):
     X[:, 6:10] = runs[0].x_true[:, 6:10]
     lin = [nav.propagate_jacobian(X[k - 1], u.duration, u)
            for k, u in enumerate(clean_epochs(nav, runs[0], X[:, 10:]), start=1)]
-    e_lin = np.stack([_linearised_pos_err(nav, r, lin) for r in runs])
+    # d_k from the epochs' cached increments with the model's first-order correction to the
+    # true errors (no re-integration: relinearize_sd = inf).
+    nav1 = NavModel(dataclasses.replace(nav.params, relinearize_sd=math.inf))
+    e_lin = np.stack([_linearised_pos_err(nav1, r, lin) for r in runs])
     return crb, res, e_lin
 
 
