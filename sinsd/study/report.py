@@ -51,7 +51,8 @@ _LINE_STYLES = {"ekf": ("C0", "-"), "ukf": ("C1", "-"), "ckf": ("C2", "-"), "sck
 
 
 def _style(label: str, i: int) -> tuple[str, str]:
-    return _LINE_STYLES.get(label, (f"C{4 + i % 6}", "-"))
+    """(colour, line style) of a row; a nav row ("ekf/nav") takes its filter's colour."""
+    return _LINE_STYLES.get(label.removesuffix("/nav"), (f"C{4 + i % 6}", "-"))
 
 
 def plot_rmse(path: Path, scen: str, t: np.ndarray, rows: dict[str, Series], crb: np.ndarray,
