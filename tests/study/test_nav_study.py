@@ -121,6 +121,7 @@ def test_particle_filters_refuse_the_nav_input_with_a_reason(nav):
         assert why is not None and "does not run the nav model yet" in why
 
 
+@pytest.mark.slow
 def test_study_with_paper_and_nav_rows(tmp_path):
     config = dataclasses.replace(StudyConfig(), runs=3, duration_s=4.0, seed=3,
                                  scenarios=("car",), filters=("ekf", "pf"),
