@@ -134,10 +134,11 @@ class Daemon:
                     self.reload()
                 self._once()
                 if self.inputs.eof or (t_end is not None and self.clock() >= t_end):
-                    if self.inputs.eof:  # the epochs still waiting for their fixes
-                        for out in self.runtime.flush():
-                            self.emit(out)
                     break
+            # The epochs still waiting for their fixes: out before the publisher closes, so a
+            # stopped live run and the replay of its recording end on the same epoch.
+            for out in self.runtime.flush():
+                self.emit(out)
         finally:
             self.shutdown()
         return 0
@@ -147,6 +148,8 @@ class Daemon:
         rt = self.runtime
         now = self.clock()
         for out in rt.feed(items, now):
+            self.emit(out)
+        for out in rt.flush_if_silent(self.clock()):
             self.emit(out)
         h = rt.tick(self.clock())
         if h is not None:

@@ -356,6 +356,15 @@ class Runtime:
             out.append(self._on_epoch(self._held.popleft()))
         return out
 
+    def flush_if_silent(self, now: float) -> list[Output]:
+        """The held epochs' outputs once the sensor has been silent (host time) for
+        ``stale_timeout_s``: no sample will release them, and a fix measured inside them
+        would have arrived by now."""
+        last = self.builder.last_sample_at
+        if not self._held or last is None or now - last <= self.settings.stale_timeout_s:
+            return []
+        return self.flush()
+
     def flush(self) -> list[Output]:
         """The outputs of the epochs still waiting for their fixes (end of a replay, or a
         silent sensor)."""

@@ -76,7 +76,10 @@ def test_payloads_on_every_key_with_valid_schemas(live_run):
     from sinsd.publish.payloads import parse_payload
 
     sub = live_run["sub"]
+    assert sub.of("innovations") == []  # no aiding: gnss.source = "config"
     for key, model in TOPICS.items():
+        if key == "innovations":
+            continue
         got = sub.of(key)
         assert len(got) >= 10, (key, len(got), live_run["daemon"].stderr[-2000:])
         for d in got:

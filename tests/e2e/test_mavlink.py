@@ -37,7 +37,9 @@ def run(tmp_path_factory):
     sub = Subscriber("sinsd/e2emav")
     notify = Notify()
     imu = f'[imu]\nsource = "mavlink"\n[imu.mavlink]\nurl = "{url}"\n'
-    gnss = f'[gnss]\nsource = "mavlink"\nmin_accuracy_m = 3.0\n[gnss.mavlink]\nurl = "{url}"\n'
+    # The simulated receiver is trusted from its first fix (no 10-s pass before aiding).
+    gnss = (f'[gnss]\nsource = "mavlink"\nmin_accuracy_m = 3.0\ncheck_pass_s = 0.0\n'
+            f'[gnss.mavlink]\nurl = "{url}"\n')
     cfg = toml_config(zenoh_connect=sub.endpoint, imu=imu, gnss=gnss, vehicle="e2emav",
                       record=f'path = "{tmp / "rec"}"')
     d = start_daemon(tmp, cfg, "--estimates", str(tmp / "live.jsonl"), notify=notify)
