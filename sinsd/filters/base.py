@@ -86,14 +86,20 @@ class Filter(ABC):
              rng: np.random.Generator | None = None) -> tuple[object, StepDiagnostics]:
         """One epoch: predict over ``dt`` (inputs ``u``) then update with ``y``; a model
         without an observation of its own (``n_obs == 0``) is only predicted, and its
-        diagnostics carry an empty innovation."""
+        diagnostics carry an empty innovation (and, for a particle filter, the ESS of its
+        weights, which a predict leaves unchanged)."""
         pred = self.predict(belief, dt, u=u, rng=rng)
         if self.model.n_obs == 0:
             _, P = self.mean_cov(pred)
             L = np.linalg.cholesky(0.5 * (P + P.T))
             return pred, StepDiagnostics(np.zeros(0), np.zeros((0, 0)), 0.0,
-                                         float(np.min(np.diag(L))), {})
+                                         float(np.min(np.diag(L))), {}, self._ess(pred))
         return self.update(pred, y, R, rng=rng)
+
+    def _ess(self, belief: object) -> float | None:
+        """The ESS a predict-only step reports (particle filters: of the unchanged weights;
+        None for the others)."""
+        return None
 
     @staticmethod
     def mean_cov(belief: object) -> tuple[Array, Array]:

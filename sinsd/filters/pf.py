@@ -3,13 +3,17 @@
 Particles go through the shared batched model; the proposal is the prior (the model's own
 process-noise sampler), the weight is the observation likelihood:
 
-    predict:  xᵢ⁻ = f(xᵢ) + wᵢ,  wᵢ ~ N(0, Q_d(xᵢ))        (quaternion renormalised per particle)
+    predict:  xᵢ⁻ = f(xᵢ, u) ⊕ wᵢ,  wᵢ ~ N(0, Q_d(xᵢ))      (quaternion renormalised per particle)
     update:   log wᵢ += −½ ‖L_R⁻¹ (y − h(xᵢ⁻))‖²,  normalise (log-sum-exp),
               ESS = 1/Σwᵢ²;  resample when ESS < N/2 (then optional roughening)
 
 The estimate is the weighted mean and the centred weighted covariance Σ wᵢ (xᵢ − x̄)(xᵢ − x̄)ᵀ,
 taken *before* resampling (resampling adds noise, not information); the mean's quaternion is
-renormalised. The ESS reported in the diagnostics is the one before resampling. The
+renormalised; on a manifold state (the nav model, ``dim < n``) the mean is the model's and
+the covariance is taken in the tangent space at it, Σ wᵢ (xᵢ ⊖ x̄)(xᵢ ⊖ x̄)ᵀ, the initial draw
+and the noise are retracted (x ⊕ w). ``u`` is the epoch's model input (the nav model's
+ImuEpoch), passed to the kernels. The ESS reported in the diagnostics is the one before
+resampling (a step without an observation reports the unchanged weights' ESS). The
 innovation is y − Σ wᵢ h(xᵢ⁻) under the predicted weights, with covariance
 Σ wᵢ (h(xᵢ⁻) − ŷ)(h(xᵢ⁻) − ŷ)ᵀ + R.
 
@@ -47,14 +51,6 @@ DEFAULT_PARTICLES = 1000
 ESS_FRACTION = 0.5
 
 
-def refuse_inputs(u: object, name: str) -> None:
-    """The particle filters propagate models without epoch inputs only (not yet the nav
-    model): a ``u`` is refused with a clear error rather than ignored."""
-    if u is not None:
-        raise ValueError(f"{name}: models with epoch inputs (the nav model) are not "
-                         "supported by the particle filters yet")
-
-
 def require_rng(rng: np.random.Generator | None, name: str) -> np.random.Generator:
     """Particle filters draw; every draw comes from the caller's Generator (determinism)."""
     if rng is None:
@@ -88,6 +84,15 @@ def weighted_moments(xt: Array, w: Array) -> tuple[Array, Array]:
     mean = xt @ w
     d = xt - mean[:, None]
     cov = (d * w) @ d.T
+    return mean, 0.5 * (cov + cov.T)
+
+
+def manifold_moments(model: Model, X: Array, w: Array) -> tuple[Array, Array]:
+    """Weighted mean x̄ = ``model.mean`` (n,) of particles X (N, n) and their covariance in
+    the tangent space at it, Σ wᵢ (xᵢ ⊖ x̄)(xᵢ ⊖ x̄)ᵀ (dim, dim)."""
+    mean = model.mean(X, w)
+    D = model.difference(X, mean)
+    cov = (D.T * w) @ D
     return mean, 0.5 * (cov + cov.T)
 
 
@@ -161,12 +166,15 @@ class ParticleBelief(WeightedBelief):
     log_weights: Array
     estimate: tuple[Array, Array] | None = field(default=None, repr=False)
     normalize: Callable[[Array], Array] | None = field(default=None, repr=False)
+    model: Model | None = field(default=None, repr=False)  # set for a manifold state
 
     @property
     def particles(self) -> Array:
         return self.xt.T
 
     def _sample_moments(self) -> tuple[Array, Array]:
+        if self.model is not None:
+            return manifold_moments(self.model, self.xt.T, self.weights)
         return weighted_moments(self.xt, self.weights)
 
 
@@ -183,14 +191,26 @@ class PF(Filter):
         self._resample = get_resampler(resampling)
         self.roughening = check_roughening(roughening)
         self._kernels = kernels_for(model)
+        # A state on a manifold (dim < n): moments in the tangent space, draws retracted.
+        self._manifold = model.dim != model.n
 
     def _normalize(self, xt: Array) -> Array:
         self.model.normalize(xt.T)  # in place through the (N, n) view
         return xt
 
     def _estimate(self, xt: Array, w: Array) -> tuple[Array, Array]:
+        if self._manifold:
+            return manifold_moments(self.model, xt.T, w)
         m, P = weighted_moments(xt, w)
         return self.model.normalize(m), P
+
+    def _make(self, xt: Array, lw: Array, estimate: tuple[Array, Array] | None = None
+              ) -> ParticleBelief:
+        return ParticleBelief(xt, lw, estimate, self.model.normalize,
+                              self.model if self._manifold else None)
+
+    def _ess(self, belief: object) -> float | None:
+        return effective_sample_size(np.exp(belief.log_weights))  # type: ignore[attr-defined]
 
     # ------------------------------------------------------------------ interface
     def initialize(self, x0: Array, P0: Array, *, rng: np.random.Generator | None = None
@@ -198,20 +218,21 @@ class PF(Filter):
         rng = require_rng(rng, self.name)
         L, _ = safe_cholesky(symmetrize(np.asarray(P0, float), {}), {})
         n = L.shape[0]
-        xt = np.asarray(x0, float)[:, None] + L @ rng.standard_normal((n, self.particles))
+        if self._manifold:  # x0 ⊕ L ε in the tangent space
+            d = L @ rng.standard_normal((n, self.particles))
+            xt = self.model.retract(np.asarray(x0, float), d.T).T
+        else:
+            xt = np.asarray(x0, float)[:, None] + L @ rng.standard_normal((n, self.particles))
         xt = self._normalize(np.ascontiguousarray(xt))
         lw = np.full(self.particles, -np.log(self.particles))
-        return ParticleBelief(xt, lw, normalize=self.model.normalize)
+        return self._make(xt, lw)
 
     def predict(self, belief: ParticleBelief, dt: float, *, u: object = None,
                 rng: np.random.Generator | None = None) -> ParticleBelief:
-        refuse_inputs(u, self.name)
         rng = require_rng(rng, self.name)
-        xt = belief.xt
-        out = self._kernels.propagate(xt, dt)
-        out += self._kernels.noise(xt, dt, rng)  # Q_d evaluated at the pre-propagation particle
-        return ParticleBelief(self._normalize(out), belief.log_weights,
-                              normalize=self.model.normalize)
+        # f(x) + w (f(x) ⊕ w on a manifold), Q_d evaluated at the pre-propagation particle.
+        out = self._kernels.predict(belief.xt, dt, rng, u)
+        return self._make(self._normalize(out), belief.log_weights)
 
     def update(self, belief: ParticleBelief, y: Array, R: Array, *,
                rng: np.random.Generator | None = None
@@ -238,4 +259,4 @@ class PF(Filter):
                 xt = self._normalize(roughen(xt, rng, self.roughening, axis=1))
             lw = np.full(self.particles, -np.log(self.particles))
         diag = StepDiagnostics(nu, S, nis, factor_min_diag(estimate[1]), {}, ess)
-        return ParticleBelief(xt, lw, estimate, self.model.normalize), diag
+        return self._make(xt, lw, estimate), diag

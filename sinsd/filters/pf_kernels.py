@@ -1,12 +1,17 @@
 """The bootstrap PF's model kernels on the component-first layout ``xt`` (n, N).
 
-A :class:`Kernels` object gives the PF the three things it does to a particle cloud:
-propagate it (f), add a draw of the process noise (w ~ N(0, G Gᵀ)) and observe it (h).
+A :class:`Kernels` object gives the PF the things it does to a particle cloud: propagate it
+(f) with the epoch's inputs ``u``, draw the process noise (w ~ N(0, G Gᵀ)), the two together
+(:meth:`Kernels.predict`: f(x) + w for a vector state, f(x) ⊕ w on a manifold) and observe
+it (h).
 :class:`GeneralKernels` does all three through the model's reference methods (``propagate``,
 ``process_noise_factor``, ``observe``), so any model works. A model may have a fast kernel,
 declared in :data:`KERNELS` by its type: :class:`PaperKernels` for the 28-state paper model
 writes h and the noise draw as row arithmetic on (28, N) (one contiguous row per state
-component), each equal to the reference (tests/filters/test_pf_kernels.py).
+component), each equal to the reference (tests/filters/test_pf_kernels.py). :class:`NavKernels`
+for the nav model propagates the whole cloud with one set of epoch increments and draws the
+tangent noise G(x) ε with G's only particle-dependent part, R_i, written as one batched
+product.
 """
 
 from __future__ import annotations
@@ -18,8 +23,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from sinsd import quat
 from sinsd.filters.base import Array
 from sinsd.models.base import Model
+from sinsd.models.nav import DP, DTH, DV, NavModel, increment_noise_factor
 from sinsd.models.paper import SinsModel
 from sinsd.state import BA, BW, N_OBS, N_STATE, SA, SW, A, Q, R, V, W
 
@@ -33,12 +40,18 @@ def per_state(fn: Callable[[Array, float], Array], X: Array, dt: float) -> Array
 class Kernels(Protocol):
     """What the PF does to its (n, N) cloud."""
 
-    def propagate(self, xt: Array, dt: float) -> Array:
+    def propagate(self, xt: Array, dt: float, u: object = None) -> Array:
         """f(x) per column, a new writable (n, N) array."""
         ...
 
-    def noise(self, xt: Array, dt: float, rng: np.random.Generator) -> Array:
-        """One draw of the process noise per column, N(0, Q_d(x)), (n, N)."""
+    def noise(self, xt: Array, dt: float, rng: np.random.Generator, u: object = None
+              ) -> Array:
+        """One draw of the process noise per column, N(0, Q_d(x)), (dim, N)."""
+        ...
+
+    def predict(self, xt: Array, dt: float, rng: np.random.Generator, u: object = None
+                ) -> Array:
+        """f(x) ⊕ w per column, w from :meth:`noise` at the pre-propagation x, (n, N)."""
         ...
 
     def observe(self, xt: Array) -> Array:
@@ -52,15 +65,29 @@ class GeneralKernels:
 
     model: Model
 
-    def propagate(self, xt: Array, dt: float) -> Array:
-        return np.ascontiguousarray(np.asarray(self.model.propagate(xt.T, dt)).T)
+    def propagate(self, xt: Array, dt: float, u: object = None) -> Array:
+        X = self.model.propagate(xt.T, dt) if u is None else self.model.propagate(xt.T, dt, u)
+        return np.ascontiguousarray(np.asarray(X).T)
 
-    def noise(self, xt: Array, dt: float, rng: np.random.Generator) -> Array:
+    def noise(self, xt: Array, dt: float, rng: np.random.Generator, u: object = None
+              ) -> Array:
         """G(xᵢ) εᵢ with εᵢ ~ N(0, I_m), G from ``process_noise_factor`` at each particle."""
         X = xt.T
-        G = per_state(self.model.process_noise_factor, X, dt)  # (N, n, m)
+        if u is None:
+            G = per_state(self.model.process_noise_factor, X, dt)  # (N, dim, m)
+        else:
+            G = np.stack([self.model.process_noise_factor(x, dt, u) for x in X])
         eps = rng.standard_normal((X.shape[0], G.shape[-1]))
         return np.einsum("nij,nj->in", G, eps)
+
+    def predict(self, xt: Array, dt: float, rng: np.random.Generator, u: object = None
+                ) -> Array:
+        out = self.propagate(xt, dt, u)
+        if self.model.dim == self.model.n:
+            out += self.noise(xt, dt, rng, u)
+            return out
+        w = self.noise(xt, dt, rng, u)
+        return np.ascontiguousarray(self.model.retract(out.T, w.T).T)
 
     def observe(self, xt: Array) -> Array:
         return np.ascontiguousarray(np.asarray(self.model.observe(xt.T)).T)
@@ -103,8 +130,17 @@ class PaperKernels:
 
     model: SinsModel
 
-    def propagate(self, xt: Array, dt: float) -> Array:
+    def propagate(self, xt: Array, dt: float, u: object = None) -> Array:
+        if u is not None:
+            raise ValueError("pf: the paper model takes no epoch input u (its IMU reading is "
+                             "the observation)")
         return GeneralKernels(self.model).propagate(xt, dt)
+
+    def predict(self, xt: Array, dt: float, rng: np.random.Generator, u: object = None
+                ) -> Array:
+        out = self.propagate(xt, dt, u)
+        out += self.noise(xt, dt, rng, u)  # Q_d evaluated at the pre-propagation particle
+        return out
 
     def observe(self, xt: Array) -> Array:
         xt = np.asarray(xt, dtype=float)
@@ -123,7 +159,8 @@ class PaperKernels:
         out[3:] = (1.0 + xt[SW]) * w_ib + xt[BW]
         return out
 
-    def noise(self, xt: Array, dt: float, rng: np.random.Generator) -> Array:
+    def noise(self, xt: Array, dt: float, rng: np.random.Generator, u: object = None
+              ) -> Array:
         return self.noise_from_normals(xt, dt, rng.standard_normal((N_STATE, xt.shape[1])))
 
     def noise_from_normals(self, xt: Array, dt: float, e: Array) -> Array:
@@ -162,11 +199,62 @@ class PaperKernels:
         return out
 
 
-# Fast kernels by model type; any other model goes through GeneralKernels.
-KERNELS: dict[type, Callable[[Any], Kernels]] = {SinsModel: PaperKernels}
+@dataclass(frozen=True)
+class NavKernels:
+    """Kernels of the nav model on (22, N): the cloud is propagated as one batch (one set of
+    increments for the epoch, at the cloud's mean sensor errors, each particle corrected to
+    first order by the increments' Jacobians), and the tangent noise (21, N) is
+
+        δθ = L_θ ε₉,   δv = R_i L_v ε₉,   δp = R_i L_p ε₉,   δe = σ_GM ε₁₂
+
+    with L the factor of the increments' covariance (rows θ, v, p) and R_i = C(q_i) at the
+    pre-propagation particle: G(x) ε of ``process_noise_factor``, 21 normals per particle
+    (rows 0–8 the increments', 9–20 the Gauss–Markov states'). The draw is retracted onto
+    the propagated particle, f(x) ⊕ δ."""
+
+    model: NavModel
+
+    def propagate(self, xt: Array, dt: float, u: object = None) -> Array:
+        return np.ascontiguousarray(np.asarray(self.model.propagate(xt.T, dt, u)).T)
+
+    def observe(self, xt: Array) -> Array:
+        return np.ascontiguousarray(np.asarray(self.model.observe(xt.T)).T)
+
+    def noise(self, xt: Array, dt: float, rng: np.random.Generator, u: object = None
+              ) -> Array:
+        return self.noise_from_normals(xt, dt, u, rng.standard_normal((21, xt.shape[1])))
+
+    def noise_from_normals(self, xt: Array, dt: float, u: object, e: Array) -> Array:
+        """G(x) ε (21, N) from standard normals ``e`` (21, N) (class docstring)."""
+        m = self.model
+        X = np.asarray(xt, dtype=float).T
+        inc = m.increments(u, m._lin_point(X))  # type: ignore[arg-type]
+        L = increment_noise_factor(u, inc)  # type: ignore[arg-type]
+        R_i = quat.dcm(X[:, 6:10])  # (N, 3, 3)
+        LE = L @ e[:9]  # (9, N) in the body frame at t_0
+        out = np.empty((21, xt.shape[1]))
+        out[DTH] = LE[0:3]
+        out[DV] = np.einsum("nij,jn->in", R_i, LE[3:6])
+        out[DP] = np.einsum("nij,jn->in", R_i, LE[6:9])
+        out[9:] = m.markov_noise_sd(inc.dt)[:, None] * e[9:]
+        return out
+
+    def predict(self, xt: Array, dt: float, rng: np.random.Generator, u: object = None
+                ) -> Array:
+        out = self.propagate(xt, dt, u)
+        w = self.noise(xt, dt, rng, u)
+        return np.ascontiguousarray(self.model.retract(out.T, w.T).T)
+
+
+# Fast kernels by model type (a subclass takes its nearest declared base's); any other model
+# goes through GeneralKernels.
+KERNELS: dict[type, Callable[[Any], Kernels]] = {SinsModel: PaperKernels, NavModel: NavKernels}
 
 
 def kernels_for(model: Model) -> Kernels:
     """The model's fast kernels if :data:`KERNELS` declares them, else the general ones."""
-    fast = KERNELS.get(type(model))
-    return GeneralKernels(model) if fast is None else fast(model)
+    for cls in type(model).__mro__:
+        fast = KERNELS.get(cls)
+        if fast is not None:
+            return fast(model)
+    return GeneralKernels(model)

@@ -210,11 +210,13 @@ class NavModel:
     # ------------------------------------------------------------------ input
     def increments(self, u: ImuEpoch, x_lin: Array) -> Increments:
         """The epoch's increments at a linearisation point near the sensor errors of
-        ``x_lin`` (22,): the cached ones if within ``relinearize_sd`` prior SDs, else
-        re-integrated at ``x_lin``'s errors."""
+        ``x_lin`` (22,): the cached ones (of this model's parameters) if within
+        ``relinearize_sd`` prior SDs, else re-integrated at ``x_lin``'s errors."""
         memo = u._memo
         err = np.asarray(x_lin, float)[ERR]
-        inc = memo.get("inc")
+        owner, inc = memo.get("inc", (None, None))
+        if owner is not self.params:  # increments of another model's noise densities
+            inc = None
         if inc is not None:
             lin = np.concatenate([inc.lin_a[3:], inc.lin_g[3:], inc.lin_a[:3], inc.lin_g[:3]])
             if np.all(np.abs(err - lin) <= self.params.relinearize_sd * self._gm_sd):
@@ -225,7 +227,7 @@ class NavModel:
                            b_g=err[9:12], s_g=err[3:6], b_a=err[6:9], s_a=err[0:3],
                            gyro_psd=self._psd[0], accel_psd=self._psd[1],
                            kind=self.params.sample_kind)
-        memo["inc"] = inc
+        memo["inc"] = (self.params, inc)
         return inc
 
     def _lin_point(self, x: Array) -> Array:
@@ -284,62 +286,77 @@ class NavModel:
 
     def propagate_jacobian(self, x: Array, dt: float, u: object = None
                            ) -> tuple[Array, Array]:
-        """(x(t + T), F) for one state; F = ∂(x⁺ ⊖ x̄⁺)/∂(x ⊖ x̄), 21 × 21 (first order in
-        the sensor-error corrections and in ω_ie)."""
+        """(x(t + T), F), batched ``(..., 22)`` → ``((..., 22), (..., 21, 21))``;
+        F = ∂(x⁺ ⊖ x̄⁺)/∂(x ⊖ x̄) (first order in the sensor-error corrections and in ω_ie).
+        A batch shares one set of increments, at the batch's mean sensor errors."""
         x = np.asarray(x, dtype=float)
         epoch = _require_epoch(u, dt)
-        inc = self.increments(epoch, x)
+        inc = self.increments(epoch, self._lin_point(x))
         out, k = self._propagate(x, inc)
+        return out, self._transition(x, inc, k)
+
+    def _transition(self, x: Array, inc: Increments, k: dict) -> Array:
+        """F (…, 21, 21) from the quantities of :meth:`_propagate` (see propagate_jacobian)."""
         T = inc.dt
         R_i, dv, dp = k["R_i"], k["dv"], k["dp"]
         W = skew(self._w_ie)
-        F = np.zeros((N_TANGENT, N_TANGENT))
+        F = np.zeros((*x.shape[:-1], N_TANGENT, N_TANGENT))
         i3 = np.eye(3)
-        dgam = self._c1 if GRAVITY_H_MIN_M < self.params.h0_m - x[2] < GRAVITY_H_MAX_M else 0.0
+        h = self.params.h0_m - x[..., 2]
+        dgam = np.where((GRAVITY_H_MIN_M < h) & (h < GRAVITY_H_MAX_M), self._c1, 0.0)
+        WR = W @ R_i
         # position
-        F[DP, DP] = i3
-        F[2, 2] += 0.5 * T * T * dgam
-        F[DP, DV] = T * i3 - W * T * T
-        F[DP, DTH] = -R_i @ skew(dp) + W @ R_i @ (skew(inc.dn) + skew(dv) * (T * T / 3.0))
+        F[..., DP, DP] = i3
+        F[..., 2, 2] += 0.5 * T * T * dgam
+        F[..., DP, DV] = T * i3 - W * T * T
+        F[..., DP, DTH] = -R_i @ skew(dp) + WR @ (skew(inc.dn) + skew(dv) * (T * T / 3.0))
         # velocity
-        F[DV, DV] = i3 - 2.0 * W * T
-        F[5, 2] = T * dgam
-        F[DV, DTH] = (-R_i @ skew(dv) + W @ R_i @ skew(inc.dm) + 2.0 * W @ R_i @ skew(dp))
+        F[..., DV, DV] = i3 - 2.0 * W * T
+        F[..., 5, 2] = T * dgam
+        F[..., DV, DTH] = -R_i @ skew(dv) + WR @ skew(inc.dm) + 2.0 * WR @ skew(dp)
         # attitude: R_j = E R_i Exp(δθ) ΔR' → δθ_j = ΔR'ᵀ δθ_i + J_r(φ_g) J^R δg
         dR = inc.dR @ so3_exp(k["phi_g"])
-        F[DTH, DTH] = dR.T
+        F[..., DTH, DTH] = np.swapaxes(dR, -1, -2)
         JrJ = so3_right_jacobian(k["phi_g"]) @ inc.J_R_g
         # sensor-error columns: (b_g, s_g) and (b_a, s_a) blocks of the increments' Jacobians
-        RJvg, RJpg = R_i @ inc.J_v_g, R_i @ inc.J_p_g
-        RJva, RJpa = R_i @ inc.J_v_a, R_i @ inc.J_p_a
         k3 = T * T / 3.0
+        Jg = np.concatenate([inc.J_p_g, inc.J_v_g], axis=1)  # (3, 12): [J^p_g, J^v_g]
+        Ja = np.concatenate([inc.J_p_a, inc.J_v_a], axis=1)
+        RJg, RJa = R_i @ Jg, R_i @ Ja
+        WRJg, WRJa = W @ RJg, W @ RJa
         for cols, blk in ((DBG, slice(0, 3)), (DSG, slice(3, 6))):
-            F[DP, cols] = RJpg[:, blk] - k3 * W @ RJvg[:, blk]
-            F[DV, cols] = RJvg[:, blk] - 2.0 * W @ RJpg[:, blk]
-            F[DTH, cols] = JrJ[:, blk]
+            pb, vb = blk, slice(6 + blk.start, 6 + blk.stop)
+            F[..., DP, cols] = RJg[..., pb] - k3 * WRJg[..., vb]
+            F[..., DV, cols] = RJg[..., vb] - 2.0 * WRJg[..., pb]
+            F[..., DTH, cols] = JrJ[..., blk]
         for cols, blk in ((DBA, slice(0, 3)), (DSA, slice(3, 6))):
-            F[DP, cols] = RJpa[:, blk] - k3 * W @ RJva[:, blk]
-            F[DV, cols] = RJva[:, blk] - 2.0 * W @ RJpa[:, blk]
+            pb, vb = blk, slice(6 + blk.start, 6 + blk.stop)
+            F[..., DP, cols] = RJa[..., pb] - k3 * WRJa[..., vb]
+            F[..., DV, cols] = RJa[..., vb] - 2.0 * WRJa[..., pb]
         idx = np.arange(9, 21)
-        F[idx, idx] = k["phi"]
-        return out, F
+        F[..., idx, idx] = k["phi"]
+        return F
 
     def process_noise_factor(self, x: Array, dt: float, u: object = None) -> Array:
-        """G (21 × 21) with Q_d = G Gᵀ at the state x: the increments' noise (δθ in the body
-        at the epoch's end, δv and δp rotated to NED by R_i) and the exact Gauss–Markov
-        increments σ √(1 − e^(−2T/τ))."""
+        """G (…, 21, 21) with Q_d = G Gᵀ at the state x, batched ``(..., 22)``: the
+        increments' noise (δθ in the body at the epoch's end, δv and δp rotated to NED by
+        R_i) and the exact Gauss–Markov increments σ √(1 − e^(−2T/τ)). A batch shares one
+        set of increments, at the batch's mean sensor errors."""
         x = np.asarray(x, dtype=float)
         epoch = _require_epoch(u, dt)
-        inc = self.increments(epoch, x)
-        R_i = quat.dcm(x[Q])
-        L = _psd_factor(inc.cov)  # rows (θ, v, p)
-        G = np.zeros((N_TANGENT, N_TANGENT))
-        G[DTH, :9] = L[0:3]
-        G[DV, :9] = R_i @ L[3:6]
-        G[DP, :9] = R_i @ L[6:9]
-        gm = self._gm_sd * np.sqrt(-np.expm1(-2.0 * abs(inc.dt) / self._gm_tau))
-        G[np.arange(9, 21), np.arange(9, 21)] = gm
+        inc = self.increments(epoch, self._lin_point(x))
+        R_i = quat.dcm(x[..., Q])
+        L = increment_noise_factor(epoch, inc)  # rows (θ, v, p)
+        G = np.zeros((*x.shape[:-1], N_TANGENT, N_TANGENT))
+        G[..., DTH, :9] = L[0:3]
+        G[..., DV, :9] = R_i @ L[3:6]
+        G[..., DP, :9] = R_i @ L[6:9]
+        G[..., np.arange(9, 21), np.arange(9, 21)] = self.markov_noise_sd(inc.dt)
         return G
+
+    def markov_noise_sd(self, dt: float) -> Array:
+        """The Gauss–Markov states' discrete noise SD σ √(1 − e^(−2|T|/τ)) over T, (12,)."""
+        return self._gm_sd * np.sqrt(-np.expm1(-2.0 * abs(dt) / self._gm_tau))
 
     # ------------------------------------------------------------------ observation
     def observe(self, x: Array) -> Array:
@@ -373,6 +390,16 @@ class NavModel:
     def sensor_error_sd(self) -> Array:
         """Prior (and stationary Gauss–Markov) SD of (s_a, s_g, b_a, b_g)."""
         return self._gm_sd.copy()
+
+
+def increment_noise_factor(u: ImuEpoch, inc: Increments) -> Array:
+    """A square root L (9 × 9, L Lᵀ = Σ) of the covariance of the epoch's increments ``inc``,
+    rows (δθ, δv, δp) in the body frame at t_0; memoised on the epoch with its increments."""
+    got = u._memo.get("inc_factor")
+    if got is None or got[0] is not inc:
+        got = (inc, _psd_factor(inc.cov))
+        u._memo["inc_factor"] = got
+    return got[1]
 
 
 def _require_epoch(u: object, dt: float) -> ImuEpoch:

@@ -53,8 +53,13 @@ def test_ideal_sensor_position_error_below_half_a_metre_at_60_s(case, name):
     assert P.shape == (21, 21) and np.all(np.linalg.eigvalsh(P) > 0)
 
 
-def test_particle_filters_refuse_inputs_clearly():
-    m = NavModel()
-    f = make_filter("pf", m, particles=10)
-    with pytest.raises(ValueError, match="not supported"):
-        f.predict(None, 1.0, u=object(), rng=np.random.default_rng(0))
+def test_particle_filters_refuse_an_input_for_the_paper_model():
+    from sinsd.models.paper import SinsModel
+
+    m = SinsModel()
+    rng = np.random.default_rng(0)
+    for name in ("pf", "mpf"):
+        f = make_filter(name, m, particles=10)
+        b = f.initialize(np.r_[np.zeros(6), 1.0, np.zeros(21)], np.eye(28) * 1e-6, rng=rng)
+        with pytest.raises(ValueError, match="no epoch input"):
+            f.predict(b, 1.0, u=object(), rng=rng)

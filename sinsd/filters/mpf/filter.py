@@ -51,6 +51,7 @@ from sinsd.filters.mpf.moves import (
     antithetic_normal,
     to_tangent,
 )
+from sinsd.filters.mpf.nav import NAV_PARTITION, NavEngine
 from sinsd.filters.mpf.paper import Proposal
 from sinsd.filters.mpf.partition import Partition
 from sinsd.filters.mpf.structure import structure_for
@@ -60,7 +61,6 @@ from sinsd.filters.pf import (
     check_particles,
     check_roughening,
     factor_min_diag,
-    refuse_inputs,
     require_rng,
 )
 from sinsd.filters.pf_kernels import per_state
@@ -70,6 +70,7 @@ from sinsd.filters.resampling import (
     normalize_log_weights,
 )
 from sinsd.models.base import Model
+from sinsd.models.nav import NavModel
 
 DEFAULT_PARTICLES = 100
 DEFAULT_ROUGHENING = 0.5
@@ -92,6 +93,11 @@ class MPF(Filter):
                  attitude_jitter: float | None = None, partition: Partition | None = None,
                  structured: bool = True) -> None:
         super().__init__(model)
+        self._nav: NavEngine | None = None
+        if isinstance(model, NavModel):
+            self._init_nav(model, particles, resampling, roughening, attitude_jitter,
+                           partition)
+            return
         structure = structure_for(model)
         if partition is None:
             if structure is None:
@@ -138,6 +144,29 @@ class MPF(Filter):
         self._structure = (structure if structured and structure is not None
                            and partition == structure.partition else None)
 
+    def _init_nav(self, model: NavModel, particles: int | None, resampling: str,
+                  roughening: float | None, attitude_jitter: float | None,
+                  partition: Partition | None) -> None:
+        """The nav model's MPF (:mod:`sinsd.filters.mpf.nav`): its own partition only."""
+        if partition is not None and partition != NAV_PARTITION:
+            raise ValueError("mpf: the nav model runs with its own partition (particles on "
+                             "q, s_g, b_g; a KF on p, v, s_a, b_a) only")
+        self.partition = NAV_PARTITION
+        self.particles = check_particles(particles, DEFAULT_PARTICLES)
+        self.resampling = resampling
+        self._resample = get_resampler(resampling)
+        self.roughening = (DEFAULT_ROUGHENING if roughening is None
+                           else check_roughening(roughening))
+        self.attitude_jitter = (DEFAULT_ATTITUDE_JITTER if attitude_jitter is None
+                                else check_nonneg("attitude_jitter", attitude_jitter,
+                                                  " (rad/√s)"))
+        self._structure = None
+        self._nav = NavEngine(model, particles=self.particles, resample=self._resample,
+                              roughening=self.roughening, attitude_jitter=self.attitude_jitter)
+
+    def _ess(self, belief: object) -> float | None:
+        return effective_sample_size(np.exp(belief.log_weights))  # type: ignore[attr-defined]
+
     @property
     def structured(self) -> bool:
         """Whether predict, proposal and update run on the model's declared structure."""
@@ -176,6 +205,8 @@ class MPF(Filter):
     def initialize(self, x0: Array, P0: Array, *, rng: np.random.Generator | None = None
                    ) -> MixtureBelief:
         rng = require_rng(rng, self.name)
+        if self._nav is not None:
+            return self._nav.initialize(x0, P0, rng)  # type: ignore[return-value]
         n = self.particles
         P0 = symmetrize(np.asarray(P0, float), {})
         X = np.broadcast_to(np.asarray(x0, float), (n, self.model.n)).copy()
@@ -184,8 +215,11 @@ class MPF(Filter):
 
     def predict(self, belief: MixtureBelief, dt: float, *, u: object = None,
                 rng: np.random.Generator | None = None) -> MixtureBelief:
-        refuse_inputs(u, self.name)
         rng = require_rng(rng, self.name)
+        if self._nav is not None:
+            return self._nav.predict(belief, dt, u, rng)  # type: ignore[arg-type,return-value]
+        if u is not None:
+            raise ValueError(f"mpf: {type(self.model).__name__} takes no epoch input u")
         belief = self._resolve(belief, rng)  # two predicts in a row: draw without y
         if self._structure is not None:
             out = self._structure.predict(belief.X, belief.P, dt, self._jitter)
@@ -212,6 +246,8 @@ class MPF(Filter):
                rng: np.random.Generator | None = None
                ) -> tuple[MixtureBelief, StepDiagnostics]:
         rng = require_rng(rng, self.name)
+        if self._nav is not None:
+            return self._nav.update(belief, y, R, rng)  # type: ignore[arg-type,return-value]
         repairs: dict[str, int] = {}
         y = np.asarray(y, float)
         R = np.asarray(R, float)

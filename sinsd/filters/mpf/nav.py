@@ -1,0 +1,252 @@
+"""The MPF on the nav model (docs/mpf.md): particles on the attitude and the gyro errors, a
+Kalman filter per particle on position, velocity and the accelerometer errors.
+
+Partition (:data:`NAV_PARTITION`, tangent blocks of :mod:`sinsd.models.nav`)::
+
+    xⁿ = (q, s_g, b_g)            tangent (δθ, δs_g, δb_g), 9
+    xˡ = (p, v, s_a, b_a)         12, a vector space (tangent = parameters)
+
+Over one epoch the attitude and gyro errors do not depend on xˡ (R_j = Exp(−ω_ie T) R_i ΔR
+Exp(J^R_g δg), e_j = ē + φ (e_i − ē)), and p_j, v_j are affine in (p_i, v_i, δa) given R_i and
+δg (Δv + J^v_a δa, Δp + J^p_a δa rotated by R_i; gravity linearised in p_D, exact to
+γ'' T² δp_D²). So per particle, with F the model's transition Jacobian (tangent, batched)
+and J = F[:, xˡ] its xˡ columns, the predicted joint over (δxⁿ, xˡ) is
+
+    N(f(xᵢ), Σᵢ),   Σᵢ = Jᵢ Pᵢ Jᵢᵀ + Gᵢ Gᵢᵀ + σ_j² |T| blkdiag(I₃, 0)
+
+(the last term the attitude jitter, a rotation-vector random walk of σ_j rad/√s). The
+increments' noise correlates δθ with δv, δp, so the KF on xˡ given the drawn xⁿ is the Schur
+complement of Σᵢ: with L its Cholesky factor ordered [n, l] and δn = L_nn ε,
+
+    xⁿ = f(xᵢ)ⁿ ⊕ δn,   x̂ˡ = f(xᵢ)ˡ + L_ln ε,   P = L_ll L_llᵀ.
+
+**Update** with an observation y = h(x) + e, e ~ N(0, R) (the model's ``observe``, its
+Jacobian H = ∂h/∂δx in the tangent space): the proposal is Σᵢ conditioned on y with h
+linearised at f(xᵢ), δn drawn from it (antithetic normals), weight factor N(δn; 0, Σ_nn)/q(δn);
+then log wᵢ += log N(y; h(xᵢ), Cᵢ Pᵢ Cᵢᵀ + R), C = H[:, xˡ], and the per-particle KF update.
+A model without an observation (``n_obs = 0``) is only predicted; two predicts in a row draw
+xⁿ from the prior (the weights are then unchanged).
+
+**Resample-move** (ESS < N/2, ``roughening`` h > 0): the Liu–West kernel on the tangent of xⁿ
+at the weighted mean x̄ⁿ, δ' = √(1 − h²) δ + h Lₙ ε with Lₙ Lₙᵀ the weighted covariance of
+δ = xⁿ ⊖ x̄ⁿ (the first two moments of the resampled set are kept in expectation), and each
+KF mean moved along the mixture's regression of xˡ on δ, x̂ˡ += B (δ' − δ), B = Π_ln Π_nn⁺.
+
+Output: the mixture's mean (``model.mean``) and covariance in the tangent space at it,
+Σ wᵢ [(xᵢ ⊖ x̄)(xᵢ ⊖ x̄)ᵀ + blkdiag(0, Pᵢ)] (Σᵢ instead of Pᵢ for a predicted belief).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sinsd import quat
+from sinsd.filters.base import Array, FilterError, StepDiagnostics
+from sinsd.filters.linalg import batched_factor, batched_symmetrize, batched_whiten
+from sinsd.filters.mpf.moves import MOVE_REL_FLOOR, antithetic_normal
+from sinsd.filters.mpf.partition import Partition, indices
+from sinsd.filters.pf import ESS_FRACTION, WeightedBelief, factor_min_diag
+from sinsd.filters.resampling import effective_sample_size, normalize_log_weights
+from sinsd.models.nav import BA, BG, DBA, DBG, DP, DSA, DSG, DTH, DV, SA, SG, NavModel, P, Q, V
+
+NAV_PARTITION = Partition(nonlinear=indices(Q, SG, BG), linear=indices(P, V, SA, BA),
+                          static=indices(SG, BG), unit_norm=(indices(Q),))
+
+# Tangent indices of xⁿ (δθ, δs_g, δb_g) and xˡ (p, v, s_a, b_a), and the parameter indices
+# of xˡ and of the vector part of xⁿ (s_g, b_g).
+NT = np.array(indices(DTH, DSG, DBG), dtype=np.intp)
+LT = np.array(indices(DP, DV, DSA, DBA), dtype=np.intp)
+LX = np.array(indices(P, V, SA, BA), dtype=np.intp)
+EX = np.array(indices(SG, BG), dtype=np.intp)
+PERM = np.concatenate([NT, LT])
+
+
+@dataclass(frozen=True, eq=False)
+class NavMixture(WeightedBelief):
+    """N particles of the nav model. Drawn (``pending`` False): ``X`` (N, 22) holds xⁿ and
+    the KF means x̂ˡ, ``P`` (N, 12, 12) the KF covariances over xˡ. Predicted (``pending``):
+    particle i is N(X[i], P[i]) with P (N, 21, 21) over the whole tangent space."""
+
+    X: Array
+    P: Array
+    log_weights: Array
+    model: NavModel
+    pending: bool = False
+    estimate: tuple[Array, Array] | None = field(default=None, repr=False)
+    normalize: None = field(default=None, repr=False)
+
+    def _sample_moments(self) -> tuple[Array, Array]:
+        return nav_mixture_moments(self.model, self.X, self.P, self.weights, self.pending)
+
+
+def nav_mixture_moments(model: NavModel, X: Array, P: Array, w: Array, pending: bool
+                        ) -> tuple[Array, Array]:
+    """(x̄, Σ wᵢ [(xᵢ ⊖ x̄)(xᵢ ⊖ x̄)ᵀ + Pᵢ]) with Pᵢ over the whole tangent (``pending``) or xˡ."""
+    m = model.mean(X, w)
+    D = model.difference(X, m)
+    cov = (D.T * w) @ D
+    if pending:
+        cov += np.tensordot(w, P, axes=1)
+    else:
+        cov[np.ix_(LT, LT)] += np.tensordot(w, P, axes=1)
+    return m, 0.5 * (cov + cov.T)
+
+
+class NavEngine:
+    """The MPF's initialise, predict and update on the nav model (module docstring)."""
+
+    def __init__(self, model: NavModel, *, particles: int, resample, roughening: float,
+                 attitude_jitter: float) -> None:
+        self.model = model
+        self.particles = particles
+        self._resample = resample
+        self.roughening = roughening
+        self.jitter = attitude_jitter
+
+    def _belief(self, X: Array, P: Array, lw: Array, *, pending: bool = False,
+                estimate: tuple[Array, Array] | None = None) -> NavMixture:
+        return NavMixture(X, P, lw, self.model, pending, estimate)
+
+    def _retract_n(self, X: Array, dn: Array) -> Array:
+        """X with its xⁿ moved by the tangent δn (N, 9): q ⊗ Exp(δθ), s_g, b_g added."""
+        out = X.copy()
+        out[:, Q] = quat.multiply(X[:, Q], quat.from_rotvec(dn[:, 0:3]))
+        out[:, EX] += dn[:, 3:]
+        self.model.normalize(out)
+        return out
+
+    def _draw(self, m: Array, L: Array, eps: Array) -> tuple[Array, Array]:
+        """xⁿ = mⁿ ⊕ L_nn ε, x̂ˡ = mˡ + L_ln ε, P = L_ll L_llᵀ (L ordered [n, l])."""
+        k = NT.size
+        X = self._retract_n(m, np.einsum("nij,nj->ni", L[:, :k, :k], eps))
+        X[:, LX] += np.einsum("nij,nj->ni", L[:, k:, :k], eps)
+        Ll = L[:, k:, k:]
+        return X, Ll @ np.swapaxes(Ll, -1, -2)
+
+    def resolve(self, belief: NavMixture, rng: np.random.Generator) -> NavMixture:
+        """Draw the particle part of a predicted belief from its prior (no observation)."""
+        if not belief.pending:
+            return belief
+        L = batched_factor(belief.P[:, PERM][:, :, PERM], {})
+        X, P_ = self._draw(belief.X, L, antithetic_normal(rng, belief.X.shape[0], NT.size))
+        return self._belief(X, P_, belief.log_weights)
+
+    def initialize(self, x0: Array, P0: Array, rng: np.random.Generator) -> NavMixture:
+        n = self.particles
+        X = np.broadcast_to(self.model.normalize(np.asarray(x0, float).copy()),
+                            (n, self.model.n)).copy()
+        P0 = 0.5 * (np.asarray(P0, float) + np.asarray(P0, float).T)
+        pred = self._belief(X, np.broadcast_to(P0, (n, *P0.shape)), np.full(n, -np.log(n)),
+                            pending=True)
+        return self.resolve(pred, rng)
+
+    def predict(self, belief: NavMixture, dt: float, u: object, rng: np.random.Generator
+                ) -> NavMixture:
+        b = self.resolve(belief, rng)
+        Xp, F = self.model.propagate_jacobian(b.X, dt, u)
+        G = self.model.process_noise_factor(b.X, dt, u)
+        J = F[:, :, LT]  # (N, 21, 12)
+        Sig = (J @ b.P) @ np.swapaxes(J, -1, -2) + G @ np.swapaxes(G, -1, -2)
+        if self.jitter > 0.0:
+            i = np.arange(3)
+            Sig[:, i, i] += self.jitter**2 * abs(dt)
+        return self._belief(Xp, batched_symmetrize(Sig), b.log_weights, pending=True)
+
+    def update(self, belief: NavMixture, y: Array, R: Array, rng: np.random.Generator
+               ) -> tuple[NavMixture, StepDiagnostics]:
+        repairs: dict[str, int] = {}
+        y, R = np.asarray(y, float), np.asarray(R, float)
+        lw = belief.log_weights
+        w0 = np.exp(lw)
+        if belief.pending:
+            X, P_, log_ratio, Yh0, S0 = self._propose(belief, y, R, rng, repairs)
+        else:
+            X, P_, log_ratio, Yh0, S0 = belief.X, belief.P, 0.0, None, None
+        Yh = self.model.observe(X)
+        nu = y - Yh
+        C = self.model.observe_jacobian(X)[:, :, LT]  # (N, p, 12)
+        PCt = P_ @ np.swapaxes(C, -1, -2)
+        S = C @ PCt + R
+        LS = np.linalg.cholesky(S)
+        Wt = np.linalg.solve(LS, np.concatenate([nu[:, :, None], np.swapaxes(PCt, -1, -2)],
+                                                axis=2))
+        e, Ut = Wt[:, :, 0], Wt[:, :, 1:]
+        loglik = -0.5 * np.einsum("ni,ni->n", e, e) - np.log(
+            np.diagonal(LS, axis1=-2, axis2=-1)).sum(axis=-1)
+        if Yh0 is None or S0 is None:
+            Yh0, S0 = Yh, S
+        yhat = w0 @ Yh0
+        Dy = Yh0 - yhat
+        Smix = np.tensordot(w0, S0, axes=1) + (Dy.T * w0) @ Dy
+        Smix = 0.5 * (Smix + Smix.T)
+        innov = y - yhat
+        nis = float(innov @ np.linalg.solve(Smix, innov))
+        Xu = X.copy()
+        Xu[:, LX] += np.einsum("npl,np->nl", Ut, e)
+        Pu = batched_symmetrize(P_ - np.swapaxes(Ut, -1, -2) @ Ut)
+        try:
+            lw, w = normalize_log_weights(lw + loglik + log_ratio)
+        except ValueError as exc:
+            raise FilterError(f"mpf: {exc}") from None
+        ess = effective_sample_size(w)
+        estimate = nav_mixture_moments(self.model, Xu, Pu, w, False)
+        if ess < ESS_FRACTION * self.particles:
+            idx = self._resample(w, rng)
+            Xs, Pu = Xu[idx], Pu[idx]
+            if self.roughening > 0.0:
+                Xs = self._move(Xu, w, idx, rng)
+            Xu, lw = Xs, np.full(self.particles, -np.log(self.particles))
+        diag = StepDiagnostics(innov, Smix, nis, factor_min_diag(estimate[1]), repairs, ess)
+        return self._belief(Xu, Pu, lw, estimate=estimate), diag
+
+    def _propose(self, belief: NavMixture, y: Array, R: Array, rng: np.random.Generator,
+                 repairs: dict[str, int]) -> tuple[Array, Array, Array, Array, Array]:
+        """Draw δn from N(f(xᵢ), Σᵢ) conditioned on y (h linearised at f(xᵢ)); returns
+        (X, P, log N(δn; 0, Σ_nn) − log q(δn), ŷ, S) of the joint's predictive."""
+        k = NT.size
+        m = belief.X
+        Sig = belief.P[:, PERM][:, :, PERM]
+        L = batched_factor(Sig, repairs)
+        H = self.model.observe_jacobian(m)[:, :, PERM]  # (N, p, 21)
+        Yh = self.model.observe(m)
+        SHt = Sig @ np.swapaxes(H, -1, -2)
+        S = H @ SHt + R
+        LS = np.linalg.cholesky(S)
+        Bt = np.linalg.solve(LS, np.concatenate([(y - Yh)[:, :, None],
+                                                 np.swapaxes(SHt[:, :k], -1, -2)], axis=2))
+        e, Bn = Bt[:, :, 0], Bt[:, :, 1:]
+        mq = np.einsum("npk,np->nk", Bn, e)  # the conditional's mean of δn
+        Sq = Sig[:, :k, :k] - np.swapaxes(Bn, -1, -2) @ Bn
+        Lq = batched_factor(batched_symmetrize(Sq), repairs)
+        eps = antithetic_normal(rng, m.shape[0], k)
+        dn = mq + np.einsum("nij,nj->ni", Lq, eps)
+        zq, logdet_q = batched_whiten(Lq, dn - mq)
+        z, logdet_p = batched_whiten(L[:, :k, :k], dn)
+        log_ratio = (-0.5 * np.einsum("ni,ni->n", z, z) - logdet_p
+                     + 0.5 * np.einsum("ni,ni->n", zq, zq) + logdet_q)
+        X, P_ = self._draw(m, L, z)
+        return X, P_, log_ratio, Yh, S
+
+    def _move(self, X: Array, w: Array, idx: Array, rng: np.random.Generator) -> Array:
+        """The Liu–West move of the resampled particles X[idx] (module docstring)."""
+        xbar = self.model.mean(X, w)
+        D = self.model.difference(X, xbar)  # (N, 21)
+        Dn, Dl = D[:, NT], D[:, LT]
+        Pnn = (Dn.T * w) @ Dn
+        Pln = (Dl.T * w) @ Dn
+        lam, V = np.linalg.eigh(0.5 * (Pnn + Pnn.T))
+        top = float(lam[-1])
+        keep = lam > MOVE_REL_FLOOR * max(top, 0.0)
+        if top <= 0.0 or not keep.any():
+            return X[idx]
+        Vr, sr = V[:, keep], np.sqrt(lam[keep])
+        h = min(self.roughening, 1.0)
+        d = Dn[idx]
+        d1 = np.sqrt(1.0 - h * h) * d + h * (rng.standard_normal((idx.size, sr.size)) * sr) @ Vr.T
+        B = (Pln @ Vr / lam[keep]) @ Vr.T  # (12, 9)
+        xn = np.broadcast_to(xbar, X[idx].shape).copy()
+        xn = self._retract_n(xn, d1)
+        xn[:, LX] = X[idx][:, LX] + (d1 - d) @ B.T
+        return xn
