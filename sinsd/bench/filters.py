@@ -1,8 +1,17 @@
-"""``sinsd bench``: time one filter step (predict + update) on the 28-state model.
+"""``sinsd bench``: time one filter step per model (``--model paper,nav``).
 
 The workload is the circle scenario with Table-1 sensor errors: a filter is warmed up on the
 first epochs of a run, then each of ``--steps`` steps is timed with ``time.perf_counter``
-(a monotonic clock). Medians and p99 are reported, never single timings (2-core machine).
+(a monotonic clock). Medians, p99 and IQR are reported, never single timings (2-core
+machine).
+
+``paper``: the 28-state model, one step = predict + update with the epoch's mean IMU reading.
+``nav``: the navigation model on 1-s epochs of 819.2-SPS readings; it has no observation, so
+one step = predict, and the step time *includes* the epoch's pre-integration (each epoch
+arrives fresh, as in the daemon); the pre-integration alone is timed on a copy of each epoch
+and reported beside it (``preint``). With both models the nav/paper ratio of the medians of
+each filter, measured in the same run, is printed. ``--nav`` adds the nav model's own
+benchmark (:func:`sinsd.bench.nav.bench_nav`).
 """
 
 from __future__ import annotations
@@ -17,6 +26,8 @@ import numpy as np
 
 DEFAULT_FILTERS = "ekf,ukf,ckf,sckf"
 WARMUP = 20
+MODELS = ("paper", "nav")
+NAV_RATE_HZ = 819.2
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -27,6 +38,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="particle counts for particle filters, e.g. 100,1000 (keys name@N; "
                         "default: the filter's registry default)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--model", default="paper",
+                   help="comma-separated models to time each filter on: paper, nav "
+                        "(default paper; with both, the nav/paper ratio is printed)")
+    p.add_argument("--nav", action="store_true",
+                   help="also time the nav model itself: pre-integration of one 819.2-SPS "
+                        "epoch, propagation, Jacobian and noise factor vs the paper model's")
     p.add_argument("--io", action="store_true",
                    help="also time the inputs and outputs: bridge frame decoding and MAVLink "
                         "parsing on one core, and Zenoh pose latency over loopback")
@@ -53,18 +70,31 @@ def machine_info() -> dict[str, object]:
     return info
 
 
-def time_filter(name: str, *, steps: int, particles: int | None, seed: int
-                ) -> dict[str, float]:
-    """Median, p99 and spread (IQR) of the step time in ms for one filter."""
+def _summary(times: list[float]) -> dict[str, float]:
+    a = np.asarray(times)
+    q25, q50, q75, q99 = np.percentile(a, [25, 50, 75, 99])
+    return {"median_ms": float(q50), "p99_ms": float(q99), "iqr_ms": float(q75 - q25),
+            "steps": int(a.size)}
+
+
+def time_filter(name: str, *, steps: int, particles: int | None, seed: int,
+                model: str = "paper") -> dict[str, float]:
+    """Median, p99 and spread (IQR) of the step time in ms for one filter on ``model``
+    (module docstring); for ``nav`` also ``preint_median_ms``/``preint_iqr_ms``."""
+    if model == "nav":
+        return _time_filter_nav(name, steps=steps, particles=particles, seed=seed)
+    if model != "paper":
+        raise SystemExit(f"sinsd bench: --model {model!r}; expected one of: "
+                         + ", ".join(MODELS))
     from sinsd.filters import make_filter
     from sinsd.models.paper import SinsModel
     from sinsd.sim.scenario import make_run
 
-    model = SinsModel()
+    model_ = SinsModel()
     rng = np.random.default_rng(seed)
-    run = make_run(model, "circle", rng, duration_s=float(steps + WARMUP))
+    run = make_run(model_, "circle", rng, duration_s=float(steps + WARMUP))
     try:
-        f = make_filter(name, model, particles=particles)
+        f = make_filter(name, model_, particles=particles)
     except ValueError as exc:
         raise SystemExit(f"sinsd bench: {exc}") from None
     b = f.initialize(run.x0, run.P0, rng=rng)
@@ -76,10 +106,55 @@ def time_filter(name: str, *, steps: int, particles: int | None, seed: int
         dt = time.perf_counter() - t0
         if k > WARMUP:
             times.append(dt * 1e3)
-    a = np.asarray(times)
-    q25, q50, q75, q99 = np.percentile(a, [25, 50, 75, 99])
-    return {"median_ms": float(q50), "p99_ms": float(q99), "iqr_ms": float(q75 - q25),
-            "steps": int(a.size)}
+    return _summary(times)
+
+
+def nav_workload(seconds: int, seed: int, rate_hz: float = NAV_RATE_HZ):
+    """(model, x0, P0, epochs): the circle scenario's readings at ``rate_hz`` with Table-1
+    errors and noise, cut into 1-s epochs, and the nav model's initial belief at the truth."""
+    from sinsd.models.nav import NavModel, NavParams, split_epochs
+    from sinsd.sim.imu import draw_errors, simulate_readings
+    from sinsd.sim.truth import trajectory
+
+    model = NavModel(NavParams(sample_rate_hz=rate_hz))
+    rng = np.random.default_rng(seed)
+    truth = trajectory("circle", np.arange(round(seconds * rate_hz) + 1) / rate_hz)
+    sensor = model.params.sensor
+    imu = simulate_readings(truth, draw_errors(sensor, rng), sensor, rng, drift=False)
+    epochs = split_epochs(truth.t, imu.gyro, imu.accel, t0=0.0)
+    x0, P0 = model.initial_belief(r_ned=truth.r_ned[0], v_ned=truth.v_ned[0], q=truth.q[0],
+                                  pos_sd=3.0, vel_sd=0.1, att_sd_rad=0.02)
+    return model, x0, P0, epochs
+
+
+def _time_filter_nav(name: str, *, steps: int, particles: int | None, seed: int
+                     ) -> dict[str, float]:
+    from sinsd.filters import make_filter
+    from sinsd.models.nav import ImuEpoch
+
+    model, x0, P0, epochs = nav_workload(steps + WARMUP, seed)
+    rng = np.random.default_rng(seed)
+    try:
+        f = make_filter(name, model, particles=particles)
+    except ValueError as exc:
+        raise SystemExit(f"sinsd bench: {exc}") from None
+    b = f.initialize(x0, P0, rng=rng)
+    y0, R0 = np.zeros(0), np.zeros((0, 0))
+    times, pre = [], []
+    for k, u in enumerate(epochs):
+        copy = ImuEpoch(u.t, u.gyro, u.accel, u.t0, u.gyro0, u.accel0)
+        t0 = time.perf_counter()
+        model.increments(copy, model._lin_point(f.mean_cov(b)[0]))
+        t1 = time.perf_counter()
+        b, _ = f.step(b, u.duration, y0, R0, u=u, rng=rng)
+        t2 = time.perf_counter()
+        if k >= WARMUP:
+            pre.append((t1 - t0) * 1e3)
+            times.append((t2 - t1) * 1e3)
+    out = _summary(times)
+    p = _summary(pre)
+    out["preint_median_ms"], out["preint_iqr_ms"] = p["median_ms"], p["iqr_ms"]
+    return out
 
 
 def run_daemon_benchmarks(args: argparse.Namespace) -> int:
@@ -123,33 +198,68 @@ def run(args: argparse.Namespace) -> int:
     from sinsd.filters import filter_entry
 
     names = [n.strip() for n in args.filters.split(",") if n.strip()]
+    models = [m.strip() for m in args.model.split(",") if m.strip()]
+    bad = [m for m in models if m not in MODELS]
+    if bad or not models:
+        raise SystemExit(f"sinsd bench: --model {args.model!r}; expected a comma-separated "
+                         "list of: " + ", ".join(MODELS))
     counts = [int(c) for c in args.particles.split(",") if c.strip()] if args.particles else []
-    results: dict[str, dict[str, float]] = {}
+    results: dict[str, dict[str, dict[str, float]]] = {m: {} for m in models}
     for name in names:
         try:
             entry = filter_entry(name)
         except ValueError as exc:
             raise SystemExit(f"sinsd bench: {exc}") from None
-        if entry.takes("particles"):
-            for n in counts or [entry.default_particles]:
-                results[f"{name}@{n}"] = time_filter(name, steps=args.steps, particles=n,
-                                                     seed=args.seed)
-        else:
-            results[name] = time_filter(name, steps=args.steps, particles=None, seed=args.seed)
+        runs = ([(f"{name}@{n}", n) for n in counts or [entry.default_particles]]
+                if entry.takes("particles") else [(name, None)])
+        for key, n in runs:
+            for m in models:  # the models back to back, so a ratio compares like with like
+                results[m][key] = time_filter(name, steps=args.steps, particles=n,
+                                              seed=args.seed, model=m)
+    ratios = ({k: results["nav"][k]["median_ms"] / results["paper"][k]["median_ms"]
+               for k in results["paper"]} if {"paper", "nav"} <= set(models) else {})
+    nav = None
+    if args.nav:
+        from sinsd.bench.nav import bench_nav
+
+        nav = bench_nav()
     if args.json:
-        contract = {k: {"median_ms": r["median_ms"], "p99_ms": r["p99_ms"]}
-                    for k, r in results.items()}
-        out: dict[str, object] = {"filters": contract, "machine": machine_info()}
+        out: dict[str, object] = {}
+        if "paper" in results:
+            out["filters"] = {k: {"median_ms": r["median_ms"], "p99_ms": r["p99_ms"]}
+                              for k, r in results["paper"].items()}
+        out["models"] = results
+        if ratios:
+            out["ratio_nav_paper"] = ratios
+        if nav is not None:
+            out["nav"] = nav
+        out["machine"] = machine_info()
         if io is not None:
             out["io"] = io
         print(json.dumps(out))
     else:
         if io is not None:
             print(format_io(io))
-        print(f"{'filter':<14}{'median ms':>11}{'p99 ms':>10}{'IQR ms':>10}")
-        for key, r in results.items():
-            print(f"{key:<14}{r['median_ms']:>11.3f}{r['p99_ms']:>10.3f}{r['iqr_ms']:>10.3f}")
+        print(f"{'filter':<14}{'model':<7}{'median ms':>11}{'p99 ms':>10}{'IQR ms':>10}"
+              f"{'preint ms':>11}{'nav/paper':>11}")
+        for key in results[models[0]]:
+            for m in models:
+                r = results[m][key]
+                pre = f"{r['preint_median_ms']:>11.3f}" if "preint_median_ms" in r else " " * 11
+                ratio = f"{ratios[key]:>11.2f}" if m == "nav" and key in ratios else ""
+                print(f"{key:<14}{m:<7}{r['median_ms']:>11.3f}{r['p99_ms']:>10.3f}"
+                      f"{r['iqr_ms']:>10.3f}{pre}{ratio}")
+        if nav is not None:
+            print(format_nav(nav))
     return 0
+
+
+def format_nav(nav: dict[str, dict[str, float]]) -> str:
+    """The nav model's benchmark as lines: median and 10–90 % spread (ms)."""
+    lines = [f"{'nav model':<18}{'median ms':>11}{'p10 ms':>10}{'p90 ms':>10}"]
+    for key, r in nav.items():
+        lines.append(f"{key:<18}{r['median_ms']:>11.3f}{r['p10_ms']:>10.3f}{r['p90_ms']:>10.3f}")
+    return "\n".join(lines)
 
 
 def run_io(*, frames: int = 200_000, messages: int = 50_000, latency_n: int = 1000,

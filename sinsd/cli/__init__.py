@@ -17,7 +17,7 @@ from sinsd.blas import default_single_thread
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("sinsd.cli.run", "run the navigation daemon (default: the embedded SITL config)"),
     "replay": ("sinsd.cli.replay", "run the daemon's pipeline over a recorded log"),
-    "bench": ("sinsd.bench.filters", "time the filters' predict+update on the 28-state model"),
+    "bench": ("sinsd.bench.filters", "time the filters on the paper and nav models (--model)"),
     "study": ("sinsd.cli.study", "Monte Carlo comparison of the filters (the paper's study)"),
     "decode": ("sinsd.cli.decode", "decode a bridge CAN log or MAVLink .tlog, one line a sample"),
     "echo": ("sinsd.cli.echo", "subscribe to the daemon's Zenoh keys and print the payloads"),

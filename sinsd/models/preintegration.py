@@ -183,37 +183,30 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
         w_bar, a_bar = w_hat, a_hat
     d_s = w_bar * kg  # ∂ω̄/∂s_g = −diag(ω̄/(1 + s̄_g)) (linear in the samples, so it averages)
     e_s = a_bar * ka
-    D = np.zeros((K, 3, 6))
-    E = np.zeros((K, 3, 6))
-    i3 = np.arange(3)
-    D[:, i3, i3] = kg
-    D[:, i3, 3 + i3] = d_s
-    E[:, i3, i3] = ka
-    E[:, i3, 3 + i3] = e_s
 
     theta = w_bar * dt[:, None]
     if kind == "point":  # coning: the rotation of a rate varying linearly over the interval
-        theta = theta + np.cross(w_start, w_hat) * (dt * dt / 12.0)[:, None]
-    dR_k = so3_exp(theta)  # (K, 3, 3)
-    Jr = so3_right_jacobian(theta)
-    Rp = np.empty((K + 1, 3, 3))  # R_k, k = 0..K
-    Rp[0] = np.eye(3)
-    Rp[1:] = _prefix_products(dR_k)
-    Rk = Rp[:-1]
+        theta = theta + _cross(w_start, w_hat) * (dt * dt / 12.0)[:, None]
+    # Matrices per interval are kept "column-first", X[j, i, k] = (M_k)_ij, (3, 3, K): the
+    # products below are then sums of rows (K,) and one matrix product per column j.
+    Jt = so3_right_jacobian(theta).transpose(2, 1, 0)  # J_r(θ_k)
+    Rt = _rotation_prefix(theta)  # R_k, k = 0..K, (3, 3, K + 1)
+    Rkt = Rt[:, :, :-1]
+    RK = Rt[:, :, -1].T
     dt2 = dt * dt
-    wxa = np.cross(w_bar, a_bar)
+    wxa = _cross(w_bar, a_bar)
     c = (a_bar * dt[:, None] + 0.5 * dt2[:, None] * wxa
-         + (dt2 * dt / 6.0)[:, None] * np.cross(w_bar, wxa))  # (K, 3)
+         + (dt2 * dt / 6.0)[:, None] * _cross(w_bar, wxa))  # (K, 3)
     if kind == "point":  # sculling: rate and force varying linearly over the interval
-        c = c + (dt2 / 12.0)[:, None] * (np.cross(w_bar, a_hat - a_start)
-                                         - np.cross(w_hat - w_start, a_bar))
-    Rc = _matvec(Rk, c)
+        c = c + (dt2 / 12.0)[:, None] * (_cross(w_bar, a_hat - a_start)
+                                         - _cross(w_hat - w_start, a_bar))
+    Rc = _matvec(Rkt, c)
     # Position within the interval: ∫∫ of the same expansion, ½ ā dt² + ⅙ dt³ ω̄ × ā
     # (− dt² Δa/12 for samples varying linearly).
     s_in = 0.5 * dt2[:, None] * a_bar + (dt2 * dt / 6.0)[:, None] * wxa
     if kind == "point":
         s_in = s_in - (dt2 / 12.0)[:, None] * (a_hat - a_start)
-    Rs = _matvec(Rk, s_in)
+    Rs = _matvec(Rkt, s_in)
     V = np.vstack([np.zeros(3), np.cumsum(Rc, axis=0)])  # V_k, k = 0..K
     dpos = V[:-1] * dt[:, None] + Rs
     P = np.vstack([np.zeros(3), np.cumsum(dpos, axis=0)])
@@ -221,57 +214,151 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     T = float(tau[-1])
     dv, dp = V[-1], P[-1]
     mid = tau[:-1] + 0.5 * dt
-    dm = np.sum(mid[:, None] * Rc, axis=0)
-    dn = np.sum(((T - mid) * mid)[:, None] * Rc, axis=0)
+    dm = mid @ Rc
+    dn = ((T - mid) * mid) @ Rc
 
     # Maps of the interval noises to the end (module docstring): B_k = [[Bθg, 0], [Bvg, Bva],
-    # [Bpg, Bpa]].
-    Gam = Rp[1:] @ Jr  # (K, 3, 3)
-    RK = Rp[-1]
-    B_tg = RK.T @ Gam  # R_Kᵀ Γ_k
-    B_vg = -skew(dv - V[1:]) @ Gam
+    # [Bpg, Bpa]], column-first. Γ_k = R_{k+1} J_r: Γ[l, i] = Σ_j R_{k+1}[j, i] J[l, j].
+    Gt = np.einsum("jik,ljk->lik", Rt[:, :, 1:], Jt)
+    B_tg = np.matmul(RK.T, Gt)  # R_Kᵀ Γ_k
+    B_vg = -_skew_times(dv - V[1:], Gt)
     lever = dp - P[1:] - V[1:] * (T - tau[1:])[:, None]
-    B_pg = -skew(lever) @ Gam
-    B_va = Rk
-    B_pa = (T - tau[1:] + 0.5 * dt)[:, None, None] * Rk
-
+    B_pg = -_skew_times(lever, Gt)
+    wpa = T - tau[1:] + 0.5 * dt  # B_pa = wpa_k R_k
+    B_va = Rkt
+    # Σ_k B_k diag(N dt_k) B_kᵀ: per column j one product of (rows, K) by (K, rows).
     gpsd = np.broadcast_to(np.asarray(gyro_psd, float), (3,))
     apsd = np.broadcast_to(np.asarray(accel_psd, float), (3,))
-    Bg = np.concatenate([B_tg, B_vg, B_pg], axis=1)  # (K, 9, 3)
-    Ba = np.concatenate([np.zeros((K, 3, 3)), B_va, B_pa], axis=1)
-    Mg = (Bg * np.sqrt(dt[:, None] * gpsd)[:, None, :]).transpose(1, 0, 2).reshape(9, -1)
-    Ma = (Ba * np.sqrt(dt[:, None] * apsd)[:, None, :]).transpose(1, 0, 2).reshape(9, -1)
-    cov = Mg @ Mg.T + Ma @ Ma.T
+    Bg = np.concatenate([B_tg, B_vg, B_pg], axis=1)  # (3, 9, K)
+    Ba = np.concatenate([B_va, wpa * B_va], axis=1)  # (3, 6, K), the rows (v, p)
+    cov = np.matmul(Bg * (gpsd[:, None] * dt)[:, None, :], Bg.transpose(0, 2, 1)).sum(axis=0)
+    cov[3:, 3:] += np.matmul(Ba * (apsd[:, None] * dt)[:, None, :],
+                             Ba.transpose(0, 2, 1)).sum(axis=0)
     cov = 0.5 * (cov + cov.T)
 
     # Jacobians: w_g,k = −D_k dt_k δg, w_a,k = −E_k dt_k δa, and the sculling term
     # ½ dt² ω̄ × ā of c_k: ∂c/∂g = ½ dt² [ā×] D, ∂c/∂a = −½ dt² [ω̄×] E (besides −dt E).
-    Dd = D * dt[:, None, None]
-    Ed = E * dt[:, None, None]
-    sc_g = 0.5 * dt2[:, None, None] * (skew(a_bar) @ D)
-    sc_a = -0.5 * dt2[:, None, None] * (skew(w_bar) @ E)
-    J_R_g = -np.sum(B_tg @ Dd, axis=0)
-    J_v_g = -np.sum(B_vg @ Dd, axis=0) + np.sum(B_va @ sc_g, axis=0)
-    J_p_g = -np.sum(B_pg @ Dd, axis=0) + np.sum(B_pa @ sc_g, axis=0)
-    J_v_a = -np.sum(B_va @ Ed, axis=0) + np.sum(B_va @ sc_a, axis=0)
-    J_p_a = -np.sum(B_pa @ Ed, axis=0) + np.sum(B_pa @ sc_a, axis=0)
+    # D = [diag(kg), diag(d_s)] and E = [diag(ka), diag(e_s)], so M D = [M kg, M d_s] scales
+    # M's columns and Σ_k M_k D_k needs no products of matrices; M [ā×] = (rows of M) × ā.
+    g_b, g_s = kg * dt[:, None], d_s * dt[:, None]  # D dt's two diagonals, (K, 3)
+    a_b, a_s = ka * dt[:, None], e_s * dt[:, None]
+    h2 = 0.5 * dt2[:, None]
+    sg_b, sg_s = h2 * kg, h2 * d_s  # ½ dt² D
+    sa_b, sa_s = h2 * ka, h2 * e_s  # ½ dt² E
+    wp = wpa[:, None]
+    # Σ_k M_k diag(d_k) for every (M, d) pair below in one product: rows of the stacked M
+    # (θg, vg, pg, va, va[ā×], va[ω̄×]) against the columns d (3, K, 14).
+    M = np.concatenate([Bg, B_va, _rows_cross(B_va, a_bar), _rows_cross(B_va, w_bar)],
+                       axis=1)  # (3, 18, K)
+    d = np.stack([x.T for x in (g_b, g_s, sg_b, sg_s, wp * sg_b, wp * sg_s, a_b, a_s,
+                                wp * a_b, wp * a_s, sa_b, sa_s, wp * sa_b, wp * sa_s)],
+                 axis=-1)  # (3, K, 14)
+    S = np.matmul(M, d)  # (3, 18, 14): [j, row, col]
+
+    def blk(rows: slice, c1: int) -> Array:  # Σ_k M_k [diag(d_c1), diag(d_c1+1)] (3, 6)
+        return np.concatenate([S[:, rows, c1].T, S[:, rows, c1 + 1].T], axis=1)
+
+    th, vg, pg, va, vA, vW = (slice(3 * i, 3 * i + 3) for i in range(6))
+    J_R_g = -blk(th, 0)
+    J_v_g = -blk(vg, 0) + blk(vA, 2)
+    J_p_g = -blk(pg, 0) + blk(vA, 4)
+    J_v_a = -blk(va, 6) - blk(vW, 10)
+    J_p_a = -blk(va, 8) - blk(vW, 12)
     return Increments(T, RK, dv, dp, dm, dn, J_R_g, J_v_g, J_v_a, J_p_g, J_p_a, cov, lin_g, lin_a,
                       K)
 
 
-def _matvec(M: Array, v: Array) -> Array:
-    """M_k v_k for ``(K, 3, 3)`` and ``(K, 3)``."""
-    return (M @ v[:, :, None])[:, :, 0]
+def _cross(a: Array, b: Array) -> Array:
+    """a × b along the last axis (broadcast), written out per component."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
 
 
-def _prefix_products(M: Array) -> Array:
-    """P_k = M_0 M_1 … M_k for ``(K, 3, 3)`` (an inclusive scan in log₂ K batched steps)."""
-    P = M.copy()
+def _skew_times(v: Array, M: Array) -> Array:
+    """[v_k×] M_k for v (K, 3) and M column-first (3, 3, K): each column crossed with v."""
+    v0, v1, v2 = v[:, 0], v[:, 1], v[:, 2]
+    m0, m1, m2 = M[:, 0], M[:, 1], M[:, 2]  # (3 columns, K)
+    out = np.empty_like(M)
+    out[:, 0] = v1 * m2 - v2 * m1
+    out[:, 1] = v2 * m0 - v0 * m2
+    out[:, 2] = v0 * m1 - v1 * m0
+    return out
+
+
+def _rows_cross(M: Array, a: Array) -> Array:
+    """M_k [a_k×] for M column-first (3, 3, K), a (K, 3): each row of M_k crossed with a_k."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    out = np.empty_like(M)
+    out[0] = M[1] * a2 - M[2] * a1
+    out[1] = M[2] * a0 - M[0] * a2
+    out[2] = M[0] * a1 - M[1] * a0
+    return out
+
+
+def _rotation_prefix(theta: Array) -> Array:
+    """R_k = Exp(θ_0) Exp(θ_1) … Exp(θ_{k−1}), k = 0..K, column-first (3, 3, K + 1): the
+    prefix products taken on quaternions (an inclusive scan in log₂ K elementwise steps),
+    then as matrices."""
+    q = np.empty((theta.shape[0] + 1, 4))
+    q[0] = (1.0, 0.0, 0.0, 0.0)
+    q[1:] = _prefix_quat(_quat_exp(theta))
+    return _quat_dcm(q)
+
+
+def _quat_exp(theta: Array) -> Array:
+    """Unit quaternions of the rotation vectors θ (K, 3): [cos(θ/2), sin(θ/2) θ̂]."""
+    th2 = np.sum(theta * theta, axis=-1)
+    th = np.sqrt(th2)
+    small = th2 < 1e-12
+    ths = np.where(small, 1.0, th)
+    k = np.where(small, 0.5 - th2 / 48.0, np.sin(0.5 * ths) / ths)
+    out = np.empty((theta.shape[0], 4))
+    out[:, 0] = np.where(small, 1.0 - th2 / 8.0, np.cos(0.5 * ths))
+    out[:, 1:] = k[:, None] * theta
+    return out
+
+
+def _prefix_quat(q: Array) -> Array:
+    """p_k = q_0 ⊗ q_1 ⊗ … ⊗ q_k for ``(K, 4)``, component-wise Hamilton products."""
+    p = np.ascontiguousarray(q.T)  # (4, K)
     d = 1
-    while d < P.shape[0]:
-        P[d:] = P[:-d] @ P[d:]
+    n = p.shape[1]
+    while d < n:
+        a0, a1, a2, a3 = p[:, :-d]
+        b0, b1, b2, b3 = p[:, d:]
+        p = np.concatenate([p[:, :d], np.stack([
+            a0*b0 - a1*b1 - a2*b2 - a3*b3,
+            a0*b1 + a1*b0 + a2*b3 - a3*b2,
+            a0*b2 - a1*b3 + a2*b0 + a3*b1,
+            a0*b3 + a1*b2 - a2*b1 + a3*b0])], axis=1)
         d *= 2
-    return P
+    return (p / np.sqrt(np.sum(p * p, axis=0))).T
+
+
+def _quat_dcm(q: Array) -> Array:
+    """C(q) for unit quaternions q (K, 4), column-first: out[j, i, k] = C(q_k)_ij."""
+    q0, q1, q2, q3 = q.T
+    out = np.empty((3, 3, q.shape[0]))
+    out[0, 0] = q0*q0 + q1*q1 - q2*q2 - q3*q3
+    out[1, 0] = 2.0 * (q1*q2 - q0*q3)
+    out[2, 0] = 2.0 * (q1*q3 + q0*q2)
+    out[0, 1] = 2.0 * (q1*q2 + q0*q3)
+    out[1, 1] = q0*q0 - q1*q1 + q2*q2 - q3*q3
+    out[2, 1] = 2.0 * (q2*q3 - q0*q1)
+    out[0, 2] = 2.0 * (q1*q3 - q0*q2)
+    out[1, 2] = 2.0 * (q2*q3 + q0*q1)
+    out[2, 2] = q0*q0 - q1*q1 - q2*q2 + q3*q3
+    return out
+
+
+def _matvec(M: Array, v: Array) -> Array:
+    """M_k v_k for M column-first (3, 3, K) and v (K, 3): (K, 3)."""
+    return (M[0] * v[:, 0] + M[1] * v[:, 1] + M[2] * v[:, 2]).T
 
 
 def psd_from_sample_sd(sd: float | Array, rate_hz: float) -> Array:
