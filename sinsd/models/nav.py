@@ -39,6 +39,7 @@ from sinsd import quat
 from sinsd.earth import earth_rate_ned, normal_gravity, normal_gravity_dh
 from sinsd.models.preintegration import (
     Increments,
+    cross,
     preintegrate,
     psd_from_sample_sd,
     skew,
@@ -272,10 +273,10 @@ class NavModel:
         Rdm = R_i @ inc.dm
         v_i = x[..., V]
         out = np.empty_like(x)
-        out[..., V] = (v_i + Rdv - np.cross(w, Rdm) + g * T
-                       - 2.0 * np.cross(w, v_i * T + Rdp + 0.5 * g * T * T))
-        out[..., P] = (x[..., P] + v_i * T + 0.5 * g * T * T + Rdp - np.cross(w, R_i @ inc.dn)
-                       - np.cross(w, v_i + (Rdv + g * T) / 3.0) * T * T)
+        out[..., V] = (v_i + Rdv - cross(w, Rdm) + g * T
+                       - 2.0 * cross(w, v_i * T + Rdp + 0.5 * g * T * T))
+        out[..., P] = (x[..., P] + v_i * T + 0.5 * g * T * T + Rdp - cross(w, R_i @ inc.dn)
+                       - cross(w, v_i + (Rdv + g * T) / 3.0) * T * T)
         q_dR = _dcm_to_quat(inc.dR)
         q_e = quat.from_rotvec(-w * T)
         q_j = quat.multiply(q_e, quat.multiply(q_i, quat.multiply(q_dR, quat.from_rotvec(phi_g))))

@@ -64,10 +64,13 @@ SAMPLE_KINDS = ("point", "mean")
 
 def skew(v: Array) -> Array:
     """[v×] for ``(..., 3)`` → ``(..., 3, 3)``."""
+    v = np.asarray(v, dtype=float)
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    o = np.zeros_like(x)
-    return np.stack([np.stack([o, -z, y], -1), np.stack([z, o, -x], -1),
-                     np.stack([-y, x, o], -1)], -2)
+    out = np.zeros((*v.shape[:-1], 3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -z, y
+    out[..., 1, 0], out[..., 1, 2] = z, -x
+    out[..., 2, 0], out[..., 2, 1] = -y, x
+    return out
 
 
 def so3_exp(phi: Array) -> Array:
@@ -186,7 +189,7 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
 
     theta = w_bar * dt[:, None]
     if kind == "point":  # coning: the rotation of a rate varying linearly over the interval
-        theta = theta + _cross(w_start, w_hat) * (dt * dt / 12.0)[:, None]
+        theta = theta + cross(w_start, w_hat) * (dt * dt / 12.0)[:, None]
     # Matrices per interval are kept "column-first", X[j, i, k] = (M_k)_ij, (3, 3, K): the
     # products below are then sums of rows (K,) and one matrix product per column j.
     Jt = so3_right_jacobian(theta).transpose(2, 1, 0)  # J_r(θ_k)
@@ -194,12 +197,12 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     Rkt = Rt[:, :, :-1]
     RK = Rt[:, :, -1].T
     dt2 = dt * dt
-    wxa = _cross(w_bar, a_bar)
+    wxa = cross(w_bar, a_bar)
     c = (a_bar * dt[:, None] + 0.5 * dt2[:, None] * wxa
-         + (dt2 * dt / 6.0)[:, None] * _cross(w_bar, wxa))  # (K, 3)
+         + (dt2 * dt / 6.0)[:, None] * cross(w_bar, wxa))  # (K, 3)
     if kind == "point":  # sculling: rate and force varying linearly over the interval
-        c = c + (dt2 / 12.0)[:, None] * (_cross(w_bar, a_hat - a_start)
-                                         - _cross(w_hat - w_start, a_bar))
+        c = c + (dt2 / 12.0)[:, None] * (cross(w_bar, a_hat - a_start)
+                                         - cross(w_hat - w_start, a_bar))
     Rc = _matvec(Rkt, c)
     # Position within the interval: ∫∫ of the same expansion, ½ ā dt² + ⅙ dt³ ω̄ × ā
     # (− dt² Δa/12 for samples varying linearly).
@@ -248,7 +251,7 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     wp = wpa[:, None]
     # Σ_k M_k diag(d_k) for every (M, d) pair below in one product: rows of the stacked M
     # (θg, vg, pg, va, va[ā×], va[ω̄×]) against the columns d (3, K, 14).
-    M = np.concatenate([Bg, B_va, _rows_cross(B_va, a_bar), _rows_cross(B_va, w_bar)],
+    M = np.concatenate([Bg, B_va, _rowscross(B_va, a_bar), _rowscross(B_va, w_bar)],
                        axis=1)  # (3, 18, K)
     d = np.stack([x.T for x in (g_b, g_s, sg_b, sg_s, wp * sg_b, wp * sg_s, a_b, a_s,
                                 wp * a_b, wp * a_s, sa_b, sa_s, wp * sa_b, wp * sa_s)],
@@ -268,8 +271,9 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
                       K)
 
 
-def _cross(a: Array, b: Array) -> Array:
+def cross(a: Array, b: Array) -> Array:
     """a × b along the last axis (broadcast), written out per component."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
@@ -290,7 +294,7 @@ def _skew_times(v: Array, M: Array) -> Array:
     return out
 
 
-def _rows_cross(M: Array, a: Array) -> Array:
+def _rowscross(M: Array, a: Array) -> Array:
     """M_k [a_k×] for M column-first (3, 3, K), a (K, 3): each row of M_k crossed with a_k."""
     a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
     out = np.empty_like(M)
@@ -371,5 +375,5 @@ def sample_sd_from_psd(psd: float | Array, rate_hz: float) -> Array:
     return np.sqrt(np.asarray(psd, float) * float(rate_hz))
 
 
-__all__ = ["SAMPLE_KINDS", "Increments", "preintegrate", "psd_from_sample_sd",
+__all__ = ["SAMPLE_KINDS", "Increments", "cross", "preintegrate", "psd_from_sample_sd",
            "sample_sd_from_psd", "skew", "so3_exp", "so3_log", "so3_right_jacobian"]
