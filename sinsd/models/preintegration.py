@@ -192,7 +192,7 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
         theta = theta + cross(w_start, w_hat) * (dt * dt / 12.0)[:, None]
     # Matrices per interval are kept "column-first", X[j, i, k] = (M_k)_ij, (3, 3, K): the
     # products below are then sums of rows (K,) and one matrix product per column j.
-    Jt = so3_right_jacobian(theta).transpose(2, 1, 0)  # J_r(θ_k)
+    Jt = _right_jacobian_t(theta)  # J_r(θ_k)
     Rt = _rotation_prefix(theta)  # R_k, k = 0..K, (3, 3, K + 1)
     Rkt = Rt[:, :, :-1]
     RK = Rt[:, :, -1].T
@@ -243,20 +243,29 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     # ½ dt² ω̄ × ā of c_k: ∂c/∂g = ½ dt² [ā×] D, ∂c/∂a = −½ dt² [ω̄×] E (besides −dt E).
     # D = [diag(kg), diag(d_s)] and E = [diag(ka), diag(e_s)], so M D = [M kg, M d_s] scales
     # M's columns and Σ_k M_k D_k needs no products of matrices; M [ā×] = (rows of M) × ā.
-    g_b, g_s = kg * dt[:, None], d_s * dt[:, None]  # D dt's two diagonals, (K, 3)
-    a_b, a_s = ka * dt[:, None], e_s * dt[:, None]
-    h2 = 0.5 * dt2[:, None]
-    sg_b, sg_s = h2 * kg, h2 * d_s  # ½ dt² D
-    sa_b, sa_s = h2 * ka, h2 * e_s  # ½ dt² E
-    wp = wpa[:, None]
     # Σ_k M_k diag(d_k) for every (M, d) pair below in one product: rows of the stacked M
-    # (θg, vg, pg, va, va[ā×], va[ω̄×]) against the columns d (3, K, 14).
-    M = np.concatenate([Bg, B_va, _rowscross(B_va, a_bar), _rowscross(B_va, w_bar)],
-                       axis=1)  # (3, 18, K)
-    d = np.stack([x.T for x in (g_b, g_s, sg_b, sg_s, wp * sg_b, wp * sg_s, a_b, a_s,
-                                wp * a_b, wp * a_s, sa_b, sa_s, wp * sa_b, wp * sa_s)],
-                 axis=-1)  # (3, K, 14)
-    S = np.matmul(M, d)  # (3, 18, 14): [j, row, col]
+    # (θg, vg, pg, va, va[ā×], va[ω̄×]) against the columns d (3, 14, K): D dt, ½ dt² D,
+    # wpa ½ dt² D, E dt, wpa E dt, ½ dt² E, wpa ½ dt² E, each as its two diagonals.
+    M = np.empty((3, 18, K))
+    M[:, 0:9] = Bg
+    M[:, 9:12] = B_va
+    _rows_cross(B_va, a_bar, out=M[:, 12:15])
+    _rows_cross(B_va, w_bar, out=M[:, 15:18])
+    h2 = 0.5 * dt2
+    d = np.empty((3, 14, K))
+    dsT, esT = d_s.T, e_s.T  # (3, K)
+    d[:, 0] = kg[:, None] * dt
+    d[:, 1] = dsT * dt
+    d[:, 2] = kg[:, None] * h2
+    d[:, 3] = dsT * h2
+    d[:, 4:6] = d[:, 2:4] * wpa
+    d[:, 6] = ka[:, None] * dt
+    d[:, 7] = esT * dt
+    d[:, 8:10] = d[:, 6:8] * wpa
+    d[:, 10] = ka[:, None] * h2
+    d[:, 11] = esT * h2
+    d[:, 12:14] = d[:, 10:12] * wpa
+    S = np.matmul(M, d.transpose(0, 2, 1))  # (3, 18, 14): [j, row, col]
 
     def blk(rows: slice, c1: int) -> Array:  # Σ_k M_k [diag(d_c1), diag(d_c1+1)] (3, 6)
         return np.concatenate([S[:, rows, c1].T, S[:, rows, c1 + 1].T], axis=1)
@@ -294,13 +303,42 @@ def _skew_times(v: Array, M: Array) -> Array:
     return out
 
 
-def _rowscross(M: Array, a: Array) -> Array:
-    """M_k [a_k×] for M column-first (3, 3, K), a (K, 3): each row of M_k crossed with a_k."""
+def _rows_cross(M: Array, a: Array, out: Array | None = None) -> Array:
+    """M_k [a_k×] for M column-first (3, 3, K), a (K, 3): each row of M_k crossed with a_k
+    (into ``out`` if given)."""
     a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
-    out = np.empty_like(M)
+    out = np.empty_like(M) if out is None else out
     out[0] = M[1] * a2 - M[2] * a1
     out[1] = M[2] * a0 - M[0] * a2
     out[2] = M[0] * a1 - M[1] * a0
+    return out
+
+
+def _right_jacobian_t(phi: Array) -> Array:
+    """J_r(φ_k) = I − a [φ×] + b [φ×]² (as :func:`so3_right_jacobian`) column-first,
+    out[j, i, k] = J_r(φ_k)_ij, with [φ×]² = φφᵀ − |φ|² I written out."""
+    th2 = np.sum(phi * phi, axis=-1)
+    th = np.sqrt(th2)
+    small = th2 < 1e-10
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / np.where(small, 1.0, th2))
+    b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - np.sin(ths)) / (ths ** 3))
+    x, y, z = phi[:, 0], phi[:, 1], phi[:, 2]
+    ax, ay, az = a * x, a * y, a * z
+    bx, by = b * x, b * y
+    diag = 1.0 - b * th2
+    out = np.empty((3, 3, phi.shape[0]))
+    out[0, 0] = diag + bx * x
+    out[1, 1] = diag + by * y
+    out[2, 2] = diag + b * z * z
+    bxy, bxz, byz = bx * y, bx * z, by * z
+    # (i, j) entry at out[j, i]: −a[φ×]_ij + b φ_i φ_j
+    out[1, 0] = az + bxy  # (0, 1): −a(−z)
+    out[2, 0] = -ay + bxz  # (0, 2): −a(y)
+    out[0, 1] = -az + bxy  # (1, 0): −a(z)
+    out[2, 1] = ax + byz  # (1, 2): −a(−x)
+    out[0, 2] = ay + bxz  # (2, 0): −a(−y)
+    out[1, 2] = -ax + byz  # (2, 1): −a(x)
     return out
 
 
@@ -330,16 +368,19 @@ def _quat_exp(theta: Array) -> Array:
 def _prefix_quat(q: Array) -> Array:
     """p_k = q_0 ⊗ q_1 ⊗ … ⊗ q_k for ``(K, 4)``, component-wise Hamilton products."""
     p = np.ascontiguousarray(q.T)  # (4, K)
-    d = 1
     n = p.shape[1]
+    new = np.empty_like(p)
+    d = 1
     while d < n:
         a0, a1, a2, a3 = p[:, :-d]
         b0, b1, b2, b3 = p[:, d:]
-        p = np.concatenate([p[:, :d], np.stack([
-            a0*b0 - a1*b1 - a2*b2 - a3*b3,
-            a0*b1 + a1*b0 + a2*b3 - a3*b2,
-            a0*b2 - a1*b3 + a2*b0 + a3*b1,
-            a0*b3 + a1*b2 - a2*b1 + a3*b0])], axis=1)
+        new[:, :d] = p[:, :d]
+        o0, o1, o2, o3 = new[:, d:]
+        np.subtract(a0*b0 - a1*b1 - a2*b2, a3*b3, out=o0)
+        np.subtract(a0*b1 + a1*b0 + a2*b3, a3*b2, out=o1)
+        np.add(a0*b2 - a1*b3 + a2*b0, a3*b1, out=o2)
+        np.add(a0*b3 + a1*b2 - a2*b1, a3*b0, out=o3)
+        p, new = new, p
         d *= 2
     return (p / np.sqrt(np.sum(p * p, axis=0))).T
 
