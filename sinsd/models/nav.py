@@ -39,7 +39,6 @@ from sinsd import quat
 from sinsd.earth import earth_rate_ned, normal_gravity, normal_gravity_dh
 from sinsd.models.preintegration import (
     Increments,
-    cross,
     preintegrate,
     psd_from_sample_sd,
     skew,
@@ -141,7 +140,7 @@ class NavModel:
     dim = N_TANGENT
     n_obs = 0
 
-    __slots__ = ("_c1", "_gm_mean", "_gm_sd", "_gm_tau", "_psd", "_w_ie", "params")
+    __slots__ = ("_c1", "_consts", "_gm_mean", "_gm_sd", "_gm_tau", "_psd", "_w_ie", "params")
 
     def __init__(self, params: NavParams | None = None) -> None:
         self.params = params or NavParams()
@@ -156,6 +155,7 @@ class NavModel:
         self._psd = (psd_from_sample_sd(vec3(s.gyro_noise_sd), self.params.sample_rate_hz),
                      psd_from_sample_sd(vec3(s.accel_noise_sd), self.params.sample_rate_hz))
         self._c1 = -float(normal_gravity_dh(self.params.lat0_rad, self.params.h0_m))
+        self._consts: tuple[Increments, dict] | None = None
 
     # ------------------------------------------------------------------ manifold
     @staticmethod
@@ -256,32 +256,49 @@ class NavModel:
         inc = self.increments(epoch, self._lin_point(x))
         return self._propagate(x, inc)[0]
 
+    def _epoch_constants(self, inc: Increments) -> dict:
+        """What the propagation of every state over the epoch of ``inc`` shares (memoised for
+        the last increments): the stacked sensor-error Jacobians, the quaternions of ΔR and
+        of Exp(−ω_ie T), [ω_ie×]ᵀ and the Gauss–Markov decay φ."""
+        if self._consts is not None and self._consts[0] is inc:
+            return self._consts[1]
+        T = inc.dt
+        c = {"Jg": np.concatenate([inc.J_R_g, inc.J_v_g, inc.J_p_g]).T,  # (6, 9)
+             "Ja": np.concatenate([inc.J_v_a, inc.J_p_a]).T,  # (6, 6)
+             "q_dR": _dcm_to_quat(inc.dR), "q_e": quat.from_rotvec(-self._w_ie * T),
+             "Wt": skew(self._w_ie).T, "mn": np.stack([inc.dm, inc.dn], axis=-1),
+             "phi": np.exp(-abs(T) / self._gm_tau)}
+        self._consts = (inc, c)
+        return c
+
     def _propagate(self, x: Array, inc: Increments) -> tuple[Array, dict]:
         T = inc.dt
+        c = self._epoch_constants(inc)
         dg, da = self._corrections(inc, x)
-        phi_g = dg @ inc.J_R_g.T  # (…, 3)
-        dv = inc.dv + dg @ inc.J_v_g.T + da @ inc.J_v_a.T
-        dp = inc.dp + dg @ inc.J_p_g.T + da @ inc.J_p_a.T
+        cg = dg @ c["Jg"]  # (…, 9): J^R_g δg, J^v_g δg, J^p_g δg
+        ca = da @ c["Ja"]  # (…, 6): J^v_a δa, J^p_a δa
+        phi_g = cg[..., 0:3]
+        dv = inc.dv + cg[..., 3:6] + ca[..., 0:3]
+        dp = inc.dp + cg[..., 6:9] + ca[..., 3:6]
         q_i = x[..., Q]
         R_i = quat.dcm(q_i)
-        w = self._w_ie
         gam = self.gravity(x[..., 2])
         g = np.zeros((*x.shape[:-1], 3))
         g[..., 2] = gam
-        Rdv = np.einsum("...ij,...j->...i", R_i, dv)
-        Rdp = np.einsum("...ij,...j->...i", R_i, dp)
-        Rdm = R_i @ inc.dm
+        Rd = R_i @ np.stack([dv, dp], axis=-1)  # (…, 3, 2)
+        Rdv, Rdp = Rd[..., 0], Rd[..., 1]
+        Rmn = R_i @ c["mn"]  # R_i Δm, R_i Δn
         v_i = x[..., V]
+        Wt = c["Wt"]  # ω_ie × a = a [ω_ie×]ᵀ
         out = np.empty_like(x)
-        out[..., V] = (v_i + Rdv - cross(w, Rdm) + g * T
-                       - 2.0 * cross(w, v_i * T + Rdp + 0.5 * g * T * T))
-        out[..., P] = (x[..., P] + v_i * T + 0.5 * g * T * T + Rdp - cross(w, R_i @ inc.dn)
-                       - cross(w, v_i + (Rdv + g * T) / 3.0) * T * T)
-        q_dR = _dcm_to_quat(inc.dR)
-        q_e = quat.from_rotvec(-w * T)
-        q_j = quat.multiply(q_e, quat.multiply(q_i, quat.multiply(q_dR, quat.from_rotvec(phi_g))))
+        out[..., V] = (v_i + Rdv + g * T
+                       - (Rmn[..., 0] + 2.0 * (v_i * T + Rdp + 0.5 * g * T * T)) @ Wt)
+        out[..., P] = (x[..., P] + v_i * T + 0.5 * g * T * T + Rdp
+                       - (Rmn[..., 1] + (v_i + (Rdv + g * T) / 3.0) * (T * T)) @ Wt)
+        q_j = quat.multiply(c["q_e"], quat.multiply(q_i, quat.multiply(
+            c["q_dR"], quat.from_rotvec(phi_g))))
         out[..., Q] = q_j / np.linalg.norm(q_j, axis=-1, keepdims=True)
-        phi = np.exp(-abs(T) / self._gm_tau)
+        phi = c["phi"]
         out[..., ERR] = self._gm_mean + phi * (x[..., ERR] - self._gm_mean)
         return out, {"R_i": R_i, "dv": dv, "dp": dp, "phi_g": phi_g, "phi": phi, "gam": gam}
 
