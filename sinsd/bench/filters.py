@@ -9,8 +9,9 @@ machine).
 ``nav``: the navigation model on 1-s epochs of 819.2-SPS readings; it has no observation, so
 one step = predict, and the step time *includes* the epoch's pre-integration (each epoch
 arrives fresh, as in the daemon); the pre-integration alone is timed on a copy of each epoch
-and reported beside it (``preint``). With both models the nav/paper ratio of the medians of
-each filter, measured in the same run, is printed. ``--nav`` adds the nav model's own
+and reported beside it (``preint``). With both models the two runs' steps are interleaved
+(one step of each in turn, so both see the same machine load) and the nav/paper ratio of
+each filter's medians is printed. ``--nav`` adds the nav model's own
 benchmark (:func:`sinsd.bench.nav.bench_nav`).
 """
 
@@ -21,6 +22,7 @@ import json
 import os
 import platform
 import time
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -81,32 +83,60 @@ def time_filter(name: str, *, steps: int, particles: int | None, seed: int,
                 model: str = "paper") -> dict[str, float]:
     """Median, p99 and spread (IQR) of the step time in ms for one filter on ``model``
     (module docstring); for ``nav`` also ``preint_median_ms``/``preint_iqr_ms``."""
-    if model == "nav":
-        return _time_filter_nav(name, steps=steps, particles=particles, seed=seed)
-    if model != "paper":
-        raise SystemExit(f"sinsd bench: --model {model!r}; expected one of: "
-                         + ", ".join(MODELS))
+    return time_filters(name, steps=steps, particles=particles, seed=seed, models=(model,))[model]
+
+
+def time_filters(name: str, *, steps: int, particles: int | None, seed: int,
+                 models: tuple[str, ...]) -> dict[str, dict[str, float]]:
+    """:func:`time_filter` for each of ``models``, their steps interleaved (one step of each
+    model in turn), so the models see the same machine load and their ratio is fair."""
+    for m in models:
+        if m not in MODELS:
+            raise SystemExit(f"sinsd bench: --model {m!r}; expected one of: "
+                             + ", ".join(MODELS))
+    runners = {m: (_paper_steps if m == "paper" else _nav_steps)(
+        name, steps=steps, particles=particles, seed=seed) for m in models}
+    times: dict[str, list[tuple[float, float | None]]] = {m: [] for m in models}
+    for k in range(steps + WARMUP):
+        for m in models:
+            t = next(runners[m])
+            if k >= WARMUP:
+                times[m].append(t)
+    out: dict[str, dict[str, float]] = {}
+    for m, ts in times.items():
+        out[m] = _summary([t for t, _ in ts])
+        pre = [p for _, p in ts if p is not None]
+        if pre:
+            s = _summary(pre)
+            out[m]["preint_median_ms"], out[m]["preint_iqr_ms"] = s["median_ms"], s["iqr_ms"]
+    return out
+
+
+def _make(name: str, model: object, particles: int | None) -> object:
     from sinsd.filters import make_filter
+
+    try:
+        return make_filter(name, model, particles=particles)  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise SystemExit(f"sinsd bench: {exc}") from None
+
+
+def _paper_steps(name: str, *, steps: int, particles: int | None, seed: int
+                 ) -> Iterator[tuple[float, float | None]]:
+    """Yields (step ms, None) for each step of ``name`` on the paper model."""
     from sinsd.models.paper import SinsModel
     from sinsd.sim.scenario import make_run
 
-    model_ = SinsModel()
+    model = SinsModel()
     rng = np.random.default_rng(seed)
-    run = make_run(model_, "circle", rng, duration_s=float(steps + WARMUP))
-    try:
-        f = make_filter(name, model_, particles=particles)
-    except ValueError as exc:
-        raise SystemExit(f"sinsd bench: {exc}") from None
-    b = f.initialize(run.x0, run.P0, rng=rng)
-    b, _ = f.update(b, run.y[0], run.R, rng=rng)
-    times = []
+    run = make_run(model, "circle", rng, duration_s=float(steps + WARMUP + 1))
+    f = _make(name, model, particles)
+    b = f.initialize(run.x0, run.P0, rng=rng)  # type: ignore[attr-defined]
+    b, _ = f.update(b, run.y[0], run.R, rng=rng)  # type: ignore[attr-defined]
     for k in range(1, run.t.size):
         t0 = time.perf_counter()
-        b, _ = f.step(b, 1.0, run.y[k], run.R, rng=rng)
-        dt = time.perf_counter() - t0
-        if k > WARMUP:
-            times.append(dt * 1e3)
-    return _summary(times)
+        b, _ = f.step(b, 1.0, run.y[k], run.R, rng=rng)  # type: ignore[attr-defined]
+        yield (time.perf_counter() - t0) * 1e3, None
 
 
 def nav_workload(seconds: int, seed: int, rate_hz: float = NAV_RATE_HZ):
@@ -127,34 +157,26 @@ def nav_workload(seconds: int, seed: int, rate_hz: float = NAV_RATE_HZ):
     return model, x0, P0, epochs
 
 
-def _time_filter_nav(name: str, *, steps: int, particles: int | None, seed: int
-                     ) -> dict[str, float]:
-    from sinsd.filters import make_filter
+def _nav_steps(name: str, *, steps: int, particles: int | None, seed: int
+               ) -> Iterator[tuple[float, float | None]]:
+    """Yields (step ms including the epoch's pre-integration, pre-integration ms alone on a
+    copy of the epoch) for each step of ``name`` on the nav model."""
     from sinsd.models.nav import ImuEpoch
 
-    model, x0, P0, epochs = nav_workload(steps + WARMUP, seed)
+    model, x0, P0, epochs = nav_workload(steps + WARMUP + 1, seed)
     rng = np.random.default_rng(seed)
-    try:
-        f = make_filter(name, model, particles=particles)
-    except ValueError as exc:
-        raise SystemExit(f"sinsd bench: {exc}") from None
-    b = f.initialize(x0, P0, rng=rng)
+    f = _make(name, model, particles)
+    b = f.initialize(x0, P0, rng=rng)  # type: ignore[attr-defined]
     y0, R0 = np.zeros(0), np.zeros((0, 0))
-    times, pre = [], []
-    for k, u in enumerate(epochs):
+    for u in epochs:
         copy = ImuEpoch(u.t, u.gyro, u.accel, u.t0, u.gyro0, u.accel0)
+        x_lin = model._lin_point(f.mean_cov(b)[0])  # type: ignore[attr-defined]
         t0 = time.perf_counter()
-        model.increments(copy, model._lin_point(f.mean_cov(b)[0]))
+        model.increments(copy, x_lin)
         t1 = time.perf_counter()
-        b, _ = f.step(b, u.duration, y0, R0, u=u, rng=rng)
+        b, _ = f.step(b, u.duration, y0, R0, u=u, rng=rng)  # type: ignore[attr-defined]
         t2 = time.perf_counter()
-        if k >= WARMUP:
-            pre.append((t1 - t0) * 1e3)
-            times.append((t2 - t1) * 1e3)
-    out = _summary(times)
-    p = _summary(pre)
-    out["preint_median_ms"], out["preint_iqr_ms"] = p["median_ms"], p["iqr_ms"]
-    return out
+        yield (t2 - t1) * 1e3, (t1 - t0) * 1e3
 
 
 def run_daemon_benchmarks(args: argparse.Namespace) -> int:
@@ -213,9 +235,10 @@ def run(args: argparse.Namespace) -> int:
         runs = ([(f"{name}@{n}", n) for n in counts or [entry.default_particles]]
                 if entry.takes("particles") else [(name, None)])
         for key, n in runs:
-            for m in models:  # the models back to back, so a ratio compares like with like
-                results[m][key] = time_filter(name, steps=args.steps, particles=n,
-                                              seed=args.seed, model=m)
+            got = time_filters(name, steps=args.steps, particles=n, seed=args.seed,
+                               models=tuple(models))
+            for m in models:
+                results[m][key] = got[m]
     ratios = ({k: results["nav"][k]["median_ms"] / results["paper"][k]["median_ms"]
                for k in results["paper"]} if {"paper", "nav"} <= set(models) else {})
     nav = None
