@@ -366,23 +366,21 @@ def _quat_exp(theta: Array) -> Array:
 
 
 def _prefix_quat(q: Array) -> Array:
-    """p_k = q_0 ⊗ q_1 ⊗ … ⊗ q_k for ``(K, 4)``, component-wise Hamilton products."""
-    p = np.ascontiguousarray(q.T)  # (4, K)
-    n = p.shape[1]
-    new = np.empty_like(p)
+    """p_k = q_0 ⊗ q_1 ⊗ … ⊗ q_k for ``(K, 4)``: an inclusive scan of Hamilton products on
+    the Cayley–Dickson pair q = z₁ + z₂ j (z₁ = q₀ + q₁ i, z₂ = q₂ + q₃ i, complex), where
+    (z₁ + z₂ j)(w₁ + w₂ j) = (z₁ w₁ − z₂ w̄₂) + (z₁ w₂ + z₂ w̄₁) j."""
+    z1 = q[:, 0] + 1j * q[:, 1]
+    z2 = q[:, 2] + 1j * q[:, 3]
+    n = z1.size
     d = 1
     while d < n:
-        a0, a1, a2, a3 = p[:, :-d]
-        b0, b1, b2, b3 = p[:, d:]
-        new[:, :d] = p[:, :d]
-        o0, o1, o2, o3 = new[:, d:]
-        np.subtract(a0*b0 - a1*b1 - a2*b2, a3*b3, out=o0)
-        np.subtract(a0*b1 + a1*b0 + a2*b3, a3*b2, out=o1)
-        np.add(a0*b2 - a1*b3 + a2*b0, a3*b1, out=o2)
-        np.add(a0*b3 + a1*b2 - a2*b1, a3*b0, out=o3)
-        p, new = new, p
+        a1, a2, b1, b2 = z1[:-d], z2[:-d], z1[d:], z2[d:]
+        z1, z2 = (np.concatenate([z1[:d], a1 * b1 - a2 * b2.conj()]),
+                  np.concatenate([z2[:d], a1 * b2 + a2 * b1.conj()]))
         d *= 2
-    return (p / np.sqrt(np.sum(p * p, axis=0))).T
+    out = np.empty((n, 4))
+    out[:, 0], out[:, 1], out[:, 2], out[:, 3] = z1.real, z1.imag, z2.real, z2.imag
+    return out / np.sqrt(np.sum(out * out, axis=1))[:, None]
 
 
 def _quat_dcm(q: Array) -> Array:
