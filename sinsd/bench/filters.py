@@ -251,7 +251,8 @@ def run(args: argparse.Namespace) -> int:
         if "paper" in results:
             out["filters"] = {k: {"median_ms": r["median_ms"], "p99_ms": r["p99_ms"]}
                               for k, r in results["paper"].items()}
-        out["models"] = results
+        if models != ["paper"]:  # the paper-only output keeps its contract
+            out["models"] = results
         if ratios:
             out["ratio_nav_paper"] = ratios
         if nav is not None:
