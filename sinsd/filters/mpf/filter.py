@@ -27,6 +27,10 @@ observation (two predicts in a row) the particle part is drawn from the prior.
 over all n states in the model's order (before resampling); the mean's quaternion
 renormalised.
 
+The nav model (:class:`~sinsd.models.nav.NavModel`, a state on a manifold with the epoch's IMU
+samples as input ``u``) runs on its own engine, :mod:`sinsd.filters.mpf.nav`, with its own
+partition; everything below is the path of the other models.
+
 The general path takes F, G and H from the model's reference methods; a model type declared
 in :data:`~sinsd.filters.mpf.structure.STRUCTURES` runs predict and proposal on its own
 blocks instead. All particle arrays are batched on axis 0, (N, ·) and (N, k, k).
