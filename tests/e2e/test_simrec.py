@@ -18,7 +18,8 @@ scenario = "circle"
 seed = 11
 realtime = true
 """
-GNSS = '[gnss]\nsource = "config"\n'
+# A replay given a GNSS log fuses its fixes; these synthetic ones are trusted at once.
+GNSS = '[gnss]\nsource = "config"\ncheck_pass_s = 0.0\n'
 
 
 def test_simulated_bridge_is_recorded_and_replays_bit_for_bit(tmp_path):
@@ -97,5 +98,7 @@ def test_replay_of_split_links_initialises_from_the_gnss_log(tmp_path):
     a, b, plain = runs
     assert a == b  # deterministic, exact floats
     assert plain[0]["t"] < 0.5  # [gnss.config]: running from the first epoch
-    assert 1.5 <= a[0]["t"] <= 2.0  # waited for the first fix (5 Hz epochs)
+    # waited for the first fix: received at 1.5 s, measured gnss.delay_s (0.11 s) earlier,
+    # published at the end of the 5-Hz epoch that holds that time
+    assert 1.5 - 0.11 - 0.2 <= a[0]["t"] <= 2.0
     assert a[0]["P"][0] < plain[0]["P"][0]  # position σ from the fix's 1.5 m, not 3 m
