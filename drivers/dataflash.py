@@ -13,7 +13,14 @@ GNSS: ``GPS``/``GPS2`` (or ``I``): ``Lat``/``Lng`` deg, ``Alt`` m above MSL, ``S
 (MAVLink ``GPS_FIX_TYPE`` values), ``NSats``; velocity NED = (``Spd`` cos ``GCrs``, ``Spd``
 sin ``GCrs``, ``VZ``) m/s with ``GCrs`` in degrees and ``VZ`` positive down. 1-σ accuracies
 ``HAcc``/``VAcc`` m and ``SAcc`` m/s from the ``GPA`` record of the same instance and time when
-the log has one, else NaN.
+the log has one; a log without ``GPA`` records (ArduPilot before 3.4) gets the horizontal
+accuracy from the dilution of precision, ``h_acc = HDop × UERE_M`` (``UERE_M`` = 2 m, an
+assumed 1-σ user range error of a single-frequency receiver; the choice is logged), and NaN
+for the vertical and speed accuracies.
+
+Attitude (when asked for): ``ATT`` ``Roll``/``Pitch``/``Yaw`` deg (body FRD → NED, ZYX; the
+solution the vehicle flew on) as ``AttitudePrior``s with a 1-σ of
+``drivers.logformat.ATTITUDE_PRIOR_SD_RAD``.
 
 Every record counts once (``drivers.logformat.Gate``): the selected IMU and GNSS instances'
 records are accepted or rejected, every other record (``FMT``, ``PARM``, other instances, …)
@@ -29,9 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.logformat import Gate, in_time_order, pick_instance
+from drivers.logformat import Gate, in_time_order, pick_instance, quaternion_from_euler
 from drivers.samples import Counters, GnssFix, Item
 
+UERE_M = 2.0  # assumed 1-σ user range error (m) turning HDop into h_acc when GPA is absent
 _log = logging.getLogger(__name__)
 
 
@@ -90,18 +98,24 @@ def boot_time_s(m) -> float:
 
 
 def read_dataflash(path: str | Path, *, counters: Counters, imu_instance: int | None = None,
-                   gnss_instance: int | None = None) -> list[Item]:
+                   gnss_instance: int | None = None, attitude: bool = False,
+                   info: dict[str, str] | None = None) -> list[Item]:
     """``ImuSample``s and ``GnssFix``es of a DataFlash log, in boot-time order, counted into
-    ``counters``. ``imu_instance``/``gnss_instance`` choose an instance (default the lowest)."""
+    ``counters``. ``imu_instance``/``gnss_instance`` choose an instance (default the lowest);
+    ``attitude`` adds ``ATT`` as ``AttitudePrior``s. ``info`` receives the choices as text
+    (``imu``, ``gnss``, ``attitude``, ``time``, ``gnss_accuracy``)."""
     imu: dict[int, list] = {}
     gps: dict[int, list] = {}
     gpa: dict[tuple[int, float], tuple[float, float, float]] = {}
+    att: list = []
     other = 0
     for m in records(path, counters):
         if (i := instance(m, "IMU")) is not None:
             imu.setdefault(i, []).append(m)
         elif (i := instance(m, "GPS")) is not None:
             gps.setdefault(i, []).append(m)
+        elif attitude and m.get_type() == "ATT":
+            att.append(m)
         else:
             if (i := instance(m, "GPA")) is not None:
                 gpa[(i, boot_time_s(m))] = (m.HAcc, m.VAcc, m.SAcc)
@@ -122,12 +136,28 @@ def read_dataflash(path: str | Path, *, counters: Counters, imu_instance: int | 
                 _imu(gate, out, m)
         else:
             gate.ignore(len(rows))
+    hdop = not gpa
+    if gi is not None and hdop:
+        _log.info("%s: no GPA records: h_acc = HDop × %g m, vertical and speed accuracy "
+                  "unknown", path, UERE_M)
     for i, rows in gps.items():
         if i == gi:
             for m in rows:
-                _gnss(gate, out, m, gpa.get((i, boot_time_s(m))))
+                _gnss(gate, out, m, gpa.get((i, boot_time_s(m))), hdop=hdop)
         else:
             gate.ignore(len(rows))
+    if att:
+        e = np.radians([[m.Roll, m.Pitch, m.Yaw] for m in att])
+        for m, q in zip(att, quaternion_from_euler(e[:, 0], e[:, 1], e[:, 2]), strict=True):
+            gate.attitude(out, "ATT", boot_time_s(m), q)
+    if info is not None:
+        info.update(imu=f"{imu[ii][0].get_type()} instance {ii}",
+                    gnss="none" if gi is None else f"{gps[gi][0].get_type()} instance {gi}",
+                    attitude="ATT" if att else "none", time=f"{t_imu} since boot"
+                    + (" (GPS: T ms)" if gi is not None and "T" in gps[gi][0].fmt.colhash
+                       and "TimeUS" not in gps[gi][0].fmt.colhash else ""),
+                    gnss_accuracy=(f"HDop × {UERE_M:g} m (no GPA records)" if hdop
+                                   else "GPA HAcc/VAcc/SAcc"))
     return in_time_order(out)
 
 
@@ -141,10 +171,13 @@ def _imu(gate: Gate, out: list[Item], m) -> None:
              flags=frozenset({"alarm"}) if alarm else frozenset())
 
 
-def _gnss(gate: Gate, out: list[Item], m, acc: tuple[float, float, float] | None) -> None:
+def _gnss(gate: Gate, out: list[Item], m, acc: tuple[float, float, float] | None, *,
+          hdop: bool = False) -> None:
     c = math.radians(m.GCrs)
     vel = np.array([m.Spd * math.cos(c), m.Spd * math.sin(c), m.VZ], dtype=float)
     h, v, s = acc if acc is not None else (math.nan, math.nan, math.nan)
+    if hdop and "HDop" in m.fmt.colhash:
+        h = float(m.HDop) * UERE_M
     gate.fix(out, m.get_type(), GnssFix(
         boot_time_s(m), float(m.Lat), float(m.Lng), float(m.Alt), vel, float(h), float(v),
         float(s), int(m.Status), int(m.NSats)))

@@ -17,17 +17,24 @@ returns. See ``docs/logs.md``.
 
 from __future__ import annotations
 
+import bisect
+import functools
 import logging
 import math
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from drivers.samples import Counters, GnssFix, ImuSample, Item
+from drivers.samples import AttitudePrior, Counters, GnssFix, ImuSample, Item
 
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 DATAFLASH_MAGIC = b"\xa3\x95"
 AUTOPILOT_FORMATS = ("ulog", "dataflash")
+# 1-σ per axis given to the attitude priors read from a log's own attitude solution (the
+# records carry none); the same as the MAVLink decoder's for ATTITUDE_QUATERNION.
+ATTITUDE_PRIOR_SD_RAD = math.radians(2.0)
 _log = logging.getLogger(__name__)
 
 
@@ -120,6 +127,40 @@ class Gate:
         self.counters.inc("fixes")
         out.append(fix)
 
+    def attitude(self, out: list[Item], stream: str, t_s: float, q: np.ndarray,
+                 sigma_rad: float = ATTITUDE_PRIOR_SD_RAD) -> None:
+        """Append an ``AttitudePrior`` (quaternion body→NED, scalar first, normalised, sign
+        chosen so q0 ≥ 0) if its norm is in (0.5, 1.5) (else ``invalid``) and admitted."""
+        q = np.asarray(q, dtype=float)
+        n = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else math.nan
+        if not 0.5 < n < 1.5:
+            self.reject("invalid")
+            return
+        if self._admit(stream, t_s, q) is None:
+            return
+        self.counters.inc("attitudes")
+        q = q / n
+        out.append(AttitudePrior(t_s, -q if q[0] < 0 else q, sigma_rad))
+
+
+def quaternion_from_euler(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(N, 4) body→NED quaternions, scalar first, of roll, pitch, yaw (rad, ZYX):
+    q = q_z(yaw) ⊗ q_y(pitch) ⊗ q_x(roll)."""
+    cr, sr = np.cos(np.asarray(roll) / 2), np.sin(np.asarray(roll) / 2)
+    cp, sp = np.cos(np.asarray(pitch) / 2), np.sin(np.asarray(pitch) / 2)
+    cy, sy = np.cos(np.asarray(yaw) / 2), np.sin(np.asarray(yaw) / 2)
+    return np.stack([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy], axis=-1)
+
+
+def imu_rate_hz(items: list[Item]) -> float:
+    """The IMU's sample rate (Hz): 1 / the median interval between consecutive samples
+    (NaN with fewer than two)."""
+    t = np.array([it.t_s for it in items if isinstance(it, ImuSample)])
+    if len(t) < 2:
+        return math.nan
+    return float(1.0 / np.median(np.diff(t)))
+
 
 def in_time_order(items: list[Item]) -> list[Item]:
     """Items sorted by time (stable: equal times keep reading order)."""
@@ -144,48 +185,105 @@ def pick_instance(kind: str, path: str | Path, available: list[int],
 
 
 def read_autopilot_log(path: str | Path, *, counters: Counters,
-                       imu_instance: int | None = None) -> list[Item]:
-    """The IMU samples and GNSS fixes of a ULog or DataFlash log, in boot-time order."""
+                       imu_instance: int | None = None, attitude: bool = False,
+                       info: dict[str, str] | None = None) -> list[Item]:
+    """The IMU samples and GNSS fixes (and with ``attitude`` the attitude priors) of a ULog or
+    DataFlash log, in boot-time order. ``info`` receives the reader's choices (``format``,
+    ``imu``, ``gnss``, ``attitude``, ``time``, ``gnss_accuracy``) as text."""
     fmt = log_format(path)
+    if info is not None:
+        info["format"] = {"ulog": "PX4 ULog", "dataflash": "ArduPilot DataFlash"}.get(fmt, fmt)
     if fmt == "ulog":
         from drivers.ulog import read_ulog
 
-        return read_ulog(path, counters=counters, imu_instance=imu_instance)
+        return read_ulog(path, counters=counters, imu_instance=imu_instance, attitude=attitude,
+                         info=info)
     if fmt == "dataflash":
         from drivers.dataflash import read_dataflash
 
-        return read_dataflash(path, counters=counters, imu_instance=imu_instance)
+        return read_dataflash(path, counters=counters, imu_instance=imu_instance,
+                              attitude=attitude, info=info)
     raise ValueError(f"{path}: a {fmt} log, not one of {', '.join(AUTOPILOT_FORMATS)}")
 
 
 class AutopilotLogSource:
     """A ULog or DataFlash log as a finite source (``open``/``poll``/``close``/``counters``/
-    ``eof``): ``open`` reads the whole file, ``poll`` hands out up to ``batch`` items in
-    boot-time order."""
+    ``eof``): ``open`` reads the whole file, ``poll`` hands out items in boot-time order —
+    up to ``batch`` per poll when ``speed`` is None (as fast as possible), else paced at
+    ``speed`` × the log's boot time on the injected ``clock``/``sleep``, as ``ReplaySource``
+    paces a recorded log. ``attitude``: also hand out the log's own attitude solution as
+    ``AttitudePrior``s (ULog ``vehicle_attitude``, DataFlash ``ATT``).
+
+    After ``open``: ``info`` holds the reader's choices (format, IMU and GNSS streams,
+    attitude stream, time base, GNSS accuracy) and ``sample_rate_hz`` the IMU's rate
+    (:func:`imu_rate_hz`); ``first_t_s``/``last_t_s`` the boot-time span of the items (s)."""
 
     kind = "autopilot_log"
 
     def __init__(self, *, path: str | Path, imu_instance: int | None = None,
-                 batch: int = 4096) -> None:
+                 attitude: bool = False, speed: float | None = None, batch: int = 4096,
+                 clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if speed is not None and not speed > 0:
+            raise ValueError(f"speed must be > 0 or None (got {speed!r})")
         self.path = Path(path)
         self.imu_instance = imu_instance
+        self.attitude = attitude
+        self.speed = speed
         self.batch = batch
+        self._clock, self._sleep = clock, sleep
         self.counters = Counters()
+        self.info: dict[str, str] = {}
+        self.sample_rate_hz = math.nan
+        self.first_t_s = self.last_t_s = math.nan
         self._items: list[Item] = []
         self._pos = 0
+        self._t0: tuple[float, float] | None = None  # (wall, log) time of the first item
         self.eof = False
 
     def open(self) -> None:
         self._items = read_autopilot_log(self.path, counters=self.counters,
-                                         imu_instance=self.imu_instance)
+                                         imu_instance=self.imu_instance,
+                                         attitude=self.attitude, info=self.info)
         self._pos = 0
+        self.sample_rate_hz = imu_rate_hz(self._items)
+        if self._items:
+            self.first_t_s, self.last_t_s = self._items[0].t_s, self._items[-1].t_s
+        else:
+            self.eof = True
 
     def poll(self, timeout_s: float = 0.0) -> list[Item]:
-        out = self._items[self._pos:self._pos + self.batch]
+        if self.speed is None:
+            out = self._items[self._pos:self._pos + self.batch]
+        else:
+            out = self._due(timeout_s)
         self._pos += len(out)
         if self._pos >= len(self._items):
             self.eof = True
         return out
+
+    def _due(self, timeout_s: float) -> list[Item]:
+        """The items due by now on the paced clock; waits (at most ``timeout_s``) for the
+        next one when none is."""
+        if self._pos >= len(self._items):
+            return []
+        now = self._clock()
+        if self._t0 is None:
+            self._t0 = (now, self._items[self._pos].t_s)
+        wall0, log0 = self._t0
+        due_log = log0 + (now - wall0) * self.speed
+        nxt = self._items[self._pos].t_s
+        if nxt > due_log:
+            wait = (nxt - due_log) / self.speed
+            self._sleep(min(wait, max(0.0, timeout_s)))
+            due_log = log0 + (self._clock() - wall0) * self.speed
+        end = bisect.bisect_right(self._times, due_log, lo=self._pos,
+                                  hi=min(len(self._items), self._pos + self.batch))
+        return self._items[self._pos:end]
+
+    @functools.cached_property
+    def _times(self) -> list[float]:
+        return [it.t_s for it in self._items]
 
     def close(self) -> None:
         self._items = []

@@ -13,6 +13,10 @@ ellipsoid height is absent or zero), ``vel_n/e/d_m_s`` m/s (NaN when ``vel_ned_v
 ``GPS_FIX_TYPE`` values), ``satellites_used``; time ``timestamp_sample`` if set, else
 ``timestamp``, µs since boot.
 
+Attitude (when asked for): ``vehicle_attitude`` ``q[0..3]`` (body FRD → NED, scalar first), time
+``timestamp_sample`` if set, else ``timestamp``, as ``AttitudePrior``s with a 1-σ of
+``drivers.logformat.ATTITUDE_PRIOR_SD_RAD`` (the topic carries none).
+
 Every data record of every topic counts once: the records read above are accepted or rejected
 (``drivers.logformat.Gate``), all others are ``ignored``; a file pyulog reports corrupt adds
 one ``rejected.bad_record``, and each dropout the logger recorded counts under ``dropouts``.
@@ -31,6 +35,7 @@ from drivers.samples import Counters, GnssFix, Item
 
 IMU_TOPIC = "sensor_combined"
 GNSS_TOPICS = ("vehicle_gps_position", "sensor_gps")
+ATTITUDE_TOPIC = "vehicle_attitude"
 RELATIVE_TIMESTAMP_INVALID = 2147483647
 _log = logging.getLogger(__name__)
 
@@ -66,10 +71,13 @@ def boot_s(data: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def read_ulog(path: str | Path, *, counters: Counters, imu_instance: int | None = None,
-              gnss_topic: str | None = None) -> list[Item]:
+              gnss_topic: str | None = None, attitude: bool = False,
+              info: dict[str, str] | None = None) -> list[Item]:
     """``ImuSample``s and ``GnssFix``es of a ULog, in boot-time order, counted into
     ``counters``. ``imu_instance`` picks a ``sensor_combined`` ``multi_id`` (default the
-    lowest); ``gnss_topic`` one of ``GNSS_TOPICS`` (default the first present)."""
+    lowest); ``gnss_topic`` one of ``GNSS_TOPICS`` (default the first present); ``attitude``
+    adds ``vehicle_attitude`` as ``AttitudePrior``s. ``info`` receives the choices as text
+    (``imu``, ``gnss``, ``attitude``, ``time``, ``gnss_accuracy``)."""
     ulog = open_ulog(path)
     gate = Gate(counters)
     out: list[Item] = []
@@ -89,6 +97,18 @@ def read_ulog(path: str | Path, *, counters: Counters, imu_instance: int | None 
             raise ValueError(f"{path}: no {gnss} records; present: {', '.join(present)}")
         used.add((gnss, min(d.multi_id for d in ulog.data_list if d.name == gnss)))
         _gnss(gate, out, gnss, data)
+    att = topic(ulog, ATTITUDE_TOPIC) if attitude else None
+    if att is not None:
+        used.add((ATTITUDE_TOPIC, min(d.multi_id for d in ulog.data_list
+                                      if d.name == ATTITUDE_TOPIC)))
+        q = np.stack([att[f"q[{i}]"] for i in range(4)], axis=1).astype(float)
+        for t, qi in zip(boot_s(att), q, strict=True):
+            gate.attitude(out, ATTITUDE_TOPIC, float(t), qi)
+    if info is not None:
+        info.update(imu=f"{IMU_TOPIC}[{imu_id}]", gnss=gnss or "none",
+                    attitude=ATTITUDE_TOPIC if att is not None else "none",
+                    time="µs since boot (timestamp; timestamp_sample for GNSS and attitude)",
+                    gnss_accuracy="eph/epv/s_variance_m_s from the receiver")
     for d in ulog.data_list:
         if (d.name, d.multi_id) not in used:
             gate.ignore(len(d.data["timestamp"]))

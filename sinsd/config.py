@@ -50,7 +50,7 @@ from sinsd.sensors import TABLE1
 
 FilterKind = Literal[tuple(REGISTRY)]  # type: ignore[valid-type]
 ImuSource = Literal["can", "mavlink", "replay", "sim"]
-GnssSource = Literal["mavlink", "config", "sim"]
+GnssSource = Literal["mavlink", "config", "sim", "log"]
 OverrunPolicy = Literal["warn", "skip", "fallback"]
 ZenohMode = Literal["peer", "client", "router"]
 
@@ -171,11 +171,14 @@ class ImuMavlinkConfig(MavlinkLink):
 
 class ReplayConfig(_Section):
     """A recorded log to replay; ``speed`` is a factor of real time, or ``"max"``.
-    ``gnss_path``: a .tlog of a separate GNSS link, merged by recorded time (empty: none)."""
+    ``gnss_path``: a .tlog of a separate GNSS link, merged by recorded time (empty: none).
+    ``imu_instance``: the IMU of a PX4 ULog (``sensor_combined`` multi_id) or ArduPilot
+    DataFlash log (``IMU`` instance) to read (None = the lowest, the autopilot's primary)."""
 
     path: str = ""
     speed: Annotated[float, Field(gt=0)] | Literal["max"] = 1.0
     gnss_path: str = ""
+    imu_instance: Annotated[int, Field(ge=0, le=255)] | None = None
 
 
 class ImuSimConfig(_Section):
@@ -231,8 +234,11 @@ class GnssFixConfig(_Section):
 
 
 class GnssConfig(_Section):
-    """``min_accuracy_m``: a MAVLink fix initialises only if 3-D (fix_type >= 3) and its
-    horizontal accuracy (h_acc) is at most this; ``max_velocity_accuracy_mps`` likewise."""
+    """``source``: where the initial fix comes from — ``mavlink`` (a live link, or a replayed
+    .tlog's own messages), ``config`` (``[gnss.config]``), ``sim`` (the simulator), ``log``
+    (the fixes of the replayed log itself; ``imu.source = "replay"`` only).
+    ``min_accuracy_m``: a fix initialises only if 3-D (fix_type >= 3) and its horizontal
+    accuracy (h_acc) is at most this; ``max_velocity_accuracy_mps`` likewise."""
 
     source: GnssSource = "config"
     config: GnssFixConfig = Field(default_factory=GnssFixConfig)

@@ -1,37 +1,79 @@
 """``sinsd replay FILE [--gnss TLOG] [--config FILE] [--speed 1|max]``: the daemon's exact
-pipeline over a recorded log (a python-can log of the bridge, or a MAVLink .tlog), publishing
-as live.
+pipeline over a recorded log — a python-can log of the bridge, a MAVLink .tlog, a PX4 ULog
+(.ulg) or an ArduPilot DataFlash log (.bin) — publishing as live.
 
-The configuration is the given one (or the embedded default) with ``imu.source = "replay"``;
-GNSS comes from ``--gnss`` (the .tlog ``[record]`` wrote for a separate GNSS link, merged by
-recorded time), from the log itself (a .tlog) or from ``[gnss.config]``; nothing is
-recorded."""
+The configuration is the given one (or the embedded default) with ``imu.source = "replay"``
+and recording off. A config naming only ``[vehicle]`` and ``[zenoh]`` is enough for an
+autopilot log: the file decides the format, the IMU instance, the GNSS messages, the time
+base (the autopilot's boot time, which the estimates' ``t`` then uses) and the IMU rate, and
+the initial conditions come from its GNSS fixes and its own attitude solution (see
+:func:`replay_config`). GNSS comes from ``--gnss`` (the .tlog ``[record]`` wrote for a
+separate GNSS link, merged by recorded time), from the log itself or from ``[gnss.config]``."""
 
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
+from pathlib import Path
 
 from sinsd.cli.run import run_daemon, setup_logging
 
+# Initial attitude 1-σ (deg, roll pitch yaw) of a replay whose config does not give one: the
+# config's Euler angles are then a guess (a log's own attitude priors replace them).
+REPLAY_ATTITUDE_SD_DEG = (10.0, 10.0, 60.0)
+log = logging.getLogger(__name__)
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", metavar="FILE", help="recorded log (.blf .asc .log .trc .csv .tlog)")
+    p.add_argument("file", metavar="FILE",
+                   help="recorded log (.blf .asc .log .trc .csv .tlog), PX4 ULog (.ulg) or "
+                        "ArduPilot DataFlash log (.bin)")
     p.add_argument("--gnss", metavar="TLOG",
                    help="MAVLink .tlog of a separate GNSS link, merged by recorded time")
     p.add_argument("--config", metavar="FILE", help="TOML configuration (default: embedded SITL)")
     p.add_argument("--speed", default="1", metavar="1|max",
                    help="real-time factor, or 'max' for as fast as possible (default 1)")
+    p.add_argument("--imu-instance", type=int, metavar="N",
+                   help="IMU instance of a ULog/DataFlash log (default: the lowest)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--estimates", metavar="FILE",
                    help="also write each epoch's state and covariance as JSON lines")
     p.add_argument("--log-level", default="INFO")
 
 
-def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None):
-    """``cfg`` reading ``path`` at ``speed``: imu.source = replay, GNSS from ``gnss_path``,
-    the log or the config, recording off. Raises ConfigError for a bad speed or a GNSS log
-    that is not a .tlog."""
+def replay_format(path: str) -> str:
+    """``"ulog"``, ``"dataflash"``, ``"tlog"`` or ``"can"``: by magic bytes when the file can
+    be read, else by name (ValueError for a name no format claims)."""
+    from drivers.logformat import log_format
+    from drivers.replay import log_kind
+
+    try:
+        return log_format(path)
+    except OSError:
+        name = Path(path).name.lower()
+        if name.endswith(".ulg"):
+            return "ulog"
+        if name.endswith(".bin"):
+            return "dataflash"
+        return log_kind(path)
+
+
+def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None, *,
+                  imu_instance: int | None = None, explicit: bool = True):
+    """``cfg`` reading ``path`` at ``speed``: imu.source = replay, recording off, and GNSS:
+
+    - from ``gnss_path`` (``gnss.source = "mavlink"``) when given;
+    - for a log with its own fixes (ULog, DataFlash, .tlog): from the log
+      (``gnss.source = "log"``) unless the config chose ``config`` (kept) or, for a .tlog,
+      ``mavlink`` (kept: the same fixes); ``explicit = False`` (the embedded default, not a
+      user's file) or a ``gnss.source`` the file leaves unset counts as no choice;
+    - for a CAN log: ``[gnss.config]``.
+
+    When the fixes come from a log and the config gives no ``gnss.config.attitude_sigma_deg``,
+    the initial attitude σ is ``REPLAY_ATTITUDE_SD_DEG`` (the log's attitude priors, when it
+    has some, replace it). Raises ConfigError for a bad speed, a GNSS log that is not a .tlog
+    or a log of no known format."""
     from sinsd.config import (
         ConfigError,
         GnssConfig,
@@ -50,16 +92,28 @@ def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None):
     if gnss_path and not gnss_path.lower().removesuffix(".gz").endswith(".tlog"):
         raise ConfigError([("--gnss", f"expected a MAVLink .tlog (got {gnss_path!r})")],
                           source="sinsd replay")
-    rep = parse_section(ReplayConfig, {"path": path, "speed": sp,
-                                       "gnss_path": gnss_path or ""},
+    try:
+        fmt = replay_format(path)
+    except ValueError as exc:
+        raise ConfigError([("FILE", str(exc))], source="sinsd replay") from None
+    rep = parse_section(ReplayConfig, {"path": path, "speed": sp, "gnss_path": gnss_path or "",
+                                       "imu_instance": imu_instance},
                         path="imu.replay", source="sinsd replay")
     imu: ImuConfig = cfg.imu.model_copy(update={"source": "replay", "replay": rep})
     gnss: GnssConfig = cfg.gnss
-    is_tlog = path.lower().removesuffix(".gz").endswith(".tlog")
+    chosen = explicit and "source" in gnss.model_fields_set
     if gnss_path:
-        gnss = gnss.model_copy(update={"source": "mavlink"})
-    elif gnss.source == "sim" or (gnss.source == "mavlink" and not is_tlog):
-        gnss = gnss.model_copy(update={"source": "config"})
+        src = "mavlink"
+    elif fmt in ("ulog", "dataflash", "tlog"):
+        keep = gnss.source == "config" or (gnss.source == "mavlink" and fmt == "tlog")
+        src = gnss.source if chosen and keep else "log"
+    else:
+        src = "config"
+    gnss = gnss.model_copy(update={"source": src})
+    if src != "config" and not (explicit and "attitude_sigma_deg"
+                                in gnss.config.model_fields_set):
+        gnss = gnss.model_copy(update={"config": gnss.config.model_copy(
+            update={"attitude_sigma_deg": REPLAY_ATTITUDE_SD_DEG})})
     return cfg.model_copy(update={"imu": imu, "gnss": gnss, "record": RecordConfig()})
 
 
@@ -68,8 +122,12 @@ def run(args: argparse.Namespace) -> int:
 
     setup_logging(args.log_level)
     try:
-        cfg = replay_config(load_config(args.config), args.file, args.speed, args.gnss)
+        cfg = replay_config(load_config(args.config), args.file, args.speed, args.gnss,
+                            imu_instance=args.imu_instance, explicit=args.config is not None)
     except ConfigError as exc:
         print(f"sinsd: {exc}", file=sys.stderr)
         return 2
+    log.info("replay %s: initial fix from %s", args.file, {
+        "log": "the log's GNSS fixes", "mavlink": "the .tlog's GNSS messages",
+        "config": "[gnss.config]"}[cfg.gnss.source])
     return run_daemon(cfg, args, config_path=args.config)

@@ -7,7 +7,11 @@ prefixed by its role and kind (``imu.can.rejected.crc``, ``gnss.mavlink.rejected
 with the slcan bus's malformed lines as ``imu.slcan.malformed``. When IMU and GNSS come over
 the same MAVLink URL, one source serves both. A replay reads recorded logs only: GNSS comes
 from a separate GNSS .tlog (``imu.replay.gnss_path``, merged into the replay source), from
-the log itself (a .tlog) or the config, never from a live link. IMU samples from a source
+the log itself (a .tlog, a PX4 ULog, an ArduPilot DataFlash log) or the config, never from a
+live link. A ULog or DataFlash log is read whole by ``drivers.logformat.AutopilotLogSource``
+(IMU, GNSS and the autopilot's attitude as priors, on the autopilot's boot time); what the
+file decided (format, streams, time base, IMU rate, accuracy) is logged at INFO, one line
+each, when the inputs open. IMU samples from a source
 whose role is not ``imu`` are dropped and counted (:meth:`Inputs.poll`).
 """
 
@@ -93,6 +97,16 @@ def make_sources(cfg: Config, *, bus_counters: Counters | None = None
                                 bus_factory=functools.partial(make_bus, counters=bus_counters))
     elif imu.source == "mavlink":
         src = _mavlink(imu.mavlink, cfg, "imu")
+    elif imu.source == "replay" and _autopilot_log(imu.replay.path):
+        from drivers.logformat import AutopilotLogSource
+
+        r = imu.replay
+        if r.gnss_path:
+            raise ConfigError([("imu.replay.gnss_path", "a PX4 ULog or ArduPilot DataFlash log "
+                                "carries its own GNSS; give no separate GNSS log")])
+        src = AutopilotLogSource(path=r.path, imu_instance=r.imu_instance,
+                                 attitude=gnss.source == "log",
+                                 speed=None if r.speed == "max" else r.speed)
     elif imu.source == "replay":
         from drivers.bridge import BridgeDecoder
         from drivers.replay import log_kind
@@ -104,6 +118,11 @@ def make_sources(cfg: Config, *, bus_counters: Counters | None = None
             path=r.path, speed=None if r.speed == "max" else r.speed, decoder=decoder,
             gnss_path=r.gnss_path or None,
             gnss_decoder=_mavlink_decoder(gnss.mavlink, cfg, imu=False) if r.gnss_path else None)
+        log.info("replay %s: format = %s", r.path, {"can": "python-can log of the bridge",
+                                                      "tlog": "MAVLink .tlog"}[src.format])
+        log.info("replay %s: time base = %s", r.path,
+                 "the bridge's IMU_SYNC sensor time" if src.format == "can"
+                 else "the messages' time_usec/time_boot_ms (autopilot boot time)")
     else:  # sim
         from sinsd.runtime.settings import sensor_errors
 
@@ -122,10 +141,39 @@ def make_sources(cfg: Config, *, bus_counters: Counters | None = None
     out = [("imu", src)]
     if gnss.source == "sim" and imu.source != "sim":
         raise ConfigError([("gnss.source", "\"sim\" needs imu.source = \"sim\"")])
+    if gnss.source == "log" and imu.source != "replay":
+        raise ConfigError([("gnss.source", "\"log\" needs imu.source = \"replay\"")])
     if gnss.source == "mavlink" and imu.source != "replay" and not (
             imu.source == "mavlink" and imu.mavlink.url == gnss.mavlink.url):
         out.append(("gnss", _mavlink(gnss.mavlink, cfg, "gnss")))
     return out
+
+
+def _autopilot_log(path: str) -> bool:
+    """``path`` is a PX4 ULog or an ArduPilot DataFlash log (by its magic bytes or name; an
+    unreadable file is left to the source to report)."""
+    from drivers.logformat import AUTOPILOT_FORMATS, log_format
+
+    try:
+        return log_format(path) in AUTOPILOT_FORMATS
+    except (OSError, ValueError):
+        return Path(path).name.lower().endswith((".ulg", ".bin"))
+
+
+def describe_log_source(src: Any) -> None:
+    """Log at INFO, one line per choice, what an opened autopilot-log source took from its
+    file: format, IMU, GNSS, attitude, time base, GNSS accuracy, IMU rate, boot-time span."""
+    info = getattr(src, "info", None)
+    if not info:
+        return
+    p = src.path
+    for key, what in (("format", "format"), ("imu", "IMU"), ("gnss", "GNSS"),
+                      ("attitude", "attitude priors"), ("time", "time base"),
+                      ("gnss_accuracy", "GNSS accuracy")):
+        if key in info:
+            log.info("replay %s: %s = %s", p, what, info[key])
+    log.info("replay %s: IMU sample rate = %.1f Hz (median interval)", p, src.sample_rate_hz)
+    log.info("replay %s: boot time %.3f .. %.3f s", p, src.first_t_s, src.last_t_s)
 
 
 @dataclass
@@ -151,6 +199,7 @@ class Inputs:
             for role, s in srcs:
                 s.open()
                 opened.append((role, s))
+                describe_log_source(s)
         except BaseException:
             for _, s in opened:
                 s.close()
@@ -172,6 +221,13 @@ class Inputs:
                     self._counters[key] = self._counters.get(key, 0) + dropped
             items += got
         return items
+
+    @property
+    def sample_rate_hz(self) -> float | None:
+        """The IMU's sample rate (Hz) when the IMU source knows it from its file (a ULog or
+        DataFlash replay), else None."""
+        r = getattr(self.sources[0][1], "sample_rate_hz", None)
+        return None if r is None or not math.isfinite(r) else float(r)
 
     @property
     def eof(self) -> bool:

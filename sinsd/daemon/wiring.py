@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import signal
 import threading
 import time
@@ -88,6 +89,7 @@ class Daemon:
         self.runtime: Runtime | None = None
         self.counters = CounterSink()
         self.counters.declare("publish.rejected", "reloads.ok", "reloads.failed")
+        self._init_logged = False
 
     # --- control -----------------------------------------------------------------------
     def request_stop(self, *_: object) -> None:
@@ -168,6 +170,8 @@ class Daemon:
             log.error("epoch %d: payload rejected: %s", out.epoch, exc)
         if out.kind != "epoch":
             return
+        if not self._init_logged and out.x is not None:
+            self._log_initial(out)
         if out.overrun:
             log.warning("epoch %d: step %.1f ms over the %.1f ms budget (%s)", out.epoch,
                         out.step_ms, out.budget_ms, self.runtime.settings.on_overrun)
@@ -184,6 +188,21 @@ class Daemon:
             rec = {"epoch": out.epoch, "t": out.t, "filter": out.filter, "state": out.state,
                    "x": out.x.tolist(), "P": out.P.ravel().tolist()}
             self.estimates.write(json.dumps(rec) + "\n")
+
+    def _log_initial(self, out: Output) -> None:
+        """Log at INFO, once, where the first estimate's origin and attitude came from."""
+        self._init_logged = True
+        s = self.runtime.settings
+        lat, lon, h = out.origin
+        log.info("initialised at t=%.3f s: origin %.7f° %.7f° %.2f m from %s", out.t, lat, lon,
+                 h, "the first good GNSS fix" if s.init_mode == "gnss" else "[gnss.config]")
+        if out.counters.get("attitude.priors", 0):
+            log.info("initialised at t=%.3f s: attitude from the input's attitude priors",
+                     out.t)
+        else:
+            sd = [round(math.degrees(a), 1) for a in s.config_ic.att_sd_rad]
+            log.info("initialised at t=%.3f s: attitude from [gnss.config] euler_deg, σ %s deg "
+                     "(no attitude prior in the input)", out.t, sd)
 
     # --- reload and stop -----------------------------------------------------------------
     def reload(self) -> bool:
