@@ -45,6 +45,9 @@ _log = logging.getLogger(__name__)
 
 def open_dataflash(path: str | Path):
     """pymavlink's ``DFReader_binary`` on the file; a file it cannot index raises ValueError."""
+    import drivers.mavlink  # noqa: F401  (first: it fixes pymavlink to MAVLink 2 for the process)
+
+    # isort: split
     from pymavlink.DFReader import DFReader_binary
 
     Path(path).stat()  # a missing file is an OSError, not a format error

@@ -153,6 +153,9 @@ def _dataflash(path: str | Path) -> Reference:
 
 
 def _tlog(path: str | Path) -> Reference:
+    import drivers.mavlink  # noqa: F401  (first: it fixes pymavlink to MAVLink 2 for the process)
+
+    # isort: split
     from pymavlink import mavutil
 
     conn = mavutil.mavlink_connection(str(path), robust_parsing=True)

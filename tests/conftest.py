@@ -1,5 +1,6 @@
-"""Shared test helpers: free loopback TCP ports, Zenoh sessions with scouting off, and the
-environment of a subprocess that imports this checkout."""
+"""Shared test helpers: free loopback TCP ports, Zenoh sessions with scouting off, the
+environment of a subprocess that imports this checkout, and the real autopilot logs
+(``SINSD_REAL_LOGS``; tests reading them are skipped, saying why, when they are absent)."""
 
 from __future__ import annotations
 
@@ -69,3 +70,27 @@ def client_session(port: int) -> Iterator[object]:
                                               connect=[f"tcp/127.0.0.1:{port}"])))
     yield s
     s.close()
+
+
+def real_logs_dir() -> Path:
+    """``SINSD_REAL_LOGS``, default ``../shared/data/real`` from the repository root."""
+    import os
+
+    return Path(os.environ.get("SINSD_REAL_LOGS", REPO.parent / "shared" / "data" / "real"))
+
+
+@pytest.fixture(scope="session")
+def real_logs() -> Path:
+    """The folder of real autopilot logs; the test is skipped, saying why, when it is absent."""
+    d = real_logs_dir()
+    if not d.is_dir():
+        pytest.skip(f"real logs absent: {d} is not a folder (set SINSD_REAL_LOGS)")
+    return d
+
+
+def real_log(folder: Path, name: str) -> Path:
+    """One log of the real-logs folder, or a skip naming it."""
+    p = folder / name
+    if not p.is_file():
+        pytest.skip(f"real log absent: {p}")
+    return p

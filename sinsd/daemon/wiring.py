@@ -116,8 +116,10 @@ class Daemon:
 
     def run(self) -> int:
         settings = settings_from_config(self.cfg)
-        self.runtime = Runtime(settings, clock=self.clock, counters=self.counters)
+        # Inputs first: a log read whole at open (a ULog, a DataFlash log) takes seconds,
+        # which the runtime's silence clock must not count as a stale sensor.
         self.inputs = self._open_inputs(self.cfg)
+        self.runtime = Runtime(settings, clock=self.clock, counters=self.counters)
         try:
             self.publisher = self._open_publisher(self.cfg)
         except BaseException:

@@ -1,10 +1,7 @@
-"""Shared helpers for the drivers tests: frame builders, the real-logs folder."""
+"""Shared helpers for the drivers tests: frame builders, the record accounting; the real-logs
+folder and its fixture are in ``tests/conftest.py``."""
 
 from __future__ import annotations
-
-from pathlib import Path
-
-import pytest
 
 from drivers.bridge import (
     ID_ACCEL,
@@ -14,8 +11,7 @@ from drivers.bridge import (
     encode_words,
     word14,
 )
-
-REPO = Path(__file__).resolve().parents[2]
+from tests.conftest import REPO, real_log, real_logs_dir  # noqa: F401 (shared with tests here)
 
 
 def imu_pair(ctr: int, gyro=(1, 2, 3), accel=(10, 20, -2000), *, nd=True, ea=False):
@@ -45,30 +41,6 @@ def feed_all(dec, frames):
 
 def frame_arithmetic_holds(c) -> bool:
     return c.received == c.accepted + c["ignored"] + sum(c.rejected.values())
-
-
-def real_logs_dir() -> Path:
-    """``SINSD_REAL_LOGS``, default ``../shared/data/real`` from the repository root."""
-    import os
-
-    return Path(os.environ.get("SINSD_REAL_LOGS", REPO.parent / "shared" / "data" / "real"))
-
-
-@pytest.fixture(scope="session")
-def real_logs() -> Path:
-    """The folder of real autopilot logs; the test is skipped, saying why, when it is absent."""
-    d = real_logs_dir()
-    if not d.is_dir():
-        pytest.skip(f"real logs absent: {d} is not a folder (set SINSD_REAL_LOGS)")
-    return d
-
-
-def real_log(folder: Path, name: str) -> Path:
-    """One log of the real-logs folder, or a skip naming it."""
-    p = folder / name
-    if not p.is_file():
-        pytest.skip(f"real log absent: {p}")
-    return p
 
 
 def accounted(c) -> bool:
