@@ -35,6 +35,7 @@ AUTOPILOT_FORMATS = ("ulog", "dataflash")
 # 1-σ per axis given to the attitude priors read from a log's own attitude solution (the
 # records carry none); the same as the MAVLink decoder's for ATTITUDE_QUATERNION.
 ATTITUDE_PRIOR_SD_RAD = math.radians(2.0)
+PACE_SLACK_S = 1e-9  # a paced item this close to its due time (log s) is due (float rounding)
 _log = logging.getLogger(__name__)
 
 
@@ -277,7 +278,7 @@ class AutopilotLogSource:
             wait = (nxt - due_log) / self.speed
             self._sleep(min(wait, max(0.0, timeout_s)))
             due_log = log0 + (self._clock() - wall0) * self.speed
-        end = bisect.bisect_right(self._times, due_log, lo=self._pos,
+        end = bisect.bisect_right(self._times, due_log + PACE_SLACK_S, lo=self._pos,
                                   hi=min(len(self._items), self._pos + self.batch))
         return self._items[self._pos:end]
 
