@@ -70,10 +70,11 @@ def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None, *,
       user's file) or a ``gnss.source`` the file leaves unset counts as no choice;
     - for a CAN log: ``[gnss.config]``.
 
-    When the fixes come from a log and the config gives no ``gnss.config.attitude_sigma_deg``,
-    the initial attitude σ is ``REPLAY_ATTITUDE_SD_DEG`` (the log's attitude priors, when it
-    has some, replace it). Raises ConfigError for a bad speed, a GNSS log that is not a .tlog
-    or a log of no known format."""
+    When the replay chose ``gnss.source = "log"`` and the config gives no
+    ``gnss.config.attitude_sigma_deg``, the initial attitude σ is ``REPLAY_ATTITUDE_SD_DEG``
+    (the log's attitude priors, when it has some, replace it); a config whose own GNSS source
+    is kept replays with its own σ, as it ran live. Raises ConfigError for a bad speed, a GNSS
+    log that is not a .tlog or a log of no known format."""
     from sinsd.config import (
         ConfigError,
         GnssConfig,
@@ -110,8 +111,7 @@ def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None, *,
     else:
         src = "config"
     gnss = gnss.model_copy(update={"source": src})
-    if src != "config" and not (explicit and "attitude_sigma_deg"
-                                in gnss.config.model_fields_set):
+    if src == "log" and not (explicit and "attitude_sigma_deg" in gnss.config.model_fields_set):
         gnss = gnss.model_copy(update={"config": gnss.config.model_copy(
             update={"attitude_sigma_deg": REPLAY_ATTITUDE_SD_DEG})})
     return cfg.model_copy(update={"imu": imu, "gnss": gnss, "record": RecordConfig()})

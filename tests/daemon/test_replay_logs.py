@@ -16,8 +16,8 @@ import pytest
 
 from drivers.samples import ImuSample
 from sinsd.cli.replay import REPLAY_ATTITUDE_SD_DEG, replay_config
-from sinsd.config import load_config
-from sinsd.daemon.inputs import Inputs
+from sinsd.config import ConfigError, load_config
+from sinsd.daemon.inputs import Inputs, make_sources
 from sinsd.daemon.sdnotify import Notifier
 from sinsd.daemon.wiring import Daemon
 from sinsd.publish.payloads import Health, Pose
@@ -101,6 +101,16 @@ def test_minimal_config_defaults_for_a_replay():
     assert replay_config(chosen, "x.ulg", "max").gnss.source == "config"
     # the embedded default is no choice of the user's: the log's fixes win
     assert replay_config(load_config(None), "x.ulg", "1", explicit=False).gnss.source == "log"
+    # a flight config (GNSS over MAVLink) replays its .tlog as it ran live, σ included
+    flight = load_config(REPO / "config" / "sinsd.toml")
+    r = replay_config(flight, "x.tlog", "max")
+    assert r.gnss.source == "mavlink" and r.gnss.config == flight.gnss.config
+    assert replay_config(flight, "x.ulg", "max").gnss.source == "log"
+    with pytest.raises(ConfigError, match=r"gnss\.source"):
+        make_sources(cfg.model_copy(update={"gnss": cfg.gnss.model_copy(
+            update={"source": "log"})}))
+    with pytest.raises(ConfigError, match="FILE"):
+        replay_config(cfg, "x.txt", "max")
 
 
 @pytest.mark.realdata
