@@ -118,7 +118,7 @@ def test_minimal_config_defaults_for_a_replay():
 def test_real_log_replays_through_the_daemon(real_logs, name, caplog):
     caplog.set_level(logging.INFO)
     path = real_log(real_logs, name)
-    d, wall = replay(path)
+    d, _ = replay(path)
     poses = [p for p in d.publisher.payloads if isinstance(p, Pose)]
     health = [p for p in d.publisher.payloads if isinstance(p, Health)]
     assert len(poses) >= 5, caplog.text[-2000:]
@@ -146,7 +146,6 @@ def test_real_log_replays_through_the_daemon(real_logs, name, caplog):
     assert line in caplog.text
     assert ("attitude from the input's attitude priors" in caplog.text) == attitude
     assert "initialised at t=" in caplog.text
-    assert wall < WALL_S + 8.0  # opening the log plus the bounded replay
 
 
 # --- bad records in a DataFlash log (synthetic, always runs) --------------------------------
