@@ -56,7 +56,12 @@ def replay_format(path: str) -> str:
             return "ulog"
         if name.endswith(".bin"):
             return "dataflash"
-        return log_kind(path)
+        try:
+            return log_kind(path)
+        except ValueError:
+            raise ValueError(f"{path}: unknown log format; expected a PX4 ULog (.ulg), an "
+                             "ArduPilot DataFlash log (.bin), a MAVLink .tlog or a python-can "
+                             "log (.asc .blf .log .trc .csv)") from None
 
 
 def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None, *,
