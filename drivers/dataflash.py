@@ -30,8 +30,11 @@ their number goes to ``bad_bytes``.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import math
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +46,14 @@ UERE_M = 2.0  # assumed 1-σ user range error (m) turning HDop into h_acc when G
 _log = logging.getLogger(__name__)
 
 
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """``sys.stdout`` and ``sys.stderr`` discarded (what ``DFReader``'s Python code prints)."""
+    sink = io.StringIO()
+    with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
+        yield
+
+
 def open_dataflash(path: str | Path):
     """pymavlink's ``DFReader_binary`` on the file; a file it cannot index raises ValueError."""
     import drivers.mavlink  # noqa: F401  (first: it fixes pymavlink to MAVLink 2 for the process)
@@ -52,19 +63,24 @@ def open_dataflash(path: str | Path):
 
     Path(path).stat()  # a missing file is an OSError, not a format error
     try:
-        return DFReader_binary(str(path), zero_time_base=True)
+        with _quiet():  # its indexing prints a line per bad byte
+            return DFReader_binary(str(path), zero_time_base=True)
     except Exception as exc:  # DFReader raises whatever its parsing hits
         raise ValueError(f"{path}: not a readable DataFlash log ({exc})") from None
 
 
 def records(path: str | Path, counters: Counters):
     """The log's records in file order. Skipped bytes between records count as one
-    ``received`` + ``rejected.bad_record`` per run and add to ``bad_bytes``."""
+    ``received`` + ``rejected.bad_record`` per run and add to ``bad_bytes``. What ``DFReader``
+    prints about them on ``sys.stdout``/``sys.stderr`` is discarded (the counters say it, and
+    the daemon's stdout carries its status lines); its compiled indexer's lines on file
+    descriptor 2 are not."""
     f = open_dataflash(path)
     try:
         while True:
             start = f.offset
-            m = f.recv_msg()
+            with _quiet():
+                m = f.recv_msg()
             end = f.offset if m is not None else f.data_len
             skipped = end - start - (m.fmt.len if m is not None else 0)
             if skipped > 0:
