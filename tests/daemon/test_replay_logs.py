@@ -201,3 +201,21 @@ def test_bad_records_of_a_dataflash_log_are_counted_and_the_replay_runs(tmp_path
     assert poses and all(10.0 <= x.t <= 14.0 for x in poses)
     assert health[-1].state in ("RUNNING", "DEGRADED")
     assert "GNSS accuracy = HDop × 2 m (no GPA records)" in caplog.text
+
+
+@pytest.mark.realdata
+def test_a_damaged_real_ulog_is_counted_and_replayed(real_logs, tmp_path):
+    """The real ULog cut at 60 % with 2000 random bytes written over its 30 % mark."""
+    data = bytearray(real_log(real_logs, "px4_pixhawk6c_quad_62s.ulg").read_bytes())
+    data = data[:len(data) * 6 // 10]
+    at = len(data) // 2
+    data[at:at + 2000] = np.random.default_rng(0).integers(0, 256, 2000, dtype=np.uint8).tobytes()
+    p = tmp_path / "damaged.ulg"
+    p.write_bytes(bytes(data))
+    d, _ = replay(p)
+    end = d.counters.snapshot()
+    assert d.inputs.eof and source_accounted(end, "imu.autopilot_log.")
+    assert end["imu.autopilot_log.rejected.bad_record"] >= 1
+    assert end["imu.autopilot_log.samples"] == end["samples"] > 0
+    poses = [x for x in d.publisher.payloads if isinstance(x, Pose)]
+    assert len(poses) >= 5 and all(math.isfinite(x.lat_deg) for x in poses)
