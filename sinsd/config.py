@@ -49,6 +49,8 @@ from sinsd.filters.registry import (
 from sinsd.sensors import TABLE1
 
 FilterKind = Literal[tuple(REGISTRY)]  # type: ignore[valid-type]
+ModelName = Literal["paper", "nav"]
+SampleKind = Literal["point", "mean"]
 ImuSource = Literal["can", "mavlink", "replay", "sim"]
 GnssSource = Literal["mavlink", "config", "sim", "log"]
 OverrunPolicy = Literal["warn", "skip", "fallback"]
@@ -233,18 +235,67 @@ class GnssFixConfig(_Section):
         return _all_positive(v)
 
 
+class GnssSimConfig(_Section):
+    """The simulated receiver (``gnss.source = "sim"``, with ``imu.source = "sim"``): fixes
+    at ``rate_hz`` with 1-σ noise, arriving ``gnss.delay_s`` after their measurement;
+    ``outages`` and ``glitches`` are lists of [start_s, end_s] and [start_s, end_s, dN_m,
+    dE_m, dD_m] in simulation seconds (docs/aiding.md)."""
+
+    rate_hz: PosFloat = 5.0
+    h_sigma_m: PosFloat = 1.5
+    v_sigma_m: PosFloat = 1.5
+    vel_sigma_mps: PosFloat = 0.1
+    outages: list[tuple[NonNegFloat, NonNegFloat]] = Field(default_factory=list)
+    glitches: list[tuple[NonNegFloat, NonNegFloat, float, float, float]] = Field(
+        default_factory=list)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> GnssSimConfig:
+        for key, spans in (("outages", self.outages), ("glitches", self.glitches)):
+            for i, span in enumerate(spans):
+                if not span[1] > span[0]:
+                    raise _KeyedError(key, f"entry {i}: the end ({span[1]}) must be after the "
+                                      f"start ({span[0]})")
+        return self
+
+
 class GnssConfig(_Section):
     """``source``: where the initial fix comes from — ``mavlink`` (a live link, or a replayed
     .tlog's own messages), ``config`` (``[gnss.config]``), ``sim`` (the simulator), ``log``
     (the fixes of the replayed log itself; ``imu.source = "replay"`` only).
     ``min_accuracy_m``: a fix initialises only if 3-D (fix_type >= 3) and its horizontal
-    accuracy (h_acc) is at most this; ``max_velocity_accuracy_mps`` likewise."""
+    accuracy (h_acc) is at most this; ``max_velocity_accuracy_mps`` likewise.
+
+    Aiding (``filter.model = "nav"``; docs/aiding.md): with ``aiding`` on and a source of
+    fixes, every fix is fused at its measurement time (receive time − ``delay_s``) with the
+    antenna at ``lever_arm_m`` (body frame, m), its noise the reported accuracies floored at
+    ``position_noise_floor_m``/``velocity_noise_floor_mps``; a receiver is used once its
+    fixes have passed the quality checks (``min_satellites``, ``max_h_acc_m``,
+    ``max_v_acc_m``, ``max_s_acc_mps``, 3-D) for ``check_pass_s``; each measurement is gated
+    at ``position_gate_sd``/``velocity_gate_sd`` standard deviations and, after
+    ``reset_after_s`` of continuous rejections, reset to the fix. ``zero_velocity``: zero
+    velocity and zero rate updates while the IMU says the vehicle is at rest."""
 
     source: GnssSource = "config"
     config: GnssFixConfig = Field(default_factory=GnssFixConfig)
     mavlink: MavlinkLink = Field(default_factory=MavlinkLink)
+    sim: GnssSimConfig = Field(default_factory=GnssSimConfig)
     min_accuracy_m: PosFloat = 5.0
     max_velocity_accuracy_mps: PosFloat = 0.5
+    aiding: bool = True
+    delay_s: NonNegFloat = 0.11
+    lever_arm_m: Vec3 = (0.0, 0.0, 0.0)
+    position_noise_floor_m: PosFloat = 0.5
+    velocity_noise_floor_mps: PosFloat = 0.3
+    position_gate_sd: PosFloat = 5.0
+    velocity_gate_sd: PosFloat = 5.0
+    reset_after_s: PosFloat = 7.0
+    check_pass_s: NonNegFloat = 10.0
+    min_satellites: Annotated[int, Field(ge=0)] = 6
+    max_h_acc_m: PosFloat = 3.0
+    max_v_acc_m: PosFloat = 5.0
+    max_s_acc_mps: PosFloat = 0.5
+    zero_velocity: bool = True
 
 
 # --- [sensor] ----------------------------------------------------------------------------
@@ -289,6 +340,12 @@ class SensorConfig(_Section):
     Noise SDs are of one reading (accel m/s², gyro rad/s); biases in m/s² and rad/s; scale
     factors dimensionless; ``tau_*_s`` are Gauss–Markov correlation times (s). Names match
     :class:`sinsd.sensors.SensorErrors` so the mapping is one to one.
+
+    For ``filter.model = "nav"``: ``noise_rate_hz`` is the sample rate at which the noise SDs
+    above hold (Table 1: the ADIS16354 at 819.2 SPS; the model turns them into densities
+    σ²/f, so any actual rate gets its own covariance); ``sample_kind`` is ``"point"`` for
+    instantaneous samples (the ADIS16354) or ``"mean"`` for samples that average the
+    interval they end (e.g. PX4's ``sensor_combined``).
     """
 
     accel_noise_sd: Axis3 = (TABLE1.accel_noise_sd,) * 3
@@ -307,6 +364,8 @@ class SensorConfig(_Section):
     accel_lsb_mg: PosFloat = _ADIS.accel_lsb_mg  # mg per LSB
     temp_lsb_degc: PosFloat = _ADIS.temp_lsb_c  # °C per LSB, 0 LSB = 25 °C
     supply_lsb_mv: PosFloat = _ADIS.supply_lsb_v * 1e3  # mV per LSB
+    noise_rate_hz: PosFloat = 819.2
+    sample_kind: SampleKind = "point"
     mounting: MountingConfig = Field(default_factory=MountingConfig)
 
     @field_validator("accel_noise_sd", "gyro_noise_sd", "accel_scale_sd", "gyro_scale_sd",
@@ -319,9 +378,13 @@ class SensorConfig(_Section):
 # --- [filter] ----------------------------------------------------------------------------
 
 class FilterConfig(_Section):
-    """``rate_hz``: epochs per second of sensor time. ``budget_ms``: compute deadline of one
-    step. ``on_overrun``: what an overrun does (``docs/daemon.md``). ``q_accel`` (m/s²)²/s and
-    ``q_gyro`` (rad/s)²/s: PSDs of the specific-force and rate random walks.
+    """``model``: the navigation model (``docs/daemon.md``): ``"nav"`` (the IMU as the
+    input, pre-integrated at the sensor's rate; ``docs/nav-model.md``) or ``"paper"`` (the
+    epoch's mean reading as the observation; ``docs/model.md``). The particle filters (pf,
+    mpf) run only the paper model for now. ``rate_hz``: epochs per second of sensor time.
+    ``budget_ms``: compute deadline of one step. ``on_overrun``: what an overrun does
+    (``docs/daemon.md``). ``q_accel`` (m/s²)²/s and ``q_gyro`` (rad/s)²/s: PSDs of the paper
+    model's specific-force and rate random walks.
     ``obs_floor_accel_mps2``/``obs_floor_gyro_radps``: lower bound on the SD of an epoch's
     mean observation (per-sample SD / √count is floored at this). ``seed``: the filter's
     random generator (particle filters), so runs and replays are reproducible.
@@ -331,6 +394,7 @@ class FilterConfig(_Section):
     default. Each filter (``kind``, and ``fallback`` when it runs) takes the options it has
     and ignores the others."""
 
+    model: ModelName = "nav"
     kind: FilterKind = "sckf"
     rate_hz: PosFloat = 1.0
     budget_ms: PosFloat = 200.0
@@ -365,6 +429,11 @@ class FilterConfig(_Section):
         if self.on_overrun == "fallback" and self.fallback == self.kind:
             raise _KeyedError("fallback", f"must differ from filter.kind ({self.kind!r}) when "
                               "on_overrun = \"fallback\"")
+        from sinsd.runtime.pipeline import model_filter_problem
+
+        problem = model_filter_problem(self.model, self.kind, self.fallback, self.on_overrun)
+        if problem is not None:
+            raise _KeyedError("model", problem)
         return self
 
 
@@ -409,12 +478,19 @@ class RuntimeConfig(_Section):
     """``stale_timeout_s``: no samples for this long -> STALE. ``min_sample_fraction``: an
     epoch with fewer valid samples than this fraction of the nominal count is DEGRADED.
     ``reinit_inflation``: covariance factor when re-initialising after a NaN/broken covariance.
-    ``status_line``: print one line per epoch on stdout."""
+    ``status_line``: print one line per epoch on stdout. ``max_valid_sigma_m``: a pose
+    whose horizontal 1-σ exceeds this is published ``valid = false``; so is one that has gone
+    ``deadreckon_timeout_s`` without a fused GNSS fix (counted from its start when it never
+    had one). ``gnss_outage_after_s``: with aiding on, an epoch that long after the last
+    fused fix is DEGRADED with the reason ``gnss_outage``."""
 
     stale_timeout_s: PosFloat = 2.0
     min_sample_fraction: Annotated[float, Field(ge=0, le=1)] = 0.9
     reinit_inflation: Annotated[float, Field(ge=1)] = 10.0
     status_line: bool = True
+    max_valid_sigma_m: PosFloat = 10.0
+    deadreckon_timeout_s: PosFloat = 10.0
+    gnss_outage_after_s: PosFloat = 1.0
 
 
 # --- the whole file ----------------------------------------------------------------------
