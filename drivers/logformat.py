@@ -210,7 +210,8 @@ def read_autopilot_log(path: str | Path, *, counters: Counters,
 class AutopilotLogSource:
     """A ULog or DataFlash log as a finite source (``open``/``poll``/``close``/``counters``/
     ``eof``): ``open`` reads the whole file, ``poll`` hands out items in boot-time order —
-    up to ``batch`` per poll when ``speed`` is None (as fast as possible), else paced at
+    up to ``batch`` per poll, and at most ``batch_s`` seconds of boot time when given, when
+    ``speed`` is None (as fast as possible), else paced at
     ``speed`` × the log's boot time on the injected ``clock``/``sleep``, as ``ReplaySource``
     paces a recorded log. ``attitude``: also hand out the log's own attitude solution as
     ``AttitudePrior``s (ULog ``vehicle_attitude``, DataFlash ``ATT``).
@@ -223,7 +224,7 @@ class AutopilotLogSource:
 
     def __init__(self, *, path: str | Path, imu_instance: int | None = None,
                  attitude: bool = False, speed: float | None = None, batch: int = 4096,
-                 clock: Callable[[], float] = time.monotonic,
+                 batch_s: float | None = None, clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         if speed is not None and not speed > 0:
             raise ValueError(f"speed must be > 0 or None (got {speed!r})")
@@ -232,6 +233,7 @@ class AutopilotLogSource:
         self.attitude = attitude
         self.speed = speed
         self.batch = batch
+        self.batch_s = batch_s
         self._clock, self._sleep = clock, sleep
         self.counters = Counters()
         self.info: dict[str, str] = {}
@@ -255,7 +257,11 @@ class AutopilotLogSource:
 
     def poll(self, timeout_s: float = 0.0) -> list[Item]:
         if self.speed is None:
-            out = self._items[self._pos:self._pos + self.batch]
+            end = min(len(self._items), self._pos + self.batch)
+            if self.batch_s is not None and self._pos < end:
+                end = max(self._pos + 1, bisect.bisect_right(
+                    self._times, self._times[self._pos] + self.batch_s, lo=self._pos, hi=end))
+            out = self._items[self._pos:end]
         else:
             out = self._due(timeout_s)
         self._pos += len(out)

@@ -78,8 +78,10 @@ def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None, *,
     When the replay chose ``gnss.source = "log"`` and the config gives no
     ``gnss.config.attitude_sigma_deg``, the initial attitude σ is ``REPLAY_ATTITUDE_SD_DEG``
     (the log's attitude priors, when it has some, replace it); a config whose own GNSS source
-    is kept replays with its own σ, as it ran live. Raises ConfigError for a bad speed, a GNSS
-    log that is not a .tlog or a log of no known format."""
+    is kept replays with its own σ, as it ran live. A ULog's IMU (``sensor_combined``: each
+    sample the mean over its interval) sets ``sensor.sample_kind = "mean"`` unless the config
+    sets it. Raises ConfigError for a bad speed, a GNSS log that is not a .tlog or a log of no
+    known format."""
     from sinsd.config import (
         ConfigError,
         GnssConfig,
@@ -119,7 +121,11 @@ def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None, *,
     if src == "log" and not (explicit and "attitude_sigma_deg" in gnss.config.model_fields_set):
         gnss = gnss.model_copy(update={"config": gnss.config.model_copy(
             update={"attitude_sigma_deg": REPLAY_ATTITUDE_SD_DEG})})
-    return cfg.model_copy(update={"imu": imu, "gnss": gnss, "record": RecordConfig()})
+    sensor = cfg.sensor
+    if fmt == "ulog" and not (explicit and "sample_kind" in sensor.model_fields_set):
+        sensor = sensor.model_copy(update={"sample_kind": "mean"})
+    return cfg.model_copy(update={"imu": imu, "gnss": gnss, "sensor": sensor,
+                                  "record": RecordConfig()})
 
 
 def run(args: argparse.Namespace) -> int:
@@ -132,6 +138,8 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"sinsd: {exc}", file=sys.stderr)
         return 2
+    log.info("replay %s: IMU samples are %s values (sensor.sample_kind)", args.file,
+             cfg.sensor.sample_kind)
     log.info("replay %s: initial fix from %s", args.file, {
         "log": "the log's GNSS fixes", "mavlink": "the .tlog's GNSS messages",
         "config": "[gnss.config]"}[cfg.gnss.source])

@@ -30,6 +30,11 @@ from drivers.samples import Counters, without_imu
 from sinsd.config import Config, ConfigError
 
 log = logging.getLogger(__name__)
+# Boot time (s) an autopilot-log replay at full speed hands out per poll: the runtime's
+# silence clock is read between polls, so one poll's work must stay well below
+# runtime.stale_timeout_s.
+MAX_BATCH_S = 0.5
+MAX_BATCH_RECORDS = 512  # frames or packets a CAN-log or .tlog replay hands out per poll
 
 
 def _scale(cfg: Config):
@@ -106,7 +111,8 @@ def make_sources(cfg: Config, *, bus_counters: Counters | None = None
                                 "carries its own GNSS; give no separate GNSS log")])
         src = AutopilotLogSource(path=r.path, imu_instance=r.imu_instance,
                                  attitude=gnss.source == "log",
-                                 speed=None if r.speed == "max" else r.speed)
+                                 speed=None if r.speed == "max" else r.speed,
+                                 batch_s=MAX_BATCH_S)
     elif imu.source == "replay":
         from drivers.bridge import BridgeDecoder
         from drivers.replay import log_kind
@@ -117,7 +123,8 @@ def make_sources(cfg: Config, *, bus_counters: Counters | None = None
         src = get_source("replay")(
             path=r.path, speed=None if r.speed == "max" else r.speed, decoder=decoder,
             gnss_path=r.gnss_path or None,
-            gnss_decoder=_mavlink_decoder(gnss.mavlink, cfg, imu=False) if r.gnss_path else None)
+            gnss_decoder=_mavlink_decoder(gnss.mavlink, cfg, imu=False) if r.gnss_path else None,
+            batch=MAX_BATCH_RECORDS)
         log.info("replay %s: format = %s", r.path, {"can": "python-can log of the bridge",
                                                       "tlog": "MAVLink .tlog"}[src.format])
         log.info("replay %s: time base = %s", r.path,

@@ -24,13 +24,18 @@ from sinsd.publish.payloads import Health, Pose
 from tests.conftest import REPO, real_log
 
 MINIMAL = REPO / "config" / "replay-minimal.toml"
-WALL_S = 6.0  # replay at most this long (wall clock) after the log is open
+WALL_S = 5.0  # replay at most this long (wall clock) after the log is open
 LOGS = {  # file: (chosen-format log line, the log carries attitude priors)
     "px4_pixhawk6c_quad_62s.ulg": ("format = PX4 ULog", True),
     "arducopter33_erle_pxf_152s.BIN": ("format = ArduPilot DataFlash", True),
     "arducopter_sitl_543s.tlog": ("format = MAVLink .tlog", False),
     "ardurover_sitl_10hz_302s.tlog": ("format = MAVLink .tlog", False),
 }
+
+
+# The 2014 ArduCopter log has no GPA records: its fixes' h_acc is HDop (1.97) × 2 m = 3.9 m,
+# above the aiding checks' default gnss.max_h_acc_m (3 m), so its receiver is never trusted.
+EXTRA = {"arducopter33_erle_pxf_152s.BIN": "\n[gnss]\nmax_h_acc_m = 5.0\n"}
 
 
 class _Kept:
@@ -55,6 +60,12 @@ class _SeenInputs(Inputs):
     t_min = math.inf
     t_max = -math.inf
 
+    finished = False  # the IMU source was exhausted before the inputs closed
+
+    def close(self) -> None:
+        self.finished = self.eof
+        super().close()
+
     def poll(self, timeout_s: float) -> list:
         items = super().poll(timeout_s)
         t = [it.t_s for it in items if isinstance(it, ImuSample)]
@@ -72,9 +83,10 @@ class _ReplayDaemon(Daemon):
         return _Kept()
 
 
-def replay(path: Path, *, wall_s: float = WALL_S) -> tuple[_ReplayDaemon, float]:
-    cfg = replay_config(load_config(MINIMAL), str(path), "max")
-    d = _ReplayDaemon(cfg, config_path=MINIMAL, duration_s=wall_s, notifier=Notifier(None))
+def replay(path: Path, *, wall_s: float = WALL_S, config: Path = MINIMAL
+           ) -> tuple[_ReplayDaemon, float]:
+    cfg = replay_config(load_config(config), str(path), "max")
+    d = _ReplayDaemon(cfg, config_path=config, duration_s=wall_s, notifier=Notifier(None))
     t0 = time.monotonic()
     assert d.run() == 0
     return d, time.monotonic() - t0
@@ -94,6 +106,8 @@ def test_minimal_config_defaults_for_a_replay():
         r = replay_config(cfg, name, "max")
         assert (r.imu.source, r.gnss.source, r.record.path) == ("replay", "log", "")
         assert r.gnss.config.attitude_sigma_deg == REPLAY_ATTITUDE_SD_DEG
+    assert replay_config(cfg, "x.ulg", "max").sensor.sample_kind == "mean"
+    assert replay_config(cfg, "x.bin", "max").sensor.sample_kind == "point"
     can = replay_config(cfg, "x.blf", "max")
     assert can.gnss.source == "config" and can.gnss.config.attitude_sigma_deg == (1.0,) * 3
     # a config that chose [gnss.config] keeps it
@@ -115,10 +129,14 @@ def test_minimal_config_defaults_for_a_replay():
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", list(LOGS))
-def test_real_log_replays_through_the_daemon(real_logs, name, caplog):
+def test_real_log_replays_through_the_daemon(real_logs, name, caplog, tmp_path):
     caplog.set_level(logging.INFO)
     path = real_log(real_logs, name)
-    d, _ = replay(path)
+    config = MINIMAL
+    if name in EXTRA:
+        config = tmp_path / "replay.toml"
+        config.write_text(MINIMAL.read_text() + EXTRA[name])
+    d, _ = replay(path, config=config)
     poses = [p for p in d.publisher.payloads if isinstance(p, Pose)]
     health = [p for p in d.publisher.payloads if isinstance(p, Health)]
     assert len(poses) >= 5, caplog.text[-2000:]
@@ -140,7 +158,7 @@ def test_real_log_replays_through_the_daemon(real_logs, name, caplog):
     # samples too, though no epoch closed after them to publish their count)
     end = d.counters.snapshot()
     assert source_accounted(end, f"imu.{kind}.")
-    if d.inputs.eof:
+    if d.inputs.finished:
         assert end[f"imu.{kind}.samples"] == end["samples"]
     line, attitude = LOGS[name]
     assert line in caplog.text
@@ -168,11 +186,12 @@ def _fmt(t: int) -> bytes:
 
 
 def test_bad_records_of_a_dataflash_log_are_counted_and_the_replay_runs(tmp_path, caplog):
-    """A 4-s hover at 50 Hz with 5-Hz fixes (HDop 1.0, no GPA), a garbage run, a NaN sample, a
-    sample repeating its time and a fix without a position fix in it."""
+    """A 16-s hover at 50 Hz with 5-Hz fixes (HDop 1.0, no GPA; the aiding checks trust a
+    receiver after 10 s of good fixes), a garbage run, a NaN sample, a sample repeating its
+    time and a fix without a position fix in it."""
     caplog.set_level(logging.INFO)
     body = []
-    n_imu = 200
+    n_imu = 800
     for k in range(n_imu):
         t_us = 10_000_000 + k * 20_000
         acc = (math.nan, 0.0, -9.81) if k == 50 else (0.0, 0.0, -9.81)
@@ -187,7 +206,7 @@ def test_bad_records_of_a_dataflash_log_are_counted_and_the_replay_runs(tmp_path
     p = tmp_path / "hover.bin"
     p.write_bytes(_fmt(130) + _fmt(131) + b"".join(body))
     d, _ = replay(p, wall_s=20.0)
-    assert d.inputs.eof
+    assert d.inputs.finished
     health = [x for x in d.publisher.payloads if isinstance(x, Health)]
     c = health[-1].counters
     assert source_accounted(c, "imu.autopilot_log.")
@@ -198,7 +217,7 @@ def test_bad_records_of_a_dataflash_log_are_counted_and_the_replay_runs(tmp_path
     end = d.counters.snapshot()
     assert end["imu.autopilot_log.samples"] == end["samples"] == n_imu - 1
     poses = [x for x in d.publisher.payloads if isinstance(x, Pose)]
-    assert poses and all(10.0 <= x.t <= 14.0 for x in poses)
+    assert poses and all(10.0 <= x.t <= 26.0 for x in poses)
     assert health[-1].state in ("RUNNING", "DEGRADED")
     assert "GNSS accuracy = HDop × 2 m (no GPA records)" in caplog.text
 
@@ -214,7 +233,7 @@ def test_a_damaged_real_ulog_is_counted_and_replayed(real_logs, tmp_path):
     p.write_bytes(bytes(data))
     d, _ = replay(p)
     end = d.counters.snapshot()
-    assert d.inputs.eof and source_accounted(end, "imu.autopilot_log.")
+    assert d.inputs.finished and source_accounted(end, "imu.autopilot_log.")
     assert end["imu.autopilot_log.rejected.bad_record"] >= 1
     assert end["imu.autopilot_log.samples"] == end["samples"] > 0
     poses = [x for x in d.publisher.payloads if isinstance(x, Pose)]
