@@ -152,7 +152,9 @@ class Daemon:
         now = self.clock()
         for out in rt.feed(items, now):
             self.emit(out)
-        h = rt.tick(self.clock())
+        # Silence is judged at the poll: a feed whose steps took long (a replay at full
+        # speed, slow filter steps) is not a silent sensor.
+        h = rt.tick(now)
         if h is not None:
             self.emit(h)
 
