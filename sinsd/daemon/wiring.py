@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import signal
 import threading
 import time
@@ -88,6 +89,7 @@ class Daemon:
         self.runtime: Runtime | None = None
         self.counters = CounterSink()
         self.counters.declare("publish.rejected", "reloads.ok", "reloads.failed")
+        self._init_logged = False
 
     # --- control -----------------------------------------------------------------------
     def request_stop(self, *_: object) -> None:
@@ -114,8 +116,10 @@ class Daemon:
 
     def run(self) -> int:
         settings = settings_from_config(self.cfg)
-        self.runtime = Runtime(settings, clock=self.clock, counters=self.counters)
+        # Inputs first: a log read whole at open (a ULog, a DataFlash log) takes seconds,
+        # which the runtime's silence clock must not count as a stale sensor.
         self.inputs = self._open_inputs(self.cfg)
+        self.runtime = Runtime(settings, clock=self.clock, counters=self.counters)
         try:
             self.publisher = self._open_publisher(self.cfg)
         except BaseException:
@@ -149,9 +153,11 @@ class Daemon:
         now = self.clock()
         for out in rt.feed(items, now):
             self.emit(out)
-        for out in rt.flush_if_silent(self.clock()):
+        # Silence is judged at the poll: a feed whose steps took long (a replay at full
+        # speed, slow filter steps) is not a silent sensor.
+        for out in rt.flush_if_silent(now):
             self.emit(out)
-        h = rt.tick(self.clock())
+        h = rt.tick(now)
         if h is not None:
             self.emit(h)
 
@@ -182,6 +188,8 @@ class Daemon:
             log.error("epoch %d: payload rejected: %s", out.epoch, exc)
         if out.kind != "epoch":
             return
+        if not self._init_logged and out.x is not None:
+            self._log_initial(out)
         if out.overrun:
             log.warning("epoch %d: step %.1f ms over the %.1f ms budget (%s)", out.epoch,
                         out.step_ms, out.budget_ms, self.runtime.settings.on_overrun)
@@ -198,6 +206,21 @@ class Daemon:
             rec = {"epoch": out.epoch, "t": out.t, "filter": out.filter, "state": out.state,
                    "x": out.x.tolist(), "P": out.P.ravel().tolist()}
             self.estimates.write(json.dumps(rec) + "\n")
+
+    def _log_initial(self, out: Output) -> None:
+        """Log at INFO, once, where the first estimate's origin and attitude came from."""
+        self._init_logged = True
+        s = self.runtime.settings
+        lat, lon, h = out.origin
+        log.info("initialised at t=%.3f s: origin %.7f° %.7f° %.2f m from %s", out.t, lat, lon,
+                 h, "the first good GNSS fix" if s.init_mode == "gnss" else "[gnss.config]")
+        if out.counters.get("attitude.priors", 0):
+            log.info("initialised at t=%.3f s: attitude from the input's attitude priors",
+                     out.t)
+        else:
+            sd = [round(math.degrees(a), 1) for a in s.config_ic.att_sd_rad]
+            log.info("initialised at t=%.3f s: attitude from [gnss.config] euler_deg, σ %s deg "
+                     "(no attitude prior in the input)", out.t, sd)
 
     # --- reload and stop -----------------------------------------------------------------
     def reload(self) -> bool:
