@@ -48,12 +48,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _config(*, imu: str, kind: str, rate_hz: float, port: int, extra: str = "") -> str:
-    """The benchmark daemon's config: the default nav model, or the paper model for a filter
-    that does not take the nav model's input (the particle filters, for now)."""
+def _config(*, imu: str, kind: str, rate_hz: float, port: int, extra: str = "",
+            model: str | None = None) -> str:
+    """The benchmark daemon's config: ``model`` (default: nav, or paper for a filter that does
+    not take the nav model's input)."""
     from sinsd.runtime.pipeline import takes_inputs
 
-    model = "nav" if takes_inputs(kind) else "paper"
+    if model is None:
+        model = "nav" if takes_inputs(kind) else "paper"
     return f"""
 [vehicle]
 id = "bench"
@@ -112,10 +114,11 @@ def _stop(p: subprocess.Popen) -> None:
 
 
 def daemon_cpu(*, kind: str = "sckf", warmup_s: float = 5.0, window_s: float = 5.0,
-               windows: int = 6, rate_hz: float = 1.0, interface: str = "sinsd_slcan"
-               ) -> dict[str, object]:
+               windows: int = 6, rate_hz: float = 1.0, interface: str = "sinsd_slcan",
+               model: str | None = None) -> dict[str, object]:
     """CPU share of one core (%) of the daemon ingesting 819.2 SPS over slcan
-    (``interface``: ``sinsd_slcan``, the block-reading bus, or python-can's ``slcan``)."""
+    (``interface``: ``sinsd_slcan``, the block-reading bus, or python-can's ``slcan``) with
+    filter ``kind`` on ``model`` (None: the daemon's default for it)."""
     tmp = Path(tempfile.mkdtemp(prefix="sinsd-bench-cpu-"))
     total = warmup_s + window_s * windows + 10.0
     sim = _spawn(["-m", "sinsd.cli.sim", "--pty", "--scenario", "static", "--duration",
@@ -129,7 +132,7 @@ def daemon_cpu(*, kind: str = "sckf", warmup_s: float = 5.0, window_s: float = 5
         pty = out.read_text().split()[0]
         cfg = tmp / "daemon.toml"
         cfg.write_text(_config(imu=_slcan_imu(pty, interface), kind=kind, rate_hz=rate_hz,
-                               port=_free_port()))
+                               port=_free_port(), model=model))
         d = _spawn(["-m", "sinsd.cli", "run", "--config", str(cfg)], tmp, "daemon")
         time.sleep(warmup_s + 3.0)  # imports, opening, the first epochs
         shares = []
@@ -141,7 +144,8 @@ def daemon_cpu(*, kind: str = "sckf", warmup_s: float = 5.0, window_s: float = 5
             c0, t0 = c1, t1
         if d.poll() is not None:
             raise RuntimeError(f"daemon exited: {(tmp / 'daemon.err').read_text()[-2000:]}")
-        return {"filter": kind, "interface": interface, "rate_hz": rate_hz, "sps": 819.2,
+        return {"filter": kind, "model": model or "default", "interface": interface,
+                "rate_hz": rate_hz, "sps": 819.2,
                 "window_s": window_s,
                 "cpu_percent": _summary(shares), "windows": shares}
     finally:

@@ -186,7 +186,12 @@ def run_daemon_benchmarks(args: argparse.Namespace) -> int:
     out: dict[str, object] = {}
     for what in (w.strip() for w in args.daemon.split(",") if w.strip()):
         if what == "cpu":
-            out["cpu"] = bd.daemon_cpu(kind=kind)
+            models = [m.strip() for m in args.model.split(",") if m.strip()]
+            if len(models) == 1:
+                out["cpu"] = bd.daemon_cpu(kind=kind, model=models[0])
+            else:  # one after the other, so the ratio is of the same machine and load
+                for m in models:
+                    out[f"cpu/{m}"] = bd.daemon_cpu(kind=kind, model=m)
         elif what == "latency":
             out["latency"] = bd.pose_latency(kind=kind)
         elif what == "replay":
@@ -198,7 +203,8 @@ def run_daemon_benchmarks(args: argparse.Namespace) -> int:
         print(json.dumps({"daemon": out, "machine": machine_info()}))
         return 0
     for what, r in out.items():
-        key = {"cpu": "cpu_percent", "latency": "latency_ms", "replay": "wall_s"}[what]
+        key = {"cpu": "cpu_percent", "latency": "latency_ms",
+               "replay": "wall_s"}[what.split("/")[0]]
         s = r[key]
         extra = f"  p99 {r['p99_ms']:.2f}" if what == "latency" else ""
         print(f"{what:<8} {key:<12} median {s['median']:8.2f}  IQR {s['iqr']:7.2f}  "
