@@ -1,18 +1,28 @@
 """Shared test helpers: free loopback TCP ports, Zenoh sessions with scouting off, and the
-environment of a subprocess that imports this checkout."""
+environment of a subprocess that imports this checkout.
+
+The tests run with one BLAS thread per process, as the daemon (its command-line entry point)
+and the study's workers do: the pools are sized when numpy is first imported, so the
+variables are set here, before anything imports numpy. On a shared 2-core host two BLAS
+threads per pytest worker only spin against each other (the filters' matrices are 28 × 28).
+"""
 
 from __future__ import annotations
 
-import os
-import socket
-import sys
-import time
-from collections.abc import Callable, Iterator
-from pathlib import Path
+from sinsd.blas import default_single_thread
 
-import pytest
+default_single_thread()
 
-from sinsd.config import ZenohConfig
+import os  # noqa: E402
+import socket  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable, Iterator  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+from sinsd.config import ZenohConfig  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable

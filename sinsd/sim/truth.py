@@ -132,11 +132,31 @@ def _solve(scenario: str, lat0_rad: float, h0_m: float, t_end: float
     w_ie = earth_rate_ned(lat0_rad)
     om = 0.5 * quat.omega_matrix(w_nb)
 
+    fx, fy, fz = f_b.tolist()
+    wx, wy, wz = w_ie.tolist()
+
     def rhs(_t: float, z: Array) -> Array:
-        v, q = z[3:6], z[6:10]
-        g = np.array([0.0, 0.0, float(normal_gravity(lat0_rad, h0_m - z[2]))])
-        vdot = g + quat.rotate(q, f_b) - 2.0 * np.cross(w_ie, v)
-        return np.concatenate([v, vdot, om @ q])
+        # v̇ = g_n + C(Q) f_b − 2 ω_ie × v on scalars: the operations (and their order) of
+        # quat.dcm/quat.rotate and np.cross on one state, without the batched stacking.
+        q = z[6:10]
+        vx, vy, vz, q0, q1, q2, q3 = z[3:10].tolist()
+        gz = float(normal_gravity(lat0_rad, h0_m - z[2]))
+        c00 = q0*q0 + q1*q1 - q2*q2 - q3*q3
+        c01 = 2*(q1*q2 - q0*q3)
+        c02 = 2*(q1*q3 + q0*q2)
+        c10 = 2*(q1*q2 + q0*q3)
+        c11 = q0*q0 - q1*q1 + q2*q2 - q3*q3
+        c12 = 2*(q2*q3 - q0*q1)
+        c20 = 2*(q1*q3 - q0*q2)
+        c21 = 2*(q2*q3 + q0*q1)
+        c22 = q0*q0 - q1*q1 - q2*q2 + q3*q3
+        out = np.empty(10)
+        out[0:3] = z[3:6]
+        out[3] = (0.0 + (c00*fx + c01*fy + c02*fz)) - 2.0 * (wy*vz - wz*vy)
+        out[4] = (0.0 + (c10*fx + c11*fy + c12*fz)) - 2.0 * (wz*vx - wx*vz)
+        out[5] = (gz + (c20*fx + c21*fy + c22*fz)) - 2.0 * (wx*vy - wy*vx)
+        out[6:10] = om @ q
+        return out
 
     if t_end <= 0.0:
         return f_b, w_nb, None
