@@ -79,3 +79,37 @@ def client_session(port: int) -> Iterator[object]:
                                               connect=[f"tcp/127.0.0.1:{port}"])))
     yield s
     s.close()
+
+
+# --------------------------------------------------------------- ordering and grouping
+# ``--dist loadgroup`` (pyproject addopts) sends the tests of one ``xdist_group`` to one
+# worker, in collection order; ``--no-loadscope-reorder`` keeps the work units in the order
+# built here.
+
+def _module_fixture_group(item: pytest.Item) -> str | None:
+    """The module's node id when ``item`` uses a module-scoped fixture of this test tree:
+    all users of that fixture then run in one process, which computes it once (split over
+    two workers, or interleaved with other modules, it would be set up again)."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return None
+    for defs in info.name2fixturedefs.values():
+        for fd in defs:
+            if fd.scope in ("module", "package") and fd.baseid.startswith("tests"):
+                return item.nodeid.split("::")[0]
+    return None
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Group each module's module-fixture users (``xdist_group`` = module), then order the
+    work units: those holding a ``slow`` test first, so the long tests start at once and
+    the short ones fill in around them instead of a long test starting last. Within a unit
+    the collection order is kept (a grouped module stays contiguous)."""
+    unit: dict[str, str] = {}
+    for item in items:
+        group = _module_fixture_group(item)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
+        unit[item.nodeid] = group or item.nodeid
+    slow_units = {unit[i.nodeid] for i in items if i.get_closest_marker("slow") is not None}
+    items.sort(key=lambda i: unit[i.nodeid] not in slow_units)

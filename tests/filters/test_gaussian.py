@@ -81,6 +81,7 @@ def test_ideal_sensor_exact_start_stays_within_a_millimetre(name, scenario):
     assert np.linalg.norm(x[-1, :3] - run.x_true[-1, :3]) < 1e-3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", KALMAN)
 def test_long_circle_keeps_unit_quaternion_and_pd_covariance(name):
     """3600 epochs of the circle with Table-1 errors: |‖Q‖ − 1| < 1e-9 and P symmetric PD

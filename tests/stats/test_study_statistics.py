@@ -21,16 +21,21 @@ from sinsd.study.summary import _filter_row
 M = 40  # runs
 T = 30.0  # s
 
+# The study's fixture is the long part: one unit, started early (tests/conftest.py).
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def study():
     """40 runs × 30 s of each consistent filter in both scenarios, with the references
-    (filters in two worker processes, as the study runs them)."""
+    (filters in a spawned worker process, as the study runs them; one worker, as the
+    results are bit-identical for any worker count and the test process already shares the
+    host's cores with the other pytest workers)."""
     config = dataclasses.replace(StudyConfig(), runs=M, duration_s=T, seed=11,
                                  filters=("ukf", "ckf", "sckf"))
     model = SinsModel(config.model_params())
     specs = resolve_filters(config.filters, {}, None)
-    results = run_study(config, specs, workers=2, progress=False)
+    results = run_study(config, specs, workers=1, progress=False)
     out = {}
     for scen, r in results.items():
         out[scen] = (make_runs(config, model, scen), r.baseline_err, r.crb, r.filters)
