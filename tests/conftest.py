@@ -1,19 +1,29 @@
 """Shared test helpers: free loopback TCP ports, Zenoh sessions with scouting off, the
 environment of a subprocess that imports this checkout, and the real autopilot logs
-(``SINSD_REAL_LOGS``; tests reading them are skipped, saying why, when they are absent)."""
+(``SINSD_REAL_LOGS``; tests reading them are skipped, saying why, when they are absent).
+
+The tests run with one BLAS thread per process, as the daemon (its command-line entry point)
+and the study's workers do: the pools are sized when numpy is first imported, so the
+variables are set here, before anything imports numpy. On a shared 2-core host two BLAS
+threads per pytest worker only spin against each other (the filters' matrices are 28 × 28).
+"""
 
 from __future__ import annotations
 
-import os
-import socket
-import sys
-import time
-from collections.abc import Callable, Iterator
-from pathlib import Path
+from sinsd.blas import default_single_thread
 
-import pytest
+default_single_thread()
 
-from sinsd.config import ZenohConfig
+import os  # noqa: E402
+import socket  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable, Iterator  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+from sinsd.config import ZenohConfig  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -94,3 +104,37 @@ def real_log(folder: Path, name: str) -> Path:
     if not p.is_file():
         pytest.skip(f"real log absent: {p}")
     return p
+
+
+# --------------------------------------------------------------- ordering and grouping
+# ``--dist loadgroup`` (pyproject addopts) sends the tests of one ``xdist_group`` to one
+# worker, in collection order; ``--no-loadscope-reorder`` keeps the work units in the order
+# built here.
+
+def _module_fixture_group(item: pytest.Item) -> str | None:
+    """The module's node id when ``item`` uses a module-scoped fixture of this test tree:
+    all users of that fixture then run in one process, which computes it once (split over
+    two workers, or interleaved with other modules, it would be set up again)."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return None
+    for defs in info.name2fixturedefs.values():
+        for fd in defs:
+            if fd.scope in ("module", "package") and fd.baseid.startswith("tests"):
+                return item.nodeid.split("::")[0]
+    return None
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Group each module's module-fixture users (``xdist_group`` = module), then order the
+    work units: those holding a ``slow`` test first, so the long tests start at once and
+    the short ones fill in around them instead of a long test starting last. Within a unit
+    the collection order is kept (a grouped module stays contiguous)."""
+    unit: dict[str, str] = {}
+    for item in items:
+        group = _module_fixture_group(item)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
+        unit[item.nodeid] = group or item.nodeid
+    slow_units = {unit[i.nodeid] for i in items if i.get_closest_marker("slow") is not None}
+    items.sort(key=lambda i: unit[i.nodeid] not in slow_units)
