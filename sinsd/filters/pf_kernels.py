@@ -71,12 +71,13 @@ class GeneralKernels:
 
     def noise(self, xt: Array, dt: float, rng: np.random.Generator, u: object = None
               ) -> Array:
-        """G(xᵢ) εᵢ with εᵢ ~ N(0, I_m), G from ``process_noise_factor`` at each particle."""
+        """G(xᵢ) εᵢ with εᵢ ~ N(0, I_m), G from ``process_noise_factor`` at each particle (one
+        batched call: the protocol's functions take a batch of states)."""
         X = xt.T
-        if u is None:
-            G = per_state(self.model.process_noise_factor, X, dt)  # (N, dim, m)
-        else:
-            G = np.stack([self.model.process_noise_factor(x, dt, u) for x in X])
+        G = np.asarray(self.model.process_noise_factor(X, dt) if u is None
+                       else self.model.process_noise_factor(X, dt, u))
+        if G.ndim == 2:  # a model whose factor does not depend on the state
+            G = np.broadcast_to(G, (X.shape[0], *G.shape))
         eps = rng.standard_normal((X.shape[0], G.shape[-1]))
         return np.einsum("nij,nj->in", G, eps)
 

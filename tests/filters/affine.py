@@ -30,15 +30,17 @@ class AffineModel:
         self.An = np.array([0.5, -0.3, 0.2])
 
     def _jac(self, x: np.ndarray) -> np.ndarray:
-        F = np.zeros((4, 4))
+        """F at x (4,) → (4, 4), or at a batch (N, 4) → (N, 4, 4), as the protocol asks."""
+        x = np.asarray(x, float)
+        F = np.zeros((*x.shape[:-1], 4, 4))
         if self.coupled:
-            F[0, 0] = 0.8
-            F[0, 1:] = self.An
-            F[1:, 0] = 0.3
+            F[..., 0, 0] = 0.8
+            F[..., 0, 1:] = self.An
+            F[..., 1:, 0] = 0.3
         else:
-            F[0, 0] = 1 + 0.3 * np.cos(x[0])
-            F[1:, 0] = -self.bvec * np.sin(x[0])
-        F[1:, 1:] = self.Fl
+            F[..., 0, 0] = 1 + 0.3 * np.cos(x[..., 0])
+            F[..., 1:, 0] = -self.bvec * np.sin(x[..., 0])[..., None]
+        F[..., 1:, 1:] = self.Fl
         return F
 
     def propagate(self, X: np.ndarray, dt: float) -> np.ndarray:
@@ -53,7 +55,8 @@ class AffineModel:
         return out
 
     def propagate_jacobian(self, x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        return self.propagate(x, dt)[0], self._jac(x)
+        xp = self.propagate(x, dt)
+        return (xp[0] if np.ndim(x) == 1 else xp), self._jac(x)
 
     def process_noise_factor(self, x: np.ndarray, dt: float) -> np.ndarray:
         G = np.zeros((4, 4))
@@ -61,7 +64,7 @@ class AffineModel:
         if self.coupled:
             G[0, 0] = 0.2
             G[0, 1] = 0.1  # correlated with the first linear noise
-        return G
+        return np.broadcast_to(G, (*np.shape(x)[:-1], 4, 4))
 
     def observe(self, X: np.ndarray) -> np.ndarray:
         X = np.atleast_2d(X)

@@ -67,7 +67,6 @@ from sinsd.filters.pf import (
     factor_min_diag,
     require_rng,
 )
-from sinsd.filters.pf_kernels import per_state
 from sinsd.filters.resampling import (
     effective_sample_size,
     get_resampler,
@@ -232,9 +231,10 @@ class MPF(Filter):
                                     joint=out[1])
         X = belief.X
         Xp = np.asarray(self.model.propagate(X, dt))
-        F = per_state(lambda x, h: self.model.propagate_jacobian(x, h)[1], X, dt)
+        # One batched call each (the protocol's functions take a batch of states).
+        F = np.asarray(self.model.propagate_jacobian(X, dt)[1])
         J = F[:, :, self._li]  # (N, n, l): the map linearised in xˡ only
-        G = per_state(self.model.process_noise_factor, X, dt)
+        G = np.asarray(self.model.process_noise_factor(X, dt))
         Sigma = (J @ belief.P) @ np.swapaxes(J, -1, -2) + G @ np.swapaxes(G, -1, -2)
         for gi, rest in self._unit_groups:
             if self._jitter.active:
