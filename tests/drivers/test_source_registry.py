@@ -121,7 +121,8 @@ def test_sim_source_paced_by_injected_clock():
     imu = [s for s in items if isinstance(s, ImuSample)]
     fixes = [f for f in items if isinstance(f, GnssFix)]
     assert len(imu) == round(3.0 * 819.2)
-    assert len(fixes) == 3 and abs(fixes[0].lat_deg - DEFAULT_ORIGIN.lat_deg) < 1e-3
+    # the simulated receiver's default: 5 Hz
+    assert len(fixes) == 15 and abs(fixes[0].lat_deg - DEFAULT_ORIGIN.lat_deg) < 1e-3
     assert isinstance(src.counters, Counters) and not src.counters.rejected
 
 
@@ -231,7 +232,7 @@ def test_sim_source_direct_gives_the_samples_of_the_virtual_bus(tmp_path):
     assert len(ib) == len(ia) > 1200
     assert [s.t_s for s in ia] == [s.t_s for s in ib]
     assert all(np.array_equal(x.gyro_radps, y.gyro_radps) for x, y in zip(ia, ib, strict=True))
-    assert sum(isinstance(f, GnssFix) for f in b) == 2
+    assert sum(isinstance(f, GnssFix) for f in b) == 8  # 5 Hz for 1.5 s
     assert ca.as_dict() == cb.as_dict()
     # what the direct source recorded replays to the same samples
     from drivers.replay import ReplaySource

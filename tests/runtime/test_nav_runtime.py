@@ -186,11 +186,9 @@ def test_model_change_at_reload_reinitialises_at_the_current_estimate():
 def test_model_and_filter_are_validated():
     with pytest.raises(ValueError, match=r"filter\.model must be one of paper, nav"):
         Settings(model="ins")
-    assert not takes_inputs("pf") and takes_inputs("sckf")
-    with pytest.raises(ValueError, match=r"filter.kind = 'pf' cannot run filter.model"):
-        Settings(model="nav", kind="pf")
-    with pytest.raises(ValueError, match=r"filter.fallback = 'mpf'"):
-        Settings(model="nav", on_overrun="fallback", fallback="mpf")
+    # Every filter kind takes the nav model's input (the particle filters too).
+    assert all(takes_inputs(k) for k in ("ekf", "ukf", "ckf", "sckf", "pf", "mpf"))
+    assert Settings(model="nav", kind="pf").kind == "pf"
+    assert Settings(model="nav", on_overrun="fallback", fallback="mpf").fallback == "mpf"
     assert Settings(model="paper", kind="pf").kind == "pf"
-    assert Settings(model="nav", fallback="mpf").on_overrun == "warn"  # never switched to
     assert Settings().model == "nav"

@@ -114,11 +114,11 @@ def test_nav_crb_matches_per_run_linearisation(nav):
     assert info["per_run_max_rel_diff"] < 1e-3
 
 
-def test_particle_filters_refuse_the_nav_input_with_a_reason(nav):
-    assert nav_input_refusal(FilterSpec("ekf", "ekf"), nav) is None
-    for name in ("pf", "mpf"):
-        why = nav_input_refusal(FilterSpec(f"{name}@100", name, 100), nav)
-        assert why is not None and "does not run the nav model yet" in why
+def test_every_filter_runs_the_nav_input(nav):
+    for name in ("ekf", "ukf", "ckf", "sckf", "pf", "mpf"):
+        spec = FilterSpec(f"{name}@100", name, 100) if name in ("pf", "mpf") else \
+            FilterSpec(name, name)
+        assert nav_input_refusal(spec, nav) is None, name
 
 
 @pytest.mark.slow
@@ -130,8 +130,9 @@ def test_study_with_paper_and_nav_rows(tmp_path):
     for name in output_files(("car",), ("paper", "nav")):
         assert (tmp_path / name).stat().st_size > 0, name
     sc = s["scenarios"]["car"]
-    assert list(sc["filters"]) == ["ekf", "pf@20", "baseline", "ekf/nav"]
-    assert "pf@20/nav" in sc["nav"]["skipped_rows"]
+    assert list(sc["filters"]) == ["ekf", "pf@20", "baseline", "ekf/nav", "pf@20/nav"]
+    assert not sc["nav"]["skipped_rows"]
+    assert sc["filters"]["pf@20/nav"]["model"] == "nav"  # 20 particles in 21 dims may fail
     for label in ("ekf/nav",):
         row = sc["filters"][label]
         assert row["model"] == "nav" and row["nees_dof"] == 21 and row["failures"] == 0
@@ -139,7 +140,7 @@ def test_study_with_paper_and_nav_rows(tmp_path):
         assert row["crb_ratio"] == pytest.approx(row["rmse_final_m"] / sc["nav"]["crb_60s_m"])
     assert sc["filters"]["ekf"]["nees_dof"] == 27
     md = (tmp_path / "summary.md").read_text()
-    assert "| ekf/nav |" in md and "| CRB/nav |" in md and "pf@20/nav not run" in md
+    assert "| ekf/nav |" in md and "| pf@20/nav |" in md and "| CRB/nav |" in md
     rows = (tmp_path / "rmse.csv").read_text().splitlines()
     assert sum(",car,ekf/nav," in r for r in rows) == 5
     json.dumps(s, allow_nan=False)
