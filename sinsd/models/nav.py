@@ -6,9 +6,19 @@ State x (22 parameters; :data:`P` … :data:`BG` name the blocks)::
     s_a (3) accel scale factors    s_g (3) gyro scale factors
     b_a (3) accel biases, m/s²     b_g (3) gyro biases, rad/s
 
-Tangent (error) vector δx (21): (δp, δv, δθ, δs_a, δs_g, δb_a, δb_g), with the attitude
-error a right (body-frame) rotation vector: q ⊕ δθ = q ⊗ Exp(δθ), and x ⊖ y = Log(q_y⁻¹ ⊗ q_x)
-for the attitude, differences elsewhere.
+Tangent (error) vector ξ (21): (ρ_p, ρ_v, φ, δs_a, δs_g, δb_a, δb_g), the navigation part
+left-invariant on SE₂(3): with X = (R, v, p) and Exp the group's exponential,
+X ⊕ ξ = X · Exp(ξ), i.e.::
+
+    R' = R Exp(φ),   v' = v + R J_l(φ) ρ_v,   p' = p + R J_l(φ) ρ_p
+
+(J_l the left Jacobian of SO(3), J_l(φ) = J_r(−φ)), so ρ_p and ρ_v are body-frame errors
+(m, m/s) and φ a right rotation vector (rad); the sensor errors are additive. x ⊖ y inverts
+it: φ = Log(R_yᵀ R_x), ρ = J_l(φ)⁻¹ R_yᵀ (p_x − p_y) (and likewise v). To first order the
+NED errors are δp = R ρ_p, δv = R ρ_v (:func:`ned_transform`, :func:`ned_covariance`).
+In these coordinates the error's propagation does not depend on the estimated attitude
+(docs/nav-model.md), which keeps the linearised covariance consistent at large attitude
+errors.
 
 Frames, gravity and Earth rate are those of the paper model (docs/conventions.md): a local NED
 frame fixed to the Earth at the origin (it turns with ω_ie, no transport rate), normal gravity
@@ -64,6 +74,56 @@ TANGENT_BLOCKS: dict[str, slice] = {"p": DP, "v": DV, "theta": DTH, "s_a": DSA, 
 # Heights (m above the ellipsoid) outside which gravity is held at its value at the bound.
 GRAVITY_H_MIN_M = -10_000.0
 GRAVITY_H_MAX_M = 100_000.0
+
+
+def so3_left_jacobian(phi: Array) -> Array:
+    """J_l(φ) = J_r(−φ) = I + (1 − cos θ)/θ² [φ×] + (θ − sin θ)/θ³ [φ×]², batched (..., 3)."""
+    return so3_right_jacobian(-np.asarray(phi, dtype=float))
+
+
+def so3_left_jacobian_inv(phi: Array) -> Array:
+    """J_l(φ)⁻¹ = I − ½ [φ×] + (1/θ² − (1 + cos θ)/(2 θ sin θ)) [φ×]², batched (..., 3)
+    (|φ| < π)."""
+    phi = np.asarray(phi, dtype=float)
+    th2 = np.sum(phi * phi, axis=-1)
+    th = np.sqrt(th2)
+    small = th2 < 1e-8
+    ths = np.where(small, 1.0, th)
+    c = np.where(small, 1.0 / 12.0 + th2 / 720.0,
+                 1.0 / (ths * ths) - (1.0 + np.cos(ths)) / (2.0 * ths * np.sin(ths)))
+    K = skew(phi)
+    return np.eye(3) - 0.5 * K + c[..., None, None] * (K @ K)
+
+
+def ned_transform(x: Array) -> Array:
+    """T(x) (..., 21, 21) = blockdiag(R, R, I₃, I₁₂), R = C(q) of x (..., 22): the first-order
+    map from the tangent ξ at x to the NED errors (δp, δv, δθ, δe) = T ξ."""
+    x = np.asarray(x, dtype=float)
+    R = quat.dcm(x[..., Q])
+    T = np.zeros((*x.shape[:-1], N_TANGENT, N_TANGENT))
+    T[..., DP, DP] = R
+    T[..., DV, DV] = R
+    i = np.arange(6, N_TANGENT)
+    T[..., i, i] = 1.0
+    return T
+
+
+def ned_covariance(x: Array, P: Array) -> Array:
+    """T P Tᵀ: the covariance (..., 21, 21) of (δp_NED, δv_NED, δθ, δe) of a belief (x, P)
+    in the model's tangent (the p and v blocks R P_ρρ Rᵀ, m², (m/s)²)."""
+    T = ned_transform(x)
+    return T @ np.asarray(P, dtype=float) @ np.swapaxes(T, -1, -2)
+
+
+def _rot_rows_cols(A: Array, L: Array | None, Rr: Array | None) -> Array:
+    """A with its p and v rows left-multiplied by ``L`` and its p and v columns right-multiplied
+    by ``Rr`` (each (..., 3, 3) or None), in place."""
+    for b in (DP, DV):
+        if L is not None:
+            A[..., b, :] = L @ A[..., b, :]
+        if Rr is not None:
+            A[..., :, b] = A[..., :, b] @ Rr
+    return A
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,31 +226,38 @@ class NavModel:
         return x
 
     def retract(self, x: Array, dx: Array) -> Array:
-        """x ⊕ δ: additive but for q ⊗ Exp(δθ)."""
+        """x ⊕ ξ: R Exp(φ), v + R J_l(φ) ρ_v, p + R J_l(φ) ρ_p, e + δe (module docstring)."""
         x = np.asarray(x, dtype=float)
         dx = np.asarray(dx, dtype=float)
         out = np.empty((*np.broadcast_shapes(x.shape[:-1], dx.shape[:-1]), N_PARAM))
-        out[..., P] = x[..., P] + dx[..., DP]
-        out[..., V] = x[..., V] + dx[..., DV]
+        RJ = quat.dcm(x[..., Q]) @ so3_left_jacobian(dx[..., DTH])
+        d = RJ @ np.stack([dx[..., DP], dx[..., DV]], axis=-1)  # (…, 3, 2)
+        out[..., P] = x[..., P] + d[..., 0]
+        out[..., V] = x[..., V] + d[..., 1]
         out[..., Q] = quat.multiply(x[..., Q], quat.from_rotvec(dx[..., DTH]))
         out[..., ERR] = x[..., ERR] + dx[..., DERR]
         return out
 
     def difference(self, x: Array, y: Array) -> Array:
-        """x ⊖ y: differences but for Log(q_y⁻¹ ⊗ q_x)."""
+        """x ⊖ y: φ = Log(q_y⁻¹ ⊗ q_x), ρ = J_l(φ)⁻¹ R_yᵀ (p_x − p_y) and likewise for v,
+        δe = e_x − e_y."""
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
         out = np.empty((*np.broadcast_shapes(x.shape[:-1], y.shape[:-1]), N_TANGENT))
-        out[..., DP] = x[..., P] - y[..., P]
-        out[..., DV] = x[..., V] - y[..., V]
-        out[..., DTH] = quat.to_rotvec(quat.multiply(quat.conjugate(y[..., Q]), x[..., Q]))
+        phi = quat.to_rotvec(quat.multiply(quat.conjugate(y[..., Q]), x[..., Q]))
+        out[..., DTH] = phi
+        A = so3_left_jacobian_inv(phi) @ np.swapaxes(quat.dcm(y[..., Q]), -1, -2)
+        d = A @ np.stack([x[..., P] - y[..., P], x[..., V] - y[..., V]], axis=-1)
+        out[..., DP] = d[..., 0]
+        out[..., DV] = d[..., 1]
         out[..., DERR] = x[..., ERR] - y[..., ERR]
         return out
 
     def mean(self, X: Array, w: Array | None = None) -> Array:
-        """Weighted mean on the manifold: arithmetic for p, v and the errors; for q the
-        point q̄ with Σ wᵢ Log(q̄⁻¹ ⊗ qᵢ) = 0, by Gauss–Newton from the sign-aligned chordal
-        mean, to |step| < 1e-12 rad (at most ten iterations); ``w`` None: equal weights."""
+        """Weighted mean on the manifold: the point x̄ with Σ wᵢ (xᵢ ⊖ x̄) = 0, by Gauss–Newton
+        (x̄ ← x̄ ⊕ Σ wᵢ (xᵢ ⊖ x̄)) from the arithmetic mean of p, v and the errors and the
+        sign-aligned chordal mean of q, to |step|² < 1e-24 (at most ten iterations);
+        ``w`` None: equal weights."""
         X = np.asarray(X, dtype=float)
         w = (np.full(X.shape[0], 1.0 / X.shape[0]) if w is None
              else np.asarray(w, dtype=float))
@@ -198,14 +265,12 @@ class NavModel:
         q = X[:, Q]
         sign = np.where(q @ q[int(np.argmax(w))] < 0.0, -1.0, 1.0)
         qm = (w * sign) @ q
-        qm = qm / np.linalg.norm(qm)
+        out[Q] = qm / np.linalg.norm(qm)
         for _ in range(10):
-            d = w @ quat.to_rotvec(quat.multiply(quat.conjugate(qm), q))
-            qm = quat.multiply(qm, quat.from_rotvec(d))
-            qm = qm / np.linalg.norm(qm)
+            d = w @ self.difference(X, out)
+            out = self.normalize(self.retract(out, d))
             if float(d @ d) < 1e-24:
                 break
-        out[Q] = qm
         return out
 
     # ------------------------------------------------------------------ input
@@ -305,16 +370,28 @@ class NavModel:
     def propagate_jacobian(self, x: Array, dt: float, u: object = None
                            ) -> tuple[Array, Array]:
         """(x(t + T), F), batched ``(..., 22)`` → ``((..., 22), (..., 21, 21))``;
-        F = ∂(x⁺ ⊖ x̄⁺)/∂(x ⊖ x̄) (first order in the sensor-error corrections and in ω_ie).
+        F = ∂(x⁺ ⊖ x̄⁺)/∂(x ⊖ x̄) in the left-invariant tangent (first order in the
+        sensor-error corrections and in ω_ie). With ΔR' = ΔR Exp(J^R_g δg) and, for ω_ie = 0
+        and constant gravity, the blocks are those of Ad(Υ⁻¹) for the epoch's increment
+        Υ = (ΔR', Δv, Δp) composed with ρ_p += T ρ_v::
+
+            F_pp = ΔR'ᵀ, F_pv = T ΔR'ᵀ, F_pθ = −ΔR'ᵀ [Δp×], F_vv = ΔR'ᵀ, F_vθ = −ΔR'ᵀ [Δv×],
+            F_θθ = ΔR'ᵀ, F_p,e = ΔR'ᵀ J^p_e, F_v,e = ΔR'ᵀ J^v_e, F_θ,g = J_r(J^R_g δg) J^R_g
+
+        (none depends on R_i); the Earth-rate and gravity-gradient terms are those of the NED
+        Jacobian F_NED carried over exactly, F = T(x⁺)⁻¹ F_NED T(x) (:func:`ned_transform`).
         A batch shares one set of increments, at the batch's mean sensor errors."""
         x = np.asarray(x, dtype=float)
         epoch = _require_epoch(u, dt)
         inc = self.increments(epoch, self._lin_point(x))
         out, k = self._propagate(x, inc)
-        return out, self._transition(x, inc, k)
+        F = self._transition(x, inc, k)
+        R_jt = np.swapaxes(quat.dcm(out[..., Q]), -1, -2)
+        return out, _rot_rows_cols(F, R_jt, k["R_i"])
 
     def _transition(self, x: Array, inc: Increments, k: dict) -> Array:
-        """F (…, 21, 21) from the quantities of :meth:`_propagate` (see propagate_jacobian)."""
+        """F_NED (…, 21, 21) = ∂(x⁺ − x̄⁺)/∂(x − x̄) with additive NED p, v errors and the
+        body rotation vector, from the quantities of :meth:`_propagate`."""
         T = inc.dt
         R_i, dv, dp = k["R_i"], k["dv"], k["dp"]
         W = skew(self._w_ie)
@@ -357,18 +434,20 @@ class NavModel:
 
     def process_noise_factor(self, x: Array, dt: float, u: object = None) -> Array:
         """G (…, 21, 21) with Q_d = G Gᵀ at the state x, batched ``(..., 22)``: the
-        increments' noise (δθ in the body at the epoch's end, δv and δp rotated to NED by
-        R_i) and the exact Gauss–Markov increments σ √(1 − e^(−2T/τ)). A batch shares one
-        set of increments, at the batch's mean sensor errors."""
+        increments' noise L (rows θ, v, p, body frame at t_i) in the tangent at x⁺,
+        G_θ = L_θ, G_v = R_jᵀ R_i L_v, G_p = R_jᵀ R_i L_p (R_jᵀ R_i = ΔR'ᵀ for ω_ie = 0),
+        and the exact Gauss–Markov increments σ √(1 − e^(−2T/τ)). A batch shares one set of
+        increments, at the batch's mean sensor errors."""
         x = np.asarray(x, dtype=float)
         epoch = _require_epoch(u, dt)
         inc = self.increments(epoch, self._lin_point(x))
-        R_i = quat.dcm(x[..., Q])
+        out, k = self._propagate(x, inc)
+        A = np.swapaxes(quat.dcm(out[..., Q]), -1, -2) @ k["R_i"]
         L = increment_noise_factor(epoch, inc)  # rows (θ, v, p)
         G = np.zeros((*x.shape[:-1], N_TANGENT, N_TANGENT))
         G[..., DTH, :9] = L[0:3]
-        G[..., DV, :9] = R_i @ L[3:6]
-        G[..., DP, :9] = R_i @ L[6:9]
+        G[..., DV, :9] = A @ L[3:6]
+        G[..., DP, :9] = A @ L[6:9]
         G[..., np.arange(9, 21), np.arange(9, 21)] = self.markov_noise_sd(inc.dt)
         return G
 
@@ -390,14 +469,21 @@ class NavModel:
     def initial_belief(self, *, r_ned: Array, v_ned: Array, q: Array, pos_sd: Array | float,
                        vel_sd: Array | float, att_sd_rad: Array | float
                        ) -> tuple[Array, Array]:
-        """(x₀, P₀): the given position, velocity and attitude with their SDs (attitude as a
-        body rotation vector), sensor errors at the table's mean and SD."""
+        """(x₀, P₀): the given position, velocity and attitude with their SDs (position and
+        velocity per NED axis, m and m/s; attitude as a body rotation vector, rad), sensor
+        errors at the table's mean and SD. In the tangent, P₀ = T⁻¹ diag(σ²) T⁻ᵀ
+        (:func:`ned_transform`): the ρ blocks are Rᵀ diag(σ_p²) R and Rᵀ diag(σ_v²) R."""
         x = np.zeros(N_PARAM)
         x[P], x[V] = r_ned, v_ned
         x[Q] = np.asarray(q, float) / np.linalg.norm(q)
         x[ERR] = self._gm_mean
         sd = np.concatenate([vec3(pos_sd), vec3(vel_sd), vec3(att_sd_rad), self._gm_sd])
-        return x, np.diag(sd**2)
+        Rt = quat.dcm(x[Q]).T
+        return x, _rot_rows_cols(np.diag(sd**2), Rt, Rt.T)
+
+    def ned_covariance(self, x: Array, P: Array) -> Array:
+        """The covariance of (δp_NED, δv_NED, δθ, δe) of (x, P): :func:`ned_covariance`."""
+        return ned_covariance(x, P)
 
     @property
     def sensor_error_mean(self) -> Array:
