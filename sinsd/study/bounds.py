@@ -12,7 +12,7 @@ import scipy.linalg as sla
 from numpy.typing import NDArray
 
 from sinsd import quat
-from sinsd.models.nav import ImuEpoch, NavModel
+from sinsd.models.nav import ImuEpoch, NavModel, ned_covariance
 from sinsd.models.paper import SinsModel
 from sinsd.sim.navrun import NavRun, clean_epochs
 from sinsd.sim.scenario import MonteCarloRun
@@ -198,19 +198,21 @@ def nav_crb(model: NavModel, runs: list[NavRun], check: bool = True) -> tuple[Ar
     pre-integrated at those errors). The truth's navigation part is the same in every run;
     F depends on a run only through its sensor errors (the 1/(1 + s) of the corrections), so
     one F per epoch at the runs' mean errors stands for all; the bound is
-    √trace of the position block. The first and last ``check_runs`` // 2 … runs are also
-    propagated with their own F and G, and the largest relative difference of their bound
-    from the shared one is reported (``per_run_max_rel_diff``).
+    √trace of the NED position covariance R P_ρρ Rᵀ (``ned_covariance``). The first and last
+    ``check_runs`` // 2 … runs are also propagated with their own F and G, and the largest
+    relative difference of their bound from the shared one is reported
+    (``per_run_max_rel_diff``).
     """
     X = np.stack([r.x_true for r in runs]).mean(axis=0)
     X[:, 6:10] = runs[0].x_true[:, 6:10]
     P0 = np.mean([r.P0 for r in runs], axis=0)
-    P = _nav_covariance(model, X, clean_epochs(model, runs[0], X[:, 10:]), P0)
+    P = ned_covariance(X, _nav_covariance(model, X, clean_epochs(model, runs[0], X[:, 10:]), P0))
     out = np.sqrt(np.trace(P[:, 0:3, 0:3], axis1=-2, axis2=-1))
     diffs = []
     picks = sorted({0, len(runs) - 1}) if check else []
     for r in (runs[j] for j in picks):
-        Pj = _nav_covariance(model, r.x_true, clean_epochs(model, r), r.P0)
+        Pj = ned_covariance(r.x_true, _nav_covariance(model, r.x_true, clean_epochs(model, r),
+                                                      r.P0))
         cj = np.sqrt(np.trace(Pj[:, 0:3, 0:3], axis1=-2, axis2=-1))
         diffs.append(float(np.max(np.abs(cj / out - 1.0))))
     return out, {"method": "covariance of the linearisation at the truth (no measurements)",

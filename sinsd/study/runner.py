@@ -341,7 +341,7 @@ def run_nav_filter(filt: Filter, run: NavRun, run_index: int, config: StudyConfi
             return res
         E, P = E[:n_ok], P[:n_ok]
         n, nbk = nees_tangent(E, P, nb)
-    err = E[:, :3]
+    err = Xs[:n_ok, :3] - run.x_true[:n_ok, :3]  # NED (E's ρ_p is body-frame)
     bad = (n > config.divergence_nees) | ~np.isfinite(n) | \
         (np.linalg.norm(err, axis=-1) > config.divergence_pos_m)
     if np.any(bad):
