@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from sinsd import quat
 from sinsd.aiding.checks import GnssCheckLimits, GnssQuality
 from sinsd.aiding.gnss import GnssNoise, NavGnssMeasurement, fix_to_ned, innovation_test_ratio
 from sinsd.aiding.rest import RestLimits, at_rest
@@ -47,6 +48,7 @@ from sinsd.earth import earth_rate_ned, normal_gravity
 from sinsd.filters.base import Filter
 from sinsd.models.nav import DP, DV, ImuEpoch, NavModel
 from sinsd.models.nav import P as POS
+from sinsd.models.nav import Q as QUAT
 from sinsd.models.nav import V as VEL
 
 Array = NDArray[np.float64]
@@ -200,16 +202,17 @@ class GnssFusion:
     def _reset(self, belief: object, kind: str, y: Array, R: Array, h: NavGnssMeasurement,
                rng) -> object:
         """The belief with its position (or velocity) set to what the fix says (the state's
-        prediction moved by the innovation), that block's covariance the fix's and its
-        cross-covariances zero."""
+        prediction moved by the innovation), that block's covariance the fix's NED covariance
+        in the body-frame tangent, Cᵀ R C with C = C(q), and its cross-covariances zero."""
         x, P = self.filter.mean_cov(belief)
         x = x.copy()
         P = P.copy()
         blk, sl = (DP, POS) if kind == "position" else (DV, VEL)
         x[sl] += y - h.observe(x)
+        C = quat.dcm(x[QUAT])
         P[blk, :] = 0.0
         P[:, blk] = 0.0
-        P[blk, blk] = R
+        P[blk, blk] = C.T @ R @ C
         return self.filter.initialize(x, P, rng=rng)
 
     # ------------------------------------------------------------------ rest

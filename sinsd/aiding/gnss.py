@@ -6,11 +6,12 @@ lever arm ℓ (m) from the IMU, the state x = (p, v, q, s_a, s_g, b_a, b_g) pred
     p_ant = p + R ℓ                       (NED, m)
     v_ant = v + R (ω_eb × ℓ),  ω_eb = (ω̃ − b_g) / (1 + s_g) − Rᵀ ω_ie      (NED, m/s)
 
-with R = C(q) body→NED and ω̃ the gyro reading at the fix's time (rad/s). The tangent-space
-Jacobians (attitude error a right rotation vector, R ⊕ δθ = R Exp(δθ)) are::
+with R = C(q) body→NED and ω̃ the gyro reading at the fix's time (rad/s). The Jacobians in
+the model's left-invariant tangent (R' = R Exp(δθ), p' = p + R J_l(δθ) ρ_p, v' likewise; at
+ξ = 0 a body-frame ρ moves p or v by R ρ) are::
 
-    ∂p_ant/∂δp = I,   ∂p_ant/∂δθ = −R [ℓ×]
-    ∂v_ant/∂δv = I,   ∂v_ant/∂δθ = −R [(ω_eb × ℓ)×] + R [ℓ×] [(Rᵀ ω_ie)×]
+    ∂p_ant/∂ρ_p = R,   ∂p_ant/∂δθ = −R [ℓ×]
+    ∂v_ant/∂ρ_v = R,   ∂v_ant/∂δθ = −R [(ω_eb × ℓ)×] + R [ℓ×] [(Rᵀ ω_ie)×]
     ∂v_ant/∂δb_g = R [ℓ×] / (1 + s_g),   ∂v_ant/∂δs_g = R [ℓ×] diag(ω̂_ib / (1 + s_g))
 
 (from ω × ℓ = −[ℓ×] ω and ∂ω̂/∂b_g = −I/(1+s_g), ∂ω̂/∂s_g = −diag(ω̂)/(1+s_g)).
@@ -101,19 +102,19 @@ class NavGnssMeasurement:
         return x[..., V] + np.einsum("...ij,...j->...i", R, np.cross(w_eb, ell))
 
     def jacobian(self, x: Array) -> Array:
-        """∂h/∂δx (3, 21) at one state x (22,)."""
+        """∂h/∂ξ (3, 21) at one state x (22,), ξ the model's tangent (module docstring)."""
         x = np.asarray(x, dtype=float)
         R = quat.dcm(x[QUAT])
         ell = np.asarray(self.lever_arm_b, float)
         H = np.zeros((3, N_TANGENT))
         if self.kind == "position":
-            H[:, DP] = np.eye(3)
+            H[:, DP] = R
             H[:, DTH] = -R @ skew(ell)
             return H
         w_ib, w_eb = self._omega_eb(x, R)
         one_s = 1.0 + x[SG]
         RL = R @ skew(ell)
-        H[:, DV] = np.eye(3)
+        H[:, DV] = R
         H[:, DTH] = -R @ skew(np.cross(w_eb, ell)) + RL @ skew(R.T @ self.w_ie_ned)
         H[:, DBG] = RL / one_s
         H[:, DSG] = RL * (w_ib / one_s)

@@ -1,6 +1,7 @@
 """Pseudo-measurements of a vehicle at rest (docs/aiding.md): zero velocity and zero rate.
 
-At rest the velocity is zero, z = 0 = v + n_v, and the gyros measure the Earth's rate through
+At rest the velocity is zero, z = 0 = v + n_v (∂v/∂ρ_v = R in the model's left-invariant
+tangent, v' = v + R J_l(δθ) ρ_v), and the gyros measure the Earth's rate through
 their errors, so the epoch's mean gyro reading ω̄ (K samples) measures the gyro bias::
 
     ω̄ = (1 + s_g) ⊙ Rᵀ ω_ie + b_g + n,   Cov n = σ_g² / K
@@ -27,7 +28,7 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class ZeroVelocity:
-    """z = v (NED, m/s), measured as 0 at rest."""
+    """z = v (NED, m/s), measured as 0 at rest; ∂z/∂ρ_v = R = C(q)."""
 
     dim: int = 3
 
@@ -36,7 +37,7 @@ class ZeroVelocity:
 
     def jacobian(self, x: Array) -> Array:
         H = np.zeros((3, N_TANGENT))
-        H[:, DV] = np.eye(3)
+        H[:, DV] = quat.dcm(np.asarray(x, float)[QUAT])
         return H
 
 
