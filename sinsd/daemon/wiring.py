@@ -53,8 +53,11 @@ def status_line(out: Output) -> str:
         return f"{head} (no estimate) samples {out.samples}"
     import numpy as np
 
+    from sinsd.models.nav import ned_covariance
+
     r = out.x[0:3]
-    sd = np.sqrt(np.maximum(np.diagonal(out.P)[0:3], 0.0))
+    P = ned_covariance(out.x, out.P) if out.model == "nav" else out.P  # nav: ρ_p is body-frame
+    sd = np.sqrt(np.maximum(np.diagonal(P)[0:3], 0.0))
     return (f"{head} pos N {r[0]:9.2f} E {r[1]:9.2f} D {r[2]:8.2f} m  "
             f"σ {sd[0]:7.2f} {sd[1]:7.2f} {sd[2]:7.2f} m  step {out.step_ms:7.2f} ms"
             + ("  OVERRUN" if out.overrun else ""))

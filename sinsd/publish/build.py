@@ -7,7 +7,10 @@ The blocks are read through the layout of the output's model (:data:`LAYOUTS`): 
 slice of each quantity in ``x`` and its slice in the covariance ``P``. The paper model's P is
 over its 28 states; the nav model's over its 21-dimensional tangent (attitude error a body
 rotation vector), so its sensor-error blocks sit one place earlier in P than in x. The paper
-model's specific-force and rate states are not published.
+model's specific-force and rate states are not published. The nav model's tangent holds p and
+v errors in the body frame (ρ_p, ρ_v): its σ are read from the NED covariance
+:func:`sinsd.models.nav.ned_covariance` (R P_ρρ Rᵀ), so position and velocity σ are per NED
+axis.
 """
 
 from __future__ import annotations
@@ -53,8 +56,12 @@ def estimate_payloads(out) -> tuple[Pose, Bias] | None:
     """Pose and bias of an output that carries an estimate (else None)."""
     if out.x is None or out.P is None or out.origin is None:
         return None
-    lay = LAYOUTS[getattr(out, "model", "paper")]
-    x, sd = out.x, np.sqrt(np.maximum(np.diagonal(out.P), 0.0))
+    name = getattr(out, "model", "paper")
+    lay = LAYOUTS[name]
+    x, P = out.x, out.P
+    if name == "nav":
+        P = nav.ned_covariance(x, P)
+    sd = np.sqrt(np.maximum(np.diagonal(P), 0.0))
 
     def pair(b: tuple[slice, slice]) -> tuple[list[float], list[float]]:
         return _l(x[b[0]]), _l(sd[b[1]])

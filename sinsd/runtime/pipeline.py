@@ -62,7 +62,7 @@ from sinsd.earth import DEFAULT_ORIGIN
 from sinsd.filters.base import Filter, FilterError
 from sinsd.filters.registry import FilterOptions, filter_entry
 from sinsd.models.base import Model
-from sinsd.models.nav import ImuEpoch, NavModel, NavParams
+from sinsd.models.nav import ImuEpoch, NavModel, NavParams, ned_covariance
 from sinsd.models.paper import ModelParams, SinsModel, initial_state
 from sinsd.models.preintegration import SAMPLE_KINDS
 from sinsd.runtime.counters import CounterSink, Reason
@@ -449,8 +449,11 @@ class Runtime:
         """Initial conditions and NED position (m) from the estimate of the model a reload
         replaced: position, velocity, attitude and their SDs, about the kept origin. The
         paper model's attitude SD is 2 × the SD of the quaternion's vector part (first order,
-        δq_v ≈ δθ/2); the nav model's is its rotation-vector block's."""
+        δq_v ≈ δθ/2); the nav model's is its rotation-vector block's, its position and
+        velocity SDs those of its NED covariance (``ned_covariance``)."""
         x, P, old = self._carry
+        if old == "nav":
+            P = ned_covariance(x, P)  # NED position and velocity SDs
         sd = np.sqrt(np.maximum(np.diagonal(P), 0.0))
         att = sd[6:9] if old == "nav" else 2.0 * sd[7:10]
         lat, lon, h = self.origin
@@ -637,7 +640,9 @@ class Runtime:
         since = None if last is None else max(t - last, 0.0)
         start = self._t_init if self._t_init is not None else t
         unaided = since if since is not None else max(t - start, 0.0)
-        _, P = self._pub
+        x, P = self._pub
+        if isinstance(self.model, NavModel):
+            P = ned_covariance(x, P)  # the nav tangent's ρ_p is body-frame
         sd_h = math.sqrt(max(float(P[0, 0] + P[1, 1]), 0.0))
         if sd_h > s.max_valid_sigma_m or unaided > s.deadreckon_timeout_s:
             valid = False
