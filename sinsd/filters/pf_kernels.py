@@ -10,7 +10,7 @@ declared in :data:`KERNELS` by its type: :class:`PaperKernels` for the 28-state 
 writes h and the noise draw as row arithmetic on (28, N) (one contiguous row per state
 component), each equal to the reference (tests/filters/test_pf_kernels.py). :class:`NavKernels`
 for the nav model propagates the whole cloud with one set of epoch increments and draws the
-tangent noise G(x) ε with G's only particle-dependent part, R_i, written as one batched
+tangent noise G(x) ε with G's only particle-dependent part, R_jᵀ R_i, written as one batched
 product.
 """
 
@@ -203,14 +203,15 @@ class PaperKernels:
 class NavKernels:
     """Kernels of the nav model on (22, N): the cloud is propagated as one batch (one set of
     increments for the epoch, at the cloud's mean sensor errors, each particle corrected to
-    first order by the increments' Jacobians), and the tangent noise (21, N) is
+    first order by the increments' Jacobians), and the tangent noise (21, N) at the
+    propagated particle is
 
-        δθ = L_θ ε₉,   δv = R_i L_v ε₉,   δp = R_i L_p ε₉,   δe = σ_GM ε₁₂
+        δθ = L_θ ε₉,   ρ_v = R_jᵀ R_i L_v ε₉,   ρ_p = R_jᵀ R_i L_p ε₉,   δe = σ_GM ε₁₂
 
-    with L the factor of the increments' covariance (rows θ, v, p) and R_i = C(q_i) at the
-    pre-propagation particle: G(x) ε of ``process_noise_factor``, 21 normals per particle
-    (rows 0–8 the increments', 9–20 the Gauss–Markov states'). The draw is retracted onto
-    the propagated particle, f(x) ⊕ δ."""
+    with L the factor of the increments' covariance (rows θ, v, p, body frame at t_i), R_i and
+    R_j the particle's attitude before and after the epoch: G(x) ε of
+    ``process_noise_factor``, 21 normals per particle (rows 0–8 the increments', 9–20 the
+    Gauss–Markov states'). The draw is retracted onto the propagated particle, f(x) ⊕ δ."""
 
     model: NavModel
 
@@ -224,25 +225,30 @@ class NavKernels:
               ) -> Array:
         return self.noise_from_normals(xt, dt, u, rng.standard_normal((21, xt.shape[1])))
 
-    def noise_from_normals(self, xt: Array, dt: float, u: object, e: Array) -> Array:
-        """G(x) ε (21, N) from standard normals ``e`` (21, N) (class docstring)."""
+    def noise_from_normals(self, xt: Array, dt: float, u: object, e: Array,
+                           xpt: Array | None = None) -> Array:
+        """G(x) ε (21, N) from standard normals ``e`` (21, N) (class docstring); ``xpt``
+        (22, N) the propagated cloud when known (else propagated here)."""
         m = self.model
         X = np.asarray(xt, dtype=float).T
         inc = m.increments(u, m._lin_point(X))  # type: ignore[arg-type]
         L = increment_noise_factor(u, inc)  # type: ignore[arg-type]
-        R_i = quat.dcm(X[:, 6:10])  # (N, 3, 3)
-        LE = L @ e[:9]  # (9, N) in the body frame at t_0
+        if xpt is None:
+            xpt = self.propagate(xt, dt, u)
+        A = np.swapaxes(quat.dcm(np.asarray(xpt, float)[6:10].T), -1, -2) @ quat.dcm(
+            X[:, 6:10])  # R_jᵀ R_i (N, 3, 3)
+        LE = L @ e[:9]  # (9, N) in the body frame at t_i
         out = np.empty((21, xt.shape[1]))
         out[DTH] = LE[0:3]
-        out[DV] = np.einsum("nij,jn->in", R_i, LE[3:6])
-        out[DP] = np.einsum("nij,jn->in", R_i, LE[6:9])
+        out[DV] = np.einsum("nij,jn->in", A, LE[3:6])
+        out[DP] = np.einsum("nij,jn->in", A, LE[6:9])
         out[9:] = m.markov_noise_sd(inc.dt)[:, None] * e[9:]
         return out
 
     def predict(self, xt: Array, dt: float, rng: np.random.Generator, u: object = None
                 ) -> Array:
         out = self.propagate(xt, dt, u)
-        w = self.noise(xt, dt, rng, u)
+        w = self.noise_from_normals(xt, dt, u, rng.standard_normal((21, xt.shape[1])), out)
         return np.ascontiguousarray(self.model.retract(out.T, w.T).T)
 
 

@@ -9,10 +9,13 @@ Partition (:data:`NAV_PARTITION`, tangent blocks of :mod:`sinsd.models.nav`)::
 Over one epoch the attitude and gyro errors do not depend on xˡ (R_j = Exp(−ω_ie T) R_i ΔR
 Exp(J^R_g δg), e_j = ē + φ (e_i − ē)), and p_j, v_j are affine in (p_i, v_i, δa) given R_i and
 δg (Δv + J^v_a δa, Δp + J^p_a δa rotated by R_i; gravity linearised in p_D, exact to
-γ'' T² δp_D²). So per particle, with F the model's transition Jacobian (tangent, batched)
-and J = F[:, xˡ] its xˡ columns, the predicted joint over (δxⁿ, xˡ) is
+γ'' T² δp_D²). The KF runs on xˡ itself (NED p and v), so the model's left-invariant
+Jacobians are carried to the NED errors (δθ, δe, δp, δv) by T = :func:`ned_transform`
+(orthogonal): F_NED = T(x⁺) F Tᵀ(x), G_NED = T(x⁺) G, H_NED = H Tᵀ(x) (exact at first order; given
+the particle's attitude ρ_p = Rᵀ δp is linear, so nothing of the substructure changes). Per
+particle, with J = F_NED[:, xˡ] the xˡ columns, the predicted joint over (δxⁿ, xˡ) is
 
-    N(f(xᵢ), Σᵢ),   Σᵢ = Jᵢ Pᵢ Jᵢᵀ + Gᵢ Gᵢᵀ + σ_j² |T| blkdiag(I₃, 0)
+    N(f(xᵢ), Σᵢ),   Σᵢ = Jᵢ Pᵢ Jᵢᵀ + G_NED,ᵢ G_NED,ᵢᵀ + σ_j² |T| blkdiag(I₃, 0)
 
 (the last term the attitude jitter, a rotation-vector random walk of σ_j rad/√s). The
 increments' noise correlates δθ with δv, δp, so the KF on xˡ given the drawn xⁿ is the Schur
@@ -33,8 +36,9 @@ at the weighted mean x̄ⁿ, δ' = √(1 − h²) δ + h Lₙ ε with Lₙ Lₙ�
 δ = xⁿ ⊖ x̄ⁿ (the first two moments of the resampled set are kept in expectation), and each
 KF mean moved along the mixture's regression of xˡ on δ, x̂ˡ += B (δ' − δ), B = Π_ln Π_nn⁺.
 
-Output: the mixture's mean (``model.mean``) and covariance in the tangent space at it,
-Σ wᵢ [(xᵢ ⊖ x̄)(xᵢ ⊖ x̄)ᵀ + blkdiag(0, Pᵢ)] (Σᵢ instead of Pᵢ for a predicted belief).
+Output: the mixture's mean (``model.mean``) and covariance in the model's tangent at it,
+Σ wᵢ [(xᵢ ⊖ x̄)(xᵢ ⊖ x̄)ᵀ + Aᵢ blkdiag(0, Pᵢ) Aᵢᵀ] (Σᵢ instead of Pᵢ for a predicted belief),
+Aᵢ = ∂(x ⊖ x̄)/∂(δp, δv) at xᵢ = J_l(φᵢ)⁻¹ R̄ᵀ on p and v (φᵢ = Log(R̄ᵀ Rᵢ)), I elsewhere.
 """
 
 from __future__ import annotations
@@ -51,7 +55,25 @@ from sinsd.filters.mpf.partition import Partition, indices
 from sinsd.filters.pf import ESS_FRACTION, WeightedBelief, factor_min_diag
 from sinsd.filters.resampling import effective_sample_size, normalize_log_weights
 from sinsd.models.base import Measurement
-from sinsd.models.nav import BA, BG, DBA, DBG, DP, DSA, DSG, DTH, DV, SA, SG, NavModel, P, Q, V
+from sinsd.models.nav import (
+    BA,
+    BG,
+    DBA,
+    DBG,
+    DP,
+    DSA,
+    DSG,
+    DTH,
+    DV,
+    SA,
+    SG,
+    NavModel,
+    P,
+    Q,
+    V,
+    ned_transform,
+    so3_left_jacobian_inv,
+)
 
 NAV_PARTITION = Partition(nonlinear=indices(Q, SG, BG), linear=indices(P, V, SA, BA),
                           static=indices(SG, BG), unit_norm=(indices(Q),))
@@ -85,14 +107,17 @@ class NavMixture(WeightedBelief):
 
 def nav_mixture_moments(model: NavModel, X: Array, P: Array, w: Array, pending: bool
                         ) -> tuple[Array, Array]:
-    """(x̄, Σ wᵢ [(xᵢ ⊖ x̄)(xᵢ ⊖ x̄)ᵀ + Pᵢ]) with Pᵢ over the whole tangent (``pending``) or xˡ."""
+    """(x̄, Σ wᵢ [(xᵢ ⊖ x̄)(xᵢ ⊖ x̄)ᵀ + Aᵢ Pᵢ Aᵢᵀ]) with Pᵢ over the whole NED tangent
+    (``pending``) or xˡ, Aᵢ as in the module docstring."""
     m = model.mean(X, w)
     D = model.difference(X, m)
     cov = (D.T * w) @ D
-    if pending:
-        cov += np.tensordot(w, P, axes=1)
-    else:
-        cov[np.ix_(LT, LT)] += np.tensordot(w, P, axes=1)
+    A = so3_left_jacobian_inv(D[:, DTH]) @ quat.dcm(m[Q]).T  # (N, 3, 3)
+    idx = np.arange(21) if pending else LT
+    B = np.broadcast_to(np.eye(idx.size), (X.shape[0], idx.size, idx.size)).copy()
+    for blk in (DP, DV):
+        B[:, blk, blk] = A  # p and v lead both orderings
+    cov[np.ix_(idx, idx)] += np.tensordot(w, B @ P @ np.swapaxes(B, -1, -2), axes=1)
     return m, 0.5 * (cov + cov.T)
 
 
@@ -139,7 +164,9 @@ class NavEngine:
         n = self.particles
         X = np.broadcast_to(self.model.normalize(np.asarray(x0, float).copy()),
                             (n, self.model.n)).copy()
-        P0 = 0.5 * (np.asarray(P0, float) + np.asarray(P0, float).T)
+        T0 = ned_transform(X[0])
+        P0 = T0 @ np.asarray(P0, float) @ T0.T  # the KF's NED errors
+        P0 = 0.5 * (P0 + P0.T)
         pred = self._belief(X, np.broadcast_to(P0, (n, *P0.shape)), np.full(n, -np.log(n)),
                             pending=True)
         return self.resolve(pred, rng)
@@ -149,6 +176,9 @@ class NavEngine:
         b = self.resolve(belief, rng)
         Xp, F = self.model.propagate_jacobian(b.X, dt, u)
         G = self.model.process_noise_factor(b.X, dt, u)
+        Tp = ned_transform(Xp)
+        F = Tp @ F @ np.swapaxes(ned_transform(b.X), -1, -2)  # F_NED = T(x⁺) F Tᵀ(x)
+        G = Tp @ G
         J = F[:, :, LT]  # (N, 21, 12)
         Sig = (J @ b.P) @ np.swapaxes(J, -1, -2) + G @ np.swapaxes(G, -1, -2)
         if self.jitter > 0.0:
@@ -161,10 +191,12 @@ class NavEngine:
         return (self.model if measurement is None else measurement).observe(X)
 
     def _H(self, X: Array, measurement: Measurement | None) -> Array:
-        """∂h/∂δx of every particle (N, p, 21)."""
+        """∂h/∂(δp, δv, δθ, δe) in NED of every particle (N, p, 21): H Tᵀ(x)."""
         if measurement is None:
-            return self.model.observe_jacobian(X)
-        return np.stack([measurement.jacobian(x) for x in X])
+            H = self.model.observe_jacobian(X)
+        else:
+            H = np.stack([measurement.jacobian(x) for x in X])
+        return H @ np.swapaxes(ned_transform(X), -1, -2)
 
     def update(self, belief: NavMixture, y: Array, R: Array, rng: np.random.Generator,
                measurement: Measurement | None = None) -> tuple[NavMixture, StepDiagnostics]:
@@ -245,8 +277,8 @@ class NavEngine:
     def _move(self, X: Array, w: Array, idx: Array, rng: np.random.Generator) -> Array:
         """The Liu–West move of the resampled particles X[idx] (module docstring)."""
         xbar = self.model.mean(X, w)
-        D = self.model.difference(X, xbar)  # (N, 21)
-        Dn, Dl = D[:, NT], D[:, LT]
+        Dn = self.model.difference(X, xbar)[:, NT]  # (N, 9)
+        Dl = X[:, LX] - xbar[LX]  # xˡ in its own (NED) coordinates
         Pnn = (Dn.T * w) @ Dn
         Pln = (Dl.T * w) @ Dn
         lam, V = np.linalg.eigh(0.5 * (Pnn + Pnn.T))
