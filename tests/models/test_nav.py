@@ -5,13 +5,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.linalg as sla
 
 from sinsd import quat
 from sinsd.models.base import Model
-from sinsd.models.nav import N_TANGENT, ImuEpoch, NavModel, NavParams
+from sinsd.models.nav import N_TANGENT, ImuEpoch, NavModel, NavParams, ned_covariance
 from sinsd.models.preintegration import (
     preintegrate,
     psd_from_sample_sd,
+    skew,
     so3_exp,
     so3_log,
     so3_right_jacobian,
@@ -68,6 +70,67 @@ def test_retract_difference_round_trip_batched():
     np.testing.assert_allclose(np.linalg.norm(X[:, 6:10], axis=1), 1.0, atol=1e-14)
     for i in (0, 7, 49):  # batched equals per state
         np.testing.assert_array_equal(m.retract(x, d[i]), X[i])
+
+
+def _se23(x):
+    """The 5 × 5 matrix [[R, v, p], [0, 1, 0], [0, 0, 1]] of a state's navigation part."""
+    X = np.eye(5)
+    X[:3, :3], X[:3, 3], X[:3, 4] = quat.dcm(x[6:10]), x[3:6], x[0:3]
+    return X
+
+
+def test_retract_is_the_left_invariant_group_exponential():
+    m = NavModel()
+    rng = np.random.default_rng(5)
+    x, _ = m.initial_belief(r_ned=[10, -20, 3], v_ned=[4, 5, 6],
+                            q=quat.from_euler(0.4, -0.2, 2.5), pos_sd=1, vel_sd=1,
+                            att_sd_rad=0.1)
+    for _ in range(5):
+        d = rng.normal(size=N_TANGENT) * [3, 3, 3, 1, 1, 1, .5, .5, .5, *[1e-3] * 12]
+        A = np.zeros((5, 5))  # ξ^ of se₂(3)
+        A[:3, :3], A[:3, 3], A[:3, 4] = skew(d[6:9]), d[3:6], d[0:3]
+        got = m.retract(x, d)
+        np.testing.assert_allclose(_se23(got), _se23(x) @ sla.expm(A), atol=1e-12)
+        np.testing.assert_array_equal(got[10:], x[10:] + d[9:])
+
+
+def test_initial_belief_holds_the_ned_sds_and_ned_covariance_rotates_the_blocks():
+    m = NavModel()
+    q = quat.from_euler(0.3, -0.4, 2.0)
+    x, P = m.initial_belief(r_ned=Z3, v_ned=Z3, q=q, pos_sd=[1.0, 2.0, 5.0],
+                            vel_sd=[0.1, 0.2, 0.3], att_sd_rad=0.01)
+    R = quat.dcm(q)
+    np.testing.assert_allclose(P[0:3, 0:3], R.T @ np.diag([1.0, 4.0, 25.0]) @ R, atol=1e-14)
+    C = ned_covariance(x, P)
+    np.testing.assert_allclose(C, np.diag(np.diag(C)), atol=1e-14)
+    np.testing.assert_allclose(np.sqrt(np.diag(C))[:9], [1, 2, 5, .1, .2, .3, .01, .01, .01],
+                               rtol=1e-12)
+    # The NED errors of a sample equal T ξ to first order: δp = R ρ_p.
+    d = np.zeros(N_TANGENT)
+    d[0:3] = [1e-4, -2e-4, 3e-4]
+    np.testing.assert_allclose(m.retract(x, d)[0:3] - x[0:3], R @ d[0:3], rtol=1e-12)
+
+
+def test_error_propagation_is_linear_at_large_attitude_errors_without_sensor_errors():
+    """The left-invariant coordinates' point: without sensor-error differences the one-epoch
+    error map is the linear F ξ even at 0.27 rad, and F hardly depends on the attitude."""
+    m = NavModel()
+    truth = trajectory("circle", np.arange(0, 201) / 200.0)
+    x, _ = m.initial_belief(r_ned=[1, 2, -3], v_ned=truth.v_ned[0], q=truth.q[0], pos_sd=1,
+                            vel_sd=0.1, att_sd_rad=0.01)
+    e0 = (m.sensor_error_mean[0:3], m.sensor_error_mean[3:6], m.sensor_error_mean[6:9],
+          m.sensor_error_mean[9:12])
+    (u,) = _epochs(truth, 200.0, 1, e0)
+    x1, F = m.propagate_jacobian(x, u.duration, u)
+    xi = np.zeros(N_TANGENT)
+    xi[0:9] = [30, -20, 10, 2, -1, 3, 0.15, -0.1, 0.2]
+    r = m.difference(m.propagate(m.retract(x, xi), u.duration, u), x1) - F @ xi
+    assert np.linalg.norm(r) < 1e-4 * np.linalg.norm(F @ xi)
+    xr = x.copy()
+    xr[6:10] = quat.from_euler(0.5, -0.3, 2.0)
+    _, Fr = m.propagate_jacobian(xr, u.duration, u)
+    assert np.abs(Fr - F).max() < 1e-3  # Earth rate and the gravity gradient only
+    assert np.abs(Fr[0:9, 0:9] - F[0:9, 0:9]).max() < 1e-4 * np.abs(F).max()
 
 
 def test_manifold_mean_is_the_point_of_zero_mean_deviation():

@@ -1,6 +1,7 @@
 """Payloads from runtime outputs of both models: each quantity read through its model's layout
-(the nav covariance is over the 21-dim tangent), and every payload valid against the
-committed schemas."""
+(the nav covariance is over the 21-dim left-invariant tangent: its position and velocity σ are
+those of the NED covariance R P_ρρ Rᵀ), and every payload valid against the committed
+schemas."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import json
 import numpy as np
 import pytest
 
+from sinsd import quat
 from sinsd.publish import payloads as P
 from sinsd.publish import schemas as S
 from sinsd.publish.build import estimate_payloads, health_payload, timing_payload
@@ -51,10 +53,18 @@ def test_payloads_follow_the_models_layout_and_validate(model, layout) -> None:
     pose, bias = estimate_payloads(o)
     got = {"pose": pose, "bias": bias}
     sd = np.sqrt(np.diagonal(o.P))
+    ned = {}
+    if model == "nav":  # body-frame ρ_p, ρ_v: σ per NED axis from R P_ρρ Rᵀ
+        R = quat.dcm(o.x[6:10])
+        ned = {b: np.sqrt(np.diagonal(R @ o.P[i:i + 3, i:i + 3] @ R.T)) for b, i in
+               (("r", 0), ("v", 3))}
     for block, (ix, ip) in layout.items():
         topic, value, sigma = FIELDS[block]
         assert getattr(got[topic], value) == o.x[ix:ix + 3].tolist(), block
-        assert getattr(got[topic], sigma) == sd[ip:ip + 3].tolist(), block
+        if block in ned:
+            np.testing.assert_allclose(getattr(got[topic], sigma), ned[block], rtol=1e-12)
+        else:
+            assert getattr(got[topic], sigma) == sd[ip:ip + 3].tolist(), block
     q = o.x[6:10] / np.linalg.norm(o.x[6:10])
     np.testing.assert_allclose(pose.quaternion, q, rtol=0, atol=1e-15)
     assert pose.t == o.t and pose.valid
