@@ -5,6 +5,9 @@ On the model's tangent space (``docs/filters.md``)::
     predict:  x⁻ = f(x),  P⁻ = F P Fᵀ + G Gᵀ       (F: exact Jacobian of the one-epoch map)
     update:   ν = y − h(x⁻),  S = H P⁻ Hᵀ + R,  K = P⁻ Hᵀ S⁻¹,  x = x⁻ ⊕ K ν,
               P = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ    (Joseph form: PSD for any K)
+
+A model that declares ``second_order_moments(F, P) → (μ, Q₂)`` (the nav model: the bilinear
+part of its error map) gets those terms in the prediction, x⁻ = f(x) ⊕ μ, P⁻ += Q₂.
 """
 
 from __future__ import annotations
@@ -33,12 +36,17 @@ class EKF(Filter):
             self._H = partial(ekf_paper.observe_jacobian, model)
         else:
             self._F, self._H = model.propagate_jacobian, model.observe_jacobian
+        self._second = getattr(model, "second_order_moments", None)
 
     def predict(self, belief: Gaussian, dt: float, *, u: object = None,
                 rng: np.random.Generator | None = None) -> Gaussian:
         x, F = self._F(belief.x, dt, u)
         G = self.model.process_noise_factor(belief.x, dt, u)
         P = F @ belief.P @ F.T + G @ G.T
+        if self._second is not None:
+            mu, Q2 = self._second(F, belief.P)
+            x = self.model.normalize(self.model.retract(x, mu))
+            P = P + Q2
         return Gaussian(x, P)
 
     def update(self, belief: Gaussian, y: Array, R: Array, *,

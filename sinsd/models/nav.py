@@ -95,6 +95,21 @@ def so3_left_jacobian_inv(phi: Array) -> Array:
     return np.eye(3) - 0.5 * K + c[..., None, None] * (K @ K)
 
 
+def _bch2_tensor() -> Array:
+    """M (9, 9, 9) with ½ ad_a c = M[i, j, k] a_j c_k for a, c in (ρ_p, ρ_v, φ) order:
+    ½ ad_a c = ½ (a_φ × c_p + a_p × c_φ, a_φ × c_v + a_v × c_φ, a_φ × c_φ)."""
+    eps = np.zeros((3, 3, 3))
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        eps[i, j, k], eps[i, k, j] = 1.0, -1.0
+    M = np.zeros((9, 9, 9))
+    for o, a, c in ((DP, DTH, DP), (DP, DP, DTH), (DV, DTH, DV), (DV, DV, DTH), (DTH, DTH, DTH)):
+        M[o, a, c] += 0.5 * eps
+    return M
+
+
+_BCH2 = _bch2_tensor()
+
+
 def ned_transform(x: Array) -> Array:
     """T(x) (..., 21, 21) = blockdiag(R, R, I₃, I₁₂), R = C(q) of x (..., 22): the first-order
     map from the tangent ξ at x to the NED errors (δp, δv, δθ, δe) = T ξ."""
@@ -431,6 +446,40 @@ class NavModel:
         idx = np.arange(9, 21)
         F[..., idx, idx] = k["phi"]
         return F
+
+    def second_order_moments(self, F: Array, P: Array) -> tuple[Array, Array]:
+        """(μ (21,), Q₂ (21, 21)): the mean and covariance of the second-order part of the
+        one-epoch error map for a prior error ξ ~ N(0, P) and the epoch's F (21, 21).
+
+        Over an epoch the navigation error composes as Exp(ξ⁺) = Exp(a) Exp(c), a = F_nn ξ_n
+        the linear map of the navigation error and c = F_ne δe the increments' error due to
+        the sensor errors (n = ρ_p, ρ_v, φ; e = the sensor errors), so to second order
+        (Baker–Campbell–Hausdorff) ξ⁺_n = a + c + b, b = ½ ad_a c, bilinear in the
+        body-frame errors and the gyro errors (½ ρ × J δg: ρ of hundreds of metres turns with
+        the gyro error's rotation). With S_aa, S_cc, S_ac the (cross-)covariances of a and c
+        and b_i = M_ijk a_j c_k (Isserlis)::
+
+            μ_i = M_ijk S_ac[j, k]
+            Q₂[i, l] = M_ijk M_lmn (S_aa[j, m] S_cc[k, n] + S_ac[j, n] S_ac[m, k])
+
+        (zero in the sensor-error rows). A linearised filter that adds these keeps its
+        covariance consistent when the body-frame errors grow large."""
+        F = np.asarray(F, dtype=float)
+        P = np.asarray(P, dtype=float)
+        A = F[:9, :9] @ P[:9]  # a's rows: F_nn [P_nn P_ne]
+        Fe = F[:9, 9:]
+        Saa = A[:, :9] @ F[:9, :9].T
+        Sac = A[:, 9:] @ Fe.T
+        Scc = Fe @ P[9:, 9:] @ Fe.T
+        mu = np.zeros(N_TANGENT)
+        mu[:9] = np.einsum("ijk,jk->i", _BCH2, Sac)
+        Ma = np.einsum("ijk,jm->imk", _BCH2, Saa)  # (9, 9, 9)
+        Q = np.einsum("imk,lmn,kn->il", Ma, _BCH2, Scc, optimize=True)
+        Mb = np.einsum("ijk,jn->ink", _BCH2, Sac)
+        Q += np.einsum("ink,lmn,mk->il", Mb, _BCH2, Sac, optimize=True)
+        Q2 = np.zeros((N_TANGENT, N_TANGENT))
+        Q2[:9, :9] = 0.5 * (Q + Q.T)
+        return mu, Q2
 
     def process_noise_factor(self, x: Array, dt: float, u: object = None) -> Array:
         """G (…, 21, 21) with Q_d = G Gᵀ at the state x, batched ``(..., 22)``: the

@@ -266,7 +266,8 @@ def write_markdown(path: Path, summary: dict, config: StudyConfig) -> None:
                  f"(`{config.nav_sample_kind}` samples) from the same truth, with the run's "
                  "sensor errors (the same draw as the paper row's run) and white noise of the "
                  "table's density; no aiding, so each epoch is a prediction. Their NEES is "
-                 "21-dim (tangent error x̂ ⊖ x, attitude as a body rotation vector), their "
+                 "21-dim (tangent error x̂ ⊖ x in the left-invariant coordinates: body-frame "
+                 "position and velocity errors, attitude as a body rotation vector), their "
                  "CRB (`CRB/nav`) the covariance of the linearisation at the truth with the "
                  "true increments; `vs baseline` does not apply (without aiding the EKF's "
                  "mean is direct integration).\n")

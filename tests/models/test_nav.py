@@ -9,6 +9,7 @@ import scipy.linalg as sla
 
 from sinsd import quat
 from sinsd.models.base import Model
+from sinsd.models.nav import DBG as DBG_
 from sinsd.models.nav import N_TANGENT, ImuEpoch, NavModel, NavParams, ned_covariance
 from sinsd.models.preintegration import (
     preintegrate,
@@ -329,3 +330,41 @@ def test_split_epochs_covers_every_sample_once_and_chains_the_boundaries():
     assert [e.t0 for e in eps] == [0.0, 1.0, 1.4]
     assert eps[0].gyro0 is None and np.array_equal(eps[1].gyro0, g[4])
     assert np.array_equal(eps[2].accel0, -g[5])
+
+
+def test_second_order_moments_are_those_of_the_bch_term():
+    """μ and Q₂ against the sample moments of b = ½ ad_a c (a = F_nn ξ_n, c = F_ne δe) of
+    Gaussian draws, and b itself against the one-epoch map's residual f(x ⊕ ξ) ⊖ f(x) − F ξ
+    with large body-frame errors and gyro-bias errors."""
+    m = NavModel(NavParams(relinearize_sd=np.inf))  # the first-order corrected increments
+    truth = trajectory("circle", np.arange(0, 201) / 200.0)
+    x, P = m.initial_belief(r_ned=[1, 2, -3], v_ned=truth.v_ned[0], q=truth.q[0], pos_sd=300,
+                            vel_sd=20, att_sd_rad=0.1)
+    P[DBG_, DBG_] = np.eye(3) * 1e-5  # gyro biases of 3 mrad/s
+    P[0:3, 18:21] = P[18:21, 0:3] = 0.5 * np.sqrt(300**2 * 1e-5) * np.eye(3)  # correlated
+    e0 = (m.sensor_error_mean[0:3], m.sensor_error_mean[3:6], m.sensor_error_mean[6:9],
+          m.sensor_error_mean[9:12])
+    (u,) = _epochs(truth, 200.0, 1, e0)
+    x1, F = m.propagate_jacobian(x, u.duration, u)
+    mu, Q2 = m.second_order_moments(F, P)
+
+    def bch(xi):
+        a, c = xi[..., :9] @ F[:9, :9].T, xi[..., 9:] @ F[:9, 9:].T
+        ap, av, at = a[..., 0:3], a[..., 3:6], a[..., 6:9]
+        cp, cv, ct = c[..., 0:3], c[..., 3:6], c[..., 6:9]
+        x_ = np.cross
+        return 0.5 * np.concatenate([x_(at, cp) + x_(ap, ct), x_(at, cv) + x_(av, ct),
+                                     x_(at, ct)], axis=-1)
+
+    rng = np.random.default_rng(8)
+    xi = rng.multivariate_normal(np.zeros(N_TANGENT), P, size=200_000)
+    b = bch(xi)
+    sd = np.sqrt(np.diag(Q2)[:9])
+    assert np.all(np.abs(b.mean(axis=0) - mu[:9]) < 5 * sd / np.sqrt(xi.shape[0]) + 1e-12)
+    np.testing.assert_allclose(np.cov(b.T), Q2[:9, :9], rtol=0.03, atol=0.03 * sd.max() ** 2)
+    assert np.abs(mu).max() > 0 and np.all(Q2[9:] == 0)
+    one = np.zeros(N_TANGENT)
+    one[:9] = [300, -200, 100, 20, -10, 30, 0.15, -0.1, 0.2]
+    one[18:21] = [3e-3, -3e-3, 2e-3]
+    r = m.difference(m.propagate(m.retract(x, one), u.duration, u), x1) - F @ one
+    np.testing.assert_allclose(r[:6], bch(one)[:6], atol=0.25 * np.abs(bch(one)[:6]).max())

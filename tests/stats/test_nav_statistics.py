@@ -32,7 +32,7 @@ pytestmark = pytest.mark.slow
 DOF = 21
 M = 16  # runs per scenario
 # Filters per scenario (each run shares its epochs between them).
-FILTERS = {"copter": ("ekf", "sckf"), "car": ("ukf", "ckf")}
+FILTERS = {"copter": ("ekf", "sckf"), "car": ("ekf", "ukf", "ckf")}
 
 
 def _linearised_pos_err(model: NavModel, run, X_lin) -> np.ndarray:
@@ -74,19 +74,11 @@ def _scenario(scen: str):
     return crb, res, e_lin
 
 
-# Known shortfalls, measured at 100 runs (docs/study.md): with Table 1 the attitude error
-# reaches ~0.2 rad by 60 s (gyro-bias SD 3 mrad/s) and the linearised covariance of the
-# dead-reckoned position/velocity becomes overconfident in the directions it correlates
-# tightly. copter: EKF ANEES 67 (UKF 21, CKF/SCKF 22); car: EKF 2147, UKF 133, CKF/SCKF 146.
-# Strict: the test says when a filter meets the target.
-_OVERCONFIDENT = pytest.mark.xfail(strict=True, reason="linearised covariance overconfident "
-                                   "at Table 1's attitude errors (ANEES > 2 x 21)")
-_KNOWN = {("copter", "ekf"), ("car", "ukf"), ("car", "ckf")}
-
-
-@pytest.mark.parametrize("scen,name", [
-    pytest.param(s, n, marks=_OVERCONFIDENT) if (s, n) in _KNOWN else (s, n)
-    for s, ns in FILTERS.items() for n in ns])
+# With Table 1 the attitude error reaches ~0.2 rad by 60 s (gyro-bias SD 3 mrad/s); the
+# left-invariant tangent keeps the linearised covariance consistent there, and the EKF's
+# second-order terms (NavModel.second_order_moments) the part bilinear in the body-frame
+# errors and the gyro errors (docs/nav-model.md).
+@pytest.mark.parametrize("scen,name", [(s, n) for s, ns in FILTERS.items() for n in ns])
 def test_nav_filters_anees(scen, name):
     _, res, _ = _scenario(scen)
     rs = res[name]
