@@ -11,8 +11,10 @@ import pytest
 
 from sinsd.aiding.checks import GnssCheckLimits
 from sinsd.aiding.fusion import AidingSettings, GnssFusion
+from sinsd.aiding.gnss import NavGnssMeasurement
+from sinsd.earth import earth_rate_ned
 from sinsd.filters import make_filter
-from sinsd.models.nav import NavModel, NavParams, split_epochs
+from sinsd.models.nav import NavModel, NavParams, ned_covariance, split_epochs
 from sinsd.sensors import SensorErrors
 from sinsd.sim.gnss import GnssSim, GnssSimSettings
 from sinsd.sim.truth import trajectory
@@ -53,9 +55,10 @@ def flown():
         b = fusion.epoch(b, u)
         records += fusion.innovations
         x, P = f.mean_cov(b)
+        C = ned_covariance(x, P)  # the tangent's ρ_p is body-frame
         k = round(u.t[-1] * FS)
         rows.append((float(u.t[-1]), float(np.linalg.norm(x[:2] - truth.r_ned[k, :2])),
-                     math.sqrt(P[0, 0] + P[1, 1])))
+                     math.sqrt(C[0, 0] + C[1, 1])))
     return np.array(rows), records, fusion
 
 
@@ -96,3 +99,28 @@ def test_every_fix_is_accounted_for(flown):
                + len(fusion._pending))
     assert c["received"] == handled
     assert c["late"] == 0
+
+
+@pytest.mark.parametrize("kind", ["position", "velocity"])
+def test_reset_sets_the_block_to_the_fix_in_ned(kind):
+    """A reset puts the state at the fix and that block's NED covariance at the fix's
+    (the tangent's body-frame block Cᵀ R C), with no cross-covariances."""
+    m = NavModel(NavParams(lat0_rad=math.radians(ORIGIN[0]), h0_m=ORIGIN[2]))
+    f = make_filter("ekf", m)
+    q = np.array([0.9, 0.1, -0.2, 0.37])
+    x0, P0 = m.initial_belief(r_ned=[5.0, -3.0, 1.0], v_ned=[1.0, 2.0, 0.0], q=q,
+                              pos_sd=[3.0, 4.0, 6.0], vel_sd=[0.3, 0.2, 0.5], att_sd_rad=0.05)
+    fusion = GnssFusion(m, f, ORIGIN, AidingSettings())
+    h = NavGnssMeasurement(kind, np.array([0.5, 0.1, -0.2]), np.array([0.1, 0.0, 0.2]),
+                           earth_rate_ned(math.radians(ORIGIN[0])))
+    y = np.array([10.0, 20.0, -1.0]) if kind == "position" else np.array([3.0, -1.0, 0.2])
+    R = np.diag([1.0, 2.25, 4.0]) if kind == "position" else np.diag([0.09, 0.16, 0.25])
+    R[0, 1] = R[1, 0] = 0.2 * math.sqrt(R[0, 0] * R[1, 1])
+    x, P = f.mean_cov(fusion._reset(f.initialize(x0, P0), kind, y, R, h, None))
+    np.testing.assert_allclose(h.observe(x), y, atol=1e-12)
+    C = ned_covariance(x, P)
+    blk = slice(0, 3) if kind == "position" else slice(3, 6)
+    np.testing.assert_allclose(C[blk, blk], R, atol=1e-12)
+    rest = np.ones(21, bool)
+    rest[blk] = False
+    np.testing.assert_array_equal(P[blk][:, rest], 0.0)

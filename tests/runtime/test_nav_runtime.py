@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from sinsd.earth import DEFAULT_ORIGIN
+from sinsd.models.nav import ned_covariance
 from sinsd.runtime import DEGRADED, RUNNING, InitialConditions, Reason, Runtime, Settings
 from sinsd.runtime.pipeline import takes_inputs
 from sinsd.sensors import SensorErrors
@@ -179,7 +180,7 @@ def test_model_change_at_reload_reinitialises_at_the_current_estimate():
     assert outs[-1].counters["init"] == 2 and outs[-1].origin == before.origin
     np.testing.assert_allclose(after[0].x[6:10], before.x[6:10], atol=1e-3)
     np.testing.assert_allclose(after[0].x[:3], before.x[:3], atol=0.05)
-    sd0 = np.sqrt(np.diagonal(after[0].P)[:3])
+    sd0 = np.sqrt(np.diagonal(ned_covariance(after[0].x, after[0].P))[:3])  # NED, as carried
     np.testing.assert_allclose(sd0, np.sqrt(np.diagonal(before.P)[:3]), rtol=0.05)
 
 
