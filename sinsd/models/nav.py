@@ -16,9 +16,10 @@ X ⊕ ξ = X · Exp(ξ), i.e.::
 (m, m/s) and φ a right rotation vector (rad); the sensor errors are additive. x ⊖ y inverts
 it: φ = Log(R_yᵀ R_x), ρ = J_l(φ)⁻¹ R_yᵀ (p_x − p_y) (and likewise v). To first order the
 NED errors are δp = R ρ_p, δv = R ρ_v (:func:`ned_transform`, :func:`ned_covariance`).
-In these coordinates the error's propagation does not depend on the estimated attitude
-(docs/nav-model.md), which keeps the linearised covariance consistent at large attitude
-errors.
+In these coordinates the one-epoch error map is linear in the navigation error and does not
+depend on the estimated attitude (up to Earth-rate and gravity-gradient terms); what is
+nonlinear is the sensor errors' part, whose second-order terms
+:meth:`NavModel.second_order_moments` gives (docs/nav-model.md).
 
 Frames, gravity and Earth rate are those of the paper model (docs/conventions.md): a local NED
 frame fixed to the Earth at the origin (it turns with ω_ie, no transport rate), normal gravity
