@@ -17,7 +17,8 @@ the weights stay where they are; acceleration and turns decide it.
 
 The initial attitude covariance of member k is that of roll/pitch errors ``tilt_sd_rad`` and
 a yaw error σ_yaw about the NED down axis, expressed in the body frame of the nav model's
-right-perturbation: P_θ = Rᵀ diag(σ_t², σ_t², σ_yaw²) R.
+right-perturbation: P_θ = Rᵀ diag(σ_t², σ_t², σ_yaw²) R. Position and velocity come from
+``initial_belief`` (NED SDs, held in the tangent's body-frame blocks as Rᵀ diag(σ²) R).
 """
 
 from __future__ import annotations
