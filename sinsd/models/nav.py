@@ -83,15 +83,15 @@ def so3_left_jacobian(phi: Array) -> Array:
 
 
 def so3_left_jacobian_inv(phi: Array) -> Array:
-    """J_l(φ)⁻¹ = I − ½ [φ×] + (1/θ² − (1 + cos θ)/(2 θ sin θ)) [φ×]², batched (..., 3)
-    (|φ| < π)."""
+    """J_l(φ)⁻¹ = I − ½ [φ×] + (1/θ² − cot(θ/2)/(2θ)) [φ×]², batched (..., 3), θ = |φ| ≤ π
+    (cot(θ/2)/(2θ) = (1 + cos θ)/(2θ sin θ))."""
     phi = np.asarray(phi, dtype=float)
     th2 = np.sum(phi * phi, axis=-1)
     th = np.sqrt(th2)
     small = th2 < 1e-8
     ths = np.where(small, 1.0, th)
     c = np.where(small, 1.0 / 12.0 + th2 / 720.0,
-                 1.0 / (ths * ths) - (1.0 + np.cos(ths)) / (2.0 * ths * np.sin(ths)))
+                 1.0 / (ths * ths) - np.cos(0.5 * ths) / (2.0 * ths * np.sin(0.5 * ths)))
     K = skew(phi)
     return np.eye(3) - 0.5 * K + c[..., None, None] * (K @ K)
 
