@@ -270,10 +270,14 @@ class NavModel:
         return out
 
     def mean(self, X: Array, w: Array | None = None) -> Array:
-        """Weighted mean on the manifold: the point x̄ with Σ wᵢ (xᵢ ⊖ x̄) = 0, by Gauss–Newton
-        (x̄ ← x̄ ⊕ Σ wᵢ (xᵢ ⊖ x̄)) from the arithmetic mean of p, v and the errors and the
-        sign-aligned chordal mean of q, to |step|² < 1e-24 (at most ten iterations);
-        ``w`` None: equal weights."""
+        """Weighted mean on the manifold: the point x̄ with Σ wᵢ (xᵢ ⊖ x̄) = 0; ``w`` None:
+        equal weights.
+
+        The attitude part, Σ wᵢ φᵢ = 0 with φᵢ = Log(q̄⁻¹ ⊗ qᵢ), involves q̄ alone: Gauss–Newton
+        (q̄ ← q̄ ⊗ Exp(Σ wᵢ φᵢ)) from the sign-aligned chordal mean, to |step|² < 1e-24 rad²
+        (at most ten iterations). Given q̄ the position and velocity parts are linear,
+        Σ wᵢ J_l(φᵢ)⁻¹ R̄ᵀ (pᵢ − p̄) = 0, so p̄ = R̄ W⁻¹ Σ wᵢ J_l(φᵢ)⁻¹ R̄ᵀ pᵢ with
+        W = Σ wᵢ J_l(φᵢ)⁻¹ (likewise v̄); the sensor errors are the arithmetic mean."""
         X = np.asarray(X, dtype=float)
         w = (np.full(X.shape[0], 1.0 / X.shape[0]) if w is None
              else np.asarray(w, dtype=float))
@@ -281,12 +285,22 @@ class NavModel:
         q = X[:, Q]
         sign = np.where(q @ q[int(np.argmax(w))] < 0.0, -1.0, 1.0)
         qm = (w * sign) @ q
-        out[Q] = qm / np.linalg.norm(qm)
+        qm = qm / np.linalg.norm(qm)
         for _ in range(10):
-            d = w @ self.difference(X, out)
-            out = self.normalize(self.retract(out, d))
+            phi = quat.to_rotvec(quat.multiply(quat.conjugate(qm), q))
+            d = w @ phi
+            qm = quat.multiply(qm, quat.from_rotvec(d))
+            qm = qm / np.linalg.norm(qm)
             if float(d @ d) < 1e-24:
                 break
+        phi = quat.to_rotvec(quat.multiply(quat.conjugate(qm), q))
+        Jinv = so3_left_jacobian_inv(phi)  # (N, 3, 3)
+        Rm = quat.dcm(qm)
+        W = np.tensordot(w, Jinv, axes=1)
+        body = np.stack([X[:, P], X[:, V]], axis=-1)  # (N, 3, 2)
+        rhs = np.tensordot(w, Jinv @ (Rm.T @ body), axes=1)  # (3, 2)
+        pv = Rm @ np.linalg.solve(W, rhs)
+        out[P], out[V], out[Q] = pv[:, 0], pv[:, 1], qm
         return out
 
     # ------------------------------------------------------------------ input
