@@ -22,6 +22,7 @@ from sinsd.cli.run import run_daemon, setup_logging
 # Initial attitude 1-σ (deg, roll pitch yaw) of a replay whose config does not give one: the
 # config's Euler angles are then a guess (a log's own attitude priors replace them).
 REPLAY_ATTITUDE_SD_DEG = (10.0, 10.0, 60.0)
+DATAFLASH_MAX_DOP = 2.5  # the HDop limit a DataFlash replay checks (as PX4's EKF2_REQ_PDOP)
 log = logging.getLogger(__name__)
 
 
@@ -80,7 +81,9 @@ def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None, *,
     (the log's attitude priors, when it has some, replace it); a config whose own GNSS source
     is kept replays with its own σ, as it ran live. A ULog's IMU (``sensor_combined``: each
     sample the mean over its interval) sets ``sensor.sample_kind = "mean"`` unless the config
-    sets it. Raises ConfigError for a bad speed, a GNSS log that is not a .tlog or a log of no
+    sets it; a DataFlash log sets ``gnss.max_h_acc_m`` to ``DATAFLASH_MAX_DOP`` × the assumed
+    range error unless the config sets it (its accuracy may be derived from HDop). Raises
+    ConfigError for a bad speed, a GNSS log that is not a .tlog or a log of no
     known format."""
     from sinsd.config import (
         ConfigError,
@@ -121,6 +124,15 @@ def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None, *,
     if src == "log" and not (explicit and "attitude_sigma_deg" in gnss.config.model_fields_set):
         gnss = gnss.model_copy(update={"config": gnss.config.model_copy(
             update={"attitude_sigma_deg": REPLAY_ATTITUDE_SD_DEG})})
+    if fmt == "dataflash" and not (explicit and "max_h_acc_m" in gnss.model_fields_set):
+        # Logs without GPA records give h_acc = HDop × UERE_M only: check it against the DOP
+        # limit flight stacks use (2.5, PX4's EKF2_REQ_PDOP) rather than a measured 3 m.
+        from drivers.dataflash import UERE_M
+
+        limit = DATAFLASH_MAX_DOP * UERE_M
+        gnss = gnss.model_copy(update={"max_h_acc_m": limit})
+        log.info("gnss.max_h_acc_m = %g m for a DataFlash log (HDop ≤ %g × %g m when the log "
+                 "has no GPA accuracies)", limit, DATAFLASH_MAX_DOP, UERE_M)
     sensor = cfg.sensor
     if fmt == "ulog" and not (explicit and "sample_kind" in sensor.model_fields_set):
         sensor = sensor.model_copy(update={"sample_kind": "mean"})

@@ -33,9 +33,6 @@ LOGS = {  # file: (chosen-format log line, the log carries attitude priors)
 }
 
 
-# The 2014 ArduCopter log has no GPA records: its fixes' h_acc is HDop (1.97) × 2 m = 3.9 m,
-# above the aiding checks' default gnss.max_h_acc_m (3 m), so its receiver is never trusted.
-EXTRA = {"arducopter33_erle_pxf_152s.BIN": "\n[gnss]\nmax_h_acc_m = 5.0\n"}
 
 
 class _Kept:
@@ -108,6 +105,9 @@ def test_minimal_config_defaults_for_a_replay():
         assert r.gnss.config.attitude_sigma_deg == REPLAY_ATTITUDE_SD_DEG
     assert replay_config(cfg, "x.ulg", "max").sensor.sample_kind == "mean"
     assert replay_config(cfg, "x.bin", "max").sensor.sample_kind == "point"
+    # a DataFlash log's accuracy may be HDop-derived: checked at the DOP limit, 2.5 × 2 m
+    assert replay_config(cfg, "x.bin", "max").gnss.max_h_acc_m == 5.0
+    assert replay_config(cfg, "x.ulg", "max").gnss.max_h_acc_m == 3.0
     can = replay_config(cfg, "x.blf", "max")
     assert can.gnss.source == "config" and can.gnss.config.attitude_sigma_deg == (1.0,) * 3
     # a config that chose [gnss.config] keeps it
@@ -132,11 +132,9 @@ def test_minimal_config_defaults_for_a_replay():
 def test_real_log_replays_through_the_daemon(real_logs, name, caplog, tmp_path):
     caplog.set_level(logging.INFO)
     path = real_log(real_logs, name)
-    config = MINIMAL
-    if name in EXTRA:
-        config = tmp_path / "replay.toml"
-        config.write_text(MINIMAL.read_text() + EXTRA[name])
-    d, _ = replay(path, config=config)
+    # The minimal config alone: the 2014 ArduCopter log has no GPA records, its h_acc is
+    # HDop (1.97) × 2 m = 3.9 m, and the replay checks it against the DOP limit (5 m).
+    d, _ = replay(path, config=MINIMAL)
     poses = [p for p in d.publisher.payloads if isinstance(p, Pose)]
     health = [p for p in d.publisher.payloads if isinstance(p, Health)]
     assert len(poses) >= 5, caplog.text[-2000:]
@@ -164,6 +162,8 @@ def test_real_log_replays_through_the_daemon(real_logs, name, caplog, tmp_path):
     assert line in caplog.text
     assert ("attitude from the input's attitude priors" in caplog.text) == attitude
     assert "initialised at t=" in caplog.text
+    if name.endswith(".BIN"):
+        assert "gnss.max_h_acc_m = 5 m for a DataFlash log" in caplog.text
 
 
 # --- bad records in a DataFlash log (synthetic, always runs) --------------------------------
