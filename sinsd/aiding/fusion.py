@@ -12,10 +12,11 @@ Per fix, in order:
 
 1. The receiver's quality checks (:class:`sinsd.aiding.checks.GnssQuality`); a fix that does
    not pass, or a receiver not yet trusted, is not fused (counted by check).
-2. The position update, then the velocity update, each as its own measurement with the lever
-   arm (:class:`sinsd.aiding.gnss.NavGnssMeasurement`) and noise from the reported accuracies
-   with floors. Each is gated: the test ratio r = νᵀ S⁻¹ ν / (gate² · 3) must be ≤ 1, else the
-   update is discarded and counted ``rejected.<kind>``.
+2. The position and the velocity, each a measurement with the lever arm
+   (:class:`sinsd.aiding.gnss.NavGnssMeasurement`) and noise from the reported accuracies
+   with floors, each gated on its own: the test ratio r = νᵀ S⁻¹ ν / (gate² · 3) of its block
+   of the innovation must be ≤ 1, else it is discarded and counted ``rejected.<kind>``. When
+   both pass they are fused in one 6-D update; when one fails, the other is fused alone.
 3. After ``reset_after_s`` of continuous rejections of one kind (fix time), the position (or
    velocity) is reset to the fix: its mean set to what the fix says, its covariance to the
    fix's, its cross-covariances zeroed; counted ``reset.<kind>``.
@@ -40,7 +41,13 @@ from numpy.typing import NDArray
 
 from sinsd import quat
 from sinsd.aiding.checks import GnssCheckLimits, GnssQuality
-from sinsd.aiding.gnss import GnssNoise, NavGnssMeasurement, fix_to_ned, innovation_test_ratio
+from sinsd.aiding.gnss import (
+    GnssNoise,
+    NavGnssMeasurement,
+    StackedMeasurement,
+    fix_to_ned,
+    innovation_test_ratio,
+)
 from sinsd.aiding.rest import RestLimits, at_rest
 from sinsd.aiding.timing import cut_epoch, gyro_at
 from sinsd.aiding.zupt import ZeroRate, ZeroVelocity
@@ -169,11 +176,15 @@ class GnssFusion:
         R_p = np.diag(s.noise.position_sd(fix.h_acc_m, fix.v_acc_m) ** 2)
         y_v = np.asarray(fix.velocity_ned_mps, float)
         R_v = np.diag(s.noise.velocity_sd(fix.vel_acc_mps) ** 2)
-        for kind, y, R, gate in (("position", y_p, R_p, s.position_gate_sd),
-                                 ("velocity", y_v, R_v, s.velocity_gate_sd)):
-            if not np.all(np.isfinite(y)):
-                continue
-            h = NavGnssMeasurement(kind, ell, gyro, self._w_ie)
+        parts = [(kind, y, R, gate, NavGnssMeasurement(kind, ell, gyro, self._w_ie))
+                 for kind, y, R, gate in (("position", y_p, R_p, s.position_gate_sd),
+                                          ("velocity", y_v, R_v, s.velocity_gate_sd))
+                 if np.all(np.isfinite(y))]
+        if len(parts) == 2:
+            joint = self._joint(belief, parts, t_m, rng)
+            if joint is not None:
+                return joint
+        for kind, y, R, gate, h in parts:
             nb, d = self.filter.update(belief, y, R, rng=rng, measurement=h)
             r = innovation_test_ratio(d.innovation, d.innovation_cov, gate)
             rejected = r > 1.0
@@ -198,6 +209,31 @@ class GnssFusion:
                 if kind == "position":
                     self.last_fused_t = t_m
         return belief
+
+    def _joint(self, belief: object, parts: list, t_m: float, rng) -> object | None:
+        """Position and velocity in one update when both pass their gates (each gated on its
+        own block of the joint innovation covariance), else None: the caller then updates
+        with each in turn, so a rejected one does not hold back the other."""
+        ys = np.concatenate([p[1] for p in parts])
+        Rj = np.zeros((6, 6))
+        Rj[:3, :3], Rj[3:, 3:] = parts[0][2], parts[1][2]
+        h = StackedMeasurement(tuple(p[4] for p in parts))
+        nb, d = self.filter.update(belief, ys, Rj, rng=rng, measurement=h)
+        recs = []
+        for i, (kind, _, _, gate, _) in enumerate(parts):
+            sl = slice(3 * i, 3 * i + 3)
+            nu, S = d.innovation[sl], d.innovation_cov[sl, sl]
+            r = innovation_test_ratio(nu, S, gate)
+            if r > 1.0:
+                return None
+            recs.append(Innovation(t_m, kind, nu.copy(), np.diag(S).copy(), r, False,
+                                   float(nu @ np.linalg.solve(S, nu))))
+        self.innovations.extend(recs)
+        for kind, *_ in parts:
+            self.counters[f"fused.{kind}"] += 1
+            self._rejecting_since[kind] = None
+        self.last_fused_t = t_m
+        return nb
 
     def _reset(self, belief: object, kind: str, y: Array, R: Array, h: NavGnssMeasurement,
                rng) -> object:

@@ -121,6 +121,23 @@ class NavGnssMeasurement:
         return H
 
 
+@dataclass(frozen=True)
+class StackedMeasurement:
+    """Several measurements of one state taken together: h = (h₁, h₂, …), H = [H₁; H₂; …]."""
+
+    parts: tuple
+
+    @property
+    def dim(self) -> int:
+        return sum(p.dim for p in self.parts)
+
+    def observe(self, x: Array) -> Array:
+        return np.concatenate([p.observe(x) for p in self.parts], axis=-1)
+
+    def jacobian(self, x: Array) -> Array:
+        return np.vstack([p.jacobian(x) for p in self.parts])
+
+
 def fix_to_ned(lat_deg: float, lon_deg: float, alt_m: float,
                origin: tuple[float, float, float]) -> Array:
     """A fix's geodetic position (deg, deg, ellipsoid m) in the NED frame of ``origin``
@@ -139,4 +156,5 @@ def innovation_test_ratio(nu: Array, S: Array, gate_sd: float) -> float:
     return float(z @ z) / (gate_sd**2 * nu.size)
 
 
-__all__ = ["KINDS", "GnssNoise", "NavGnssMeasurement", "fix_to_ned", "innovation_test_ratio"]
+__all__ = ["KINDS", "GnssNoise", "NavGnssMeasurement", "StackedMeasurement", "fix_to_ned",
+           "innovation_test_ratio"]
