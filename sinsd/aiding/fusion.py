@@ -24,7 +24,7 @@ Per fix, in order:
 At rest (:func:`sinsd.aiding.rest.at_rest`, with the GNSS speed when a fix is at hand) the
 epoch ends with a zero-velocity and a zero-rate update (``zupt``, ``zaru``).
 
-Counters (names under ``gnss.`` in the daemon): ``received``, ``fused.position``,
+Counters (names under ``aiding.`` in the daemon): ``received``, ``fused.position``,
 ``fused.velocity``, ``rejected.position``, ``rejected.velocity``, ``reset.position``,
 ``reset.velocity``, ``late``, ``not_trusted``, the quality checks' ``check.*`` and ``zupt``.
 Every fix received is exactly one of: fused or gated (position), not trusted / failed a check,
