@@ -274,7 +274,9 @@ class GnssConfig(_Section):
     ``max_v_acc_m``, ``max_s_acc_mps``, 3-D) for ``check_pass_s``; each measurement is gated
     at ``position_gate_sd``/``velocity_gate_sd`` standard deviations and, after
     ``reset_after_s`` of continuous rejections, reset to the fix. ``zero_velocity``: zero
-    velocity and zero rate updates while the IMU says the vehicle is at rest."""
+    velocity and zero rate updates while the IMU says the vehicle is at rest.
+    ``align_yaw_sd_deg``: an initial heading SD above this (no heading source) starts in
+    ALIGNING, a Gaussian sum over yaw that GNSS decides while the vehicle moves."""
 
     source: GnssSource = "config"
     config: GnssFixConfig = Field(default_factory=GnssFixConfig)
@@ -296,6 +298,7 @@ class GnssConfig(_Section):
     max_v_acc_m: PosFloat = 5.0
     max_s_acc_mps: PosFloat = 0.5
     zero_velocity: bool = True
+    align_yaw_sd_deg: PosFloat = 20.0
 
 
 # --- [sensor] ----------------------------------------------------------------------------

@@ -129,3 +129,109 @@ def _yaw_var(b: Gaussian) -> float:
     R = quat.dcm(b.x[6:10])
     d = R[2]
     return float(d @ b.P[DTH, DTH] @ d)
+
+
+@dataclass(frozen=True, eq=False)
+class BankBelief:
+    """The bank's belief: one Gaussian per member, their normalised log weights, and how many
+    consecutive updates the heading SD has stayed below the acceptance SD."""
+
+    members: tuple
+    log_weights: Array
+    below: int = 0
+
+    @property
+    def best(self) -> Gaussian:
+        return self.members[int(np.argmax(self.log_weights))]
+
+    @property
+    def mean(self) -> Array:
+        return self.best.x
+
+    @property
+    def cov(self) -> Array:
+        return self.best.P
+
+
+class YawBankFilter(Filter):
+    """The Gaussian sum over yaw behind the :class:`~sinsd.filters.base.Filter` interface, so
+    the runtime's GNSS fusion drives it like any filter while the heading is unknown.
+
+    ``initialize(x0, P0)`` spreads the members' yaw evenly around x0's (the rest of x0 and
+    P0 kept, the attitude block replaced by P_θ = Rᵀ diag(σ_t², σ_t², σ_yaw²) R with σ_t
+    from P0's tilt and σ_yaw half the spacing); ``predict`` and ``update`` act on every member
+    (the update reweighting them by the likelihood N(ν; 0, S)); ``mean_cov`` and the
+    diagnostics are the most probable member's. :meth:`decided` says when the heading SD has
+    stayed below the acceptance SD for ``accept_updates`` updates."""
+
+    name = "yaw_bank"
+
+    def __init__(self, model: NavModel, settings: YawBankSettings | None = None) -> None:
+        super().__init__(model)
+        self.settings = settings or YawBankSettings()
+        if self.settings.members < 2:
+            raise ValueError(f"members must be ≥ 2 (got {self.settings.members})")
+        self.ekf = make_filter("ekf", model)
+
+    def initialize(self, x0: Array, P0: Array, *, rng: np.random.Generator | None = None
+                   ) -> BankBelief:
+        s = self.settings
+        x0 = np.asarray(x0, float)
+        P0 = np.asarray(P0, float)
+        roll, pitch, yaw0 = (float(a) for a in quat.to_euler(x0[6:10]))
+        R0 = quat.dcm(x0[6:10])
+        tilt = math.sqrt(max(float(np.mean((R0 @ P0[DTH, DTH] @ R0.T).diagonal()[:2])),
+                             s.tilt_sd_rad**2))
+        spacing = 2 * math.pi / s.members
+        members = []
+        for k in range(s.members):
+            q = quat.from_euler(roll, pitch, float(wrap(yaw0 + k * spacing)))
+            x = x0.copy()
+            x[6:10] = q
+            P = P0.copy()
+            R = quat.dcm(q)
+            P[DTH, :] = 0.0
+            P[:, DTH] = 0.0
+            P[DTH, DTH] = R.T @ np.diag([tilt**2, tilt**2, (spacing / 2) ** 2]) @ R
+            members.append(self.ekf.initialize(x, P))
+        return BankBelief(tuple(members), np.full(s.members, -math.log(s.members)))
+
+    def predict(self, belief: BankBelief, dt: float, *, u: object = None,
+                rng: np.random.Generator | None = None) -> BankBelief:
+        return BankBelief(tuple(self.ekf.predict(b, dt, u=u) for b in belief.members),
+                          belief.log_weights, belief.below)
+
+    def update(self, belief: BankBelief, y: Array, R: Array, *,
+               rng: np.random.Generator | None = None,
+               measurement: Measurement | None = None):
+        out, ll, diags = [], np.empty(len(belief.members)), []
+        for k, b in enumerate(belief.members):
+            nb, d = self.ekf.update(b, y, R, measurement=measurement)
+            out.append(nb)
+            diags.append(d)
+            _, logdet = np.linalg.slogdet(d.innovation_cov)
+            ll[k] = -0.5 * (d.nis + logdet)
+        lw = belief.log_weights + ll
+        lw = lw - lw.max()
+        lw = lw - math.log(float(np.exp(lw).sum()))
+        nb = BankBelief(tuple(out), lw)
+        _, sd = self.yaw(nb)
+        below = belief.below + 1 if sd < self.settings.accept_sd_rad else 0
+        nb = BankBelief(nb.members, lw, below)
+        return nb, diags[int(np.argmax(lw))]
+
+    @staticmethod
+    def mean_cov(belief: BankBelief) -> tuple[Array, Array]:
+        return belief.best.x, belief.best.P
+
+    @staticmethod
+    def yaw(belief: BankBelief) -> tuple[float, float]:
+        """(ψ̄, σ_ψ) of the bank, rad (module docstring)."""
+        w = np.exp(belief.log_weights)
+        psi = np.array([float(quat.to_euler(b.x[6:10])[2]) for b in belief.members])
+        mean = math.atan2(float(w @ np.sin(psi)), float(w @ np.cos(psi)))
+        var_k = np.array([_yaw_var(b) for b in belief.members])
+        return mean, math.sqrt(float(w @ (np.asarray(wrap(psi - mean)) ** 2 + var_k)))
+
+    def decided(self, belief: BankBelief) -> bool:
+        return belief.below >= self.settings.accept_updates

@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
 NonNeg = Annotated[float, Field(ge=0)]
-HealthState = Literal["WAIT_INIT", "RUNNING", "DEGRADED", "STALE"]
+HealthState = Literal["WAIT_INIT", "ALIGNING", "RUNNING", "DEGRADED", "STALE"]
 
 
 # ``schema`` would shadow a BaseModel attribute: the field is ``schema_``, aliased on the wire.

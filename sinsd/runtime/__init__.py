@@ -15,6 +15,7 @@ from sinsd.runtime.counters import CounterSink, Reason
 from sinsd.runtime.epochs import Epoch, EpochBuilder
 from sinsd.runtime.init import InitialConditions, Initializer
 from sinsd.runtime.pipeline import (
+    ALIGNING,
     DEGRADED,
     RUNNING,
     STALE,
@@ -25,6 +26,6 @@ from sinsd.runtime.pipeline import (
     Settings,
 )
 
-__all__ = ["DEGRADED", "RUNNING", "STALE", "STATES", "WAIT_INIT", "CounterSink", "Epoch",
-           "EpochBuilder", "InitialConditions", "Initializer", "Output", "Reason", "Runtime",
-           "Settings"]
+__all__ = ["ALIGNING", "DEGRADED", "RUNNING", "STALE", "STATES", "WAIT_INIT", "CounterSink",
+           "Epoch", "EpochBuilder", "InitialConditions", "Initializer", "Output", "Reason",
+           "Runtime", "Settings"]

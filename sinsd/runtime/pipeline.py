@@ -55,6 +55,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from sinsd.aiding.align import YawBankFilter
 from sinsd.aiding.checks import GnssQuality
 from sinsd.aiding.fusion import AidingSettings, GnssFusion, Innovation, Prefixed
 from sinsd.aiding.timing import cut_epoch
@@ -76,7 +77,8 @@ Array = NDArray[np.float64]
 log = logging.getLogger(__name__)
 
 WAIT_INIT, RUNNING, DEGRADED, STALE = "WAIT_INIT", "RUNNING", "DEGRADED", "STALE"
-STATES = (WAIT_INIT, RUNNING, DEGRADED, STALE)
+ALIGNING = "ALIGNING"
+STATES = (WAIT_INIT, ALIGNING, RUNNING, DEGRADED, STALE)
 MODELS = ("paper", "nav")
 
 
@@ -114,6 +116,8 @@ class Settings:
     deadreckon_timeout_s: float = 10.0  # pose invalid after this long without aiding
     outage_after_s: float = 1.0  # GNSS_OUTAGE after this long without a fused fix
     hold_margin_s: float = 0.1  # an epoch waits delay + this for its fixes to arrive
+    align_yaw_sd_rad: float = math.radians(20.0)  # nav + aiding: a larger initial heading SD
+    #                                               aligns in motion (ALIGNING) first
 
     def __post_init__(self) -> None:
         filter_entry(self.kind)
@@ -226,6 +230,7 @@ class Runtime:
         self.initializer = self._make_initializer(settings)
         self.deadline = DeadlineMonitor(settings.budget_ms, settings.on_overrun, clock)
         self.counters = CounterSink() if counters is None else counters
+        self.counters.declare("align.started", "align.decided")
         self.counters.declare("epochs", "steps", "updates", "skipped_updates", "fallbacks",
                               "reinits", "repairs", "stale", "recoveries", "init")
         # Read at each snapshot: the builder and initializer may be replaced by reconfigure.
@@ -475,6 +480,12 @@ class Runtime:
         self.origin = (ic.lat_deg, ic.lon_deg, ic.alt_m)
         self.model = self._make_model(self.origin)
         self.filter = self._factory(s.kind, self.model, s)
+        if self._aided() and ic.att_sd_rad[2] > s.align_yaw_sd_rad:
+            # No heading to start from: a Gaussian sum over yaw until GNSS decides it.
+            self.filter = YawBankFilter(self.model)
+            self.counters.inc("align.started")
+            log.info("aligning in motion: the initial heading SD %.0f° exceeds %.0f°",
+                     math.degrees(ic.att_sd_rad[2]), math.degrees(s.align_yaw_sd_rad))
         self.rng = np.random.default_rng(np.random.SeedSequence(s.seed))
         common = {"r_ned": r0, "v_ned": np.asarray(ic.v_ned), "q": np.asarray(ic.q),
                   "pos_sd": np.asarray(ic.pos_sd), "vel_sd": np.asarray(ic.vel_sd),
@@ -571,6 +582,9 @@ class Runtime:
                     if self.fusion is not None:
                         self.fusion.filter = f
                         b = self.fusion.epoch(b, u, rng=self.rng)
+                        if isinstance(f, YawBankFilter) and f.decided(b):
+                            b = self._aligned(f, b)
+                            f = self.filter
                         self._innov = tuple(self.fusion.innovations)
                         fused = [r for r in self._innov if not r.rejected]
                         updated = bool(fused)
@@ -622,7 +636,8 @@ class Runtime:
             reasons.append(Reason.OVERRUN)
             if s.on_overrun == "skip":
                 self._skip_next = True
-            elif s.on_overrun == "fallback" and f.name != s.fallback:
+            elif (s.on_overrun == "fallback" and f.name != s.fallback
+                  and not isinstance(f, YawBankFilter)):
                 self._fall_back()
         # paper: the epoch's end, also after a failed step; nav: the belief's time.
         t_out = self.t if nav else ep.t_end
@@ -650,6 +665,18 @@ class Runtime:
             reasons.append(Reason.GNSS_OUTAGE)
         return valid, since
 
+    def _aligned(self, bank: YawBankFilter, belief: object) -> object:
+        """The configured filter from the bank's most probable member, once the heading is
+        decided (ALIGNING → RUNNING)."""
+        x, P = bank.mean_cov(belief)
+        psi, sd = bank.yaw(belief)
+        self.filter = self._factory(self.settings.kind, self.model, self.settings)
+        self.fusion.filter = self.filter
+        self.counters.inc("align.decided")
+        log.info("heading decided: %.1f° ± %.1f°; running %s", math.degrees(psi),
+                 math.degrees(sd), self.filter.name)
+        return self.filter.initialize(x, P, rng=self.rng)
+
     def _fall_back(self) -> None:
         s = self.settings
         x, P = self.filter.mean_cov(self.belief)
@@ -671,6 +698,8 @@ class Runtime:
             valid, since_aided = self._trust(t, valid, reasons)
             reasons = list(dict.fromkeys(reasons))
             self.state = DEGRADED if reasons else RUNNING
+            if isinstance(self.filter, YawBankFilter):
+                self.state, valid = ALIGNING, False
             for r in reasons:
                 self.counters.inc(f"degraded.{r}")
         x = P = None

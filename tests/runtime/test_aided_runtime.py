@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from drivers.samples import AttitudePrior, GnssFix
+from sinsd import quat
 from sinsd.aiding.fusion import AidingSettings
 from sinsd.earth import DEFAULT_ORIGIN
 from sinsd.runtime import InitialConditions, Reason, Runtime, Settings
@@ -98,3 +99,49 @@ def test_outage_degrades_then_invalidates_then_recovers(flown):
     c = outs[-1].counters
     assert c["aiding.fused.position"] > 200 and c["aiding.late"] == 0
     assert c["degraded.gnss_outage"] >= 25
+
+
+@pytest.fixture(scope="module")
+def aligned():
+    """The same copter without any attitude source: the heading is unknown (σ 180°)."""
+    src = SimSource(scenario="copter", seed=5, speed=None, duration_s=40.0,
+                    sensor=SensorErrors(), gnss=True, via="direct",
+                    gnss_settings=GnssSimSettings(delay_s=0.11),
+                    lat0_deg=DEFAULT_ORIGIN.lat_deg, lon0_deg=DEFAULT_ORIGIN.lon_deg,
+                    h0_m=DEFAULT_ORIGIN.alt_m)
+    ic = InitialConditions(*DEFAULT_ORIGIN, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (3.0,) * 3,
+                           (0.3,) * 3, (math.radians(5.0), math.radians(5.0), math.pi))
+    settings = Settings(model="nav", kind="ekf", init_mode="gnss", config_ic=ic,
+                        aiding=AidingSettings(delay_s=0.11))
+    clock = FakeClock()
+    rt = Runtime(settings, clock=clock)
+    src.open()
+    outs = []
+    while not src.eof:
+        clock.advance(0.01)
+        outs += rt.feed(src.poll(), clock())
+    outs += rt.flush()
+    src.close()
+    return outs, src, rt
+
+
+def test_unknown_heading_aligns_in_motion_then_runs_on_the_truth(aligned):
+    outs, src, _ = aligned
+    rows = _errors(outs, src)
+    states = [o.state for _, _, o in rows]
+    assert states[0] == "ALIGNING" and "RUNNING" in states
+    first = states.index("RUNNING")
+    assert all(s == "ALIGNING" for s in states[:first])
+    assert all(not o.valid for _, _, o in rows[:first])  # never trusted while aligning
+    t_run = rows[first][0]
+    assert t_run - rows[0][0] < 10.0  # the copter's turns decide the heading within seconds
+    settled = [(t, e) for t, e, o in rows if t > t_run + 3.0]
+    assert settled and max(e for _, e in settled) < 3.0
+    yaw_err = []
+    for t, _, o in rows[first:]:
+        q_true = trajectory("copter", np.array([t])).q[0]
+        yaw_err.append(abs(math.degrees(float(np.asarray(
+            quat.attitude_error(o.x[6:10], q_true))[2]))))
+    assert max(yaw_err[3:]) < 5.0
+    c = outs[-1].counters
+    assert c["align.started"] == 1 and c["align.decided"] == 1
