@@ -79,8 +79,9 @@ class MavlinkDecoder:
       ArduPilot's calibrated mg and mrad/s).
     - ``highres_require_updated``: HIGHRES_IMU without all six IMU bits in ``fields_updated``
       is rejected ``stale``.
-    - ``mounting``: 3×3 rotation body←sensor; ``attitude_sigma_rad``: σ given to
-      ATTITUDE_QUATERNION priors (the message carries none).
+    - ``mounting``: 3×3 rotation body←sensor; ``attitude_sigma_rad``: σ given to the
+      autopilot's attitude as priors, ATTITUDE_QUATERNION or ATTITUDE (roll, pitch, yaw; ZYX)
+      (the messages carry none).
     - ``on_packet``: called with each well-framed packet's bytes (the recorder's hook).
 
     GNSS: GPS_RAW_INT (fix_type ≥ 2; ``alt_ellipsoid`` if sent, else MSL ``alt``; accuracies
@@ -137,7 +138,7 @@ class MavlinkDecoder:
             "SCALED_IMU2": self._scaled_imu, "SCALED_IMU3": self._scaled_imu,
             "HIGHRES_IMU": self._highres_imu, "GPS_RAW_INT": self._gps_raw_int,
             "GPS_INPUT": self._gps_input, "GLOBAL_POSITION_INT": self._global_position_int,
-            "ATTITUDE_QUATERNION": self._attitude_quaternion,
+            "ATTITUDE_QUATERNION": self._attitude_quaternion, "ATTITUDE": self._attitude,
         }
 
     # -- bytes ----------------------------------------------------------------------------------
@@ -356,6 +357,21 @@ class MavlinkDecoder:
 
     def _global_position_int(self, m, out):
         self._gpi_vel = np.array([m.vx, m.vy, m.vz], dtype=float) * 0.01
+        return None
+
+    def _attitude(self, m, out):
+        """ATTITUDE (roll, pitch, yaw in rad, ZYX) as an attitude prior, like a quaternion."""
+        e = np.array([m.roll, m.pitch, m.yaw], dtype=float)
+        if not np.all(np.isfinite(e)):
+            return "invalid"
+        cr, sr = math.cos(e[0] / 2), math.sin(e[0] / 2)
+        cp, sp = math.cos(e[1] / 2), math.sin(e[1] / 2)
+        cy, sy = math.cos(e[2] / 2), math.sin(e[2] / 2)
+        q = np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                      cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+        if q[0] < 0:
+            q = -q
+        out.append(AttitudePrior(m.time_boot_ms * 1e-3, q, self.attitude_sigma_rad))
         return None
 
     def _attitude_quaternion(self, m, out):

@@ -28,8 +28,8 @@ WALL_S = 5.0  # replay at most this long (wall clock) after the log is open
 LOGS = {  # file: (chosen-format log line, the log carries attitude priors)
     "px4_pixhawk6c_quad_62s.ulg": ("format = PX4 ULog", True),
     "arducopter33_erle_pxf_152s.BIN": ("format = ArduPilot DataFlash", True),
-    "arducopter_sitl_543s.tlog": ("format = MAVLink .tlog", False),
-    "ardurover_sitl_10hz_302s.tlog": ("format = MAVLink .tlog", False),
+    "arducopter_sitl_543s.tlog": ("format = MAVLink .tlog", True),  # ATTITUDE
+    "ardurover_sitl_10hz_302s.tlog": ("format = MAVLink .tlog", True),
 }
 
 
@@ -218,7 +218,9 @@ def test_bad_records_of_a_dataflash_log_are_counted_and_the_replay_runs(tmp_path
     assert end["imu.autopilot_log.samples"] == end["samples"] == n_imu - 1
     poses = [x for x in d.publisher.payloads if isinstance(x, Pose)]
     assert poses and all(10.0 <= x.t <= 26.0 for x in poses)
-    assert health[-1].state in ("RUNNING", "DEGRADED")
+    # No attitude in this log and a hover: GNSS cannot tell the heading, so the daemon stays
+    # ALIGNING and never calls the pose valid.
+    assert health[-1].state == "ALIGNING" and not any(x.valid for x in poses)
     assert "GNSS accuracy = HDop × 2 m (no GPA records)" in caplog.text
 
 

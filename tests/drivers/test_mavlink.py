@@ -172,6 +172,21 @@ def test_attitude_quaternion():
     assert np.allclose(a.quaternion, q / np.linalg.norm(q), atol=1e-6)
 
 
+def test_attitude_euler_is_a_prior_too():
+    from sinsd import quat
+
+    p = Packer()
+    rpy = (0.3, -0.2, 2.5)
+    m = mavlink.MAVLink_attitude_message(7000, *rpy, 0.0, 0.0, 0.0)
+    bad = mavlink.MAVLink_attitude_message(7100, float("nan"), 0.0, 0.0, 0.0, 0.0, 0.0)
+    dec = MavlinkDecoder(attitude_sigma_rad=0.02)
+    (a,) = feed_each(dec, [p(m), p(bad)])
+    q = quat.from_euler(*rpy)
+    assert a.t_s == 7.0 and a.sigma_rad == 0.02
+    assert np.allclose(a.quaternion, q if q[0] >= 0 else -q, atol=1e-6)
+    assert dec.counters.rejected == {"invalid": 1} and arithmetic(dec.counters)
+
+
 def test_signing_accepts_signed_rejects_unsigned_and_wrong_key():
     good, bad, plain = Packer(key=KEY), Packer(key=bytes(32), link_id=1), Packer()
     dec = MavlinkDecoder(signing_key=KEY)
