@@ -383,8 +383,8 @@ class SensorConfig(_Section):
 class FilterConfig(_Section):
     """``model``: the navigation model (``docs/daemon.md``): ``"nav"`` (the IMU as the
     input, pre-integrated at the sensor's rate; ``docs/nav-model.md``) or ``"paper"`` (the
-    epoch's mean reading as the observation; ``docs/model.md``). The particle filters (pf,
-    mpf) run only the paper model for now. ``rate_hz``: epochs per second of sensor time.
+    epoch's mean reading as the observation; ``docs/model.md``); every filter runs either.
+    ``rate_hz``: epochs per second of sensor time.
     ``budget_ms``: compute deadline of one step. ``on_overrun``: what an overrun does
     (``docs/daemon.md``). ``q_accel`` (m/s²)²/s and ``q_gyro`` (rad/s)²/s: PSDs of the paper
     model's specific-force and rate random walks.

@@ -91,7 +91,9 @@ class Health(_Payload):
     """``<prefix>/health``: state (``docs/daemon.md``), every counter of the daemon by name
     (bad frames by reason, gaps, rejected messages, repairs, publisher drops, …; monotonic
     since start; ``docs/counters.md``) and the last step's NIS (None before the first
-    update; always None with the nav model, which has no update yet)."""
+    update; with the nav model None until a GNSS fix or a rest update is fused), the reasons
+    of a DEGRADED epoch, the seconds since the last fused fix and the receiver checks the
+    newest fix failed."""
 
     schema_: Literal["sinsd.health/1"] = Field("sinsd.health/1", alias="schema")
     state: HealthState
