@@ -36,6 +36,12 @@ def flown():
     tr0 = trajectory("copter", np.array([0.0]))
     ic = InitialConditions(*DEFAULT_ORIGIN, (0.0, 0.0, 0.0), tuple(tr0.q[0]), (3.0,) * 3,
                            (0.3,) * 3, (math.radians(2.0),) * 3)
+    return _fly(src, ic, attitude=True)
+
+
+def _fly(src: SimSource, ic: InitialConditions, *, attitude: bool):
+    """The runtime (nav, ekf, aiding) over the whole simulated stream; with ``attitude`` an
+    autopilot's attitude (the truth's, σ 2°) beside each fix."""
     settings = Settings(model="nav", kind="ekf", init_mode="gnss", config_ic=ic,
                         aiding=AidingSettings(delay_s=0.11))
     clock = FakeClock()
@@ -47,7 +53,7 @@ def flown():
         items = []
         for it in src.poll():
             items.append(it)
-            if isinstance(it, GnssFix):  # an autopilot's attitude beside each fix
+            if attitude and isinstance(it, GnssFix):
                 q = trajectory("copter", np.array([src.bridge.sim_time(it.t_s)])).q[0]
                 items.append(AttitudePrior(it.t_s, q, math.radians(2.0)))
         outs += rt.feed(items, clock())
@@ -111,18 +117,7 @@ def aligned():
                     h0_m=DEFAULT_ORIGIN.alt_m)
     ic = InitialConditions(*DEFAULT_ORIGIN, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (3.0,) * 3,
                            (0.3,) * 3, (math.radians(5.0), math.radians(5.0), math.pi))
-    settings = Settings(model="nav", kind="ekf", init_mode="gnss", config_ic=ic,
-                        aiding=AidingSettings(delay_s=0.11))
-    clock = FakeClock()
-    rt = Runtime(settings, clock=clock)
-    src.open()
-    outs = []
-    while not src.eof:
-        clock.advance(0.01)
-        outs += rt.feed(src.poll(), clock())
-    outs += rt.flush()
-    src.close()
-    return outs, src, rt
+    return _fly(src, ic, attitude=False)
 
 
 def test_unknown_heading_aligns_in_motion_then_runs_on_the_truth(aligned):
