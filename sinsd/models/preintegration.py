@@ -86,16 +86,23 @@ def so3_exp(phi: Array) -> Array:
     return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
-def so3_right_jacobian(phi: Array) -> Array:
-    """J_r(φ) = I − (1 − cos θ)/θ² [φ×] + (θ − sin θ)/θ³ [φ×]², batched ``(..., 3)``:
-    Exp(φ + δ) ≈ Exp(φ) Exp(J_r(φ) δ)."""
-    phi = np.asarray(phi, dtype=float)
+def _right_jacobian_coefficients(phi: Array) -> tuple[Array, Array]:
+    """(a, b) of J_r(φ) = I − a [φ×] + b [φ×]²: a = (1 − cos θ)/θ², b = (θ − sin θ)/θ³, by
+    their series below θ² = 1e-10; θ = |φ|, batched over φ's leading axes."""
     th2 = np.sum(phi * phi, axis=-1)
     th = np.sqrt(th2)
     small = th2 < 1e-10
     ths = np.where(small, 1.0, th)
     a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / np.where(small, 1.0, th2))
     b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - np.sin(ths)) / (ths ** 3))
+    return a, b
+
+
+def so3_right_jacobian(phi: Array) -> Array:
+    """J_r(φ) = I − (1 − cos θ)/θ² [φ×] + (θ − sin θ)/θ³ [φ×]², batched ``(..., 3)``:
+    Exp(φ + δ) ≈ Exp(φ) Exp(J_r(φ) δ)."""
+    phi = np.asarray(phi, dtype=float)
+    a, b = _right_jacobian_coefficients(phi)
     K = skew(phi)
     return np.eye(3) - a[..., None, None] * K + b[..., None, None] * (K @ K)
 
@@ -317,16 +324,11 @@ def _rows_cross(M: Array, a: Array, out: Array | None = None) -> Array:
 def _right_jacobian_t(phi: Array) -> Array:
     """J_r(φ_k) = I − a [φ×] + b [φ×]² (as :func:`so3_right_jacobian`) column-first,
     out[j, i, k] = J_r(φ_k)_ij, with [φ×]² = φφᵀ − |φ|² I written out."""
-    th2 = np.sum(phi * phi, axis=-1)
-    th = np.sqrt(th2)
-    small = th2 < 1e-10
-    ths = np.where(small, 1.0, th)
-    a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / np.where(small, 1.0, th2))
-    b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - np.sin(ths)) / (ths ** 3))
+    a, b = _right_jacobian_coefficients(phi)
     x, y, z = phi[:, 0], phi[:, 1], phi[:, 2]
     ax, ay, az = a * x, a * y, a * z
     bx, by = b * x, b * y
-    diag = 1.0 - b * th2
+    diag = 1.0 - b * np.sum(phi * phi, axis=-1)
     out = np.empty((3, 3, phi.shape[0]))
     out[0, 0] = diag + bx * x
     out[1, 1] = diag + by * y

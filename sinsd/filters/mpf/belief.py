@@ -26,6 +26,32 @@ class Joint(Protocol):
         ...
 
 
+def whitened_kf_update(P: Array, C: Array, nu: Array, R: Array
+                       ) -> tuple[Array, Array, Array]:
+    """One batched Kalman update of every particle's linear part, whitened: (S, L_S, Wᵗ) with
+    S = C P Cᵀ + R (N, p, p), L_S its Cholesky factor and Wᵗ = L_S⁻¹ [ν, C P] (N, p, 1 + l):
+    its first column the whitened innovation e, the rest Uᵀ = L_S⁻¹ C P, so that
+    x̂ˡ += Uᵀᵀ e and P −= Uᵀᵀ Uᵀ. P (N, l, l), C (N, p, l), ν (N, p), R (p, p)."""
+    PCt = P @ np.swapaxes(C, -1, -2)  # (N, l, p)
+    S = C @ PCt + R
+    LS = np.linalg.cholesky(S)
+    Wt = np.linalg.solve(LS, np.concatenate([nu[:, :, None], np.swapaxes(PCt, -1, -2)],
+                                            axis=2))
+    return S, LS, Wt
+
+
+def mixture_innovation(w: Array, Yh: Array, S: Array, y: Array
+                       ) -> tuple[Array, Array, Array, Array, float]:
+    """The mixture's predictive innovation under weights w (N,): (ŷ = Σ wᵢ ŷᵢ, Dy = ŷᵢ − ŷ,
+    S_mix = Σ wᵢ Sᵢ + Σ wᵢ Dyᵢ Dyᵢᵀ (symmetrised), ν = y − ŷ, NIS νᵀ S_mix⁻¹ ν)."""
+    yhat = w @ Yh
+    Dy = Yh - yhat
+    Smix = np.tensordot(w, S, axes=1) + (Dy.T * w) @ Dy
+    Smix = 0.5 * (Smix + Smix.T)
+    innov = y - yhat
+    return yhat, Dy, Smix, innov, float(innov @ np.linalg.solve(Smix, innov))
+
+
 def mixture_moments(X: Array, P: Array, w: Array, linear: tuple[int, ...] | None,
                     normalize: Callable[[Array], Array] | None) -> tuple[Array, Array]:
     """Mean Σ wᵢ xᵢ and covariance Σ wᵢ [(xᵢ − x̄)(xᵢ − x̄)ᵀ + Pᵢ] of the mixture Σ wᵢ N(xᵢ, Pᵢ),

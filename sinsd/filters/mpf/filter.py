@@ -47,7 +47,13 @@ from sinsd.filters.linalg import (
     batched_whiten,
     symmetrize,
 )
-from sinsd.filters.mpf.belief import Joint, MixtureBelief, mixture_moments
+from sinsd.filters.mpf.belief import (
+    Joint,
+    MixtureBelief,
+    mixture_innovation,
+    mixture_moments,
+    whitened_kf_update,
+)
 from sinsd.filters.mpf.moves import (
     AttitudeJitter,
     MomentMatchedMove,
@@ -109,14 +115,7 @@ class MPF(Filter):
             partition = structure.partition
         if partition.n != model.n:
             raise ValueError(f"partition covers {partition.n} states, model has {model.n}")
-        self.particles = check_particles(particles, DEFAULT_PARTICLES)
-        self.resampling = resampling
-        self._resample = get_resampler(resampling)
-        self.roughening = (DEFAULT_ROUGHENING if roughening is None
-                           else check_roughening(roughening))
-        self.attitude_jitter = (DEFAULT_ATTITUDE_JITTER if attitude_jitter is None
-                                else check_nonneg("attitude_jitter", attitude_jitter,
-                                                  " (rad/√s)"))
+        self._set_options(particles, resampling, roughening, attitude_jitter)
         self._jitter = AttitudeJitter(self.attitude_jitter)
         self.partition = partition
         self._nl = np.asarray(partition.nonlinear, dtype=np.intp)
@@ -147,14 +146,9 @@ class MPF(Filter):
         self._structure = (structure if structured and structure is not None
                            and partition == structure.partition else None)
 
-    def _init_nav(self, model: NavModel, particles: int | None, resampling: str,
-                  roughening: float | None, attitude_jitter: float | None,
-                  partition: Partition | None) -> None:
-        """The nav model's MPF (:mod:`sinsd.filters.mpf.nav`): its own partition only."""
-        if partition is not None and partition != NAV_PARTITION:
-            raise ValueError("mpf: the nav model runs with its own partition (particles on "
-                             "q, s_g, b_g; a KF on p, v, s_a, b_a) only")
-        self.partition = NAV_PARTITION
+    def _set_options(self, particles: int | None, resampling: str,
+                     roughening: float | None, attitude_jitter: float | None) -> None:
+        """The options both engines take, validated, with their defaults."""
         self.particles = check_particles(particles, DEFAULT_PARTICLES)
         self.resampling = resampling
         self._resample = get_resampler(resampling)
@@ -163,6 +157,16 @@ class MPF(Filter):
         self.attitude_jitter = (DEFAULT_ATTITUDE_JITTER if attitude_jitter is None
                                 else check_nonneg("attitude_jitter", attitude_jitter,
                                                   " (rad/√s)"))
+
+    def _init_nav(self, model: NavModel, particles: int | None, resampling: str,
+                  roughening: float | None, attitude_jitter: float | None,
+                  partition: Partition | None) -> None:
+        """The nav model's MPF (:mod:`sinsd.filters.mpf.nav`): its own partition only."""
+        if partition is not None and partition != NAV_PARTITION:
+            raise ValueError("mpf: the nav model runs with its own partition (particles on "
+                             "q, s_g, b_g; a KF on p, v, s_a, b_a) only")
+        self.partition = NAV_PARTITION
+        self._set_options(particles, resampling, roughening, attitude_jitter)
         self._structure = None
         self._nav = NavEngine(model, particles=self.particles, resample=self._resample,
                               roughening=self.roughening, attitude_jitter=self.attitude_jitter)
@@ -279,24 +283,14 @@ class MPF(Filter):
             S, LS, Wt = self._structure.whitened_update(X, P, nu, R)
         else:
             C = self.model.observe_jacobian(X)[:, :, self._li]  # (N, p, l), exact: affine
-            PCt = P @ np.swapaxes(C, -1, -2)  # (N, l, p)
-            S = C @ PCt + R
-            LS = np.linalg.cholesky(S)
-            # One batched solve gives the whitened innovation and Uᵀ = L_S⁻¹ C P.
-            Wt = np.linalg.solve(LS, np.concatenate([nu[:, :, None],
-                                                     np.swapaxes(PCt, -1, -2)], axis=2))
+            S, LS, Wt = whitened_kf_update(P, C, nu, R)
         e, Ut = Wt[:, :, 0], Wt[:, :, 1:]
         loglik = -0.5 * np.einsum("ni,ni->n", e, e) - np.log(
             np.diagonal(LS, axis1=-2, axis2=-1)).sum(axis=-1)
         # Predictive diagnostics under the predicted weights.
         if Yh0 is None or S0 is None:
             Yh0, S0 = Yh, S
-        yhat = w0 @ Yh0
-        Dy = Yh0 - yhat
-        Smix = np.tensordot(w0, S0, axes=1) + (Dy.T * w0) @ Dy
-        Smix = 0.5 * (Smix + Smix.T)
-        innov = y - yhat
-        nis = float(innov @ np.linalg.solve(Smix, innov))
+        _, Dy, Smix, innov, nis = mixture_innovation(w0, Yh0, S0, y)
         target = self._target(belief, w0, Dy, Smix, innov, sht)
         # Per-particle KF update.
         Xu = X.copy()

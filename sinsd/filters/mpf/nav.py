@@ -50,6 +50,7 @@ import numpy as np
 from sinsd import quat
 from sinsd.filters.base import Array, FilterError, StepDiagnostics
 from sinsd.filters.linalg import batched_factor, batched_symmetrize, batched_whiten
+from sinsd.filters.mpf.belief import mixture_innovation, whitened_kf_update
 from sinsd.filters.mpf.moves import MOVE_REL_FLOOR, antithetic_normal
 from sinsd.filters.mpf.partition import Partition, indices
 from sinsd.filters.pf import ESS_FRACTION, WeightedBelief, factor_min_diag
@@ -211,22 +212,13 @@ class NavEngine:
         Yh = self._h(X, measurement)
         nu = y - Yh
         C = self._H(X, measurement)[:, :, LT]  # (N, p, 12)
-        PCt = P_ @ np.swapaxes(C, -1, -2)
-        S = C @ PCt + R
-        LS = np.linalg.cholesky(S)
-        Wt = np.linalg.solve(LS, np.concatenate([nu[:, :, None], np.swapaxes(PCt, -1, -2)],
-                                                axis=2))
+        S, LS, Wt = whitened_kf_update(P_, C, nu, R)
         e, Ut = Wt[:, :, 0], Wt[:, :, 1:]
         loglik = -0.5 * np.einsum("ni,ni->n", e, e) - np.log(
             np.diagonal(LS, axis1=-2, axis2=-1)).sum(axis=-1)
         if Yh0 is None or S0 is None:
             Yh0, S0 = Yh, S
-        yhat = w0 @ Yh0
-        Dy = Yh0 - yhat
-        Smix = np.tensordot(w0, S0, axes=1) + (Dy.T * w0) @ Dy
-        Smix = 0.5 * (Smix + Smix.T)
-        innov = y - yhat
-        nis = float(innov @ np.linalg.solve(Smix, innov))
+        _, _, Smix, innov, nis = mixture_innovation(w0, Yh0, S0, y)
         Xu = X.copy()
         Xu[:, LX] += np.einsum("npl,np->nl", Ut, e)
         Pu = batched_symmetrize(P_ - np.swapaxes(Ut, -1, -2) @ Ut)
