@@ -4,7 +4,11 @@ IMU: ``sensor_combined`` (the IMU PX4 itself selected and calibrated), body axes
 ``accelerometer_m_s2[0..2]`` specific force m/s², ``gyro_rad[0..2]`` rad/s, time ``timestamp``
 µs since boot × 1e-6 s (the gyro sample time; a non-zero ``accelerometer_timestamp_relative``
 is the accelerometer's offset from it, ``2147483647`` meaning invalid). A non-zero
-``accelerometer_clipping``/``gyro_clipping`` flags the sample ``saturated``.
+``accelerometer_clipping``/``gyro_clipping`` flags the sample ``clipped``: a raw sample inside
+its integration interval hit the sensor's range, so the interval's mean is still PX4's best
+value (its EKF2 keeps fusing it) and the sample is kept and counted, not dropped as
+``saturated`` (dropping a clipped interval loses the whole of a hard impact's velocity
+change).
 
 GNSS: ``vehicle_gps_position`` (the receiver PX4 selected or blended), else ``sensor_gps``.
 ``lat``/``lon`` int × 1e-7 deg, ``alt_ellipsoid`` int mm × 1e-3 (``alt``, above MSL, when the
@@ -130,10 +134,10 @@ def _imu(gate: Gate, out: list[Item], d: dict[str, np.ndarray]) -> None:
     for k in ("accelerometer_clipping", "gyro_clipping"):
         if k in d:
             clip |= d[k] != 0
-    sat = frozenset({"saturated"})
+    clipped = frozenset({"clipped"})
     for i in range(len(t)):
         gate.imu(out, IMU_TOPIC, float(t[i]), acc[i], gyr[i],
-                 flags=sat if clip[i] else frozenset())
+                 flags=clipped if clip[i] else frozenset())
 
 
 def _gnss(gate: Gate, out: list[Item], name: str, d: dict[str, np.ndarray]) -> None:

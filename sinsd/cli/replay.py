@@ -8,7 +8,10 @@ autopilot log: the file decides the format, the IMU instance, the GNSS messages,
 base (the autopilot's boot time, which the estimates' ``t`` then uses) and the IMU rate, and
 the initial conditions come from its GNSS fixes and its own attitude solution (see
 :func:`replay_config`). GNSS comes from ``--gnss`` (the .tlog ``[record]`` wrote for a
-separate GNSS link, merged by recorded time), from the log itself or from ``[gnss.config]``."""
+separate GNSS link, merged by recorded time), from the log itself or from ``[gnss.config]``.
+
+``--compare`` replays an autopilot log as fast as possible without publishing and prints the
+RMSE of the valid poses against the log's own solution (:func:`compare_replay`)."""
 
 from __future__ import annotations
 
@@ -40,6 +43,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--estimates", metavar="FILE",
                    help="also write each epoch's state and covariance as JSON lines")
+    p.add_argument("--compare", action="store_true",
+                   help="replay as fast as possible without publishing and print the RMSE "
+                        "against the log's own navigation solution (autopilot logs)")
     p.add_argument("--log-level", default="INFO")
 
 
@@ -140,16 +146,76 @@ def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None, *,
                                   "record": RecordConfig()})
 
 
+class KeptPoses:
+    """A publisher that keeps the ``Pose`` payloads it is given instead of sending them."""
+
+    def __init__(self) -> None:
+        self.poses: list = []
+        self.last: object = None  # the last payload of any kind
+
+    def publish(self, payload) -> None:
+        from sinsd.publish.payloads import Pose
+
+        if isinstance(payload, Pose):
+            self.poses.append(payload)
+        self.last = payload
+
+    def counters(self) -> dict[str, int]:
+        return {"published": len(self.poses)}
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        pass
+
+
+def compare_replay(cfg, *, config_path=None, duration_s: float | None = None):
+    """Replay ``cfg`` (a :func:`replay_config` of an autopilot log at speed ``max``) through
+    the daemon's own loop, in process and without publishing, and compare its valid poses
+    with the log's own solution (:func:`drivers.reference.accuracy`). Returns (Accuracy, the
+    daemon's final counters, the poses)."""
+    import numpy as np
+
+    from drivers.reference import accuracy, read_reference
+    from sinsd.daemon.sdnotify import Notifier
+    from sinsd.daemon.wiring import Daemon
+
+    class _Daemon(Daemon):
+        def _open_publisher(self, cfg):
+            return KeptPoses()
+
+    d = _Daemon(cfg, config_path=config_path, duration_s=duration_s, notifier=Notifier(None))
+    d.run()
+    poses = d.publisher.poses
+    valid = [p for p in poses if p.valid]
+    if not valid:
+        raise ValueError(f"{cfg.imu.replay.path}: no valid pose in {len(poses)} to compare")
+    ref = read_reference(cfg.imu.replay.path)
+    acc = accuracy(np.array([p.t for p in valid]), np.array([p.lat_deg for p in valid]),
+                   np.array([p.lon_deg for p in valid]), np.array([p.alt_m for p in valid]),
+                   np.radians([p.euler_deg for p in valid]), ref)
+    return acc, d.counters.snapshot(), poses
+
+
 def run(args: argparse.Namespace) -> int:
     from sinsd.config import ConfigError, load_config
 
     setup_logging(args.log_level)
     try:
-        cfg = replay_config(load_config(args.config), args.file, args.speed, args.gnss,
+        cfg = replay_config(load_config(args.config), args.file,
+                            "max" if args.compare else args.speed, args.gnss,
                             imu_instance=args.imu_instance, explicit=args.config is not None)
     except ConfigError as exc:
         print(f"sinsd: {exc}", file=sys.stderr)
         return 2
+    if args.compare:
+        try:
+            acc, _, poses = compare_replay(cfg, config_path=args.config,
+                                           duration_s=args.duration)
+        except ValueError as exc:
+            print(f"sinsd: {exc}", file=sys.stderr)
+            return 1
+        print(f"{args.file}: {acc.row()}; {sum(p.valid for p in poses)} of {len(poses)} "
+              "poses valid")
+        return 0
     log.info("replay %s: IMU samples are %s values (sensor.sample_kind)", args.file,
              cfg.sensor.sample_kind)
     log.info("replay %s: initial fix from %s", args.file, {

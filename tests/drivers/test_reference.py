@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 
 from drivers.mavlink import mavlink
-from drivers.reference import euler_from_quaternion, interp, read_reference
+from drivers.reference import (
+    EKF_POS_HORIZ_ABS,
+    Reference,
+    accuracy,
+    euler_from_quaternion,
+    interp,
+    ned_of,
+    read_reference,
+)
 from drivers.replay import ReplaySource
 from drivers.samples import GnssFix, ImuSample
 from drivers.tlog import TlogWriter
@@ -61,6 +69,57 @@ def test_tlog_reference_longest_boot_units_and_source_system(tmp_path):
     np.testing.assert_allclose(ref.rpy_rad[5], [0.1, 0.2, 3.0], atol=1e-6)  # not system 250
 
 
+def test_tlog_reference_only_where_the_ekf_has_an_absolute_position_on_the_fixes_datum(
+        tmp_path):
+    """GLOBAL_POSITION_INT before the EKF's POS_HORIZ_ABS (altitude 0, as ArduPilot sends it
+    before its origin) is dropped; the MSL altitude moves to the ellipsoid by the GPS_RAW_INT
+    separation (alt_ellipsoid − alt = 30 m)."""
+    mav = mavlink.MAVLink(None, 1, 1)
+    p = tmp_path / "ekf.tlog"
+    with TlogWriter(p) as w:
+        for k, t in enumerate(np.arange(1.0, 20.0, 0.1)):
+            ms = round(float(t) * 1000)
+            have_abs = t >= 8.0
+            flags = 0x27 | (EKF_POS_HORIZ_ABS if have_abs else 0)
+            w.write(mav.ekf_status_report_encode(flags, 0, 0, 0, 0, 0).pack(mav), k * 0.01)
+            w.write(mav.gps_raw_int_encode(ms * 1000, 3, 473977419, 85455938, 488000, 100, 100,
+                                           0, 0, 10, alt_ellipsoid=518000).pack(mav), k * 0.01)
+            w.write(mav.global_position_int_encode(ms, 473977419, 85455938,
+                                                   488000 if have_abs else 0, 0, 0, 0, 0,
+                                                   0).pack(mav), k * 0.01)
+            w.write(mav.attitude_encode(ms, 0.0, 0.0, 1.0, 0, 0, 0).pack(mav), k * 0.01)
+    ref = read_reference(p)
+    assert ref.t_s[0] == pytest.approx(8.0) and ref.alt_datum == "ellipsoid"
+    np.testing.assert_allclose(ref.alt_m, 518.0)
+
+
+def test_accuracy_rmse_on_the_overlapping_boot_with_wrapped_angles():
+    t = np.arange(0.0, 10.0, 0.5)
+    lat0, lon0 = 47.0, 8.0
+    rpy = np.tile([0.0, 0.0, math.pi - 0.01], (len(t), 1))
+    ref = Reference(t, np.full(len(t), lat0), np.full(len(t), lon0), np.full(len(t), 500.0),
+                    np.zeros((len(t), 3)), rpy, "ellipsoid", "test")
+    # the estimate: 3 m north, 4 m east, 2 m up of the reference, yaw 0.02 rad across ±π
+    north = ned_of(np.array([lat0 + 1e-4]), np.array([lon0]), np.array([500.0]),
+                   (lat0, lon0, 500.0))[0, 0]
+    east = ned_of(np.array([lat0]), np.array([lon0 + 1e-4]), np.array([500.0]),
+                  (lat0, lon0, 500.0))[0, 1]
+    dlat, dlon = 3.0 / north * 1e-4, 4.0 / east * 1e-4
+    est_rpy = np.tile([0.01, -0.02, -math.pi + 0.01], (len(t), 1))
+    # a first, shorter boot at the same boot times must not be compared
+    tt = np.concatenate([t[:4], t])
+    est = (np.full(len(tt), lat0 + dlat), np.full(len(tt), lon0 + dlon), np.full(len(tt), 502.0))
+    est_rpy = np.vstack([np.tile([1.0, 1.0, 1.0], (4, 1)), est_rpy])
+    a = accuracy(tt, *est, est_rpy, ref)
+    assert a.n == len(t) and a.span_s == pytest.approx(9.5)
+    assert a.horizontal_m == pytest.approx(5.0, rel=2e-3)
+    assert a.vertical_m == pytest.approx(2.0, abs=1e-3)
+    assert (a.roll_deg, a.pitch_deg) == pytest.approx((math.degrees(0.01), math.degrees(0.02)))
+    assert a.yaw_deg == pytest.approx(math.degrees(0.02), rel=1e-6)
+    with pytest.raises(ValueError, match="outside"):
+        accuracy(t + 100.0, *(x[4:] for x in est), est_rpy[4:], ref)
+
+
 def _replay(path):
     src = ReplaySource(path=path)
     src.open()
@@ -79,17 +138,27 @@ def _horizontal_m(fixes, ref):
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name, duration_s, boots", [
-    ("arducopter_sitl_543s.tlog", 534, 1), ("ardurover_sitl_10hz_302s.tlog", 294, 2)])
+    ("arducopter_sitl_543s.tlog", 501, 1), ("ardurover_sitl_10hz_302s.tlog", 262, 2)])
 def test_real_tlogs_gnss_against_reference(real_logs, name, duration_s, boots):
+    """The reference starts where the autopilot's EKF first reports an absolute position
+    (~42 s into both logs); from there the fixes agree with it horizontally and vertically
+    (before it, the rover's GLOBAL_POSITION_INT altitude was ~0 m instead of 1583 m)."""
     p = real_log(real_logs, name)
     ref = read_reference(p)
     assert ref.t_s[-1] - ref.t_s[0] == pytest.approx(duration_s, abs=2)
     assert np.all(np.diff(ref.t_s) > 0)
     assert (f"boot 2 of {boots}" in ref.source) == (boots > 1)
+    assert "EKF_STATUS_REPORT" in ref.source
     out, c = _replay(p)
     fixes = [x for x in out if isinstance(x, GnssFix)]
-    h = _horizontal_m(fixes, ref)
-    assert np.sum(np.isfinite(h)) > 0.9 * len(fixes) and np.nanmax(h) < 3.0
+    tg = np.array([x.t_s for x in fixes])
+    inside = [f for f, t in zip(fixes, tg, strict=True) if ref.t_s[0] <= t <= ref.t_s[-1]]
+    assert len(inside) > 0.8 * (ref.t_s[-1] - ref.t_s[0]) * 4  # fixes at ≥ 4 Hz
+    h = _horizontal_m(inside, ref)
+    assert np.all(np.isfinite(h)) and np.max(h) < 3.0
+    dz = np.array([x.alt_m for x in inside]) - ref.position_at(
+        np.array([x.t_s for x in inside]))[:, 2]
+    assert np.max(np.abs(dz)) < 3.0
     assert c.received == c.accepted + c["ignored"] + sum(c.rejected.values())
     assert any(isinstance(x, ImuSample) for x in out)
 

@@ -88,7 +88,8 @@ def test_real_px4_every_record_accounted(px4):
     assert accounted(c)
     assert c.received == sum(len(d.data["timestamp"]) for d in ulog.data_list)
     assert c.accepted == len(got) == c["samples"] + c["fixes"]
-    assert c.flagged.get("saturated", 0) > 0  # the flight clips: flags, not rejections
+    # the flight clips: flagged "clipped" (kept), never "saturated" (which epochs drop)
+    assert c.flagged.get("clipped", 0) > 0 and "saturated" not in c.flagged
 
 
 @pytest.mark.realdata
