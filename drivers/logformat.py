@@ -35,6 +35,12 @@ AUTOPILOT_FORMATS = ("ulog", "dataflash")
 # 1-σ per axis given to the attitude priors read from a log's own attitude solution (the
 # records carry none); the same as the MAVLink decoder's for ATTITUDE_QUATERNION.
 ATTITUDE_PRIOR_SD_RAD = math.radians(2.0)
+# ... and to those the autopilot logged before it called its heading aligned in flight (PX4's
+# estimator_status_flags.cs_mag_aligned_in_flight): on the ground the heading is the
+# magnetometer's near the motors, and flight stacks re-align it once airborne, by up to ~20°
+# (PX4 by 18° in the shipped ULog). Below the 20° at which the runtime aligns with its yaw
+# bank instead; roll and pitch share the one σ.
+UNALIGNED_ATTITUDE_PRIOR_SD_RAD = math.radians(10.0)
 PACE_SLACK_S = 1e-9  # a paced item this close to its due time (log s) is due (float rounding)
 _log = logging.getLogger(__name__)
 

@@ -19,7 +19,11 @@ ellipsoid height is absent or zero), ``vel_n/e/d_m_s`` m/s (NaN when ``vel_ned_v
 
 Attitude (when asked for): ``vehicle_attitude`` ``q[0..3]`` (body FRD → NED, scalar first), time
 ``timestamp_sample`` if set, else ``timestamp``, as ``AttitudePrior``s with a 1-σ of
-``drivers.logformat.ATTITUDE_PRIOR_SD_RAD`` (the topic carries none).
+``drivers.logformat.ATTITUDE_PRIOR_SD_RAD`` (the topic carries none), or
+``UNALIGNED_ATTITUDE_PRIOR_SD_RAD`` while the log's ``estimator_status_flags`` (lowest
+instance) say the heading is not yet aligned in flight (``cs_mag_aligned_in_flight`` = 0 in
+the latest record at or before the attitude's time): EKF2 re-aligns it after take-off.
+Those flag records yield no item and count as ``ignored``.
 
 Every data record of every topic counts once: the records read above are accepted or rejected
 (``drivers.logformat.Gate``), all others are ``ignored``; a file pyulog reports corrupt adds
@@ -34,12 +38,20 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.logformat import Gate, in_time_order, pick_instance
+from drivers.logformat import (
+    ATTITUDE_PRIOR_SD_RAD,
+    UNALIGNED_ATTITUDE_PRIOR_SD_RAD,
+    Gate,
+    in_time_order,
+    pick_instance,
+)
 from drivers.samples import Counters, GnssFix, Item
 
 IMU_TOPIC = "sensor_combined"
 GNSS_TOPICS = ("vehicle_gps_position", "sensor_gps")
 ATTITUDE_TOPIC = "vehicle_attitude"
+STATUS_FLAGS_TOPIC = "estimator_status_flags"
+ALIGNED_FLAG = "cs_mag_aligned_in_flight"
 RELATIVE_TIMESTAMP_INVALID = 2147483647
 _log = logging.getLogger(__name__)
 
@@ -106,8 +118,10 @@ def read_ulog(path: str | Path, *, counters: Counters, imu_instance: int | None 
         used.add((ATTITUDE_TOPIC, min(d.multi_id for d in ulog.data_list
                                       if d.name == ATTITUDE_TOPIC)))
         q = np.stack([att[f"q[{i}]"] for i in range(4)], axis=1).astype(float)
-        for t, qi in zip(boot_s(att), q, strict=True):
-            gate.attitude(out, ATTITUDE_TOPIC, float(t), qi)
+        t_att = boot_s(att)
+        sd = _attitude_sd(topic(ulog, STATUS_FLAGS_TOPIC), t_att)
+        for t, qi, s in zip(t_att, q, sd, strict=True):
+            gate.attitude(out, ATTITUDE_TOPIC, float(t), qi, float(s))
     if info is not None:
         info.update(imu=f"{IMU_TOPIC}[{imu_id}]", gnss=gnss or "none",
                     attitude=ATTITUDE_TOPIC if att is not None else "none",
@@ -121,6 +135,21 @@ def read_ulog(path: str | Path, *, counters: Counters, imu_instance: int | None 
     if ulog.dropouts:
         counters.inc("dropouts", len(ulog.dropouts))
     return in_time_order(out)
+
+
+def _attitude_sd(flags: dict[str, np.ndarray] | None, t_s: np.ndarray) -> np.ndarray:
+    """1-σ (rad) of the attitude priors at ``t_s``: ``UNALIGNED_ATTITUDE_PRIOR_SD_RAD`` where
+    the latest ``estimator_status_flags`` record at or before t has ``cs_mag_aligned_in_flight``
+    = 0 (and before the first record), else ``ATTITUDE_PRIOR_SD_RAD``; the latter everywhere
+    when the log has no such flags."""
+    if flags is None or ALIGNED_FLAG not in flags:
+        return np.full(len(t_s), ATTITUDE_PRIOR_SD_RAD)
+    tf = boot_s(flags)
+    order = np.argsort(tf, kind="stable")
+    tf, aligned = tf[order], flags[ALIGNED_FLAG][order] != 0
+    i = np.searchsorted(tf, t_s, side="right") - 1
+    ok = (i >= 0) & aligned[np.maximum(i, 0)]
+    return np.where(ok, ATTITUDE_PRIOR_SD_RAD, UNALIGNED_ATTITUDE_PRIOR_SD_RAD)
 
 
 def _imu(gate: Gate, out: list[Item], d: dict[str, np.ndarray]) -> None:

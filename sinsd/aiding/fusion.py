@@ -75,7 +75,10 @@ class AidingSettings:
     reset_after_s: float = 7.0
     checks: GnssCheckLimits = field(default_factory=GnssCheckLimits)
     zero_velocity: bool = True
-    rest: RestLimits = field(default_factory=RestLimits)
+    # Four samples suffice for the rest test's spreads: an autopilot streaming its IMU at a
+    # few hertz over MAVLink gives 4–10 per 1-s epoch, and its gyro bias (hence its heading
+    # at rest) is only observable through the zero-rate update.
+    rest: RestLimits = field(default_factory=lambda: RestLimits(min_samples=4))
     zupt_velocity_sd: float = 0.02  # m/s
 
 

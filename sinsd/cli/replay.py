@@ -26,6 +26,14 @@ from sinsd.cli.run import run_daemon, setup_logging
 # config's Euler angles are then a guess (a log's own attitude priors replace them).
 REPLAY_ATTITUDE_SD_DEG = (10.0, 10.0, 60.0)
 DATAFLASH_MAX_DOP = 2.5  # the HDop limit a DataFlash replay checks (as PX4's EKF2_REQ_PDOP)
+# The sensor prior of an autopilot log's IMU (ULog, DataFlash, .tlog) where the config gives
+# none: the autopilot logs its IMU already calibrated (offsets, scales, temperature), so the
+# prior means of the residual errors are zero; their SDs, noise and correlation times stay
+# the configured ones (the embedded default: the paper's Table 1), which bound what a
+# calibration leaves.
+CALIBRATED_IMU_MEANS = ("accel_scale_mean", "gyro_scale_mean", "accel_bias_mean",
+                        "gyro_bias_mean")
+AUTOPILOT_FORMATS = ("ulog", "dataflash", "tlog")
 log = logging.getLogger(__name__)
 
 
@@ -88,7 +96,9 @@ def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None, *,
     is kept replays with its own σ, as it ran live. A ULog's IMU (``sensor_combined``: each
     sample the mean over its interval) sets ``sensor.sample_kind = "mean"`` unless the config
     sets it; a DataFlash log sets ``gnss.max_h_acc_m`` to ``DATAFLASH_MAX_DOP`` × the assumed
-    range error unless the config sets it (its accuracy may be derived from HDop). Raises
+    range error unless the config sets it (its accuracy may be derived from HDop). An
+    autopilot log (ULog, DataFlash, .tlog) sets the ``CALIBRATED_IMU_MEANS`` the config does
+    not set to zero: its IMU is logged calibrated, so no scale or bias is expected. Raises
     ConfigError for a bad speed, a GNSS log that is not a .tlog or a log of no
     known format."""
     from sinsd.config import (
@@ -142,6 +152,13 @@ def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None, *,
     sensor = cfg.sensor
     if fmt == "ulog" and not (explicit and "sample_kind" in sensor.model_fields_set):
         sensor = sensor.model_copy(update={"sample_kind": "mean"})
+    if fmt in AUTOPILOT_FORMATS:
+        unset = [k for k in CALIBRATED_IMU_MEANS
+                 if not (explicit and k in sensor.model_fields_set)]
+        sensor = sensor.model_copy(update=dict.fromkeys(unset, (0.0, 0.0, 0.0)))
+        if unset:
+            log.info("sensor prior: %s = 0 (an autopilot logs its IMU calibrated)",
+                     ", ".join(unset))
     return cfg.model_copy(update={"imu": imu, "gnss": gnss, "sensor": sensor,
                                   "record": RecordConfig()})
 

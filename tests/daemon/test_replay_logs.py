@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from drivers.samples import ImuSample
-from sinsd.cli.replay import REPLAY_ATTITUDE_SD_DEG, replay_config
+from sinsd.cli.replay import CALIBRATED_IMU_MEANS, REPLAY_ATTITUDE_SD_DEG, replay_config
 from sinsd.config import ConfigError, load_config
 from sinsd.daemon.inputs import Inputs, make_sources
 from sinsd.daemon.sdnotify import Notifier
@@ -104,6 +104,18 @@ def test_minimal_config_defaults_for_a_replay():
         assert (r.imu.source, r.gnss.source, r.record.path) == ("replay", "log", "")
         assert r.gnss.config.attitude_sigma_deg == REPLAY_ATTITUDE_SD_DEG
     assert replay_config(cfg, "x.ulg", "max").sensor.sample_kind == "mean"
+    # an autopilot logs its IMU calibrated: no residual scale or bias expected a priori, the
+    # SDs kept; a CAN log of the raw sensor keeps the table's means; a config's own mean wins
+    for name in ("x.ulg", "x.bin", "x.tlog"):
+        sen = replay_config(cfg, name, "max").sensor
+        assert all(getattr(sen, k) == (0.0, 0.0, 0.0) for k in CALIBRATED_IMU_MEANS)
+        assert sen.gyro_bias_sd == cfg.sensor.gyro_bias_sd
+    assert replay_config(cfg, "x.blf", "max").sensor.gyro_bias_mean == cfg.sensor.gyro_bias_mean
+    own = cfg.model_copy(update={"sensor": cfg.sensor.model_copy(
+        update={"gyro_bias_mean": (0.001,) * 3})})
+    own.sensor.model_fields_set.add("gyro_bias_mean")
+    r = replay_config(own, "x.ulg", "max").sensor
+    assert r.gyro_bias_mean == (0.001,) * 3 and r.accel_bias_mean == (0.0, 0.0, 0.0)
     assert replay_config(cfg, "x.bin", "max").sensor.sample_kind == "point"
     # a DataFlash log's accuracy may be HDop-derived: checked at the DOP limit, 2.5 × 2 m
     assert replay_config(cfg, "x.bin", "max").gnss.max_h_acc_m == 5.0

@@ -8,10 +8,15 @@ import math
 import numpy as np
 import pytest
 
-from drivers.logformat import AutopilotLogSource, log_format
+from drivers.logformat import (
+    ATTITUDE_PRIOR_SD_RAD,
+    UNALIGNED_ATTITUDE_PRIOR_SD_RAD,
+    AutopilotLogSource,
+    log_format,
+)
 from drivers.reference import read_reference
-from drivers.samples import Counters, GnssFix, ImuSample
-from drivers.ulog import read_ulog
+from drivers.samples import AttitudePrior, Counters, GnssFix, ImuSample
+from drivers.ulog import _attitude_sd, read_ulog
 
 from .conftest import accounted, real_log
 
@@ -36,6 +41,26 @@ def test_a_file_that_is_not_a_ulog_is_a_value_error(tmp_path):
     p.write_bytes(b"not a ulog at all" * 10)
     with pytest.raises(ValueError, match="not a readable ULog"):
         read_ulog(p, counters=Counters())
+
+
+def test_attitude_prior_sd_follows_the_in_flight_heading_alignment():
+    flags = {"timestamp": np.array([2_000_000, 1_000_000, 3_000_000], dtype=np.uint64),
+             "cs_mag_aligned_in_flight": np.array([1, 0, 0], dtype=np.uint8)}
+    sd = _attitude_sd(flags, np.array([0.5, 1.5, 2.0, 2.5, 3.5]))
+    lo, hi = ATTITUDE_PRIOR_SD_RAD, UNALIGNED_ATTITUDE_PRIOR_SD_RAD
+    np.testing.assert_array_equal(sd, [hi, hi, lo, lo, hi])
+    np.testing.assert_array_equal(_attitude_sd(None, np.array([1.0])), [lo])
+
+
+@pytest.mark.realdata
+def test_real_px4_attitude_priors_loose_until_ekf2_aligns_its_heading(real_logs):
+    """EKF2 re-aligned its heading in flight at t = 94.55 s (and reset it by 18° at 94.69 s):
+    the priors before carry the unaligned σ, those after the aligned one."""
+    items = read_ulog(real_log(real_logs, PX4), counters=Counters(), attitude=True)
+    att = [x for x in items if isinstance(x, AttitudePrior)]
+    before = {x.sigma_rad for x in att if x.t_s < 94.5}
+    after = {x.sigma_rad for x in att if 95.0 < x.t_s < 110.0}
+    assert before == {UNALIGNED_ATTITUDE_PRIOR_SD_RAD} and after == {ATTITUDE_PRIOR_SD_RAD}
 
 
 @pytest.fixture(scope="module")
