@@ -184,11 +184,36 @@ class KeptPoses:
         pass
 
 
-def compare_replay(cfg, *, config_path=None, duration_s: float | None = None):
+class _Until:
+    """Inputs that end at the first item later than ``t_end_s`` (log time, s): that item and
+    all after it are not handed out, and the inputs report eof."""
+
+    def __init__(self, inner, t_end_s: float) -> None:
+        self._inner, self._t_end, self._done = inner, t_end_s, False
+
+    def poll(self, timeout_s: float) -> list:
+        items = [] if self._done else self._inner.poll(timeout_s)
+        for k, it in enumerate(items):
+            if it.t_s > self._t_end:
+                self._done = True
+                return items[:k]
+        return items
+
+    @property
+    def eof(self) -> bool:
+        return self._done or self._inner.eof
+
+    def __getattr__(self, name: str):
+        return getattr(self._inner, name)
+
+
+def compare_replay(cfg, *, config_path=None, duration_s: float | None = None,
+                   until_s: float | None = None):
     """Replay ``cfg`` (a :func:`replay_config` of an autopilot log at speed ``max``) through
     the daemon's own loop, in process and without publishing, and compare its valid poses
-    with the log's own solution (:func:`drivers.reference.accuracy`). Returns (Accuracy, the
-    daemon's final counters, the poses)."""
+    with the log's own solution (:func:`drivers.reference.accuracy`). ``duration_s`` stops
+    after that long (wall clock), ``until_s`` at the log's first item later than that (log
+    time: deterministic). Returns (Accuracy, the daemon's final counters, the poses)."""
     import numpy as np
 
     from drivers.reference import accuracy, read_reference
@@ -198,6 +223,10 @@ def compare_replay(cfg, *, config_path=None, duration_s: float | None = None):
     class _Daemon(Daemon):
         def _open_publisher(self, cfg):
             return KeptPoses()
+
+        def _open_inputs(self, cfg):
+            inputs = super()._open_inputs(cfg)
+            return inputs if until_s is None else _Until(inputs, until_s)
 
     d = _Daemon(cfg, config_path=config_path, duration_s=duration_s, notifier=Notifier(None))
     d.run()
