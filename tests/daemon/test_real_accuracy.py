@@ -7,14 +7,15 @@ Targets, the same for every log: horizontal RMSE ≤ 2 m, vertical ≤ 3 m, roll
 ≤ 2°, yaw ≤ 5°. A log that misses one would be held to the figure it reaches instead (a
 regression bound, its shortfall in ``docs/aiding.md``); all four meet them. The ULog is
 replayed whole (its crash at 116 s is what failed before); the others up to a boot time that
-keeps the test's cost down yet covers what failed before: the DataFlash log to 130 s (78 s of
-flight), the standing SITL copter to 130 s (88 s compared; its heading drifted at 0.25°/s
-before the calibrated prior and the zero-rate update), the rover to 100 s (58 s compared; its
-reference altitude was 0 m until 42 s). The whole-log figures are in the real-log table of
+keeps the test's cost down yet spans what failed or was fragile: the DataFlash log to 110 s
+(48 s of flight, where a 10° heading prior let its yaw wander by 10°), the standing SITL
+copter to 130 s (88 s compared; its heading drifted at 0.25°/s before the calibrated prior
+and the zero-rate update), the rover to 100 s (58 s compared; its reference altitude was 0 m
+until 42 s). The whole-log figures are in the real-log table of
 ``docs/aiding.md`` (``sinsd replay --compare``). The replays are deterministic (the filter's
 randomness is seeded, items come in log order), up to overrun decisions, which only warn.
 
-Run time: 70–80 s for the four on the shared 2-core machine at load ≈ 9 (~30 s of CPU), hence
+Run time: ~50 s for the four on the shared 2-core machine at load ≈ 9 (~20 s of CPU), hence
 ``slow``.
 """
 
@@ -35,7 +36,7 @@ TARGET = {"horizontal_m": 2.0, "vertical_m": 3.0, "roll_deg": 2.0, "pitch_deg": 
 SHORTFALL: dict[str, dict[str, float]] = {}
 LOGS = {  # file: replayed up to this boot time (s; None: whole)
     "px4_pixhawk6c_quad_62s.ulg": None,
-    "arducopter33_erle_pxf_152s.BIN": 130.0,
+    "arducopter33_erle_pxf_152s.BIN": 110.0,
     "arducopter_sitl_543s.tlog": 130.0,
     "ardurover_sitl_10hz_302s.tlog": 100.0,
 }
