@@ -206,8 +206,12 @@ class Daemon:
             except OSError:  # stdout closed (a pipe that went away): keep navigating
                 self._status_out = None
         if self.estimates is not None and out.x is not None:
-            rec = {"epoch": out.epoch, "t": out.t, "filter": out.filter, "state": out.state,
-                   "x": out.x.tolist(), "P": out.P.ravel().tolist()}
+            rec = {"epoch": out.epoch, "t": out.t, "filter": out.filter, "model": out.model,
+                   "state": out.state, "x": out.x.tolist(), "P": out.P.ravel().tolist()}
+            if out.model == "nav":  # P is in the body-frame tangent; P_ned in NED errors
+                from sinsd.models.nav import ned_covariance
+
+                rec["P_ned"] = ned_covariance(out.x, out.P).ravel().tolist()
             self.estimates.write(json.dumps(rec) + "\n")
 
     def _log_initial(self, out: Output) -> None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 from tests.e2e.procs import Subscriber, start_daemon, toml_config
 
 IMU = """
@@ -49,6 +51,12 @@ def test_simulated_bridge_is_recorded_and_replays_bit_for_bit(tmp_path):
     for a, b in zip(live, replay, strict=False):
         assert (a["epoch"], a["t"], a["filter"]) == (b["epoch"], b["t"], b["filter"])
         assert a["x"] == b["x"] and a["P"] == b["P"]  # exact floats
+    last = live[-1]
+    assert last["model"] == "nav"  # the default; its record also has the NED covariance
+    n = int(np.sqrt(len(last["P"])))
+    P, Pn = np.reshape(last["P"], (n, n)), np.reshape(last["P_ned"], (n, n))
+    np.testing.assert_allclose(np.trace(Pn[:3, :3]), np.trace(P[:3, :3]), rtol=1e-9)
+    np.testing.assert_allclose(Pn[6:, 6:], P[6:, 6:])
     assert not (tmp_path / "no").exists()
 
 
