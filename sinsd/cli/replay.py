@@ -144,9 +144,12 @@ def run(args: argparse.Namespace) -> int:
     from sinsd.config import ConfigError, load_config
 
     setup_logging(args.log_level)
+    def derive(c):
+        return replay_config(c, args.file, args.speed, args.gnss,
+                             imu_instance=args.imu_instance, explicit=args.config is not None)
+
     try:
-        cfg = replay_config(load_config(args.config), args.file, args.speed, args.gnss,
-                            imu_instance=args.imu_instance, explicit=args.config is not None)
+        cfg = derive(load_config(args.config))
     except ConfigError as exc:
         print(f"sinsd: {exc}", file=sys.stderr)
         return 2
@@ -155,4 +158,4 @@ def run(args: argparse.Namespace) -> int:
     log.info("replay %s: initial fix from %s", args.file, {
         "log": "the log's GNSS fixes", "mavlink": "the .tlog's GNSS messages",
         "config": "[gnss.config]"}[cfg.gnss.source])
-    return run_daemon(cfg, args, config_path=args.config)
+    return run_daemon(cfg, args, config_path=args.config, derive=derive)

@@ -27,14 +27,16 @@ def setup_logging(level: str) -> None:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
 
-def run_daemon(cfg, args: argparse.Namespace, *, config_path) -> int:
+def run_daemon(cfg, args: argparse.Namespace, *, config_path, derive=None) -> int:
+    """Run the daemon on ``cfg``; ``derive`` re-derives a configuration reloaded on SIGHUP
+    (see :class:`sinsd.daemon.wiring.Daemon`). Returns the exit status."""
     from sinsd.config import ConfigError
     from sinsd.daemon.wiring import Daemon
 
     est = open_estimates(args.estimates)
     try:
         d = Daemon(cfg, config_path=config_path, duration_s=args.duration, status=sys.stdout,
-                   estimates=est)
+                   estimates=est, derive=derive)
         d.install_signals()
         return d.run()
     except (ConfigError, ValueError) as exc:

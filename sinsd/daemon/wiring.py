@@ -70,13 +70,18 @@ class Daemon:
     ``config_path``: the file reloaded on SIGHUP (None: the embedded default).
     ``status``: where status lines go (None: nowhere). ``estimates``: a file receiving one
     JSON line per epoch with the full state and covariance (exact floats; replay tests).
+    ``derive``: applied to every configuration loaded on SIGHUP before it is validated, so a
+    command that derived its configuration from a file (``sinsd replay``: the log's source,
+    GNSS and sample kind) keeps deriving it the same way after a reload.
     """
 
     def __init__(self, cfg: Config, *, config_path: str | Path | None = None,
                  duration_s: float | None = None, status: IO[str] | None = None,
                  estimates: IO[str] | None = None, notifier: Notifier | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 derive: Callable[[Config], Config] | None = None) -> None:
         self.cfg = cfg
+        self.derive = derive
         self.config_path = config_path
         self.duration_s = duration_s
         self._status_out = status
@@ -236,6 +241,8 @@ class Daemon:
         self.notifier.reloading()
         try:
             new = load_config(self.config_path)
+            if self.derive is not None:
+                new = self.derive(new)
             settings = settings_from_config(new)
         except (ConfigError, ValueError) as exc:
             self._count_reload("failed")

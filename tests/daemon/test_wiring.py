@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -15,6 +16,8 @@ from sinsd.daemon.sdnotify import Notifier
 from sinsd.daemon.wiring import Daemon
 from sinsd.publish.zenoh_pub import Publisher
 from sinsd.runtime.counters import CounterSink
+from sinsd.runtime.pipeline import Runtime
+from sinsd.runtime.settings import settings_from_config
 from tests.runtime.fakes import samples
 
 
@@ -121,3 +124,44 @@ def test_sink_folds_replaced_counters_and_sums_shared_names() -> None:
     assert sink.snapshot()["imu.can.rejected.crc"] == 3 and sink.rejections() == 3
     with pytest.raises(KeyError):
         sink["never.counted"]
+
+
+def test_reload_of_a_replay_keeps_deriving_the_replay_config(tmp_path) -> None:
+    """SIGHUP during ``sinsd replay``: the reloaded file goes through the same derivation as
+    at start (imu.source = replay of the same log), so the sources are not reopened from the
+    file's own ``[imu]`` (a live bus) and a changed filter setting still applies."""
+    from sinsd.cli.replay import replay_config
+
+    src = Path("config/replay-minimal.toml").read_text()
+    path = tmp_path / "replay.toml"
+    path.write_text(src)
+
+    def derive(c):
+        return replay_config(c, "flight.blf", "max", explicit=True)
+
+    opened: list[str] = []
+
+    class _D(Daemon):
+        def _open_inputs(self, cfg):
+            opened.append(cfg.imu.source)
+            return Inputs([("imu", _ListSource(1.0))])
+
+        def _open_publisher(self, cfg):
+            raise AssertionError("the zenoh section did not change")
+
+    d = _D(derive(load_config(path)), config_path=path, notifier=Notifier(None), derive=derive)
+    d.inputs = d._open_inputs(d.cfg)
+    d.runtime = Runtime(settings_from_config(d.cfg), clock=time.monotonic, counters=d.counters)
+    opened.clear()
+    path.write_text(src + '\n[filter]\nkind = "ukf"\n')
+    assert d.reload()
+    assert d.cfg.imu.source == "replay" and d.cfg.imu.replay.path == "flight.blf"
+    assert opened == []  # the same replay input: not reopened
+    assert d.runtime.settings.kind == "ukf"
+    # without the derivation the file's own [imu] (the live bus) would have been opened
+    d2 = _D(derive(load_config(path)), config_path=path, notifier=Notifier(None))
+    d2.inputs = d2._open_inputs(d2.cfg)
+    d2.runtime = Runtime(settings_from_config(d2.cfg), clock=time.monotonic,
+                         counters=d2.counters)
+    opened.clear()
+    assert d2.reload() and opened == ["can"]
