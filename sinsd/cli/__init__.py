@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "study": ("sinsd.cli.study", "Monte Carlo comparison of the filters (the paper's study)"),
     "decode": ("sinsd.cli.decode", "decode a bridge CAN log or MAVLink .tlog, one line a sample"),
     "echo": ("sinsd.cli.echo", "subscribe to the daemon's Zenoh keys and print the payloads"),
+    "view": ("sinsd.cli.view", "serve the daemon's Zenoh keys to Foxglove (WebSocket, MCAP)"),
     "sim": ("sinsd.cli.sim", "the simulated bridge/autopilot on a pty, a bus, MAVLink or a log"),
 }
 

@@ -2,8 +2,10 @@
 
 The Zenoh subscriber a user starts first. By default a peer on loopback connecting to
 ``tcp/127.0.0.1:7447`` (the daemon's default listener), scouting off, subscribed to
-``sinsd/**``. Pretty output shows one block per sample; ``--json`` prints one JSON object
-per line: ``{"key": ..., "payload": ...}``.
+``sinsd/**``; ``--zenoh-config FILE`` opens the session from a json5 Zenoh config instead
+(TLS, user/password: ``config/zenoh/ground.json5``, ``docs/zenoh.md``). Pretty output
+shows one block per sample; ``--json`` prints one JSON object per line:
+``{"key": ..., "payload": ...}``.
 
 Exit status: 0 on ``--count`` reached, on ``--timeout`` without ``--count``, or on Ctrl-C;
 1 if ``--timeout`` expires before ``--count`` samples; 2 on a bad argument or Zenoh setup.
@@ -22,6 +24,30 @@ DEFAULT_KEY = "sinsd/**"
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
+def add_session_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--mode`` and ``--zenoh-config``, shared with ``sinsd view``."""
+    parser.add_argument("--mode", choices=["peer", "client"], default=None,
+                        help="Zenoh mode (default peer, or the config file's; a client fails "
+                             "at once if nobody listens)")
+    parser.add_argument("--zenoh-config", metavar="FILE", default="",
+                        help="json5 Zenoh config (TLS, user/password, ...; config/zenoh/); "
+                             "--connect/--listen/--mode given here override it")
+
+
+def session_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``[zenoh]`` table of a subscriber's command line. Without ``--zenoh-config``: a
+    peer, scouting off, connecting to ``--connect`` (default ``DEFAULT_CONNECT``). With it:
+    the file, overridden only by the options given."""
+    fields: dict[str, Any] = {"config_file": args.zenoh_config}
+    if args.mode or not args.zenoh_config:
+        fields["mode"] = args.mode or "peer"
+    if args.connect or not args.zenoh_config:
+        fields["connect"] = args.connect or [DEFAULT_CONNECT]
+    if args.listen or not args.zenoh_config:
+        fields["listen"] = args.listen
+    return fields
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("key", nargs="?", default=DEFAULT_KEY,
                         help=f"key expression to subscribe to (default {DEFAULT_KEY})")
@@ -29,10 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"endpoint to connect to, repeatable (default {DEFAULT_CONNECT})")
     parser.add_argument("--listen", action="append", metavar="ENDPOINT", default=[],
                         help="endpoint to listen on as well (peer mode), repeatable")
-    parser.add_argument("--mode", choices=["peer", "client"], default="peer",
-                        help="Zenoh mode (a client fails at once if nobody listens)")
-    parser.add_argument("--zenoh-config", metavar="FILE", default="",
-                        help="json5 Zenoh config (TLS, auth); --connect/--listen override it")
+    add_session_arguments(parser)
     parser.add_argument("--json", action="store_true", help="one JSON object per line")
     parser.add_argument("--count", type=int, metavar="N", help="stop after N samples")
     parser.add_argument("--timeout", type=float, metavar="S", help="stop after S seconds")
@@ -45,13 +68,8 @@ def run(args: argparse.Namespace) -> int:
     if args.count is not None and args.count < 1:
         print("sinsd echo: --count must be >= 1", file=sys.stderr)
         return 2
-    fields: dict[str, Any] = {"mode": args.mode, "config_file": args.zenoh_config}
-    if args.connect or not args.zenoh_config:
-        fields["connect"] = args.connect or [DEFAULT_CONNECT]
-    if args.listen or not args.zenoh_config:
-        fields["listen"] = args.listen
     try:
-        zcfg = parse_section(ZenohConfig, fields, source="sinsd echo")
+        zcfg = parse_section(ZenohConfig, session_fields(args), source="sinsd echo")
         session = open_session(zcfg)
     except (ConfigError, RuntimeError) as exc:
         print(exc if isinstance(exc, ConfigError) else f"sinsd echo: {exc}", file=sys.stderr)

@@ -8,7 +8,9 @@ autopilot log: the file decides the format, the IMU instance, the GNSS messages,
 base (the autopilot's boot time, which the estimates' ``t`` then uses) and the IMU rate, and
 the initial conditions come from its GNSS fixes and its own attitude solution (see
 :func:`replay_config`). GNSS comes from ``--gnss`` (the .tlog ``[record]`` wrote for a
-separate GNSS link, merged by recorded time), from the log itself or from ``[gnss.config]``."""
+separate GNSS link, merged by recorded time), from the log itself or from ``[gnss.config]``.
+``--mcap FILE`` writes the payloads to an MCAP file for Foxglove instead of publishing them
+(``docs/view.md``)."""
 
 from __future__ import annotations
 
@@ -40,6 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--estimates", metavar="FILE",
                    help="also write each epoch's state and covariance as JSON lines")
+    p.add_argument("--mcap", metavar="FILE",
+                   help="write the payloads to this MCAP file (Foxglove) instead of Zenoh")
     p.add_argument("--log-level", default="INFO")
 
 
@@ -155,4 +159,18 @@ def run(args: argparse.Namespace) -> int:
     log.info("replay %s: initial fix from %s", args.file, {
         "log": "the log's GNSS fixes", "mavlink": "the .tlog's GNSS messages",
         "config": "[gnss.config]"}[cfg.gnss.source])
-    return run_daemon(cfg, args, config_path=args.config)
+    mcap = getattr(args, "mcap", None)
+    return run_daemon(cfg, args, config_path=args.config,
+                      daemon_cls=mcap_daemon(mcap) if mcap else None)
+
+
+def mcap_daemon(path: str):
+    """A ``Daemon`` whose publisher writes the MCAP file ``path`` (no Zenoh session)."""
+    from sinsd.daemon.wiring import Daemon
+    from sinsd.publish.mcap import McapPublisher
+
+    class McapDaemon(Daemon):
+        def _open_publisher(self, cfg):
+            return McapPublisher(path, prefix=cfg.prefix)
+
+    return McapDaemon

@@ -27,14 +27,16 @@ def setup_logging(level: str) -> None:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
 
-def run_daemon(cfg, args: argparse.Namespace, *, config_path) -> int:
+def run_daemon(cfg, args: argparse.Namespace, *, config_path, daemon_cls=None) -> int:
+    """Run ``cfg`` with ``daemon_cls`` (default ``Daemon``; ``sinsd replay --mcap`` passes one
+    whose publisher is an MCAP file); the exit status."""
     from sinsd.config import ConfigError
     from sinsd.daemon.wiring import Daemon
 
     est = open_estimates(args.estimates)
     try:
-        d = Daemon(cfg, config_path=config_path, duration_s=args.duration, status=sys.stdout,
-                   estimates=est)
+        d = (daemon_cls or Daemon)(cfg, config_path=config_path, duration_s=args.duration,
+                                   status=sys.stdout, estimates=est)
         d.install_signals()
         return d.run()
     except (ConfigError, ValueError) as exc:

@@ -1,0 +1,7 @@
+"""The ground station's side: the daemon's payloads as Foxglove messages (``docs/view.md``).
+
+``bridge`` turns sinsd payloads into Foxglove channels (well-known schemas for the map and
+the 3-D panel, JSON channels for the Plot panel); ``live`` is ``sinsd view``'s process: a
+Zenoh subscriber feeding a Foxglove WebSocket server and, optionally, an MCAP file. The
+foxglove-sdk is imported only here and in ``sinsd.publish.mcap``.
+"""

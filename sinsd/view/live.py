@@ -1,0 +1,140 @@
+"""``sinsd view``'s process: Zenoh subscriptions -> a Foxglove WebSocket server (+ MCAP).
+
+:class:`View` subscribes to ``<P>/*`` for each vehicle prefix ``P`` it is given (or to
+``sinsd/**`` when given none, each key's vehicle being the key without its last chunk),
+decodes and validates every sample (``parse_payload``: schema name, closed objects, finite
+numbers) and logs it through a :class:`~sinsd.view.bridge.FoxgloveBridge` on a private
+``foxglove.Context`` whose sinks are the WebSocket server and, with ``mcap``, an MCAP
+writer. Samples that are not sinsd payloads, or whose key does not match their ``schema``,
+are counted as ``rejected`` and dropped.
+
+The server binds ``host`` (default 127.0.0.1: a Foxglove app on the same machine; bind
+another address only on a trusted network, the protocol has no authentication). Header
+stamps and log times are the receive time (``docs/view.md``); a late viewer gets the
+newest samples only (the daemon keeps no history on its put keys).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from sinsd.publish.payloads import parse_payload, topic_of
+from sinsd.view.bridge import FoxgloveBridge
+
+if TYPE_CHECKING:
+    import zenoh
+
+log = logging.getLogger(__name__)
+
+DEFAULT_KEY = "sinsd/**"
+DEFAULT_PORT = 8765
+
+
+@dataclass(frozen=True)
+class ViewStats:
+    """Counts since start: Zenoh samples ``received``, ``rejected`` (not a sinsd payload,
+    or under the wrong key), ``handled``, Foxglove ``messages`` logged, ``vehicles`` seen."""
+
+    received: int
+    rejected: int
+    handled: int
+    messages: int
+    vehicles: int
+
+
+class View:
+    """Bridges one Zenoh session's sinsd samples to Foxglove.
+
+    Args:
+        session: an open ``zenoh.Session`` (not closed by :meth:`close`).
+        prefixes: vehicle key prefixes (e.g. ``sinsd/uav1``); empty: discover under
+            ``sinsd/**``.
+        port: the WebSocket port (0: any free one, see :attr:`port`).
+        host: the address the server binds.
+        mcap: also write every message to this MCAP file (replaced if it exists).
+        clock_ns: wall-clock nanoseconds, the receive time.
+    """
+
+    def __init__(self, session: zenoh.Session, *, prefixes: list[str] | tuple[str, ...] = (),
+                 port: int = DEFAULT_PORT, host: str = "127.0.0.1",
+                 mcap: str | Path | None = None, name: str = "sinsd view",
+                 clock_ns: Any = time.time_ns) -> None:
+        import foxglove
+
+        self._clock_ns = clock_ns
+        self._lock = threading.Lock()
+        self._received = self._rejected = self._handled = 0
+        self.context = foxglove.Context()
+        self.bridge = FoxgloveBridge(self.context)
+        self._writer = (foxglove.open_mcap(Path(mcap), allow_overwrite=True,
+                                           context=self.context) if mcap else None)
+        try:
+            self.server = foxglove.start_server(name=name, host=host, port=port,
+                                                context=self.context)
+        except Exception:
+            if self._writer is not None:
+                self._writer.close()
+            raise
+        self.prefixes = [p.strip("/") for p in prefixes]
+        for p in self.prefixes:
+            self.bridge.vehicle(p)  # advertised at once, before the first sample
+        keys = [f"{p}/*" for p in self.prefixes] or [DEFAULT_KEY]
+        self._subscribers = [session.declare_subscriber(k, self._on_sample) for k in keys]
+        self._closed = False
+
+    @property
+    def port(self) -> int:
+        """The port the WebSocket server listens on."""
+        return int(self.server.port)
+
+    def _on_sample(self, sample: Any) -> None:
+        # Runs on a Zenoh thread, which swallows exceptions: count and log them here.
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        with self._lock:
+            self._received += 1
+        try:
+            payload = parse_payload(data)
+            prefix, _, kind = key.rpartition("/")
+            if not prefix or topic_of(payload) != kind:
+                raise ValueError(f"key {key!r} does not carry a {payload.schema_} payload")
+            self.bridge.handle(prefix, payload, stamp_ns=self._clock_ns(), raw=data)
+        except Exception as exc:
+            with self._lock:
+                self._rejected += 1
+                first = self._rejected == 1
+            (log.warning if first else log.debug)("%s: sample rejected: %s", key, exc)
+            return
+        with self._lock:
+            self._handled += 1
+
+    def stats(self) -> ViewStats:
+        with self._lock:
+            return ViewStats(received=self._received, rejected=self._rejected,
+                             handled=self._handled, messages=self.bridge.stats.messages,
+                             vehicles=self.bridge.stats.vehicles)
+
+    def close(self) -> ViewStats:
+        """Undeclare the subscriptions, stop the server, finish the MCAP file. Idempotent."""
+        if not self._closed:
+            self._closed = True
+            for s in self._subscribers:
+                try:
+                    s.undeclare()
+                except Exception:
+                    log.exception("undeclare failed")
+            self.server.stop()
+            if self._writer is not None:
+                self._writer.close()
+        return self.stats()
+
+    def __enter__(self) -> View:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
