@@ -24,7 +24,8 @@ log = logging.getLogger(__name__)
 
 class McapPublisher:
     """Writes payloads of vehicle ``prefix`` to the MCAP file ``path`` (replaced if it
-    exists). ``errors`` counts payloads that could not be written (logged)."""
+    exists; OSError naming it when it cannot be created). ``errors`` counts payloads that
+    could not be written (logged)."""
 
     def __init__(self, path: str | Path, *, prefix: str) -> None:
         import foxglove
@@ -34,8 +35,11 @@ class McapPublisher:
         self.path = Path(path)
         self.prefix = prefix
         self._context = foxglove.Context()
-        self._writer = foxglove.open_mcap(self.path, allow_overwrite=True,
-                                          context=self._context)
+        try:
+            self._writer = foxglove.open_mcap(self.path, allow_overwrite=True,
+                                              context=self._context)
+        except Exception as exc:  # the SDK raises its own error for an unwritable path
+            raise OSError(f"cannot write the MCAP file {str(self.path)!r}: {exc}") from None
         self._bridge = FoxgloveBridge(self._context)
         self._bridge.vehicle(prefix)
         self._published = self._sent = self._errors = 0

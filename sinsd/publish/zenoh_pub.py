@@ -65,15 +65,19 @@ def session_config(cfg: ZenohConfig) -> zenoh.Config:
 
 
 def open_session(cfg: ZenohConfig) -> zenoh.Session:
-    """Open a session for ``[zenoh]``; a failure (e.g. a port in use) names the endpoints."""
+    """Open a session for ``[zenoh]``; a failure (a port in use, a certificate that cannot
+    be read) names the endpoints in effect, and the config file when there is one."""
     import zenoh
 
     zc = session_config(cfg)
     try:
         return zenoh.open(zc)
     except Exception as exc:
-        raise RuntimeError(f"cannot open Zenoh session (mode {cfg.mode}, listen {cfg.listen}, "
-                           f"connect {cfg.connect}): {exc}") from exc
+        where = (f"mode {cfg.mode}, listen {cfg.listen}, connect {cfg.connect}"
+                 if not cfg.config_file else
+                 f"zenoh.config_file {cfg.config_file!r}: mode {zc.get_json('mode')}, listen "
+                 f"{zc.get_json('listen/endpoints')}, connect {zc.get_json('connect/endpoints')}")
+        raise RuntimeError(f"cannot open Zenoh session ({where}): {exc}") from exc
 
 
 @dataclass(frozen=True)
