@@ -203,6 +203,11 @@ class VehicleChannels:
     state: foxglove.Channel
     innovation: dict[str, foxglove.Channel] = field(default_factory=dict)
 
+    def channels(self) -> list[Any]:
+        """Every channel of the vehicle."""
+        return [self.fix, self.pose, self.tf, self.state, *self.payload.values(),
+                *self.innovation.values()]
+
 
 @dataclass
 class BridgeStats:
@@ -296,6 +301,5 @@ class FoxgloveBridge:
         with self._lock:
             vehicles, self._vehicles = list(self._vehicles.values()), {}
         for v in vehicles:
-            for c in (v.fix, v.pose, v.tf, v.state, *v.payload.values(),
-                      *v.innovation.values()):
+            for c in v.channels():
                 c.close()
