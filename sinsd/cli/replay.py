@@ -160,6 +160,13 @@ def run(args: argparse.Namespace) -> int:
         "log": "the log's GNSS fixes", "mavlink": "the .tlog's GNSS messages",
         "config": "[gnss.config]"}[cfg.gnss.source])
     mcap = getattr(args, "mcap", None)
+    if mcap:
+        from sinsd.view import require_foxglove
+
+        missing = require_foxglove("sinsd replay --mcap")
+        if missing:
+            print(f"sinsd: {missing}", file=sys.stderr)
+            return 2
     return run_daemon(cfg, args, config_path=args.config,
                       daemon_cls=mcap_daemon(mcap) if mcap else None)
 

@@ -52,6 +52,12 @@ def run(args: argparse.Namespace) -> int:
     from sinsd.publish.zenoh_pub import open_session
 
     setup_logging(args.log_level)
+    from sinsd.view import require_foxglove
+
+    missing = require_foxglove("sinsd view")
+    if missing:
+        print(missing, file=sys.stderr)
+        return 2
     bad = [p for p in args.prefix if not _PREFIX.match(p.strip("/"))]
     if bad:
         print(f"sinsd view: --prefix {bad[0]!r}: expected key chunks of letters, digits, "
@@ -77,14 +83,17 @@ def run(args: argparse.Namespace) -> int:
                   f"{' or open ' + args.mcap if args.mcap else ''}: {exc}", file=sys.stderr)
             return 2
         stop = threading.Event()
-        if threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGTERM, lambda *_: stop.set()) if main else None
         print(f"sinsd view: ws://{args.host}:{view.port} "
               f"({', '.join(args.prefix) or 'every vehicle under sinsd/**'})", flush=True)
         try:
             stop.wait(args.duration)
         except KeyboardInterrupt:
             pass
+        finally:
+            if main:
+                signal.signal(signal.SIGTERM, previous)
         st = view.close()
         log.info("sinsd view: %d samples received, %d rejected, %d Foxglove messages, "
                  "%d vehicles", st.received, st.rejected, st.messages, st.vehicles)

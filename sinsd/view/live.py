@@ -67,7 +67,8 @@ class View:
         import foxglove
 
         self._clock_ns = clock_ns
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the counts
+        self._handling = threading.Lock()  # one payload at a time, none after close
         self._received = self._rejected = self._handled = 0
         self.context = foxglove.Context()
         self.bridge = FoxgloveBridge(self.context)
@@ -84,8 +85,8 @@ class View:
         for p in self.prefixes:
             self.bridge.vehicle(p)  # advertised at once, before the first sample
         keys = [f"{p}/*" for p in self.prefixes] or [DEFAULT_KEY]
-        self._subscribers = [session.declare_subscriber(k, self._on_sample) for k in keys]
         self._closed = False
+        self._subscribers = [session.declare_subscriber(k, self._on_sample) for k in keys]
 
     @property
     def port(self) -> int:
@@ -103,7 +104,10 @@ class View:
             prefix, _, kind = key.rpartition("/")
             if not prefix or topic_of(payload) != kind:
                 raise ValueError(f"key {key!r} does not carry a {payload.schema_} payload")
-            self.bridge.handle(prefix, payload, stamp_ns=self._clock_ns(), raw=data)
+            with self._handling:
+                if self._closed:
+                    return
+                self.bridge.handle(prefix, payload, stamp_ns=self._clock_ns(), raw=data)
         except Exception as exc:
             with self._lock:
                 self._rejected += 1
@@ -121,8 +125,9 @@ class View:
 
     def close(self) -> ViewStats:
         """Undeclare the subscriptions, stop the server, finish the MCAP file. Idempotent."""
-        if not self._closed:
-            self._closed = True
+        with self._handling:  # a payload being logged is logged whole
+            was_closed, self._closed = self._closed, True
+        if not was_closed:
             for s in self._subscribers:
                 try:
                     s.undeclare()

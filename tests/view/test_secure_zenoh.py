@@ -165,3 +165,26 @@ def test_a_user_without_permission_gets_nothing_and_nobody_puts_into_the_daemons
         assert [k for k, data in vehicle_got if data == forged or k.endswith("/config")] == []
     finally:
         guest.close()
+
+
+def test_the_daemon_declares_no_subscriber_and_sends_no_query() -> None:
+    """The daemon's code (wiring, publisher, runtime, its commands) never subscribes or
+    queries on a Zenoh session: nothing reaches it over Zenoh (docs/zenoh.md)."""
+    import ast
+
+    files = [*(REPO / "sinsd" / "daemon").glob("*.py"), *(REPO / "sinsd" / "publish").glob("*.py"),
+             *(REPO / "sinsd" / "runtime").glob("*.py"),
+             REPO / "sinsd" / "cli" / "run.py", REPO / "sinsd" / "cli" / "replay.py"]
+    assert len(files) > 10
+    found = []
+    for f in files:
+        for node in ast.walk(ast.parse(f.read_text(), str(f))):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute):
+                name, recv = node.func.attr, ast.unparse(node.func.value)
+                if name in ("declare_subscriber", "declare_querier") or (
+                        name == "get" and "session" in recv.lower()):
+                    found.append(f"{f.name}:{node.lineno} {recv}.{name}")
+    declared = {n.func.attr for f in files for n in ast.walk(ast.parse(f.read_text()))
+                if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)}
+    assert {"declare_publisher", "declare_queryable", "declare_token"} <= declared
+    assert found == []
