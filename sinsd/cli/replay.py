@@ -172,12 +172,24 @@ def run(args: argparse.Namespace) -> int:
 
 
 def mcap_daemon(path: str):
-    """A ``Daemon`` whose publisher writes the MCAP file ``path`` (no Zenoh session)."""
+    """A ``Daemon`` whose publisher writes the MCAP file ``path`` (no Zenoh session): one
+    file for the whole run, which a reload keeps writing (under the new prefix)."""
     from sinsd.daemon.wiring import Daemon
     from sinsd.publish.mcap import McapPublisher
 
     class McapDaemon(Daemon):
+        sink: McapPublisher | None = None
+
         def _open_publisher(self, cfg):
-            return McapPublisher(path, prefix=cfg.prefix)
+            if self.sink is None:
+                self.sink = McapPublisher(path, prefix=cfg.prefix)
+            return self.sink.segment(cfg.prefix)
+
+        def shutdown(self) -> None:
+            try:
+                super().shutdown()
+            finally:
+                if self.sink is not None:
+                    self.sink.close()
 
     return McapDaemon

@@ -87,6 +87,9 @@ def run(args: argparse.Namespace) -> int:
         previous = signal.signal(signal.SIGTERM, lambda *_: stop.set()) if main else None
         print(f"sinsd view: ws://{args.host}:{view.port} "
               f"({', '.join(args.prefix) or 'every vehicle under sinsd/**'})", flush=True)
+        url = view.server.app_url()
+        if url:
+            print(f"sinsd view: open in Foxglove: {url}", flush=True)
         try:
             stop.wait(args.duration)
         except KeyboardInterrupt:

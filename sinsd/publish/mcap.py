@@ -45,15 +45,16 @@ class McapPublisher:
         self._published = self._sent = self._errors = 0
         self._closed = False
 
-    def publish(self, payload: Payload) -> None:
-        """Write one payload (its log time: its sensor time ``t``)."""
+    def publish(self, payload: Payload, *, prefix: str | None = None) -> None:
+        """Write one payload of vehicle ``prefix`` (default: the writer's) at its sensor
+        time ``t``."""
         from sinsd.view.bridge import time_ns
 
         self._published += 1
         if self._closed:
             return
         try:
-            self._bridge.handle(self.prefix, payload, stamp_ns=time_ns(payload.t))
+            self._bridge.handle(prefix or self.prefix, payload, stamp_ns=time_ns(payload.t))
         except Exception:
             self._errors += 1
             log.exception("MCAP write failed for %s", type(payload).__name__)
@@ -85,3 +86,38 @@ class McapPublisher:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def segment(self, prefix: str) -> McapSegment:
+        """A publisher writing into this file under ``prefix`` whose ``close`` leaves the
+        file open: what a daemon reload replaces, while the run keeps one file."""
+        return McapSegment(self, prefix)
+
+
+class McapSegment:
+    """One stretch of a run in an :class:`McapPublisher`'s file: publishes under its prefix,
+    counts from its start (so a reload's folded counts stay exact), and ``close`` only ends
+    the stretch. The owner closes the file."""
+
+    def __init__(self, sink: McapPublisher, prefix: str) -> None:
+        self.sink = sink
+        self.prefix = prefix
+        self._base = sink.counters()
+        self._final: dict[str, int] | None = None
+
+    def publish(self, payload: Payload) -> None:
+        self.sink.publish(payload, prefix=self.prefix)
+
+    def counters(self) -> dict[str, int]:
+        if self._final is not None:
+            return dict(self._final)
+        now = self.sink.counters()
+        return {k: now[k] - self._base[k] for k in now}
+
+    def stats(self) -> PublisherStats:
+        c = self.counters()
+        return PublisherStats(queued=0, **c)
+
+    def close(self, timeout_s: float = 1.0) -> PublisherStats:
+        if self._final is None:
+            self._final = self.counters()
+        return self.stats()

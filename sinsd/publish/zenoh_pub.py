@@ -55,6 +55,9 @@ def session_config(cfg: ZenohConfig) -> zenoh.Config:
         zc.insert_json5("scouting/multicast/enabled", "false")
         zc.insert_json5("scouting/gossip/enabled", "false")
         explicit = {"mode", "listen", "connect"}  # the TOML defaults are the whole story
+    overridden = sorted({"mode", "listen", "connect"} & explicit)
+    if cfg.config_file and overridden:
+        log.info("zenoh: [zenoh] %s override %s", ", ".join(overridden), cfg.config_file)
     if "mode" in explicit:
         zc.insert_json5("mode", json.dumps(cfg.mode))
     if "listen" in explicit:

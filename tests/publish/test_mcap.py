@@ -94,3 +94,27 @@ def test_replay_mcap_to_a_folder_that_does_not_exist_fails_cleanly(tmp_path, cap
                                     "--log-level", "ERROR"])
     assert rc != 0
     assert "x.mcap" in capsys.readouterr().err
+
+
+def test_a_reload_keeps_writing_the_same_file_with_exact_counts(tmp_path) -> None:
+    """What ``replay --mcap`` does on a reload: the publisher is replaced by a new segment
+    of the same file (here under a new prefix); each segment counts from its start."""
+    from sinsd.publish.mcap import McapPublisher
+    from tests.publish import samples
+
+    sink = McapPublisher(tmp_path / "r.mcap", prefix="sinsd/a")
+    first = sink.segment("sinsd/a")
+    for e in range(3):
+        first.publish(samples.pose(e))
+    assert first.close().published == 3
+    second = sink.segment("sinsd/b")
+    second.publish(samples.pose(3))
+    second.publish(samples.bias(3))
+    assert first.counters() == {"published": 3, "sent": 3, "dropped": 0, "errors": 0}
+    assert second.counters() == {"published": 2, "sent": 2, "dropped": 0, "errors": 0}
+    sink.close()
+    sink.close()  # idempotent
+    _, msgs = _read(tmp_path / "r.mcap")
+    nav = [(t, json.loads(d)["epoch"]) for t, *_, d in msgs if t.endswith("/nav")]
+    assert nav == [("/sinsd/a/nav", 0), ("/sinsd/a/nav", 1), ("/sinsd/a/nav", 2),
+                   ("/sinsd/b/nav", 3)]
