@@ -47,6 +47,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    stop = threading.Event()  # SIGTERM: stop as Ctrl-C does, finishing the MCAP file
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set()) if main else None
+    try:
+        return _run(args, stop)
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _run(args: argparse.Namespace, stop: threading.Event) -> int:
     from sinsd.cli.run import setup_logging
     from sinsd.config import ConfigError, ZenohConfig, parse_section
     from sinsd.publish.zenoh_pub import open_session
@@ -82,9 +93,6 @@ def run(args: argparse.Namespace) -> int:
             print(f"sinsd view: cannot start the Foxglove server on {args.host}:{args.port}"
                   f"{' or open ' + args.mcap if args.mcap else ''}: {exc}", file=sys.stderr)
             return 2
-        stop = threading.Event()
-        main = threading.current_thread() is threading.main_thread()
-        previous = signal.signal(signal.SIGTERM, lambda *_: stop.set()) if main else None
         print(f"sinsd view: ws://{args.host}:{view.port} "
               f"({', '.join(args.prefix) or 'every vehicle under sinsd/**'})", flush=True)
         url = view.server.app_url()
@@ -94,9 +102,6 @@ def run(args: argparse.Namespace) -> int:
             stop.wait(args.duration)
         except KeyboardInterrupt:
             pass
-        finally:
-            if main:
-                signal.signal(signal.SIGTERM, previous)
         st = view.close()
         log.info("sinsd view: %d samples received, %d rejected, %d Foxglove messages, "
                  "%d vehicles", st.received, st.rejected, st.messages, st.vehicles)
