@@ -61,10 +61,9 @@ def _run(args: argparse.Namespace, stop: threading.Event) -> int:
     from sinsd.cli.run import setup_logging
     from sinsd.config import ConfigError, ZenohConfig, parse_section
     from sinsd.publish.zenoh_pub import open_session
-
-    setup_logging(args.log_level)
     from sinsd.view import require_foxglove
 
+    setup_logging(args.log_level)
     missing = require_foxglove("sinsd view")
     if missing:
         print(missing, file=sys.stderr)
