@@ -33,12 +33,13 @@ def link(tmp_path_factory):
     d = tmp_path_factory.mktemp("zenoh-tls")
     certs = make_certificates(d)
     (d / "users.txt").write_text("".join(f"{u}:{p}\n" for u, p in PASSWORDS.items()))
-    files = {"vehicle.pem": certs["cert"], "vehicle-key.pem": certs["key"],
-             "ca.pem": certs["ca"], "users.txt": d / "users.txt"}
+    files = {"/etc/sinsd/zenoh/vehicle.pem": certs["cert"],
+             "/run/credentials/sinsd.service/vehicle-key.pem": certs["key"],
+             "/run/credentials/sinsd.service/users.txt": d / "users.txt"}
     text = (EXAMPLES / "vehicle.json5").read_text()
-    for name, path in files.items():
-        assert f"/etc/sinsd/zenoh/{name}" in text or name == "ca.pem"
-        text = text.replace(f"/etc/sinsd/zenoh/{name}", str(path))
+    for shipped, path in files.items():
+        assert f'"{shipped}"' in text
+        text = text.replace(f'"{shipped}"', json.dumps(str(path)))
     vehicle = d / "vehicle.json5"
     vehicle.write_text(text)
     port = free_port()
