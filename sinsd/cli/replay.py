@@ -9,6 +9,8 @@ base (the autopilot's boot time, which the estimates' ``t`` then uses) and the I
 the initial conditions come from its GNSS fixes and its own attitude solution (see
 :func:`replay_config`). GNSS comes from ``--gnss`` (the .tlog ``[record]`` wrote for a
 separate GNSS link, merged by recorded time), from the log itself or from ``[gnss.config]``.
+``--mcap FILE`` writes the payloads to an MCAP file for Foxglove instead of publishing them
+(``docs/view.md``).
 
 ``--compare`` replays an autopilot log as fast as possible without publishing and prints the
 RMSE of the valid poses against the log's own solution (:func:`compare_replay`)."""
@@ -51,6 +53,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--estimates", metavar="FILE",
                    help="also write each epoch's state and covariance as JSON lines")
+    p.add_argument("--mcap", metavar="FILE",
+                   help="write the payloads to this MCAP file (Foxglove) instead of Zenoh")
     p.add_argument("--compare", action="store_true",
                    help="replay as fast as possible without publishing and print the RMSE "
                         "against the log's own navigation solution (autopilot logs)")
@@ -245,14 +249,18 @@ def run(args: argparse.Namespace) -> int:
     from sinsd.config import ConfigError, load_config
 
     setup_logging(args.log_level)
+    compare = getattr(args, "compare", False)
+
+    def derive(c):
+        return replay_config(c, args.file, "max" if compare else args.speed, args.gnss,
+                             imu_instance=args.imu_instance, explicit=args.config is not None)
+
     try:
-        cfg = replay_config(load_config(args.config), args.file,
-                            "max" if args.compare else args.speed, args.gnss,
-                            imu_instance=args.imu_instance, explicit=args.config is not None)
+        cfg = derive(load_config(args.config))
     except ConfigError as exc:
         print(f"sinsd: {exc}", file=sys.stderr)
         return 2
-    if args.compare:
+    if compare:
         try:
             acc, _, poses = compare_replay(cfg, config_path=args.config,
                                            duration_s=args.duration)
@@ -267,4 +275,37 @@ def run(args: argparse.Namespace) -> int:
     log.info("replay %s: initial fix from %s", args.file, {
         "log": "the log's GNSS fixes", "mavlink": "the .tlog's GNSS messages",
         "config": "[gnss.config]"}[cfg.gnss.source])
-    return run_daemon(cfg, args, config_path=args.config)
+    mcap = getattr(args, "mcap", None)
+    if mcap:
+        from sinsd.view import require_foxglove
+
+        missing = require_foxglove("sinsd replay --mcap")
+        if missing:
+            print(f"sinsd: {missing}", file=sys.stderr)
+            return 2
+    return run_daemon(cfg, args, config_path=args.config, derive=derive,
+                      daemon_cls=mcap_daemon(mcap) if mcap else None)
+
+
+def mcap_daemon(path: str):
+    """A ``Daemon`` whose publisher writes the MCAP file ``path`` (no Zenoh session): one
+    file for the whole run, which a reload keeps writing (under the new prefix)."""
+    from sinsd.daemon.wiring import Daemon
+    from sinsd.publish.mcap import McapPublisher
+
+    class McapDaemon(Daemon):
+        sink: McapPublisher | None = None
+
+        def _open_publisher(self, cfg):
+            if self.sink is None:
+                self.sink = McapPublisher(path, prefix=cfg.prefix)
+            return self.sink.segment(cfg.prefix)
+
+        def shutdown(self) -> None:
+            try:
+                super().shutdown()
+            finally:
+                if self.sink is not None:
+                    self.sink.close()
+
+    return McapDaemon
