@@ -1,22 +1,33 @@
-"""GNSS fusion into a nav-model filter, one epoch at a time (docs/aiding.md).
+"""GNSS fusion into a filter of either model, one epoch at a time (docs/aiding.md).
 
 :meth:`GnssFusion.epoch` takes the belief at the epoch's start, the epoch's IMU samples and
 the fixes that arrived, and returns the belief at the epoch's end. Each fix is fused at its
-measurement time t_m = t_rx − ``delay_s``: the epoch is cut at t_m
-(:func:`sinsd.aiding.timing.cut_epoch`), the belief predicted to t_m and updated, and the rest
-of the epoch predicted. A fix whose t_m falls after the epoch waits for the next one; a fix
-at the belief's own time is fused there; one before it (it arrived after its epoch closed)
-is counted ``late`` and dropped.
+measurement time t_m = t_rx − ``delay_s``: the epoch is cut at t_m, the belief advanced to
+t_m and updated, and the rest of the epoch advanced. A fix whose t_m falls after the epoch
+waits for the next one; a fix at the belief's own time is fused there; one before it (it
+arrived after its epoch closed) is counted ``late`` and dropped.
+
+How a span of the epoch advances the belief depends on the model (:class:`NavSteps`,
+:class:`PaperSteps`):
+
+- **nav** (the IMU is the input): the input :class:`~sinsd.models.nav.ImuEpoch` is cut at t_m
+  (:func:`sinsd.aiding.timing.cut_epoch`) and each part predicted with its samples;
+- **paper** (the epoch's mean IMU reading is the model's observation): the span
+  :class:`~sinsd.aiding.timing.MeanSpan` is cut at t_m into the samples up to t_m and those
+  after; each part is predicted over its duration and updated with the mean reading of its
+  own samples, R = the per-sample noise / count (floored), so that an epoch without a fix is
+  exactly the unaided step: one prediction and one update with the epoch's mean.
 
 Per fix, in order:
 
 1. The receiver's quality checks (:class:`sinsd.aiding.checks.GnssQuality`); a fix that does
    not pass, or a receiver not yet trusted, is not fused (counted by check).
 2. The position and the velocity, each a measurement with the lever arm
-   (:class:`sinsd.aiding.gnss.NavGnssMeasurement`) and noise from the reported accuracies
-   with floors, each gated on its own: the test ratio r = νᵀ S⁻¹ ν / (gate² · 3) of its block
-   of the innovation must be ≤ 1, else it is discarded and counted ``rejected.<kind>``. When
-   both pass they are fused in one 6-D update; when one fails, the other is fused alone.
+   (:class:`sinsd.aiding.gnss.NavGnssMeasurement`, :class:`~sinsd.aiding.gnss.
+   PaperGnssMeasurement`) and noise from the reported accuracies with floors, each gated on
+   its own: the test ratio r = νᵀ S⁻¹ ν / (gate² · 3) of its block of the innovation must be
+   ≤ 1, else it is discarded and counted ``rejected.<kind>``. When both pass they are fused in
+   one 6-D update; when one fails, the other is fused alone.
 3. After ``reset_after_s`` of continuous rejections of one kind (fix time), the position (or
    velocity) is reset to the fix: its mean set to what the fix says, its covariance to the
    fix's, its cross-covariances zeroed; counted ``reset.<kind>``.
@@ -34,6 +45,7 @@ late, or still pending for the next epoch.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,23 +56,29 @@ from sinsd.aiding.checks import GnssCheckLimits, GnssQuality
 from sinsd.aiding.gnss import (
     GnssNoise,
     NavGnssMeasurement,
+    PaperGnssMeasurement,
     StackedMeasurement,
     fix_to_ned,
     innovation_test_ratio,
 )
 from sinsd.aiding.rest import RestLimits, at_rest
-from sinsd.aiding.timing import cut_epoch, gyro_at
-from sinsd.aiding.zupt import ZeroRate, ZeroVelocity
+from sinsd.aiding.timing import MeanSpan, cut_epoch, gyro_at
+from sinsd.aiding.zupt import PaperZeroRate, PaperZeroVelocity, ZeroRate, ZeroVelocity
 from sinsd.earth import earth_rate_ned, normal_gravity
-from sinsd.filters.base import Filter
+from sinsd.filters.base import Filter, StepDiagnostics
+from sinsd.models.base import Measurement
 from sinsd.models.nav import DP, DV, ImuEpoch, NavModel
 from sinsd.models.nav import P as POS
 from sinsd.models.nav import Q as QUAT
 from sinsd.models.nav import V as VEL
+from sinsd.models.paper import SinsModel
+from sinsd.state import R as PAPER_R
+from sinsd.state import V as PAPER_V
 
 Array = NDArray[np.float64]
 
 KINDS = ("position", "velocity")
+DEFAULT_NOISE_RATE_HZ = 819.2  # the rate the sensor table's per-sample SDs hold at
 
 
 @dataclass(frozen=True)
@@ -94,13 +112,117 @@ class Innovation:
     nis: float = 0.0
 
 
-class GnssFusion:
-    """The fusion's state between epochs (see the module docstring)."""
+class NavSteps:
+    """How the fusion advances and measures a nav belief: the epoch's input is an
+    :class:`~sinsd.models.nav.ImuEpoch`, cut at a fix's time and predicted part by part."""
 
-    def __init__(self, model: NavModel, filt: Filter, origin: tuple[float, float, float],
+    def __init__(self, model: NavModel) -> None:
+        self.model = model
+        self.w_ie = earth_rate_ned(model.params.lat0_rad)
+
+    @staticmethod
+    def bounds(u: ImuEpoch) -> tuple[float, float]:
+        return float(u.t0), float(u.t[-1])
+
+    def cut(self, u: ImuEpoch, t_m: float) -> tuple[ImuEpoch, ImuEpoch]:
+        return cut_epoch(u, t_m, self.model.params.sample_kind)
+
+    @staticmethod
+    def advance(filt: Filter, belief: object, u: ImuEpoch, rng, imu_update: bool
+                ) -> tuple[object, Array | None, StepDiagnostics | None]:
+        """(belief at the part's end, the gyro reading there, None)."""
+        return filt.predict(belief, u.duration, u=u, rng=rng), u.gyro[-1], None
+
+    @staticmethod
+    def rate_at(u: ImuEpoch, t_m: float) -> Array:
+        return gyro_at(u, t_m)
+
+    def gnss(self, kind: str, ell: Array, gyro: Array | None) -> Measurement:
+        return NavGnssMeasurement(kind, ell, gyro, self.w_ie)
+
+    @staticmethod
+    def zero_velocity() -> Measurement:
+        return ZeroVelocity()
+
+    def zero_rate(self, mean_gyro: Array) -> tuple[Array, Measurement]:
+        """(z, h): the mean gyro reading measures (1 + s_g) ⊙ Rᵀ ω_ie + b_g."""
+        return mean_gyro, ZeroRate(self.w_ie)
+
+    @staticmethod
+    def reset_block(kind: str, x: Array, R: Array) -> tuple[slice, slice, Array]:
+        """(tangent block, state block, the block's covariance): the fix's NED covariance in
+        the body-frame tangent, Cᵀ R C with C = C(q)."""
+        C = quat.dcm(x[QUAT])
+        blk, sl = (DP, POS) if kind == "position" else (DV, VEL)
+        return blk, sl, C.T @ R @ C
+
+
+class PaperSteps:
+    """How the fusion advances and measures a paper belief: the epoch's input is a
+    :class:`~sinsd.aiding.timing.MeanSpan`; each part is predicted over its duration and
+    updated with its own samples' mean reading (the model's observation)."""
+
+    def __init__(self, model: SinsModel, obs_cov: Callable[[int], Array]) -> None:
+        self.model = model
+        self.obs_cov = obs_cov
+
+    @staticmethod
+    def bounds(u: MeanSpan) -> tuple[float, float]:
+        return float(u.t0), float(u.t_end)
+
+    @staticmethod
+    def cut(u: MeanSpan, t_m: float) -> tuple[MeanSpan, MeanSpan]:
+        return u.cut(t_m)
+
+    def advance(self, filt: Filter, belief: object, u: MeanSpan, rng, imu_update: bool
+                ) -> tuple[object, Array | None, StepDiagnostics | None]:
+        """(belief at the part's end, None, the observation update's diagnostics or None)."""
+        belief = filt.predict(belief, u.duration, rng=rng)
+        y = u.y
+        if y is None or not imu_update:
+            return belief, None, None
+        belief, d = filt.update(belief, y, self.obs_cov(u.count), rng=rng)
+        return belief, None, d
+
+    @staticmethod
+    def rate_at(u: MeanSpan, t_m: float) -> Array | None:
+        return None
+
+    @staticmethod
+    def gnss(kind: str, ell: Array, gyro: Array | None) -> Measurement:
+        return PaperGnssMeasurement(kind, ell)
+
+    @staticmethod
+    def zero_velocity() -> Measurement:
+        return PaperZeroVelocity()
+
+    @staticmethod
+    def zero_rate(mean_gyro: Array) -> tuple[Array, Measurement]:
+        """(z, h): the body's rate relative to NED, ω = 0."""
+        return np.zeros(3), PaperZeroRate()
+
+    @staticmethod
+    def reset_block(kind: str, x: Array, R: Array) -> tuple[slice, slice, Array]:
+        """(block, block, R): the paper state's NED position (or velocity) takes the fix's
+        covariance as it is."""
+        sl = PAPER_R if kind == "position" else PAPER_V
+        return sl, sl, R
+
+
+class GnssFusion:
+    """The fusion's state between epochs (see the module docstring).
+
+    ``obs_cov(count)``: the paper model's observation covariance for a mean of ``count``
+    samples (default ``model.obs_noise_cov``); ``noise_rate_hz``: the rate at which the
+    sensor table's per-sample SDs hold (rest detection scales them to the samples' rate)."""
+
+    def __init__(self, model: NavModel | SinsModel, filt: Filter,
+                 origin: tuple[float, float, float],
                  settings: AidingSettings | None = None,
                  counters: dict[str, int] | None = None,
-                 quality: GnssQuality | None = None) -> None:
+                 quality: GnssQuality | None = None, *,
+                 obs_cov: Callable[[int], Array] | None = None,
+                 noise_rate_hz: float | None = None) -> None:
         self.model, self.filter, self.origin = model, filt, origin
         self.settings = s = settings or AidingSettings()
         self.counters: dict[str, int] = {} if counters is None else counters
@@ -109,15 +231,24 @@ class GnssFusion:
             self.counters.setdefault(k, 0)
         # The receiver's checks may have run before the filter started (and earned trust).
         self.quality = quality or GnssQuality(s.checks, Prefixed(self.counters, "check."))
-        self._w_ie = earth_rate_ned(model.params.lat0_rad)
+        if isinstance(model, NavModel):
+            self.steps: NavSteps | PaperSteps = NavSteps(model)
+            rate = model.params.sample_rate_hz if noise_rate_hz is None else noise_rate_hz
+        elif isinstance(model, SinsModel):
+            self.steps = PaperSteps(model, obs_cov or model.obs_noise_cov)
+            rate = DEFAULT_NOISE_RATE_HZ if noise_rate_hz is None else noise_rate_hz
+        else:
+            raise TypeError(f"GNSS fusion needs the nav or the paper model, not "
+                            f"{type(model).__name__}")
         self._g = float(normal_gravity(model.params.lat0_rad, model.params.h0_m))
         self._pending: list = []
         self._rejecting_since: dict[str, float | None] = dict.fromkeys(KINDS)
         self.last_fused_t: float | None = None  # measurement time of the last fused fix
         self.innovations: list[Innovation] = []  # of the last epoch
+        self.model_updates: list[StepDiagnostics] = []  # paper: the last epoch's IMU updates
         sensor = model.params.sensor
         self._noise_sd = (float(np.max(sensor.accel_noise_sd)), float(np.max(
-            sensor.gyro_noise_sd)), model.params.sample_rate_hz)
+            sensor.gyro_noise_sd)), float(rate))
 
     # ------------------------------------------------------------------ epochs
     def offer(self, fixes: list) -> None:
@@ -125,17 +256,21 @@ class GnssFusion:
         self.counters["received"] += len(fixes)
         self._pending.extend(fixes)
 
-    def epoch(self, belief: object, u: ImuEpoch, *, rng: np.random.Generator | None = None
-              ) -> object:
-        """``belief`` at ``u.t0`` → the belief at ``u.t[-1]``, fusing the pending fixes whose
-        measurement times fall inside the epoch (module docstring)."""
+    def epoch(self, belief: object, u: ImuEpoch | MeanSpan, *,
+              rng: np.random.Generator | None = None, imu_update: bool = True) -> object:
+        """``belief`` at the epoch's start → the belief at its end (nav: ``u.t0`` →
+        ``u.t[-1]``; paper: ``u.t0`` → ``u.t_end``), fusing the pending fixes whose
+        measurement times fall inside the epoch (module docstring). ``imu_update`` False
+        (paper): the parts are predicted only (a skipped update); the fixes are still fused."""
         self.innovations = []
+        self.model_updates = []
+        steps = self.steps
         d = self.settings.delay_s
-        t_end = float(u.t[-1])
+        t_start, t_end = steps.bounds(u)
         due, keep = [], []
         for f in self._pending:
             t_m = f.t_s - d
-            if t_m < u.t0 - 1e-9:
+            if t_m < t_start - 1e-9:
                 self.counters["late"] += 1
             elif t_m <= t_end:
                 due.append((t_m, f))
@@ -143,29 +278,34 @@ class GnssFusion:
                 keep.append(f)
         self._pending = keep
         due.sort(key=lambda p: p[0])
-        kind = self.model.params.sample_kind
-        rest: ImuEpoch | None = u
+        rest: ImuEpoch | MeanSpan | None = u
         last_fix = None
         for t_m, fix in due:
-            if rest is not None and rest.t0 < t_m < rest.t[-1]:
-                part, rest = cut_epoch(rest, t_m, kind)
-                belief = self.filter.predict(belief, part.duration, u=part, rng=rng)
-                gyro = part.gyro[-1]
-            elif rest is not None and t_m >= rest.t[-1]:
-                belief = self.filter.predict(belief, rest.duration, u=rest, rng=rng)
-                gyro, rest = rest.gyro[-1], None
+            if rest is not None and steps.bounds(rest)[0] < t_m < steps.bounds(rest)[1]:
+                part, rest = steps.cut(rest, t_m)
+                belief, gyro = self._advance(belief, part, rng, imu_update)
+            elif rest is not None and t_m >= steps.bounds(rest)[1]:
+                belief, gyro = self._advance(belief, rest, rng, imu_update)
+                rest = None
             else:  # at the time the belief is already at
-                gyro = gyro_at(u, t_m)
+                gyro = steps.rate_at(u, t_m)
             belief = self._fuse(belief, fix, t_m, gyro, rng)
             last_fix = fix
         if rest is not None:
-            belief = self.filter.predict(belief, rest.duration, u=rest, rng=rng)
+            belief, _ = self._advance(belief, rest, rng, imu_update)
         if self.settings.zero_velocity:
             belief = self._rest(belief, u, last_fix, rng)
         return belief
 
+    def _advance(self, belief: object, part, rng, imu_update: bool
+                 ) -> tuple[object, Array | None]:
+        belief, gyro, diag = self.steps.advance(self.filter, belief, part, rng, imu_update)
+        if diag is not None:
+            self.model_updates.append(diag)
+        return belief, gyro
+
     # ------------------------------------------------------------------ one fix
-    def _fuse(self, belief: object, fix, t_m: float, gyro: Array, rng) -> object:
+    def _fuse(self, belief: object, fix, t_m: float, gyro: Array | None, rng) -> object:
         c = self.counters
         if not self.quality.offer(fix):
             c["not_trusted"] += 1
@@ -176,7 +316,7 @@ class GnssFusion:
         R_p = np.diag(s.noise.position_sd(fix.h_acc_m, fix.v_acc_m) ** 2)
         y_v = np.asarray(fix.velocity_ned_mps, float)
         R_v = np.diag(s.noise.velocity_sd(fix.vel_acc_mps) ** 2)
-        parts = [(kind, y, R, gate, NavGnssMeasurement(kind, ell, gyro, self._w_ie))
+        parts = [(kind, y, R, gate, self.steps.gnss(kind, ell, gyro))
                  for kind, y, R, gate in (("position", y_p, R_p, s.position_gate_sd),
                                           ("velocity", y_v, R_v, s.velocity_gate_sd))
                  if np.all(np.isfinite(y))]
@@ -235,26 +375,27 @@ class GnssFusion:
         self.last_fused_t = t_m
         return nb
 
-    def _reset(self, belief: object, kind: str, y: Array, R: Array, h: NavGnssMeasurement,
+    def _reset(self, belief: object, kind: str, y: Array, R: Array, h: Measurement,
                rng) -> object:
         """The belief with its position (or velocity) set to what the fix says (the state's
-        prediction moved by the innovation), that block's covariance the fix's NED covariance
-        in the body-frame tangent, Cᵀ R C with C = C(q), and its cross-covariances zero."""
+        prediction moved by the innovation), that block's covariance the fix's (nav: in the
+        body-frame tangent, Cᵀ R C with C = C(q)), its cross-covariances zero."""
         x, P = self.filter.mean_cov(belief)
         x = x.copy()
         P = P.copy()
-        blk, sl = (DP, POS) if kind == "position" else (DV, VEL)
+        blk, sl, R_blk = self.steps.reset_block(kind, x, R)
         x[sl] += y - h.observe(x)
-        C = quat.dcm(x[QUAT])
         P[blk, :] = 0.0
         P[:, blk] = 0.0
-        P[blk, blk] = C.T @ R @ C
+        P[blk, blk] = R_blk
         return self.filter.initialize(x, P, rng=rng)
 
     # ------------------------------------------------------------------ rest
-    def _rest(self, belief: object, u: ImuEpoch, fix, rng) -> object:
+    def _rest(self, belief: object, u: ImuEpoch | MeanSpan, fix, rng) -> object:
+        if u.t.size < 2:
+            return belief
         sa, sg, f_ref = self._noise_sd
-        rate = (u.t.size - 1) / max(float(u.t[-1] - u.t[0]), 1e-9) if u.t.size > 1 else f_ref
+        rate = (u.t.size - 1) / max(float(u.t[-1] - u.t[0]), 1e-9)
         k = math.sqrt(rate / f_ref)  # per-sample SD at this rate from the table's
         speed = None
         if fix is not None:
@@ -263,12 +404,13 @@ class GnssFusion:
         if not at_rest(u.gyro, u.accel, gravity=self._g, accel_noise_sd=sa * k,
                        gyro_noise_sd=sg * k, speed_mps=speed, limits=self.settings.rest):
             return belief
-        t = float(u.t[-1])
+        t = self.steps.bounds(u)[1]
         zv = self.settings.zupt_velocity_sd
         belief = self._pseudo(belief, "zupt", t, np.zeros(3), np.eye(3) * zv**2,
-                              ZeroVelocity(), rng)
+                              self.steps.zero_velocity(), rng)
         R = np.eye(3) * (sg * k) ** 2 / u.t.size
-        return self._pseudo(belief, "zaru", t, u.gyro.mean(axis=0), R, ZeroRate(self._w_ie), rng)
+        y, h = self.steps.zero_rate(u.gyro.mean(axis=0))
+        return self._pseudo(belief, "zaru", t, y, R, h, rng)
 
     def _pseudo(self, belief, kind, t, y, R, h, rng):
         nb, d = self.filter.update(belief, y, R, rng=rng, measurement=h)

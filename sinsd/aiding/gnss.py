@@ -1,4 +1,6 @@
-"""GNSS position and velocity as measurements of the nav model's state (docs/aiding.md).
+"""GNSS position and velocity as measurements of either model's state (docs/aiding.md).
+
+**nav model** (:class:`NavGnssMeasurement`).
 
 The receiver reports the antenna's position and velocity. With the antenna at the body-frame
 lever arm ℓ (m) from the IMU, the state x = (p, v, q, s_a, s_g, b_a, b_g) predicts::
@@ -15,6 +17,19 @@ the model's left-invariant tangent (R' = R Exp(δθ), p' = p + R J_l(δθ) ρ_p,
     ∂v_ant/∂δb_g = R [ℓ×] / (1 + s_g),   ∂v_ant/∂δs_g = R [ℓ×] diag(ω̂_ib / (1 + s_g))
 
 (from ω × ℓ = −[ℓ×] ω and ∂ω̂/∂b_g = −I/(1+s_g), ∂ω̂/∂s_g = −diag(ω̂)/(1+s_g)).
+
+**paper model** (:class:`PaperGnssMeasurement`). The 28-state x = (r, v, Q, a, ω, …) keeps
+the quaternion additively and the body's rate relative to the (Earth-fixed) NED frame ω as a
+state, so with the rotation C̃ = C(Q)/|Q|² (a pure rotation for any Q ≠ 0, as in the model's
+dynamics)::
+
+    p_ant = r + C̃ ℓ,   v_ant = v + C̃ (ω × ℓ)
+
+    ∂p_ant/∂r = I,   ∂p_ant/∂Q = M(Q, ℓ)
+    ∂v_ant/∂v = I,   ∂v_ant/∂Q = M(Q, ω × ℓ),   ∂v_ant/∂ω = −C̃ [ℓ×]
+
+with M(Q, b) = ∂(C b)/∂Q / |Q|² − 2 (C b) Qᵀ / |Q|⁴ (``sinsd.models.paper._d_rotate_dq``);
+no gyro reading is needed.
 
 Noise: the receiver's 1-σ accuracies with floors, σ_p = max(h_acc, floor_p) horizontally and
 max(v_acc, floor_p) vertically, σ_v = max(s_acc, floor_v) on each axis; an unknown (NaN)
@@ -34,7 +49,13 @@ from sinsd.earth import geodetic_to_ned
 from sinsd.models.nav import BG, DBG, DP, DSG, DTH, DV, N_TANGENT, SG, V
 from sinsd.models.nav import P as POS
 from sinsd.models.nav import Q as QUAT
+from sinsd.models.paper import _d_rotate_dq
 from sinsd.models.preintegration import skew
+from sinsd.state import N_STATE as PAPER_N
+from sinsd.state import Q as PQ
+from sinsd.state import R as PR
+from sinsd.state import V as PV
+from sinsd.state import W as PW
 
 Array = NDArray[np.float64]
 
@@ -122,6 +143,56 @@ class NavGnssMeasurement:
 
 
 @dataclass(frozen=True)
+class PaperGnssMeasurement:
+    """One fix's position or velocity as a function of the paper model's 28 states (module
+    docstring). ``kind``: ``"position"`` or ``"velocity"``; ``lever_arm_b`` (3,) m."""
+
+    kind: str
+    lever_arm_b: Array
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS} (got {self.kind!r})")
+
+    @property
+    def dim(self) -> int:
+        return 3
+
+    def _arm(self, x: Array) -> Array:
+        """The body-frame vector the attitude rotates: ℓ (position) or ω × ℓ (velocity)."""
+        ell = np.asarray(self.lever_arm_b, float)
+        if self.kind == "position":
+            return np.broadcast_to(ell, (*x.shape[:-1], 3))
+        return np.cross(x[..., PW], ell)
+
+    def observe(self, x: Array) -> Array:
+        """Predicted antenna position (NED m) or velocity (NED m/s), (…, 3) for x (…, 28)."""
+        x = np.asarray(x, dtype=float)
+        q = x[..., PQ]
+        n = np.sum(q * q, axis=-1)[..., None]
+        rot = quat.rotate(q, self._arm(x)) / n
+        return x[..., PR if self.kind == "position" else PV] + rot
+
+    def jacobian(self, x: Array) -> Array:
+        """∂h/∂x (3, 28) at one state x (28,) (module docstring); also batched, (N, 3, 28)."""
+        x = np.asarray(x, dtype=float)
+        q = x[..., PQ]
+        n = np.sum(q * q, axis=-1)[..., None, None]
+        b = self._arm(x)
+        C = quat.dcm(q)
+        H = np.zeros((*x.shape[:-1], 3, PAPER_N))
+        i3 = np.arange(3)
+        pos = self.kind == "position"
+        H[..., i3, (PR.start if pos else PV.start) + i3] = 1.0
+        Cb = np.einsum("...ij,...j->...i", C, b)
+        H[..., PQ] = _d_rotate_dq(q, b) / n - 2.0 * Cb[..., :, None] * q[..., None, :] / n**2
+        if not pos:
+            ell = np.asarray(self.lever_arm_b, float)
+            H[..., PW] = -(C / n) @ skew(ell)
+        return H
+
+
+@dataclass(frozen=True)
 class StackedMeasurement:
     """Several measurements of one state taken together: h = (h₁, h₂, …), H = [H₁; H₂; …]."""
 
@@ -135,7 +206,7 @@ class StackedMeasurement:
         return np.concatenate([p.observe(x) for p in self.parts], axis=-1)
 
     def jacobian(self, x: Array) -> Array:
-        return np.vstack([p.jacobian(x) for p in self.parts])
+        return np.concatenate([p.jacobian(x) for p in self.parts], axis=-2)
 
 
 def fix_to_ned(lat_deg: float, lon_deg: float, alt_m: float,
@@ -156,5 +227,5 @@ def innovation_test_ratio(nu: Array, S: Array, gate_sd: float) -> float:
     return float(z @ z) / (gate_sd**2 * nu.size)
 
 
-__all__ = ["KINDS", "GnssNoise", "NavGnssMeasurement", "StackedMeasurement", "fix_to_ned",
-           "innovation_test_ratio"]
+__all__ = ["KINDS", "GnssNoise", "NavGnssMeasurement", "PaperGnssMeasurement",
+           "StackedMeasurement", "fix_to_ned", "innovation_test_ratio"]

@@ -12,9 +12,15 @@ is predicted to t_m, updated, and predicted on. The cut needs a sample at t_m:
   interval containing t_m, so both parts keep the interval's mean.
 
 The first part ends with the synthetic sample at t_m; the second starts from it.
+
+The paper model's epoch (:class:`MeanSpan`: the belief's time t₀, the epoch's end and the
+samples in between) is cut by its samples' times: those at or before t_m make the first
+part's mean reading, the others the second's; no sample is synthesised.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -59,3 +65,40 @@ def gyro_at(u: ImuEpoch, t_m: float) -> Array:
     t = u.t if u.gyro0 is None else np.append(u.t0, u.t)
     g = u.gyro if u.gyro0 is None else np.vstack([u.gyro0, u.gyro])
     return np.array([np.interp(t_m, t, g[:, i]) for i in range(3)])
+
+
+@dataclass(frozen=True)
+class MeanSpan:
+    """The paper model's input to one span of an epoch: the belief's time ``t0`` (s), the
+    span's end ``t_end`` (s) and the samples taken in it: ``t`` (K,) s, ``gyro`` (K, 3)
+    rad/s, ``accel`` (K, 3) m/s²; their mean is the span's observation."""
+
+    t0: float
+    t_end: float
+    t: Array
+    gyro: Array
+    accel: Array
+
+    @property
+    def duration(self) -> float:
+        return self.t_end - self.t0
+
+    @property
+    def count(self) -> int:
+        return int(self.t.size)
+
+    @property
+    def y(self) -> Array | None:
+        """The mean reading [accel (3), gyro (3)], None without samples."""
+        if not self.count:
+            return None
+        return np.concatenate([self.accel.mean(axis=0), self.gyro.mean(axis=0)])
+
+    def cut(self, t_m: float) -> tuple[MeanSpan, MeanSpan]:
+        """(before, after) at ``t_m`` with ``t0 < t_m < t_end``: the samples at or before
+        ``t_m`` and those after. Raises ValueError for a time outside the span."""
+        if not (self.t0 < t_m < self.t_end):
+            raise ValueError(f"cut time {t_m} is outside the span ({self.t0}, {self.t_end})")
+        j = int(np.searchsorted(self.t, t_m, side="right"))
+        return (MeanSpan(self.t0, float(t_m), self.t[:j], self.gyro[:j], self.accel[:j]),
+                MeanSpan(float(t_m), self.t_end, self.t[j:], self.gyro[j:], self.accel[j:]))

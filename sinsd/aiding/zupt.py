@@ -9,6 +9,11 @@ their errors, so the epoch's mean gyro reading ω̄ (K samples) measures the gyr
 with Jacobians (right attitude perturbation, (R Exp δθ)ᵀ ω = (I − [δθ×]) Rᵀ ω)::
 
     ∂ω̄/∂δb_g = I,   ∂ω̄/∂δs_g = diag(Rᵀ ω_ie),   ∂ω̄/∂δθ = diag(1 + s_g) [(Rᵀ ω_ie)×]
+
+The paper model carries the velocity and the body's rate relative to the NED frame ω as
+states, so at rest both are measured directly, z = v = 0 (:class:`PaperZeroVelocity`) and
+z = ω = 0 (:class:`PaperZeroRate`), each with H a selection of the state; the epoch's IMU
+observation then ties the gyro bias to the rate.
 """
 
 from __future__ import annotations
@@ -22,6 +27,9 @@ from sinsd import quat
 from sinsd.models.nav import BG, DBG, DSG, DTH, DV, N_TANGENT, SG, V
 from sinsd.models.nav import Q as QUAT
 from sinsd.models.preintegration import skew
+from sinsd.state import N_STATE as PAPER_N
+from sinsd.state import V as PV
+from sinsd.state import W as PW
 
 Array = NDArray[np.float64]
 
@@ -62,3 +70,32 @@ class ZeroRate:
         H[:, DSG] = np.diag(w_b)
         H[:, DTH] = (1.0 + x[SG])[:, None] * skew(w_b)
         return H
+
+
+class _PaperSelection:
+    """z = x[block] of the paper model's state, ∂z/∂x the selection of that block."""
+
+    block: slice
+    dim = 3
+
+    def observe(self, x: Array) -> Array:
+        return np.asarray(x, float)[..., self.block]
+
+    def jacobian(self, x: Array) -> Array:
+        x = np.asarray(x, float)
+        H = np.zeros((*x.shape[:-1], self.dim, PAPER_N))
+        i = np.arange(self.dim)
+        H[..., i, self.block.start + i] = 1.0
+        return H
+
+
+class PaperZeroVelocity(_PaperSelection):
+    """z = v (NED, m/s) of the paper state, measured as 0 at rest."""
+
+    block = PV
+
+
+class PaperZeroRate(_PaperSelection):
+    """z = ω (body rate relative to NED, rad/s) of the paper state, measured as 0 at rest."""
+
+    block = PW

@@ -50,7 +50,7 @@ import logging
 import math
 from collections import deque
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,7 +58,7 @@ from numpy.typing import NDArray
 from sinsd.aiding.align import YawBankFilter
 from sinsd.aiding.checks import GnssQuality
 from sinsd.aiding.fusion import AidingSettings, GnssFusion, Innovation, Prefixed
-from sinsd.aiding.timing import cut_epoch
+from sinsd.aiding.timing import MeanSpan, cut_epoch
 from sinsd.earth import DEFAULT_ORIGIN
 from sinsd.filters.base import Filter, FilterError
 from sinsd.filters.registry import FilterOptions, filter_entry
@@ -217,6 +217,18 @@ class Output:
     gnss_checks_failed: tuple[str, ...] = ()  # the newest fix's failed quality checks
 
 
+def _merged(diags: list) -> object | None:
+    """The last of an epoch's observation updates with the repairs of all of them (paper,
+    aided: one update per span), None without one."""
+    if not diags:
+        return None
+    repairs: dict[str, int] = {}
+    for d in diags:
+        for k, v in d.repairs.items():
+            repairs[k] = repairs.get(k, 0) + v
+    return replace(diags[-1], repairs=repairs)
+
+
 class Runtime:
     """The pipeline's state between epochs (see the module docstring)."""
 
@@ -345,7 +357,7 @@ class Runtime:
         return out
 
     def _aided(self) -> bool:
-        return self.settings.aiding is not None and self.settings.model == "nav"
+        return self.settings.aiding is not None
 
     def _epochs(self, samples: list, now: float) -> list[Output]:
         closed = self.builder.add(samples, now)
@@ -480,7 +492,8 @@ class Runtime:
         self.origin = (ic.lat_deg, ic.lon_deg, ic.alt_m)
         self.model = self._make_model(self.origin)
         self.filter = self._factory(s.kind, self.model, s)
-        if self._aided() and ic.att_sd_rad[2] > s.align_yaw_sd_rad:
+        if (self._aided() and isinstance(self.model, NavModel)
+                and ic.att_sd_rad[2] > s.align_yaw_sd_rad):
             # No heading to start from: a Gaussian sum over yaw until GNSS decides it.
             self.filter = YawBankFilter(self.model)
             self.counters.inc("align.started")
@@ -493,6 +506,10 @@ class Runtime:
         if isinstance(self.model, NavModel):
             x0, P0 = self.model.initial_belief(**common)
         else:
+            t_fix = self._fix_time(ic)
+            if t_fix is not None:
+                # The paper belief starts at the epoch's end: move the fix along its velocity.
+                common["r_ned"] = r0 + np.asarray(ic.v_ned) * (ep.t_end - t_fix)
             x0, P0 = initial_state(self.model, y0=ep.y, accel_sd=s.accel_sd_init,
                                    rate_sd=s.rate_sd_init, **common)
         self._carry = None
@@ -501,7 +518,8 @@ class Runtime:
         self.fusion = None
         if self._aided():
             self.fusion = GnssFusion(self.model, self.filter, self.origin, s.aiding,
-                                     self._fusion_counters, quality=self._quality)
+                                     self._fusion_counters, quality=self._quality,
+                                     obs_cov=self._R, noise_rate_hz=s.sample_rate_hz)
         u = None
         if isinstance(self.model, NavModel):
             t = float(ep.times[0])
@@ -592,11 +610,24 @@ class Runtime:
                             self._nis = fused[-1].nis
                     else:
                         b = f.predict(b, u.duration, u=u, rng=self.rng)
+                elif predict and self.fusion is not None:
+                    # paper, aided: the epoch in spans cut at the fixes' measurement times,
+                    # each predicted and updated with its own samples' mean reading.
+                    self.fusion.filter = f
+                    span = MeanSpan(self.t, ep.t_end, ep.times, ep.gyro, ep.accel)
+                    b = self.fusion.epoch(b, span, rng=self.rng, imu_update=not skip)
+                    self._innov = tuple(self.fusion.innovations)
+                    diag = _merged(self.fusion.model_updates)
+                    fused = [r for r in self._innov if not r.rejected]
+                    updated = diag is not None or bool(fused)
+                    if diag is None and fused:
+                        self._nis = fused[-1].nis
                 elif predict:
                     b = f.predict(b, ep.t_end - self.t, rng=self.rng)
                     if s.on_overrun == "skip" and dl.over(dl.elapsed_ms(t0)):
                         skip = True
-                if ep.y is not None and not skip and not nav:
+                if ep.y is not None and not skip and not nav and not (
+                        predict and self.fusion is not None):
                     b, diag = f.update(b, ep.y, self._R(ep.count), rng=self.rng)
                     updated = True
                 x, P = f.mean_cov(b)

@@ -76,14 +76,23 @@ def test_particle_filter_weights_by_the_measurement():
     assert d.ess is not None and d.ess < 4000
 
 
-def test_mpf_refuses_a_foreign_measurement_clearly():
-    from sinsd.filters.base import FilterError
-    from sinsd.models.paper import SinsModel
+def test_mpf_on_the_paper_model_updates_with_a_measurement():
+    from sinsd.models.paper import SinsModel, initial_state
 
-    f = make_filter("mpf", SinsModel(), particles=10)
-    with pytest.raises(FilterError, match="not supported"):
-        f.update(None, np.zeros(3), np.eye(3), rng=np.random.default_rng(0),
-                 measurement=NavGnssMeasurement("position", np.zeros(3), np.zeros(3), W_IE))
+    m = SinsModel()
+    x0, P0 = initial_state(m, r_ned=np.zeros(3), v_ned=np.zeros(3),
+                           q=np.array([1.0, 0, 0, 0]), y0=np.array([0, 0, -9.8, 0, 0, 0]),
+                           pos_sd=5.0, vel_sd=0.5, att_sd_rad=0.02)
+    f = make_filter("mpf", m, particles=50)
+    rng = np.random.default_rng(5)
+    b = f.initialize(x0, P0, rng=rng)
+    y = x0[:3] + np.array([4.0, 0.0, 0.0])
+    b, d = f.update(b, y, np.eye(3), rng=rng, measurement=_PaperPosition())
+    x, P = f.mean_cov(b)
+    # r is a Kalman state of every particle: the Kalman answer, 4·25/26 m north, σ² 25/26.
+    assert x[0] - x0[0] == pytest.approx(4.0 * 25 / 26, abs=1e-6)
+    assert P[0, 0] == pytest.approx(25 / 26, rel=1e-6)
+    np.testing.assert_allclose(d.innovation, y - x0[:3], atol=1e-9)
 
 
 @pytest.mark.parametrize("name", ["ekf", "sckf"])

@@ -39,11 +39,11 @@ def flown():
     return _fly(src, ic, attitude=True)
 
 
-def _fly(src: SimSource, ic: InitialConditions, *, attitude: bool):
-    """The runtime (nav, ekf, aiding) over the whole simulated stream; with ``attitude`` an
-    autopilot's attitude (the truth's, σ 2°) beside each fix."""
-    settings = Settings(model="nav", kind="ekf", init_mode="gnss", config_ic=ic,
-                        aiding=AidingSettings(delay_s=0.11))
+def _fly(src: SimSource, ic: InitialConditions, *, attitude: bool, **kw):
+    """The runtime (nav, ekf, aiding; ``kw`` other settings) over the whole simulated
+    stream; with ``attitude`` an autopilot's attitude (the truth's, σ 2°) beside each fix."""
+    settings = Settings(**{"model": "nav", "kind": "ekf", "init_mode": "gnss",
+                           "config_ic": ic, "aiding": AidingSettings(delay_s=0.11), **kw})
     clock = FakeClock()
     rt = Runtime(settings, clock=clock)
     src.open()
@@ -140,3 +140,25 @@ def test_unknown_heading_aligns_in_motion_then_runs_on_the_truth(aligned):
     assert max(yaw_err[3:]) < 5.0
     c = outs[-1].counters
     assert c["align.started"] == 1 and c["align.decided"] == 1
+
+
+def test_paper_model_is_aided_in_the_runtime():
+    """The paper model through the same runtime: started from the trusted fix, each epoch cut
+    at the fixes (5 Hz), on the truth where its dead reckoning drifts (process noise for a
+    manoeuvring copter)."""
+    src = SimSource(scenario="copter", seed=6, speed=None, duration_s=20.0,
+                    sensor=SensorErrors(), gnss=True, via="direct",
+                    gnss_settings=GnssSimSettings(delay_s=0.11),
+                    lat0_deg=DEFAULT_ORIGIN.lat_deg, lon0_deg=DEFAULT_ORIGIN.lon_deg,
+                    h0_m=DEFAULT_ORIGIN.alt_m)
+    tr0 = trajectory("copter", np.array([0.0]))
+    ic = InitialConditions(*DEFAULT_ORIGIN, (0.0, 0.0, 0.0), tuple(tr0.q[0]), (3.0,) * 3,
+                           (0.3,) * 3, (math.radians(2.0),) * 3)
+    outs, src, _ = _fly(src, ic, attitude=True, model="paper", q_accel=0.1, q_gyro=1e-3)
+    rows = _errors(outs, src)
+    assert rows and rows[0][0] < 12.0 and all(o.model == "paper" for _, _, o in rows)
+    assert len(rows) >= 8
+    assert max(e for _, e, _ in rows[1:]) < 3.0
+    assert all(o.valid and o.updated for _, _, o in rows[1:])
+    c = outs[-1].counters
+    assert c["aiding.fused.position"] >= 5 * (len(rows) - 2) and c["aiding.late"] == 0

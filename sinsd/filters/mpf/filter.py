@@ -258,9 +258,6 @@ class MPF(Filter):
         if self._nav is not None:
             return self._nav.update(belief, y, R, rng,  # type: ignore[arg-type,return-value]
                                     measurement)
-        if measurement is not None:
-            raise FilterError("mpf: on the paper model, updates with a measurement other than "
-                              "the model's own observation are not supported")
         repairs: dict[str, int] = {}
         y = np.asarray(y, float)
         R = np.asarray(R, float)
@@ -269,20 +266,21 @@ class MPF(Filter):
         sht = None  # Σ Hᵀ per particle, [n, l] order, from the structured proposal
         if belief.pending:
             prop = None
-            if belief.joint is not None and self._structure is not None:
+            if (belief.joint is not None and self._structure is not None
+                    and measurement is None):
                 prop = self._structure.propose(belief.X, belief.joint, y, R, rng, repairs)
             if prop is None:
-                prop = self._propose(belief, y, R, rng, repairs)
+                prop = self._propose(belief, y, R, rng, repairs, measurement)
             X, P, log_ratio, Yh0, S0, sht = (prop.X, prop.P, prop.log_ratio, prop.Yh, prop.S,
                                              prop.SHt)
         else:
             X, P, log_ratio, Yh0, S0 = belief.X, belief.P, 0.0, None, None
-        Yh = self.model.observe(X)  # (N, p)
+        Yh = self._h(X, measurement)  # (N, p)
         nu = y - Yh
-        if self._structure is not None:
+        if self._structure is not None and measurement is None:
             S, LS, Wt = self._structure.whitened_update(X, P, nu, R)
         else:
-            C = self.model.observe_jacobian(X)[:, :, self._li]  # (N, p, l), exact: affine
+            C = self._H(X, measurement)[:, :, self._li]  # (N, p, l), exact: affine
             S, LS, Wt = whitened_kf_update(P, C, nu, R)
         e, Ut = Wt[:, :, 0], Wt[:, :, 1:]
         loglik = -0.5 * np.einsum("ni,ni->n", e, e) - np.log(
@@ -291,7 +289,7 @@ class MPF(Filter):
         if Yh0 is None or S0 is None:
             Yh0, S0 = Yh, S
         _, Dy, Smix, innov, nis = mixture_innovation(w0, Yh0, S0, y)
-        target = self._target(belief, w0, Dy, Smix, innov, sht)
+        target = self._target(belief, w0, Dy, Smix, innov, sht, measurement)
         # Per-particle KF update.
         Xu = X.copy()
         Xu[:, self._li] += np.einsum("npl,np->nl", Ut, e)
@@ -312,8 +310,24 @@ class MPF(Filter):
         diag = StepDiagnostics(innov, Smix, nis, factor_min_diag(estimate[1]), repairs, ess)
         return self._belief(Xu, Pu, lw, estimate=estimate), diag
 
+    def _h(self, X: Array, measurement: Measurement | None) -> Array:
+        """h of every particle (N, p): the model's observation or ``measurement``'s."""
+        return (self.model if measurement is None else measurement).observe(X)
+
+    def _H(self, X: Array, measurement: Measurement | None) -> Array:
+        """∂h/∂x of every particle (N, p, n): the model's, or ``measurement``'s (its batched
+        Jacobian when it has one, else one state at a time). A measurement must be affine
+        in the linear states given the particle part for the per-particle KF to be exact."""
+        if measurement is None:
+            return self.model.observe_jacobian(X)
+        H = np.asarray(measurement.jacobian(X))
+        if H.shape != (X.shape[0], measurement.dim, self.model.dim):
+            H = np.stack([measurement.jacobian(x) for x in X])
+        return H
+
     def _target(self, belief: MixtureBelief, w0: Array, Dy: Array, Smix: Array, innov: Array,
-                sht: Array | None) -> tuple[Array, Array] | None:
+                sht: Array | None, measurement: Measurement | None = None
+                ) -> tuple[Array, Array] | None:
         """Target moments of the resample-move: the Gaussian (linear-MMSE) update of the
         predicted mixture with its own cross-covariances, mean Σ w₀ᵢ mᵢ + K ν and covariance
         Pxx − K Pxyᵀ, K = Pxy Smix⁻¹; None without a pending belief or with the moves off."""
@@ -328,7 +342,7 @@ class MPF(Filter):
             sh[self._perm] = np.tensordot(w0, sht, axes=1)
             Pxy = sh + (Dm.T * w0) @ Dy
         else:
-            Hm = self.model.observe_jacobian(m)
+            Hm = self._H(m, measurement)
             Pxx = np.tensordot(w0, belief.P, axes=1) + (Dm.T * w0) @ Dm
             # (a 3-operand einsum here is ~5× slower than the batched matmul at N = 1000)
             Pxy = (np.tensordot(w0, belief.P @ np.swapaxes(Hm, -1, -2), axes=1)
@@ -339,7 +353,8 @@ class MPF(Filter):
         return Mp, 0.5 * (Pp + Pp.T)
 
     def _propose(self, belief: MixtureBelief, y: Array, R: Array, rng: np.random.Generator,
-                 repairs: dict[str, int]) -> Proposal:
+                 repairs: dict[str, int], measurement: Measurement | None = None
+                 ) -> Proposal:
         """Draw xⁿ from the Gaussian approximation of p(xⁿ_{k+1} | xⁿ_{0:k}, y_{0:k+1}).
 
         Per particle the predicted joint N(m, Σ) is conditioned on y with h linearised in
@@ -350,8 +365,8 @@ class MPF(Filter):
         k = self._nl.size
         m, Sig = belief.X, self._permuted(belief.P)  # [n, l] order
         L = batched_factor(Sig, repairs)
-        H = self.model.observe_jacobian(m)[:, :, self._perm]  # (N, p, n)
-        Yh = self.model.observe(m)
+        H = self._H(m, measurement)[:, :, self._perm]  # (N, p, n)
+        Yh = self._h(m, measurement)
         SHt = Sig @ np.swapaxes(H, -1, -2)  # (N, n, p)
         S = H @ SHt + R
         LS = np.linalg.cholesky(S)

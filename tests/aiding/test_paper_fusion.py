@@ -1,0 +1,134 @@
+"""GNSS fusion into the paper model (28 states, the epoch's mean IMU reading its observation)
+on the simulated copter with Table 1 errors: 1-s epochs cut at each fix's measurement time
+(5 Hz behind a 0.11-s delay), each span predicted and updated with its own samples' mean.
+Every Gaussian filter and the MPF stay at the fix noise where dead reckoning drifts by tens
+of metres; a 50-m glitch is rejected and not followed.
+
+The bootstrap PF is not among them: on 28 states with a span's mean reading (R = σ²/K) its
+weights collapse onto one particle within seconds (docs/aiding.md)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sinsd.aiding.checks import GnssCheckLimits
+from sinsd.aiding.fusion import AidingSettings, GnssFusion
+from sinsd.aiding.gnss import PaperGnssMeasurement
+from sinsd.aiding.timing import MeanSpan
+from sinsd.filters import make_filter
+from sinsd.models.paper import ModelParams, SinsModel, initial_state
+from sinsd.sensors import SensorErrors
+from sinsd.sim.gnss import GnssSim, GnssSimSettings
+from sinsd.sim.truth import trajectory
+
+ORIGIN = (56.47, 84.95, 150.0)
+FS, T = 100.0, 12.0
+GLITCH = (6.0, 8.0)
+BOUND_M = 3.0  # aided position error bound; dead reckoning leaves it within seconds
+OPTIONS = {"mpf": {"particles": 60}}
+
+
+def _truth(t):
+    return trajectory("copter", t, lat0_rad=math.radians(ORIGIN[0]), h0_m=ORIGIN[2])
+
+
+def _fly(name: str, *, aided: bool = True):
+    """(errors (K,) m at each epoch's end, counters, fusion) of one 12-s copter flight."""
+    sensor = SensorErrors()
+    truth = _truth(np.arange(0, int(T * FS) + 1) / FS)
+    rng = np.random.default_rng(7)
+    # Process noise for a manoeuvring copter: its specific force and rate change by ~1 m/s²
+    # and ~0.3 rad/s within a second, far beyond the model's defaults (1e-4, 1e-6).
+    m = SinsModel(ModelParams(sensor=sensor, lat0_rad=math.radians(ORIGIN[0]), h0_m=ORIGIN[2],
+                              q_accel=0.1, q_gyro=1e-3))
+    e = sensor.mean_vector() + sensor.sd_vector() * rng.standard_normal(12)
+    sc = math.sqrt(FS / 819.2)
+    ac = (1 + e[0:3]) * truth.f_b + e[6:9] + sensor.accel_noise_sd * sc * \
+        rng.standard_normal(truth.f_b.shape)
+    gy = (1 + e[3:6]) * truth.w_ib_b + e[9:12] + sensor.gyro_noise_sd * sc * \
+        rng.standard_normal(truth.f_b.shape)
+    sim = GnssSim(_truth, ORIGIN, rng, GnssSimSettings(
+        delay_s=0.11, glitches=[(*GLITCH, (50.0, 0.0, 0.0))]))
+    f = make_filter(name, m, **OPTIONS.get(name, {}))
+    frng = np.random.default_rng(1)
+    x0, P0 = initial_state(m, r_ned=truth.r_ned[0] + rng.normal(0, 1.0, 3),
+                           v_ned=truth.v_ned[0], q=truth.q[0],
+                           y0=np.concatenate([ac[0], gy[0]]), pos_sd=2.0, vel_sd=0.3,
+                           att_sd_rad=0.02)
+    b = f.initialize(x0, P0, rng=frng)
+    floor = np.full(6, 5e-5)
+    fusion = GnssFusion(m, f, ORIGIN, AidingSettings(checks=GnssCheckLimits(check_pass_s=0.0)),
+                        obs_cov=lambda n: m.obs_noise_cov(n, floor_sd=floor))
+    errs = []
+    for k in range(1, int(T) + 1):
+        sel = (truth.t > k - 1) & (truth.t <= k)
+        span = MeanSpan(float(k - 1), float(k), truth.t[sel], gy[sel], ac[sel])
+        if aided:
+            # The runtime closes an epoch once the fixes measured inside it can have arrived.
+            fusion.offer(sim.fixes_until(k + 0.2))
+            b = fusion.epoch(b, span, rng=frng)
+        else:
+            b = f.predict(b, span.duration, rng=frng)
+            b, _ = f.update(b, span.y, fusion.steps.obs_cov(span.count), rng=frng)
+        x, _ = f.mean_cov(b)
+        errs.append(float(np.linalg.norm(x[:3] - truth.r_ned[round(k * FS)])))
+    return np.array(errs), fusion.counters, fusion
+
+
+def test_dead_reckoning_leaves_the_bound():
+    errs, _, _ = _fly("ekf", aided=False)
+    assert errs.max() > 5 * BOUND_M
+
+
+@pytest.mark.parametrize("name", ["ekf", "ukf", "ckf", "sckf", "mpf"])
+def test_every_filter_stays_on_the_truth_and_rejects_the_glitch(name):
+    errs, c, _ = _fly(name)
+    assert errs.max() < BOUND_M, np.round(errs, 2)
+    # the glitch's 10 fixes are gated out, the others fused
+    assert c["rejected.position"] >= 9
+    assert c["fused.position"] >= 5 * T - 12
+    assert c["reset.position"] == 0 and c["late"] == 0
+
+
+def test_lever_arm_jacobian_matches_central_differences():
+    rng = np.random.default_rng(3)
+    x = np.zeros(28)
+    x[0:3], x[3:6] = rng.normal(0, 5, 3), rng.normal(0, 2, 3)
+    q = rng.normal(size=4)
+    x[6:10] = q / np.linalg.norm(q) * 1.01  # off the unit sphere: C/|Q|² is still a rotation
+    x[13:16] = rng.normal(0, 0.5, 3)
+    for kind in ("position", "velocity"):
+        h = PaperGnssMeasurement(kind, np.array([0.3, -0.2, 0.1]))
+        H = h.jacobian(x)
+        num = np.zeros_like(H)
+        for j in range(28):
+            d = np.zeros(28)
+            d[j] = 1e-6
+            num[:, j] = (h.observe(x + d) - h.observe(x - d)) / 2e-6
+        np.testing.assert_allclose(H, num, atol=1e-7)
+        np.testing.assert_allclose(h.jacobian(np.stack([x, x])), np.stack([H, H]))
+
+
+def test_an_epoch_without_a_fix_is_the_unaided_step():
+    m = SinsModel()
+    f = make_filter("ekf", m)
+    y0 = np.array([0.1, 0.0, -9.8, 0.01, 0.0, 0.02])
+    x0, P0 = initial_state(m, r_ned=np.zeros(3), v_ned=np.array([1.0, 0, 0]),
+                           q=np.array([1.0, 0, 0, 0]), y0=y0, pos_sd=2.0, vel_sd=0.3,
+                           att_sd_rad=0.02)
+    rng = np.random.default_rng(0)
+    t = np.arange(1, 101) / 100.0
+    gy = y0[3:] + rng.normal(0, 1e-3, (100, 3))
+    ac = y0[:3] + rng.normal(0, 1e-2, (100, 3))
+    span = MeanSpan(0.0, 1.0, t, gy, ac)
+    fusion = GnssFusion(m, f, ORIGIN, AidingSettings(zero_velocity=False))
+    b = fusion.epoch(f.initialize(x0, P0), span)
+    ref, _ = f.update(f.predict(f.initialize(x0, P0), 1.0), span.y, m.obs_noise_cov(100))
+    np.testing.assert_allclose(f.mean_cov(b)[0], f.mean_cov(ref)[0], atol=1e-12)
+    # cut in two: each part's samples, each part's mean
+    a, rest = span.cut(0.37)
+    assert a.count == 37 and rest.count == 63 and a.t_end == rest.t0 == 0.37
+    np.testing.assert_allclose(a.y[3:], gy[:37].mean(axis=0))
