@@ -36,7 +36,10 @@ if getattr(mavlink, "WIRE_PROTOCOL_VERSION", "2.0") != "2.0":  # pragma: no cove
                       "import drivers.mavlink first or set MAVLINK20=1")
 
 IMU_MESSAGES = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "HIGHRES_IMU")
-GNSS_MESSAGES = ("GPS_RAW_INT", "GPS_INPUT", "GLOBAL_POSITION_INT")
+GNSS_MESSAGES = ("GPS_RAW_INT", "GPS2_RAW", "GPS_INPUT", "GLOBAL_POSITION_INT")
+# The messages whose fixes come out without a ``gnss_message`` (GPS2_RAW, a second receiver,
+# and GLOBAL_POSITION_INT, the autopilot's own fused solution, only when selected).
+GNSS_AUTO = ("GPS_RAW_INT", "GPS_INPUT")
 _HIGHRES_IMU_BITS = 0x3F  # xacc..zgyro of fields_updated
 _V1, _V2 = 0xFE, 0xFD
 
@@ -84,11 +87,14 @@ class MavlinkDecoder:
       (the messages carry none).
     - ``on_packet``: called with each well-framed packet's bytes (the recorder's hook).
 
-    GNSS: GPS_RAW_INT (fix_type ≥ 2; ``alt_ellipsoid`` if sent, else MSL ``alt``; accuracies
-    from h_acc/v_acc/vel_acc, 0 = unknown = NaN — never from eph/epv, which are DOP×100) and
-    GPS_INPUT (fields per ``ignore_flags``; its alt is MSL). The NED velocity of a GPS_RAW_INT
-    fix comes from the latest GLOBAL_POSITION_INT received since the previous fix, else from
-    vel/cog with an unknown (NaN) down component.
+    GNSS: GPS_RAW_INT and GPS2_RAW (fix_type ≥ 2; ``alt_ellipsoid`` if sent, else MSL
+    ``alt``; accuracies from h_acc/v_acc/vel_acc, 0 = unknown = NaN — never from eph/epv,
+    which are DOP×100), GPS_INPUT (fields per ``ignore_flags``; its alt is MSL) and
+    GLOBAL_POSITION_INT (the autopilot's fused solution: MSL alt, NED velocity, no accuracy).
+    ``gnss_message``: one of ``GNSS_MESSAGES``, the only one that gives fixes (the others
+    count ``ignored``); None gives the fixes of GPS_RAW_INT and GPS_INPUT. The NED velocity
+    of a GPS_RAW_INT/GPS2_RAW fix comes from the latest GLOBAL_POSITION_INT received since the
+    previous fix, else from vel/cog with an unknown (NaN) down component.
     """
 
     def __init__(self, *, signing_key: bytes | None = None, allow_unsigned: bool = False,
@@ -97,10 +103,16 @@ class MavlinkDecoder:
                  raw_imu_accel_lsb_mps2: float = 1e-3 * G0_MPS2,
                  raw_imu_gyro_lsb_radps: float = 1e-3, highres_require_updated: bool = True,
                  mounting: ArrayLike | None = None, attitude_sigma_rad: float = math.radians(2.0),
-                 on_packet: Callable[[bytes], None] | None = None) -> None:
+                 on_packet: Callable[[bytes], None] | None = None,
+                 gnss_message: str | None = None) -> None:
         if imu_message is not None and imu_message not in IMU_MESSAGES:
             raise ValueError(f"imu_message must be one of {', '.join(IMU_MESSAGES)}, "
                              f"not {imu_message!r}")
+        if gnss_message is not None and gnss_message not in GNSS_MESSAGES:
+            raise ValueError(f"gnss_message must be one of {', '.join(GNSS_MESSAGES)}, "
+                             f"not {gnss_message!r}")
+        self.gnss_message = gnss_message
+        self._fix_messages = GNSS_AUTO if gnss_message is None else (gnss_message,)
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError("signing_key must be 32 bytes")
         if allow_unsigned and signing_key is None:
@@ -137,6 +149,7 @@ class MavlinkDecoder:
             "RAW_IMU": self._raw_imu, "SCALED_IMU": self._scaled_imu,
             "SCALED_IMU2": self._scaled_imu, "SCALED_IMU3": self._scaled_imu,
             "HIGHRES_IMU": self._highres_imu, "GPS_RAW_INT": self._gps_raw_int,
+            "GPS2_RAW": self._gps_raw_int,
             "GPS_INPUT": self._gps_input, "GLOBAL_POSITION_INT": self._global_position_int,
             "ATTITUDE_QUATERNION": self._attitude_quaternion, "ATTITUDE": self._attitude,
         }
@@ -323,6 +336,9 @@ class MavlinkDecoder:
         return None
 
     def _gps_raw_int(self, m, out):
+        """GPS_RAW_INT or GPS2_RAW (the same fields)."""
+        if m.get_type() not in self._fix_messages:
+            return "ignored"
         if m.fix_type < 2:
             return "no_fix"
         alt_e = getattr(m, "alt_ellipsoid", 0)
@@ -341,6 +357,8 @@ class MavlinkDecoder:
             _nan_if(getattr(m, "vel_acc", 0), 0) * 1e-3, int(m.fix_type)))
 
     def _gps_input(self, m, out):
+        if "GPS_INPUT" not in self._fix_messages:
+            return "ignored"
         if m.fix_type < 2:
             return "no_fix"
         ign = m.ignore_flags
@@ -356,8 +374,18 @@ class MavlinkDecoder:
             m.speed_accuracy if not ign & 0x20 else nan, int(m.fix_type)))
 
     def _global_position_int(self, m, out):
-        self._gpi_vel = np.array([m.vx, m.vy, m.vz], dtype=float) * 0.01
-        return None
+        """The velocity of the next GPS_RAW_INT/GPS2_RAW fix; a fix of its own only when it is
+        the selected ``gnss_message`` (MSL alt, fix type 3, accuracies and satellites
+        unknown), its time ``time_boot_ms``."""
+        vel = np.array([m.vx, m.vy, m.vz], dtype=float) * 0.01
+        if self.gnss_message != "GLOBAL_POSITION_INT":
+            self._gpi_vel = vel
+            return None
+        if m.lat == 0 and m.lon == 0:
+            return "no_fix"
+        nan = math.nan
+        return self._gnss(out, GnssFix(m.time_boot_ms * 1e-3, m.lat * 1e-7, m.lon * 1e-7,
+                                       m.alt * 1e-3, vel, nan, nan, nan, 3, -1))
 
     def _attitude(self, m, out):
         """ATTITUDE (roll, pitch, yaw in rad, ZYX) as an attitude prior, like a quaternion."""

@@ -171,6 +171,16 @@ class ImuMavlinkConfig(MavlinkLink):
     imu_id: Annotated[int, Field(ge=0, le=255)] | None = None
 
 
+class GnssMavlinkConfig(MavlinkLink):
+    """``message``: which message gives the fixes — ``auto`` (GPS_RAW_INT and GPS_INPUT),
+    or exactly one of GPS_RAW_INT, GPS2_RAW (a second receiver), GPS_INPUT, or
+    GLOBAL_POSITION_INT (the autopilot's fused solution, no accuracies: used only when
+    named here). See docs/mavlink.md."""
+
+    message: Literal["auto", "GPS_RAW_INT", "GPS2_RAW", "GPS_INPUT",
+                     "GLOBAL_POSITION_INT"] = "auto"
+
+
 class ReplayConfig(_Section):
     """A recorded log to replay; ``speed`` is a factor of real time, or ``"max"``.
     ``gnss_path``: a .tlog of a separate GNSS link, merged by recorded time (empty: none).
@@ -280,7 +290,7 @@ class GnssConfig(_Section):
 
     source: GnssSource = "config"
     config: GnssFixConfig = Field(default_factory=GnssFixConfig)
-    mavlink: MavlinkLink = Field(default_factory=MavlinkLink)
+    mavlink: GnssMavlinkConfig = Field(default_factory=GnssMavlinkConfig)
     sim: GnssSimConfig = Field(default_factory=GnssSimConfig)
     min_accuracy_m: PosFloat = 5.0
     max_velocity_accuracy_mps: PosFloat = 0.5

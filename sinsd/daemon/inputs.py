@@ -13,6 +13,14 @@ live link. A ULog or DataFlash log is read whole by ``drivers.logformat.Autopilo
 file decided (format, streams, time base, IMU rate, accuracy) is logged at INFO, one line
 each, when the inputs open. IMU samples from a source
 whose role is not ``imu`` are dropped and counted (:meth:`Inputs.poll`).
+
+A GNSS source on its own link (``gnss.source = "mavlink"`` with the IMU from CAN, the
+simulator or another MAVLink URL) stamps its fixes with its own clock; :meth:`Inputs.poll`
+puts them on the IMU's time base through the host's receive times
+(:class:`sinsd.daemon.timebase.TimeBaseMap`). Fixes that arrive before both clocks are known
+are dropped and counted ``<role>.<kind>.time_unmapped``; the shift between the two clocks is
+logged at INFO when first known and whenever a clock is re-anchored. A replay and a source
+that carries IMU and GNSS together are on one time base already and are not mapped.
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ from typing import Any
 
 from drivers.samples import Counters, without_imu
 from sinsd.config import Config, ConfigError
+from sinsd.daemon.timebase import TimeBaseMap
 
 log = logging.getLogger(__name__)
 # Boot time (s) an autopilot-log replay at full speed hands out per poll: the runtime's
@@ -68,6 +77,8 @@ def _mavlink_decoder(link, cfg: Config, *, imu: bool):
             kw["raw_imu_gyro_lsb_radps"] = math.radians(cfg.sensor.gyro_lsb_dps)
         if link.imu_id is not None:
             kw["imu_instance"] = link.imu_id
+    if cfg.gnss.mavlink.message != "auto":  # the GNSS message, on whichever link carries it
+        kw["gnss_message"] = cfg.gnss.mavlink.message
     key = read_key_file(link.signing_key_file) if link.signing_key_file else None
     return MavlinkDecoder(signing_key=key, allow_unsigned=link.allow_unsigned,
                           source_system=link.source_system,
@@ -193,6 +204,13 @@ class Inputs:
     clock: Callable[[], float] = time.monotonic
     groups: list[tuple[str, Counters]] = field(default_factory=list)
     _counters: dict[str, int] = field(default_factory=dict)
+    # one per source after the first: its times mapped onto the IMU's (module docstring)
+    time_maps: dict[int, TimeBaseMap] = field(default_factory=dict)
+    _anchors: dict[int, tuple[int, int]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for i in range(1, len(self.sources)):
+            self.time_maps.setdefault(i, TimeBaseMap())
 
     @classmethod
     def open(cls, cfg: Config) -> Inputs:
@@ -222,11 +240,25 @@ class Inputs:
         items: list = []
         for i, (role, s) in enumerate(self.sources):
             got = s.poll(timeout_s if i == 0 else 0.0)
+            now = self.clock()
+            if i == 0:
+                for m in self.time_maps.values():
+                    m.observe_imu(got, now)
             if role != "imu":
                 got, dropped = without_imu(got)
                 if dropped:
                     key = f"{role}.{getattr(s, 'kind', 'source')}.imu_ignored"
                     self._counters[key] = self._counters.get(key, 0) + dropped
+            tm = self.time_maps.get(i)
+            if tm is not None and got:
+                got = tm.to_imu_time(got, now)
+                self._counters[f"{role}.{getattr(s, 'kind', 'source')}.time_unmapped"] = \
+                    tm.unmapped
+                anchors = (tm.imu.resets, tm.link.resets)
+                if tm.shift_s is not None and self._anchors.get(i) != anchors:
+                    self._anchors[i] = anchors
+                    log.info("%s link times onto the IMU's: %+.6f s (host receive times)",
+                             role, tm.shift_s)
             items += got
         return items
 

@@ -298,3 +298,53 @@ def test_key_file_formats(tmp_path):
     assert read_key_file(tmp_path / "raw") == KEY == read_key_file(tmp_path / "hex")
     with pytest.raises(ValueError, match="32 bytes"):
         read_key_file(tmp_path / "bad")
+
+
+def _gnss_stream(p: Packer) -> bytes:
+    """One epoch of an autopilot with two receivers: GLOBAL_POSITION_INT, GPS_RAW_INT,
+    GPS2_RAW and a GPS_INPUT, each at a position of its own (lat 56.1, .2, .3, .4)."""
+    gpi = mavlink.MAVLink_global_position_int_message(7000, 561000000, 849500000, 140_000,
+                                                      0, 150, -250, 30, 0)
+    raw = mavlink.MAVLink_gps_raw_int_message(
+        5_000_000, 3, 562000000, 849500000, 150_000, 120, 180, 500, 9000, 10,
+        alt_ellipsoid=180_000, h_acc=2500, v_acc=4000, vel_acc=300)
+    raw2 = mavlink.MAVLink_gps2_raw_message(
+        5_100_000, 3, 563000000, 849500000, 151_000, 120, 180, 500, 9000, 9, 0, 0,
+        alt_ellipsoid=181_000, h_acc=1500, v_acc=2000, vel_acc=200)
+    gin = mavlink.MAVLink_gps_input_message(5_200_000, 0, 0, 0, 0, 3, 564000000, 849500000,
+                                            152.0, 1.2, 1.8, 1.0, 2.0, 0.5, 0.3, 2.0, 3.0,
+                                            12, 0)
+    return p(gpi) + p(raw) + p(raw2) + p(gin)
+
+
+@pytest.mark.parametrize(("message", "lat", "t", "alt", "acc"), [
+    (None, [56.2, 56.4], [5.0, 5.2], [180.0, 152.0], [2.5, 2.0]),
+    ("GPS_RAW_INT", [56.2], [5.0], [180.0], [2.5]),
+    ("GPS2_RAW", [56.3], [5.1], [181.0], [1.5]),
+    ("GPS_INPUT", [56.4], [5.2], [152.0], [2.0]),
+    ("GLOBAL_POSITION_INT", [56.1], [7.0], [140.0], [math.nan]),
+])
+def test_gnss_message_selects_the_receiver(message, lat, t, alt, acc):
+    dec = MavlinkDecoder(gnss_message=message)
+    fixes = [f for f in dec.feed(_gnss_stream(Packer())) if isinstance(f, GnssFix)]
+    assert [round(f.lat_deg, 6) for f in fixes] == lat
+    assert [f.t_s for f in fixes] == pytest.approx(t)
+    assert [f.alt_m for f in fixes] == pytest.approx(alt)
+    np.testing.assert_allclose([f.h_acc_m for f in fixes], acc)
+    c = dec.counters
+    # the three receiver messages not selected are ignored (GLOBAL_POSITION_INT, when not
+    # selected, is read for its velocity)
+    unused = 3 - (0 if message == "GLOBAL_POSITION_INT" else len(fixes))
+    assert c["fixes"] == len(fixes) and c["ignored"] == unused
+    assert arithmetic(c)
+    if message in ("GPS_RAW_INT", "GPS2_RAW"):  # the velocity of the GLOBAL_POSITION_INT
+        np.testing.assert_allclose(fixes[0].velocity_ned_mps, [1.5, -2.5, 0.3])
+    if message == "GLOBAL_POSITION_INT":
+        f = fixes[0]
+        np.testing.assert_allclose(f.velocity_ned_mps, [1.5, -2.5, 0.3])
+        assert f.fix_type == 3 and f.satellites == -1 and math.isnan(f.vel_acc_mps)
+
+
+def test_gnss_message_must_be_known():
+    with pytest.raises(ValueError, match="gnss_message must be one of"):
+        MavlinkDecoder(gnss_message="GPS3_RAW")

@@ -1,0 +1,47 @@
+"""A second link's times on the IMU's time base through the host's receive times."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivers.samples import GnssFix, ImuSample
+from sinsd.daemon.timebase import OffsetTracker, TimeBaseMap
+
+
+def _imu(t):
+    return ImuSample(t, np.zeros(3), np.zeros(3), 25.0, frozenset(), 0, "sim")
+
+
+def _fix(t):
+    return GnssFix(t, 56.0, 85.0, 150.0, np.zeros(3), 1.0, 1.0, 0.1, 3)
+
+
+def test_two_clocks_are_mapped_within_the_smallest_latencies():
+    """IMU on a bridge clock (host − 500 s), GNSS on an autopilot's boot time (host − 2000 s),
+    both delivered with random latencies of 0.5..30 ms: the map is within 2 ms."""
+    rng = np.random.default_rng(4)
+    m = TimeBaseMap()
+    out = []
+    assert m.to_imu_time([_fix(100.0)], 2100.0) == [] and m.unmapped == 1
+    for k in range(200):
+        host = 2100.0 + 0.1 * k
+        m.observe_imu([_imu(host - 500.0 - 0.01), _imu(host - 500.0)],
+                      host + rng.uniform(5e-4, 0.03))
+        if k % 2:
+            t_fix = host - 2000.0
+            out += m.to_imu_time([_fix(t_fix)], host + rng.uniform(5e-4, 0.03))
+            assert out[-1].t_s - (t_fix + 1500.0) == pytest.approx(0.0, abs=0.03)
+    assert m.shift_s == pytest.approx(1500.0, abs=2e-3)
+    assert abs(out[-1].t_s - (2100.0 + 0.1 * 199 - 500.0)) < 2e-3
+
+
+def test_drift_is_followed_and_a_clock_reset_reanchors():
+    tr = OffsetTracker(drift_rate=2e-4, jump_s=1.0)
+    # the link's clock runs 100 ppm slow: its offset rises 1e-4 s per s
+    for k in range(1000):
+        host = float(k)
+        tr.observe(host * (1 - 1e-4), host)
+    assert tr.offset == pytest.approx(999 * 1e-4, abs=2e-4)
+    tr.observe(0.0, 1000.0)  # the link rebooted: its clock restarts at 0
+    assert tr.resets == 1 and tr.offset == pytest.approx(1000.0)
