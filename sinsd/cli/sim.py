@@ -5,7 +5,8 @@ bus (``--interface``/``--channel``), or as MAVLink to a URL (``--mavlink``); ``-
 writes a log instead (.tlog: MAVLink; .asc/.blf/.log/.trc/.csv: CAN).
 
 With ``--pty`` the first line printed is the pty's path; streaming starts when a reader
-opens the slcan channel (``O``), so nothing is lost before it listens.
+opens the slcan channel (``O``), so nothing is lost before it listens, and the second line,
+``streaming <t0>``, gives the host's monotonic time (s) of sim time 0.
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="bridge faults, e.g. crc=0.01,dlc=0.001,stale=0.001,dropout=20:25")
     parser.add_argument("--ctr0", type=int, default=0, help="bridge counter at sample 0")
     parser.add_argument("--time0-us", type=int, default=0, help="bridge µs clock at sample 0")
+    parser.add_argument("--smpl-prd", type=lambda v: int(v, 0), default=0x01, metavar="REG",
+                        help="the ADIS16354's SMPL_PRD (0x01: 819.2 SPS; 0x07: 204.8 SPS)")
     parser.add_argument("--imu-message", default="SCALED_IMU",
                         choices=("SCALED_IMU", "HIGHRES_IMU"), help="MAVLink IMU message")
     parser.add_argument("--imu-rate", type=float, default=100.0, metavar="HZ")
@@ -114,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"sinsd sim: --faults: {e}", file=sys.stderr)
             return 2
         gen = SimBridge(scenario=args.scenario, seed=args.seed, sensor=sensor, faults=faults,
-                        ctr0=args.ctr0, time0_us=args.time0_us)
+                        ctr0=args.ctr0, time0_us=args.time0_us, smpl_prd=args.smpl_prd)
         if to_file and speed is None:
             write_log(args.out, gen, duration_s=args.duration)
             return 0
@@ -127,6 +130,9 @@ def run(args: argparse.Namespace) -> int:
 
     t_sim = 0.0
     t0 = time.monotonic()
+    if getattr(args, "pty", False):
+        # the host's monotonic time of sim time 0: another process can stream in step
+        print(f"streaming {t0:.6f}", flush=True)
     try:
         while t_sim < args.duration:
             if speed is None:

@@ -9,17 +9,21 @@ the time an item was received::
     host_rx = t_link + offset_link + latency,   latency ≥ 0
 
 :class:`OffsetTracker` estimates ``offset_link`` as the smallest ``host_rx − t_link`` seen —
-the item that waited least. The minimum may rise by at most ``drift_rate`` seconds per second
-of host time (clocks drift by some ppm; an estimate stuck on one early minimum would not
-follow), and a rise of more than ``jump_s`` in one observation re-anchors it at once (the
-link's clock was reset). :class:`TimeBaseMap` keeps one tracker for the IMU and one for the
-other link and maps a time of the other link onto the IMU's::
+the item that waited least, so a reader that falls behind (items waiting in a buffer) does
+not move it. The minimum may rise by at most ``drift_rate`` seconds per second of host time
+(clocks drift by some ppm; an estimate stuck on one early minimum would not follow). A link
+clock that steps — backwards by more than ``jump_s``, or forwards by that much beyond the
+host time elapsed (the link's clock was reset) — re-anchors the estimate at once.
+:class:`TimeBaseMap` keeps one tracker for the IMU and one for the other link and maps a
+time of the other link onto the IMU's::
 
     t_imu = t_link + offset_link − offset_imu
 
 Its error is the difference between the two links' smallest latencies (about a millisecond on
-a host reading both links), far below a receiver's own delay. Until both offsets are known a
-time cannot be mapped (``None``).
+a host reading both links), far below a receiver's own delay. A time is mapped only once both
+estimates have *settled* — not improved by more than ``SETTLE_TOL_S`` for ``SETTLE_S`` of host
+time: a daemon that starts behind its input (a backlog at start) first sees latencies that
+only shrink as it catches up, and a map taken then would be wrong by the backlog.
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ from collections.abc import Iterable
 
 DRIFT_RATE = 2e-4  # s/s: the largest clock drift followed upwards (200 ppm)
 JUMP_S = 1.0  # a rise this large in one observation is a clock reset: re-anchor
+SETTLE_S = 1.0  # host seconds without an improvement before an offset is used
+SETTLE_TOL_S = 2e-3  # an improvement smaller than this does not restart the settling
 
 
 class OffsetTracker:
@@ -40,7 +46,15 @@ class OffsetTracker:
         self.drift_rate, self.jump_s = drift_rate, jump_s
         self.offset: float | None = None
         self._at: float | None = None  # host time of the last observation
+        self._t: float | None = None  # the link's time at it
+        self._improved_at: float | None = None  # host time of the last real improvement
         self.resets = 0
+
+    def settled(self, settle_s: float = SETTLE_S) -> bool:
+        """The estimate has not improved by more than ``SETTLE_TOL_S`` for ``settle_s`` of
+        host time (up to the last observation)."""
+        return (self._improved_at is not None and self._at is not None
+                and self._at - self._improved_at >= settle_s)
 
     def observe(self, t_link: float, host_rx: float) -> None:
         """One item of the link stamped ``t_link`` (s) received at host time ``host_rx`` (s)."""
@@ -48,15 +62,20 @@ class OffsetTracker:
             return
         obs = host_rx - t_link
         if self.offset is None:
-            self.offset, self._at = obs, host_rx
+            self.offset, self._at, self._t = obs, host_rx, t_link
+            self._improved_at = host_rx
             return
-        allowed = self.offset + self.drift_rate * max(host_rx - self._at, 0.0)
-        if obs > allowed + self.jump_s:
-            self.resets += 1
+        elapsed = max(host_rx - self._at, 0.0)
+        step = t_link - self._t
+        if step < -self.jump_s or step > elapsed + self.jump_s:
+            self.resets += 1  # the link's clock stepped
             self.offset = obs
+            self._improved_at = host_rx
         else:
-            self.offset = min(obs, allowed)
-        self._at = host_rx
+            if obs < self.offset - SETTLE_TOL_S:
+                self._improved_at = host_rx
+            self.offset = min(obs, self.offset + self.drift_rate * elapsed)
+        self._at, self._t = host_rx, t_link
 
 
 class TimeBaseMap:
@@ -76,11 +95,11 @@ class TimeBaseMap:
 
     def to_imu_time(self, items: list, host_rx: float) -> list:
         """The other link's items of one poll (received at ``host_rx``) with their ``t_s`` on
-        the IMU's time base; dropped (counted ``unmapped``) while an offset is unknown."""
+        the IMU's time base; dropped (counted ``unmapped``) until both offsets have settled."""
         timed = [it for it in items if hasattr(it, "t_s")]
         for it in timed:
             self.link.observe(float(it.t_s), host_rx)
-        if self.imu.offset is None or self.link.offset is None:
+        if self.shift_s is None:
             self.unmapped += len(timed)
             return [it for it in items if not hasattr(it, "t_s")]
         shift = self.link.offset - self.imu.offset
@@ -89,7 +108,8 @@ class TimeBaseMap:
 
     @property
     def shift_s(self) -> float | None:
-        """offset_link − offset_imu (s): what is added to a link time; None until known."""
-        if self.imu.offset is None or self.link.offset is None:
+        """offset_link − offset_imu (s): what is added to a link time; None until both
+        offsets have settled."""
+        if not (self.imu.settled() and self.link.settled()):
             return None
         return self.link.offset - self.imu.offset

@@ -19,21 +19,28 @@ def _fix(t):
 
 def test_two_clocks_are_mapped_within_the_smallest_latencies():
     """IMU on a bridge clock (host − 500 s), GNSS on an autopilot's boot time (host − 2000 s),
-    both delivered with random latencies of 0.5..30 ms: the map is within 2 ms."""
+    both delivered with random latencies of 0.5..30 ms, and the daemon starting 3 s behind its
+    IMU (a backlog it works off at 2× real time): no fix is mapped until both estimates have
+    settled, then every one within 30 ms and the shift within 2 ms."""
     rng = np.random.default_rng(4)
     m = TimeBaseMap()
     out = []
     assert m.to_imu_time([_fix(100.0)], 2100.0) == [] and m.unmapped == 1
     for k in range(200):
         host = 2100.0 + 0.1 * k
-        m.observe_imu([_imu(host - 500.0 - 0.01), _imu(host - 500.0)],
+        backlog = max(3.0 - 0.1 * k, 0.0)  # caught up after 3 s
+        m.observe_imu([_imu(host - 500.0 - backlog - 0.01), _imu(host - 500.0 - backlog)],
                       host + rng.uniform(5e-4, 0.03))
         if k % 2:
             t_fix = host - 2000.0
-            out += m.to_imu_time([_fix(t_fix)], host + rng.uniform(5e-4, 0.03))
-            assert out[-1].t_s - (t_fix + 1500.0) == pytest.approx(0.0, abs=0.03)
+            got = m.to_imu_time([_fix(t_fix)], host + rng.uniform(5e-4, 0.03))
+            if k < 30:  # the IMU's latency is still shrinking
+                assert got == []
+            out += got
+            if got:
+                assert got[0].t_s - (t_fix + 1500.0) == pytest.approx(0.0, abs=0.03)
+    assert m.unmapped >= 16 and len(out) == 100 - m.unmapped + 1
     assert m.shift_s == pytest.approx(1500.0, abs=2e-3)
-    assert abs(out[-1].t_s - (2100.0 + 0.1 * 199 - 500.0)) < 2e-3
 
 
 def test_drift_is_followed_and_a_clock_reset_reanchors():
@@ -45,3 +52,14 @@ def test_drift_is_followed_and_a_clock_reset_reanchors():
     assert tr.offset == pytest.approx(999 * 1e-4, abs=2e-4)
     tr.observe(0.0, 1000.0)  # the link rebooted: its clock restarts at 0
     assert tr.resets == 1 and tr.offset == pytest.approx(1000.0)
+
+
+def test_a_reader_falling_behind_does_not_move_the_offset():
+    """Items queue up for 3 s (a loaded host): their receive times grow, the offset moves by
+    no more than the drift allowance (2e-4 s/s × 6 s)."""
+    tr = OffsetTracker()
+    for k in range(100):
+        tr.observe(0.01 * k, 100.0 + 0.01 * k + 0.001)
+    for k in range(100, 400):  # a growing backlog: 1 s of link time per 2 s of host time
+        tr.observe(0.01 * k, 100.0 + 0.02 * k - 1.0 + 0.001)
+    assert tr.resets == 0 and tr.offset == pytest.approx(100.001, abs=1.3e-3)
