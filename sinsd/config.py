@@ -276,7 +276,7 @@ class GnssConfig(_Section):
     ``min_accuracy_m``: a fix initialises only if 3-D (fix_type >= 3) and its horizontal
     accuracy (h_acc) is at most this; ``max_velocity_accuracy_mps`` likewise.
 
-    Aiding (``filter.model = "nav"``; docs/aiding.md): with ``aiding`` on and a source of
+    Aiding (either ``filter.model``; docs/aiding.md): with ``aiding`` on and a source of
     fixes, every fix is fused at its measurement time (receive time − ``delay_s``) with the
     antenna at ``lever_arm_m`` (body frame, m), its noise the reported accuracies floored at
     ``position_noise_floor_m``/``velocity_noise_floor_mps``; a receiver is used once its

@@ -25,6 +25,11 @@ Per epoch:
    NIS None, not a DEGRADED reason). An epoch without valid samples holds the estimate
    (NO_SAMPLES); the next input then spans the hole from the last valid sample.
    ``Output.t`` is the belief's time: the epoch's end (paper), its last valid sample (nav).
+   With aiding (``settings.aiding``, either model) the epoch goes through
+   :meth:`sinsd.aiding.fusion.GnssFusion.epoch`: cut at the fixes' measurement times, nav
+   parts predicted with their samples, paper parts predicted and updated with their own
+   samples' mean (an epoch without a fix is the unaided step). Heading alignment in motion
+   (ALIGNING) is the nav model's only.
 3. The deadline monitor times the step. Overrun policy: ``warn`` keeps the result; ``skip``
    skips the update of the next epoch (and of this one, if its prediction alone used the
    budget) — a prediction is published; ``fallback`` switches to ``settings.fallback``,
@@ -111,7 +116,7 @@ class Settings:
     reinit_inflation: float = 10.0
     sample_rate_hz: float = 819.2  # nav: the rate at which sensor's per-sample SDs hold
     sample_kind: str = "point"  # nav: "point" (instantaneous) or "mean" samples
-    aiding: AidingSettings | None = None  # nav: GNSS fusion (None: dead reckoning only)
+    aiding: AidingSettings | None = None  # GNSS fusion, either model (None: unaided)
     max_valid_sigma_m: float = 10.0  # pose invalid above this horizontal 1-σ
     deadreckon_timeout_s: float = 10.0  # pose invalid after this long without aiding
     outage_after_s: float = 1.0  # GNSS_OUTAGE after this long without a fused fix
