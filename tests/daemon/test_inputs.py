@@ -102,9 +102,11 @@ def test_imu_samples_on_the_gnss_link_are_dropped_and_counted():
                   ("gnss", _Listed("mavlink", [imu(0.5, "SCALED_IMU"), fix,
                                                imu(0.6, "SCALED_IMU")]))])
     items = inp.poll(0.0)
-    assert [getattr(i, "source", "fix") for i in items] == ["BRIDGE", "BRIDGE", "fix"]
+    # the fix waits for its link's clock to be mapped onto the IMU's (sinsd/daemon/timebase)
+    assert [getattr(i, "source", "fix") for i in items] == ["BRIDGE", "BRIDGE"]
     c = inp.counters()
     assert c["gnss.mavlink.imu_ignored"] == 2 and c["gnss.mavlink.received"] == 3
+    assert c["gnss.mavlink.time_unmapped"] == 1
     assert "imu.can.imu_ignored" not in c
 
 

@@ -320,8 +320,11 @@ class MPF(Filter):
         in the linear states given the particle part for the per-particle KF to be exact."""
         if measurement is None:
             return self.model.observe_jacobian(X)
-        H = np.asarray(measurement.jacobian(X))
-        if H.shape != (X.shape[0], measurement.dim, self.model.dim):
+        try:
+            H = np.asarray(measurement.jacobian(X))
+        except (ValueError, IndexError, TypeError):
+            H = None  # a Jacobian of one state only
+        if H is None or H.shape != (X.shape[0], measurement.dim, self.model.dim):
             H = np.stack([measurement.jacobian(x) for x in X])
         return H
 
