@@ -13,6 +13,7 @@ import pytest
 
 from drivers.samples import AttitudePrior, GnssFix
 from sinsd import quat
+from sinsd.aiding.checks import GnssCheckLimits
 from sinsd.aiding.fusion import AidingSettings
 from sinsd.earth import DEFAULT_ORIGIN
 from sinsd.runtime import InitialConditions, Reason, Runtime, Settings
@@ -145,8 +146,8 @@ def test_unknown_heading_aligns_in_motion_then_runs_on_the_truth(aligned):
 def test_paper_model_is_aided_in_the_runtime():
     """The paper model through the same runtime: started from the trusted fix, each epoch cut
     at the fixes (5 Hz), on the truth where its dead reckoning drifts (process noise for a
-    manoeuvring copter)."""
-    src = SimSource(scenario="copter", seed=6, speed=None, duration_s=20.0,
+    manoeuvring copter; the receiver trusted after 2 s)."""
+    src = SimSource(scenario="copter", seed=6, speed=None, duration_s=12.0,
                     sensor=SensorErrors(), gnss=True, via="direct",
                     gnss_settings=GnssSimSettings(delay_s=0.11),
                     lat0_deg=DEFAULT_ORIGIN.lat_deg, lon0_deg=DEFAULT_ORIGIN.lon_deg,
@@ -154,10 +155,12 @@ def test_paper_model_is_aided_in_the_runtime():
     tr0 = trajectory("copter", np.array([0.0]))
     ic = InitialConditions(*DEFAULT_ORIGIN, (0.0, 0.0, 0.0), tuple(tr0.q[0]), (3.0,) * 3,
                            (0.3,) * 3, (math.radians(2.0),) * 3)
-    outs, src, _ = _fly(src, ic, attitude=True, model="paper", q_accel=0.1, q_gyro=1e-3)
+    outs, src, _ = _fly(src, ic, attitude=True, model="paper", q_accel=0.1, q_gyro=1e-3,
+                        aiding=AidingSettings(delay_s=0.11,
+                                              checks=GnssCheckLimits(check_pass_s=2.0)))
     rows = _errors(outs, src)
-    assert rows and rows[0][0] < 12.0 and all(o.model == "paper" for _, _, o in rows)
-    assert len(rows) >= 8
+    assert rows and rows[0][0] < 4.0 and all(o.model == "paper" for _, _, o in rows)
+    assert len(rows) >= 7
     assert max(e for _, e, _ in rows[1:]) < 3.0
     assert all(o.valid and o.updated for _, _, o in rows[1:])
     c = outs[-1].counters
