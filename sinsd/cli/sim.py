@@ -14,6 +14,17 @@ from __future__ import annotations
 import argparse
 
 
+def _register(v: str) -> int:
+    """An 8-bit register value, decimal or 0x-hex."""
+    try:
+        n = int(v, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {v!r}") from None
+    if not 0 <= n <= 0xFF:
+        raise argparse.ArgumentTypeError(f"must be 0..255 (0x00..0xFF), got {v}")
+    return n
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from sinsd.sim.truth import SCENARIO_NAMES
 
@@ -34,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="bridge faults, e.g. crc=0.01,dlc=0.001,stale=0.001,dropout=20:25")
     parser.add_argument("--ctr0", type=int, default=0, help="bridge counter at sample 0")
     parser.add_argument("--time0-us", type=int, default=0, help="bridge µs clock at sample 0")
-    parser.add_argument("--smpl-prd", type=lambda v: int(v, 0), default=0x01, metavar="REG",
+    parser.add_argument("--smpl-prd", type=_register, default=0x01, metavar="REG",
                         help="the ADIS16354's SMPL_PRD (0x01: 819.2 SPS; 0x07: 204.8 SPS)")
     parser.add_argument("--imu-message", default="SCALED_IMU",
                         choices=("SCALED_IMU", "HIGHRES_IMU"), help="MAVLink IMU message")

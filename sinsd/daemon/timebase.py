@@ -23,7 +23,8 @@ Its error is the difference between the two links' smallest latencies (about a m
 a host reading both links), far below a receiver's own delay. A time is mapped only once both
 estimates have *settled* — not improved by more than ``SETTLE_TOL_S`` for ``SETTLE_S`` of host
 time: a daemon that starts behind its input (a backlog at start) first sees latencies that
-only shrink as it catches up, and a map taken then would be wrong by the backlog.
+only shrink as it catches up, and a map taken then would be wrong by the backlog. Once
+settled an estimate stays in use (and keeps being refined) until its clock steps.
 """
 
 from __future__ import annotations
@@ -48,13 +49,17 @@ class OffsetTracker:
         self._at: float | None = None  # host time of the last observation
         self._t: float | None = None  # the link's time at it
         self._improved_at: float | None = None  # host time of the last real improvement
+        self._settled = False
         self.resets = 0
 
     def settled(self, settle_s: float = SETTLE_S) -> bool:
-        """The estimate has not improved by more than ``SETTLE_TOL_S`` for ``settle_s`` of
-        host time (up to the last observation)."""
-        return (self._improved_at is not None and self._at is not None
-                and self._at - self._improved_at >= settle_s)
+        """The estimate has gone ``settle_s`` of host time without improving by more than
+        ``SETTLE_TOL_S``; once so it stays settled (later improvements refine it) until the
+        link's clock steps."""
+        if not self._settled:
+            self._settled = (self._improved_at is not None and self._at is not None
+                             and self._at - self._improved_at >= settle_s)
+        return self._settled
 
     def observe(self, t_link: float, host_rx: float) -> None:
         """One item of the link stamped ``t_link`` (s) received at host time ``host_rx`` (s)."""
@@ -71,6 +76,7 @@ class OffsetTracker:
             self.resets += 1  # the link's clock stepped
             self.offset = obs
             self._improved_at = host_rx
+            self._settled = False
         else:
             if obs < self.offset - SETTLE_TOL_S:
                 self._improved_at = host_rx

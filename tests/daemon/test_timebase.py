@@ -63,3 +63,15 @@ def test_a_reader_falling_behind_does_not_move_the_offset():
     for k in range(100, 400):  # a growing backlog: 1 s of link time per 2 s of host time
         tr.observe(0.01 * k, 100.0 + 0.02 * k - 1.0 + 0.001)
     assert tr.resets == 0 and tr.offset == pytest.approx(100.001, abs=1.3e-3)
+
+
+def test_a_settled_map_stays_in_use_while_it_is_refined():
+    m = TimeBaseMap()
+    for k in range(30):  # 3 s at 10 Hz, latencies 20 ms
+        host = 10.0 + 0.1 * k
+        m.observe_imu([_imu(host - 5.0)], host + 0.02)
+        m.to_imu_time([_fix(host - 50.0)], host + 0.02)
+    assert m.shift_s == pytest.approx(45.0)
+    m.observe_imu([_imu(13.0 - 5.0)], 13.0 + 0.001)  # a faster delivery: 19 ms better
+    got = m.to_imu_time([_fix(13.0 - 50.0)], 13.0 + 0.02)
+    assert len(got) == 1 and m.shift_s == pytest.approx(45.019)

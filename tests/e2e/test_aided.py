@@ -29,8 +29,7 @@ from tests.e2e.procs import (
     wait_for,
 )
 
-SIM_S = 44.0
-OUTAGE = (9.0, 39.0)
+PRE_S, OUTAGE_S, POST_S = 7.0, 30.0, 5.5  # aided after the start, the outage, aided after it
 SPS = 204.8  # the bridge's rate (SMPL_PRD 0x07): a quarter of the default, for a loaded host
 TIMEOUT_S = 5.0  # runtime.deadreckon_timeout_s
 BOOT_S = 777.0  # the GNSS link's clock at sim time 0
@@ -39,8 +38,9 @@ GNSS_HZ = 2.0  # fixes, and epochs at the same rate: the daemon keeps up on a lo
 
 
 class GnssSender(threading.Thread):
-    """Fixes of the copter (2 Hz, 1.5 m / 0.1 m/s, ``DELAY_S`` behind, the outage) sent at
-    their arrival times on the simulator's clock; ``time_usec`` = arrival + ``BOOT_S``."""
+    """Fixes of the copter (2 Hz, 1.5 m / 0.1 m/s, ``DELAY_S`` behind) sent at their arrival
+    times on the simulator's clock; ``time_usec`` = arrival + ``BOOT_S``. No fix measured
+    inside ``outage`` (sim seconds, set once the daemon has started) is sent."""
 
     def __init__(self, port: int, t0: float) -> None:
         super().__init__(daemon=True)
@@ -55,17 +55,20 @@ class GnssSender(threading.Thread):
         self.sim = GnssSim(lambda t: trajectory("copter", t, lat0_rad=math.radians(origin[0]),
                                                 h0_m=origin[2]),
                            origin, np.random.default_rng(8),
-                           GnssSimSettings(rate_hz=GNSS_HZ, delay_s=DELAY_S,
-                                           outages=[OUTAGE]))
+                           GnssSimSettings(rate_hz=GNSS_HZ, delay_s=DELAY_S))
         self.stop = threading.Event()
         self.sent = 0
+        self.outage: tuple[float, float] | None = None
 
     def run(self) -> None:
         mav = self.conn.mav
         t = 0.0
-        while not self.stop.is_set() and t < SIM_S:
+        while not self.stop.is_set():
             t = time.monotonic() - self.t0
             for f in self.sim.fixes_until(t):
+                out = self.outage
+                if out is not None and out[0] <= f.t_s - DELAY_S < out[1]:
+                    continue
                 v = np.asarray(f.velocity_ned_mps)
                 boot = f.t_s + BOOT_S
                 mav.global_position_int_send(round(boot * 1e3), round(f.lat_deg * 1e7),
@@ -136,7 +139,7 @@ def flight(tmp_path_factory):
     sub = Subscriber("sinsd/e2eaid")
     notify = Notify()
     sim, pty = start_pty_sim(tmp, "--scenario", "copter", "--seed", "5",
-                             "--duration", str(SIM_S), "--smpl-prd", "0x07")
+                             "--duration", "90", "--smpl-prd", "0x07")
     d = start_daemon(tmp, _config(sub, pty, port), notify=notify)
     sender = None
     try:
@@ -145,12 +148,17 @@ def flight(tmp_path_factory):
         t0 = float(sim.stdout.splitlines()[1].split()[1])
         sender = GnssSender(port, t0)
         sender.start()
-        assert wait_for(lambda: any(p["t"] >= SIM_S - 1.0 for p in sub.of("pose"))
-                        or not d.alive(), SIM_S + 30), d.stderr[-3000:]
+        # the outage starts PRE_S after the daemon's first pose: however long the start took
+        # on a loaded host (the clocks' map settling), the flight is aided before it
+        assert wait_for(lambda: sub.of("pose") or not d.alive(), 40), d.stderr[-3000:]
+        a = sub.of("pose")[0]["t"] + PRE_S
+        sender.outage = outage = (a, a + OUTAGE_S)
+        assert wait_for(lambda: any(p["t"] >= outage[1] + POST_S for p in sub.of("pose"))
+                        or not d.alive(), OUTAGE_S + POST_S + PRE_S + 30), d.stderr[-3000:]
         health = sub.of("health")
         rc, _ = d.stop()
         yield {"poses": sub.of("pose"), "health": health, "rc": rc, "daemon": d,
-               "sent": sender.sent}
+               "sent": sender.sent, "outage": outage}
     finally:
         if sender is not None:
             sender.stop.set()
@@ -173,35 +181,35 @@ def _errors(poses):
 
 
 def test_aided_pose_stays_on_the_truth_and_valid(flight):
-    poses = flight["poses"]
-    assert flight["rc"] == 0 and flight["sent"] > GNSS_HZ * (SIM_S - 30.0) - 3
+    poses, outage = flight["poses"], flight["outage"]
+    assert flight["rc"] == 0 and flight["sent"] > GNSS_HZ * (PRE_S + POST_S)
     t, err = _errors(poses)
     # aided: from 3 s after the start (it starts from one fix, 1.5 m noise per axis, once
     # the two clocks are mapped) to the outage, and from 3 s after it (the first fixes pull
     # the dead-reckoned estimate back through the Kalman gain) to the end
-    aided = ((t > t[0] + 3.0) & (t < OUTAGE[0])) | (t > OUTAGE[1] + 3.0)
+    aided = ((t > t[0] + 3.0) & (t < outage[0])) | (t > outage[1] + 3.0)
     assert aided.sum() >= 8, (aided.sum(), flight["daemon"].stderr[-2000:])
     assert err[aided].max() <= 3.0, np.round(err[aided], 2)
     assert all(p["valid"] for p, a in zip(poses, aided, strict=True) if a)
     # dead reckoning through the outage: the error grows (tens of metres after 30 s with
     # Table 1 errors) inside the published σ
-    inside = (t > OUTAGE[0]) & (t < OUTAGE[1])
+    inside = (t > outage[0]) & (t < outage[1])
     sd = np.array([np.linalg.norm(p["position_sigma_m"]) for p in poses])
     assert inside.sum() >= GNSS_HZ * 25 and (err[inside] < 3.0 * sd[inside]).all()
 
 
 def test_outage_invalidates_after_the_timeout_and_recovers(flight):
-    poses = flight["poses"]
+    poses, outage = flight["poses"], flight["outage"]
     t = np.array([p["t"] for p in poses])
     valid = np.array([p["valid"] for p in poses])
-    last_fix = OUTAGE[0] - 1.0 / GNSS_HZ  # the last fix measured before the outage
+    last_fix = outage[0] - 1.0 / GNSS_HZ  # the last fix measured before the outage
     # valid until the dead-reckoning timeout, invalid from it (an epoch's granularity) to
     # the outage's end
     step = 1.0 / GNSS_HZ
-    assert valid[(t > OUTAGE[0]) & (t < last_fix + TIMEOUT_S - step)].all()
-    assert not valid[(t > last_fix + TIMEOUT_S + step) & (t < OUTAGE[1])].any()
-    back = t[(t > OUTAGE[1]) & valid]
-    assert back.size and back[0] < OUTAGE[1] + 2.0
+    assert valid[(t > outage[0]) & (t < last_fix + TIMEOUT_S - step)].all()
+    assert not valid[(t > last_fix + TIMEOUT_S + step) & (t < outage[1])].any()
+    back = t[(t > outage[1]) & valid]
+    assert back.size and back[0] < outage[1] + 2.0
     assert valid[t > back[0]].all()
     states = {h["state"] for h in flight["health"]}
     assert "DEGRADED" in states  # gnss_outage while it lasts
@@ -211,9 +219,10 @@ def test_fixes_mapped_onto_the_imu_clock(flight):
     """Only the fixes of the first seconds (until both clocks' estimates settle) go unmapped;
     none arrives late for its epoch, and the logged shift is the two clocks' difference."""
     c = flight["health"][-1]["counters"]
+    t_first = flight["poses"][0]["t"]
     unmapped = c["gnss.mavlink.time_unmapped"]
-    assert unmapped <= GNSS_HZ * 5
-    assert c["aiding.late"] == 0 and c["aiding.fused.position"] >= GNSS_HZ * (SIM_S - 30.0) \
-        - unmapped - 6
+    assert unmapped <= GNSS_HZ * t_first + 1  # only fixes before the start
+    assert c["aiding.late"] == 0
+    assert c["aiding.fused.position"] >= GNSS_HZ * (PRE_S + POST_S) - 2
     line = [s for s in flight["daemon"].stderr.splitlines() if "onto the IMU's" in s]
     assert line and abs(float(line[0].split(":")[-1].split()[0]) + BOOT_S) < 0.05, line
