@@ -221,8 +221,10 @@ def test_fixes_mapped_onto_the_imu_clock(flight):
     c = flight["health"][-1]["counters"]
     t_first = flight["poses"][0]["t"]
     unmapped = c["gnss.mavlink.time_unmapped"]
-    assert unmapped <= GNSS_HZ * t_first + 1  # only fixes before the start
+    # only the fixes before the start (the one it starts from is measured up to an epoch later)
+    assert unmapped <= GNSS_HZ * (t_first + 1.0) + 1, (unmapped, t_first)
     assert c["aiding.late"] == 0
-    assert c["aiding.fused.position"] >= GNSS_HZ * (PRE_S + POST_S) - 2
+    assert c["aiding.fused.position"] >= GNSS_HZ * (PRE_S + POST_S) - 2, c
     line = [s for s in flight["daemon"].stderr.splitlines() if "onto the IMU's" in s]
-    assert line and abs(float(line[0].split(":")[-1].split()[0]) + BOOT_S) < 0.05, line
+    assert line and abs(float(line[0].split(":")[-1].split()[0]) + BOOT_S) < 0.05, (
+        line, flight["daemon"].stderr[-3000:])
