@@ -15,6 +15,14 @@ Four tabs, every panel reading the topics of ``sinsd.view.bridge``:
 With several vehicles the map shows all of them, the 3-D view and indicator the first, and
 each plot has one series per vehicle (labelled by the prefix's last chunk).
 
+The panels are built with the SDK's typed classes (so every config key is one the app
+knows) and written in the Foxglove app's layout-file format, the one *Import from file…*
+reads and *Export…* writes (:func:`app_layout`): ``configById`` (panel id ``<type>!<name>``
+-> its config, the title as ``foxglovePanelTitle``), ``globalVariables``, ``userNodes``,
+``linkedGlobalVariables``, ``playbackConfig`` and ``layout``, the mosaic tree
+(``{"direction", "first", "second", "splitPercentage"}`` or a panel id); the tabs are a
+``Tab!`` panel whose config lists each tab's mosaic.
+
 ``python -m sinsd.view.layout [--prefix P ...] [FILE]`` writes it (default: the committed
 ``config/foxglove/sinsd-layout.json``, for ``sinsd/uav1``); ``--check`` compares instead.
 """
@@ -23,8 +31,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
+from typing import Any
 
 import foxglove.layouts as fl
 
@@ -47,7 +57,8 @@ def _plot(title: str, prefixes: list[str], series: list[tuple[str, str]], *,
           y_label: str) -> fl.PlotPanel:
     """A plot of ``(path under /P, label)`` for each vehicle."""
     paths = [fl.PlotSeries(value=f"{topic_root(p)}/{path}",
-                           label=f"{_name(p)} {label}" if len(prefixes) > 1 else label)
+                           label=f"{_name(p)} {label}" if len(prefixes) > 1 else label,
+                           enabled=True, timestamp_method="receiveTime")
              for p in prefixes for path, label in series]
     return fl.PlotPanel(title=title, config=fl.PlotConfig(paths=paths, show_legend=True,
                                                           y_axis_label=y_label))
@@ -129,7 +140,9 @@ def layout(prefixes: list[str] | tuple[str, ...] = DEFAULT_PREFIXES) -> fl.Layou
                      (1.0, fl.StateTransitionsPanel(
                          title="state", config=fl.StateTransitionsConfig(paths=[
                              fl.StateTransitionsSeries(value=f"{topic_root(p)}/state.state",
-                                                       label=_name(p)) for p in ps]))))),
+                                                       label=_name(p), enabled=True,
+                                                       timestamp_method="receiveTime")
+                             for p in ps]))))),
         (1.0, fl.RawMessagesPanel(title="health", config=fl.RawMessagesConfig(
             topic_path=f"{topic_root(lead)}/health", default_expanded=True))))
     return fl.Layout(content=fl.TabContainer(tabs=[
@@ -140,10 +153,73 @@ def layout(prefixes: list[str] | tuple[str, ...] = DEFAULT_PREFIXES) -> fl.Layou
     ]))
 
 
+# The SDK's panel type -> the app's panel type (the part of a panel id before "!").
+APP_PANEL_TYPES = {"Map": "map", "ThreeDee": "3D"}
+
+
+class _AppLayout:
+    """Converts the SDK's layout tree (``Layout.to_json()``) to the app's layout file."""
+
+    def __init__(self) -> None:
+        self.config_by_id: dict[str, dict[str, Any]] = {}
+
+    def _id(self, panel_type: str, title: str) -> str:
+        slug = re.sub(r"[^a-z0-9]+", "-", title.lower()).strip("-") or "panel"
+        pid, n = f"{panel_type}!{slug}", 1
+        while pid in self.config_by_id:
+            n += 1
+            pid = f"{panel_type}!{slug}-{n}"
+        return pid
+
+    def node(self, node: dict[str, Any]) -> str | dict[str, Any]:
+        """A panel id, or a mosaic split ``{direction, first, second, splitPercentage}``."""
+        kind = node["type"]
+        if kind == "panel":
+            ptype = APP_PANEL_TYPES.get(node["panelType"], node["panelType"])
+            title = node.get("title") or ptype
+            pid = self._id(ptype, title)
+            self.config_by_id[pid] = {**node.get("config", {}), "foxglovePanelTitle": title}
+            return pid
+        if kind == "split":
+            return self._split(node["direction"], [(i["proportion"], i["content"])
+                                                   for i in node["items"]])
+        if kind == "tabs":
+            tabs = [{"title": t["title"], "layout": self.node(t["content"])}
+                    for t in node["tabs"]]
+            pid = self._id("Tab", "tabs")
+            self.config_by_id[pid] = {"activeTabIdx": node.get("selectedTabIndex", 0),
+                                      "tabs": tabs}
+            return pid
+        raise ValueError(f"layout node type {kind!r} has no app equivalent")
+
+    def _split(self, direction: str,
+               items: list[tuple[float, dict[str, Any]]]) -> str | dict[str, Any]:
+        # n items -> a right-leaning binary tree: the first item takes p_1 / Σp of the split.
+        first = self.node(items[0][1])
+        if len(items) == 1:
+            return first
+        total = sum(w for w, _ in items)
+        return {"direction": direction, "first": first,
+                "second": self._split(direction, items[1:]),
+                "splitPercentage": round(100.0 * items[0][0] / total, 6)}
+
+
+def app_layout(lay: fl.Layout) -> dict[str, Any]:
+    """The SDK layout ``lay`` as the Foxglove app's layout file (see the module docstring)."""
+    tree = json.loads(lay.to_json())
+    conv = _AppLayout()
+    root = conv.node(tree["content"])
+    return {"configById": conv.config_by_id,
+            "globalVariables": tree.get("variables") or {},
+            "userNodes": tree.get("userScripts") or {},
+            "linkedGlobalVariables": [],
+            "playbackConfig": {"speed": 1.0},
+            "layout": root}
+
+
 def layout_json(prefixes: list[str] | tuple[str, ...] = DEFAULT_PREFIXES) -> str:
-    """The layout as the file holds it: indented JSON, a final newline."""
-    return json.dumps(json.loads(layout(prefixes).to_json()), indent=2,
-                      ensure_ascii=False) + "\n"
+    """The layout as the file holds it: the app's format, indented JSON, a final newline."""
+    return json.dumps(app_layout(layout(prefixes)), indent=2, ensure_ascii=False) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:

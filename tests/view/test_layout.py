@@ -1,6 +1,6 @@
-"""The committed Foxglove layout: regenerated from ``sinsd.view.layout`` it is unchanged, and
-every message path its panels read names a topic the bridge advertises and a field of that
-topic's schema."""
+"""The committed Foxglove layout: regenerated from ``sinsd.view.layout`` it is unchanged, it
+is in the app's import format (``configById`` + mosaic tree), and every message path its
+panels read names a topic the bridge advertises and a field of that topic's schema."""
 
 from __future__ import annotations
 
@@ -26,6 +26,41 @@ def _strings(obj) -> list[str]:
 def test_committed_layout_is_the_generated_one() -> None:
     assert LAYOUT_FILE.read_text(encoding="utf-8") == layout_json()
     assert main(["--check", str(LAYOUT_FILE)]) == 0
+
+
+PANEL_ID = re.compile(r"^(map|3D|Plot|Indicator|StateTransitions|RawMessages|Tab)![a-z0-9-]+$")
+
+
+def _leaves(node, out: list[str]) -> list[str]:
+    """The panel ids of a mosaic tree (a panel id or {direction, first, second, ...})."""
+    if isinstance(node, str):
+        out.append(node)
+    else:
+        assert node["direction"] in ("row", "column") and 0 < node["splitPercentage"] < 100
+        _leaves(node["first"], out)
+        _leaves(node["second"], out)
+    return out
+
+
+def test_layout_is_in_the_apps_import_format() -> None:
+    lay = json.loads(LAYOUT_FILE.read_text())
+    assert set(lay) >= {"configById", "globalVariables", "userNodes", "playbackConfig", "layout"}
+    configs = lay["configById"]
+    assert all(PANEL_ID.match(pid) for pid in configs), list(configs)
+    root = _leaves(lay["layout"], [])
+    assert root == ["Tab!tabs"]
+    tabs = configs["Tab!tabs"]["tabs"]
+    assert [t["title"] for t in tabs] == ["Navigation", "IMU errors", "Aiding",
+                                          "Timing & health"]
+    placed = root + [pid for t in tabs for pid in _leaves(t["layout"], [])]
+    assert sorted(placed) == sorted(configs)  # every panel placed once, none missing
+    kinds = {pid.split("!")[0] for pid in placed}
+    assert kinds == {"map", "3D", "Plot", "Indicator", "StateTransitions", "RawMessages", "Tab"}
+    plots = [c for pid, c in configs.items() if pid.startswith("Plot!")]
+    assert all(s["enabled"] and s["timestampMethod"] == "receiveTime"
+               for c in plots for s in c["paths"])
+    assert configs["3D!3-d"]["followTf"] == f"{PREFIX}/body"
+    assert configs["map!map"]["followTopic"] == f"/{PREFIX}/fix"
 
 
 def test_every_path_of_the_layout_is_a_topic_and_field_the_bridge_serves() -> None:
