@@ -26,6 +26,7 @@ from sinsd.cli.echo import DEFAULT_CONNECT, add_session_arguments, session_field
 
 _PREFIX = re.compile(r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$")
 log = logging.getLogger(__name__)
+QUIET_WARN_S = 5.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -98,15 +99,31 @@ def _run(args: argparse.Namespace, stop: threading.Event) -> int:
         if url:
             print(f"sinsd view: open in Foxglove: {url}", flush=True)
         try:
-            stop.wait(args.duration)
+            _wait(view, stop, args.duration, endpoints=zcfg.connect or [zcfg.config_file])
         except KeyboardInterrupt:
             pass
         st = view.close()
-        log.info("sinsd view: %d samples received, %d rejected, %d Foxglove messages, "
-                 "%d vehicles", st.received, st.rejected, st.messages, st.vehicles)
+        log.info("sinsd view: %d samples received, %d rejected, %d seeded from status, "
+                 "%d Foxglove messages, %d vehicles", st.received, st.rejected, st.seeded,
+                 st.messages, st.vehicles)
         return 0
     finally:
         session.close()
+
+
+def _wait(view, stop: threading.Event, duration: float | None, *, endpoints: list[str],
+          quiet_s: float = QUIET_WARN_S) -> None:
+    """Until ``stop`` or ``duration`` s; once, after ``quiet_s`` s without a sample or a
+    live vehicle, warn that nothing is coming (a wrong endpoint, no daemon yet)."""
+    first = quiet_s if duration is None else min(quiet_s, duration)
+    if stop.wait(first) or (duration is not None and duration <= quiet_s):
+        return
+    st = view.stats()
+    if st.received == 0 and st.alive == 0:
+        log.warning("sinsd view: nothing received in %.0f s from %s: is the daemon running, "
+                    "and is the endpoint (or the config file) the right one? Still waiting.",
+                    quiet_s, ", ".join(endpoints))
+    stop.wait(None if duration is None else duration - first)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,8 +10,15 @@ are counted as ``rejected`` and dropped.
 
 The server binds ``host`` (default 127.0.0.1: a Foxglove app on the same machine; bind
 another address only on a trusted network, the protocol has no authentication). Header
-stamps and log times are the receive time (``docs/view.md``); a late viewer gets the
-newest samples only (the daemon keeps no history on its put keys).
+stamps and log times are the receive time (``docs/view.md``).
+
+The daemon keeps no history on its put keys, so the view also watches each vehicle's
+liveliness token ``<P>/alive`` (history on: the tokens already declared count): when one
+appears (at the view's start, or when a daemon starts or restarts) the view logs it and
+queries ``<P>/status``, and logs the reply's latest payloads of each kind that no live
+sample has superseded since, so the panels show the vehicle at once instead of after its
+next epoch; when a token disappears (a clean stop or a lost link) it logs a warning.
+Samples keep flowing after a restart without any action (the Zenoh session reconnects).
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from sinsd.publish.payloads import parse_payload, topic_of
+from sinsd.publish.payloads import Status, parse_payload, topic_of
 from sinsd.view.bridge import FoxgloveBridge
 
 if TYPE_CHECKING:
@@ -33,18 +40,24 @@ log = logging.getLogger(__name__)
 
 DEFAULT_KEY = "sinsd/**"
 DEFAULT_PORT = 8765
+STATUS_TIMEOUT_S = 2.0
+# The daemon's order within an epoch (docs/zenoh.md): the status reply is logged in it.
+STATUS_ORDER = ("pose", "bias", "timing", "innovations", "health")
 
 
 @dataclass(frozen=True)
 class ViewStats:
     """Counts since start: Zenoh samples ``received``, ``rejected`` (not a sinsd payload,
-    or under the wrong key), ``handled``, Foxglove ``messages`` logged, ``vehicles`` seen."""
+    or under the wrong key), ``handled``, Foxglove ``messages`` logged, ``vehicles`` seen,
+    payloads ``seeded`` from status replies, vehicles ``alive`` now (liveliness tokens)."""
 
     received: int
     rejected: int
     handled: int
     messages: int
     vehicles: int
+    seeded: int = 0
+    alive: int = 0
 
 
 class View:
@@ -52,6 +65,7 @@ class View:
 
     Args:
         session: an open ``zenoh.Session`` (not closed by :meth:`close`).
+        watch: follow the vehicles' liveliness tokens and seed from ``status`` (above).
         prefixes: vehicle key prefixes (e.g. ``sinsd/uav1``); empty: discover under
             ``sinsd/**``.
         port: the WebSocket port (0: any free one, see :attr:`port`).
@@ -63,13 +77,17 @@ class View:
     def __init__(self, session: zenoh.Session, *, prefixes: list[str] | tuple[str, ...] = (),
                  port: int = DEFAULT_PORT, host: str = "127.0.0.1",
                  mcap: str | Path | None = None, name: str = "sinsd view",
-                 clock_ns: Any = time.time_ns) -> None:
+                 clock_ns: Any = time.time_ns, watch: bool = True) -> None:
         import foxglove
 
+        self._session = session
         self._clock_ns = clock_ns
         self._lock = threading.Lock()  # the counts
         self._handling = threading.Lock()  # one payload at a time, none after close
         self._received = self._rejected = self._handled = 0
+        self._seeded = 0
+        self._alive: set[str] = set()
+        self._live_kinds: set[tuple[str, str]] = set()  # (prefix, kind) since the token
         self.context = foxglove.Context()
         self.bridge = FoxgloveBridge(self.context)
         self._writer = (foxglove.open_mcap(Path(mcap), allow_overwrite=True,
@@ -87,6 +105,10 @@ class View:
         keys = [f"{p}/*" for p in self.prefixes] or [DEFAULT_KEY]
         self._closed = False
         self._subscribers = [session.declare_subscriber(k, self._on_sample) for k in keys]
+        if watch:
+            alive = [f"{p}/alive" for p in self.prefixes] or [f"{DEFAULT_KEY}/alive"]
+            self._subscribers += [session.liveliness().declare_subscriber(
+                k, self._on_alive, history=True) for k in alive]
 
     @property
     def port(self) -> int:
@@ -108,6 +130,7 @@ class View:
                 if self._closed:
                     return
                 self.bridge.handle(prefix, payload, stamp_ns=self._clock_ns(), raw=data)
+                self._live_kinds.add((prefix, kind))
         except Exception as exc:
             with self._lock:
                 self._rejected += 1
@@ -117,11 +140,62 @@ class View:
         with self._lock:
             self._handled += 1
 
+    @property
+    def alive(self) -> list[str]:
+        """The vehicles whose liveliness token is declared now."""
+        with self._lock:
+            return sorted(self._alive)
+
+    def _on_alive(self, sample: Any) -> None:
+        # A liveliness token ``<P>/alive`` appeared (PUT) or went (DELETE); Zenoh thread.
+        import zenoh
+
+        prefix = str(sample.key_expr).removesuffix("/alive")
+        up = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            (self._alive.add if up else self._alive.discard)(prefix)
+        if not up:
+            log.warning("vehicle %s gone (its daemon stopped or the link is lost)", prefix)
+            return
+        log.info("vehicle %s up: querying %s/status", prefix, prefix)
+        with self._handling:
+            self._live_kinds = {pk for pk in self._live_kinds if pk[0] != prefix}
+        try:
+            self._session.get(f"{prefix}/status", self._on_status, timeout=STATUS_TIMEOUT_S)
+        except Exception as exc:
+            log.warning("%s/status: query failed: %s", prefix, exc)
+
+    def _on_status(self, reply: Any) -> None:
+        # One reply to a status query (Zenoh thread): its payloads not superseded live.
+        try:
+            key = str(reply.ok.key_expr)
+            status = parse_payload(reply.ok.payload.to_bytes())
+            if not isinstance(status, Status):
+                raise ValueError(f"not a status reply: {status.schema_}")
+        except Exception as exc:
+            log.warning("status reply rejected: %s", exc)
+            return
+        prefix = key.removesuffix("/status")
+        n = 0
+        with self._handling:
+            if self._closed:
+                return
+            for kind in STATUS_ORDER:
+                payload = getattr(status, kind)
+                if payload is not None and (prefix, kind) not in self._live_kinds:
+                    self.bridge.handle(prefix, payload, stamp_ns=self._clock_ns())
+                    n += 1
+        with self._lock:
+            self._seeded += n
+        log.info("vehicle %s: %d latest payloads from its status (uptime %.1f s)", prefix, n,
+                 status.uptime_s)
+
     def stats(self) -> ViewStats:
         with self._lock:
             return ViewStats(received=self._received, rejected=self._rejected,
                              handled=self._handled, messages=self.bridge.stats.messages,
-                             vehicles=self.bridge.stats.vehicles)
+                             vehicles=self.bridge.stats.vehicles, seeded=self._seeded,
+                             alive=len(self._alive))
 
     def close(self) -> ViewStats:
         """Undeclare the subscriptions, stop the server, finish the MCAP file. Idempotent."""

@@ -199,3 +199,28 @@ def test_location_fix_covariance_is_east_north_up() -> None:
     assert (ts["seconds"], ts["nanos"]) == ([1], [500_000_000])
     red = dec.doubles("foxglove.Color", m["color"][0], "r", "g")
     assert red[0] > red[1]  # an invalid pose is drawn red
+
+
+def test_a_view_started_between_epochs_shows_the_latest_from_status_and_sees_the_stop() -> None:
+    """The pose put before the view started reaches Foxglove through the status query made
+    when the vehicle's liveliness token is seen; the token's withdrawal is seen too."""
+    from sinsd.view.live import View
+
+    port = free_port()
+    c_session = open_session(ZenohConfig(listen=[f"tcp/127.0.0.1:{port}"]))
+    pub = Publisher(c_session, prefix="sinsd/uavC")
+    v_session = open_session(ZenohConfig(listen=[], connect=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        pub.publish(samples.pose(7))
+        assert wait_for(lambda: pub.stats().sent == 1)
+        with View(v_session, prefixes=["sinsd/uavC"], port=0) as view:
+            assert wait_for(lambda: view.stats().seeded == 1, timeout_s=10)
+            st = view.stats()
+            assert (st.alive, st.handled, st.messages) == (1, 0, 5)  # nav, fix, pose, 2 tf
+            assert view.alive == ["sinsd/uavC"]
+            pub.close()
+            assert wait_for(lambda: view.stats().alive == 0, timeout_s=10)
+    finally:
+        pub.close()
+        v_session.close()
+        c_session.close()

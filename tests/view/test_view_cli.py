@@ -63,3 +63,17 @@ def test_bad_arguments_exit_2(tmp_path, capsys) -> None:
         port = s.getsockname()[1]
         assert subcommand_main("view", [*ep, "--port", str(port), "--duration", "0.1"]) == 2
     assert f"127.0.0.1:{port}" in capsys.readouterr().err
+
+
+def test_a_view_that_hears_nothing_says_so_once(caplog) -> None:
+    from types import SimpleNamespace
+
+    from sinsd.cli.view import _wait
+
+    quiet = SimpleNamespace(stats=lambda: SimpleNamespace(received=0, alive=0))
+    heard = SimpleNamespace(stats=lambda: SimpleNamespace(received=3, alive=1))
+    with caplog.at_level("WARNING", logger="sinsd.cli.view"):
+        _wait(quiet, threading.Event(), 0.1, endpoints=["tcp/127.0.0.1:1"], quiet_s=0.02)
+        _wait(heard, threading.Event(), 0.1, endpoints=["tcp/127.0.0.1:2"], quiet_s=0.02)
+    warned = [r.getMessage() for r in caplog.records if "nothing received" in r.getMessage()]
+    assert len(warned) == 1 and "tcp/127.0.0.1:1" in warned[0]
