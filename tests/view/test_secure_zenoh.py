@@ -112,6 +112,16 @@ def test_ground_station_receives_poses_over_tls_with_sinsd_echo(link, capsys) ->
         assert parse_payload(json.dumps(rec["payload"])).schema_ == "sinsd.pose/1"
 
 
+def test_sinsd_view_over_tls_sees_the_vehicle_its_status_and_its_poses(ground) -> None:
+    """The view's liveliness watch and status query pass the vehicle's access control."""
+    from sinsd.view.live import View
+
+    with View(ground, prefixes=[PREFIX], port=0) as view:
+        assert wait_for(lambda: view.stats().handled >= 2 and view.stats().seeded >= 1)
+        st = view.stats()
+    assert (st.alive, st.rejected) == (1, 0)
+
+
 def test_ground_station_may_query_the_status(ground) -> None:
     replies = _status(ground, 5.0)
     assert len(replies) == 1
