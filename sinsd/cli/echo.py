@@ -7,7 +7,8 @@ The Zenoh subscriber a user starts first. By default a peer on loopback connecti
 shows one block per sample; ``--json`` prints one JSON object per line:
 ``{"key": ..., "payload": ...}``.
 
-Exit status: 0 on ``--count`` reached, on ``--timeout`` without ``--count``, or on Ctrl-C;
+Exit status: 0 on ``--count`` reached, on ``--timeout`` without ``--count``, on Ctrl-C,
+or when the reader of its output goes away (``sinsd echo | head``);
 1 if ``--timeout`` expires before ``--count`` samples; 2 on a bad argument or Zenoh setup.
 """
 
@@ -83,6 +84,11 @@ def run(args: argparse.Namespace) -> int:
         return _print_loop(samples, count=args.count, timeout_s=args.timeout,
                            as_json=args.json, out=sys.stdout)
     except KeyboardInterrupt:
+        return 0
+    except BrokenPipeError:  # the reader went away (``sinsd echo | head``): stop quietly
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     finally:
         session.close()
