@@ -42,6 +42,9 @@ class McapPublisher:
             raise OSError(f"cannot write the MCAP file {str(self.path)!r}: {exc}") from None
         self._bridge = FoxgloveBridge(self._context)
         self._bridge.vehicle(prefix)
+        log.info("MCAP %s: topics under /%s (the committed layout reads sinsd/uav1; for "
+                 "this prefix: python -m sinsd.view.layout --prefix %s FILE)", self.path,
+                 prefix.strip("/"), prefix.strip("/"))
         self._published = self._sent = self._errors = 0
         self._closed = False
 
