@@ -51,6 +51,7 @@ async def _foxglove_client(port: int, want: dict[str, int], *, publish=None,
     import websockets
 
     channels: dict[int, dict] = {}
+    info: dict = {}
     got: dict[str, list[bytes]] = {t: [] for t in want}
     sub_topic: dict[int, str] = {}
     async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS) as ws:
@@ -68,6 +69,8 @@ async def _foxglove_client(port: int, want: dict[str, int], *, publish=None,
                 continue
             if isinstance(msg, str):
                 m = json.loads(msg)
+                if m["op"] == "serverInfo":
+                    info.update(m)
                 if m["op"] == "advertise":
                     subs = []
                     for c in m["channels"]:
@@ -81,7 +84,7 @@ async def _foxglove_client(port: int, want: dict[str, int], *, publish=None,
             elif msg[0] == 0x01:  # message data: opcode, u32 subscription, u64 log time
                 sid, _log_time = struct.unpack_from("<IQ", msg, 1)
                 got[sub_topic[sid]].append(bytes(msg[13:]))
-    return subprotocol, {c["topic"]: c for c in channels.values()}, got
+    return subprotocol, info, {c["topic"]: c for c in channels.values()}, got
 
 
 def test_foxglove_client_receives_the_daemons_location_and_pose(rig) -> None:
@@ -92,8 +95,11 @@ def test_foxglove_client_receives_the_daemons_location_and_pose(rig) -> None:
         rig["b"].publish(samples.pose(next(b_epoch)))
 
     want = {f"/{A}/fix": 2, f"/{A}/pose": 2, f"/{A}/tf": 2, f"/{A}/nav": 1, f"/{B}/fix": 1}
-    subprotocol, adv, got = asyncio.run(_foxglove_client(view.port, want, publish=publish_b))
+    subprotocol, info, adv, got = asyncio.run(
+        _foxglove_client(view.port, want, publish=publish_b))
     assert subprotocol in SUBPROTOCOLS
+    # read-only: no client publishing, parameters or services offered to whoever connects
+    assert info["name"] == "sinsd view" and info.get("capabilities", []) == []
     assert {t: len(v) >= want[t] for t, v in got.items()} == {t: True for t in want}
     assert adv[f"/{A}/fix"]["schemaName"] == "foxglove.LocationFix"
     assert adv[f"/{A}/pose"]["schemaName"] == "foxglove.PoseInFrame"
