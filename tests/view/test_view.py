@@ -149,10 +149,28 @@ def test_foxglove_client_receives_the_daemons_location_and_pose(rig) -> None:
 def test_a_sample_that_is_not_a_sinsd_payload_is_counted_and_dropped(rig) -> None:
     view = rig["view"]
     before = view.stats()
-    rig["b_session"].put(f"{B}/pose", b'{"schema": "sinsd.pose/1", "t": "soon"}')
+    nan = samples.pose(1).model_dump_json().replace('"t":1.0', '"t":NaN')
+    assert "NaN" in nan
+    bad = [b'{"schema": "sinsd.pose/1", "t": "soon"}', b"\xff\xfe\x00", b"[]", b"null",
+           b'{"schema": "sinsd.pose/1"}', b'{"schema": "sinsd.pose/2"}', nan.encode()]
+    for data in bad:
+        rig["b_session"].put(f"{B}/pose", data)
     rig["b_session"].put(f"{B}/bias", samples.pose(1).model_dump_json())  # wrong key
-    assert wait_for(lambda: view.stats().rejected >= before.rejected + 2)
-    assert view.stats().handled >= before.handled
+    assert wait_for(lambda: view.stats().rejected >= before.rejected + len(bad) + 1)
+    # the view goes on: a good pose of B after the bad ones is handled
+    seen: list[tuple[str, int]] = []
+    handle = view.bridge.handle
+
+    def spy(prefix, payload, **kw):
+        seen.append((prefix, payload.epoch))
+        return handle(prefix, payload, **kw)
+
+    view.bridge.handle = spy
+    try:
+        rig["b_session"].put(f"{B}/pose", samples.pose(4242).model_dump_json())
+        assert wait_for(lambda: (B, 4242) in seen)
+    finally:
+        view.bridge.handle = handle
 
 
 def test_view_mcap_holds_both_vehicles_with_their_schemas(rig) -> None:
