@@ -62,6 +62,12 @@ def test_mcap_holds_every_epoch_in_order_with_the_schemas(replayed) -> None:
     for name, schema in PROTOBUF.items():
         assert {(s, e, me) for s, e, me, *_ in by_topic[f"{root}/{name}"]} == \
             {(schema, "protobuf", "protobuf")}
+    # the well-known schemas are the SDK's own definitions, byte for byte
+    from foxglove import messages as fm
+
+    stored = {sc.name: sc.data for sc in summary.schemas.values()}
+    for schema in PROTOBUF.values():
+        assert stored[schema] == getattr(fm, schema.split(".")[1]).get_schema().data, schema
     for name, schema in JSON.items():
         assert {(s, e, me) for s, e, me, *_ in by_topic[f"{root}/{name}"]} == \
             {(schema, "jsonschema", "json")}
@@ -74,6 +80,10 @@ def test_mcap_holds_every_epoch_in_order_with_the_schemas(replayed) -> None:
     for name in ("fix", "pose", "bias", "timing"):
         assert len(by_topic[f"{root}/{name}"]) == n, name
     assert len(by_topic[f"{root}/tf"]) == 2 * n
+    # every epoch, those before the first estimate included, has its health, in order
+    health = [json.loads(d)["epoch"] for *_, d in by_topic[f"{root}/health"]]
+    assert health == list(range(len(health))) and health[-1] == epochs[-1]["epoch"]
+    assert [json.loads(d)["epoch"] for *_, d in by_topic[f"{root}/state"]] == health
     assert [json.loads(d)["epoch"] for *_, d in by_topic[f"{root}/bias"]] == \
         [e["epoch"] for e in epochs]
     assert summary.statistics.message_count == len(msgs)
