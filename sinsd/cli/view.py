@@ -120,9 +120,10 @@ def _wait(view, stop: threading.Event, duration: float | None, *, endpoints: lis
         return
     st = view.stats()
     if st.received == 0 and st.alive == 0:
-        log.warning("sinsd view: nothing received in %.0f s from %s: is the daemon running, "
-                    "and is the endpoint (or the config file) the right one? Still waiting.",
-                    quiet_s, ", ".join(endpoints))
+        keys = ", ".join(f"{p}/*" for p in view.prefixes) or "sinsd/**"
+        log.warning("sinsd view: nothing received on %s in %.0f s from %s: is the daemon "
+                    "running, and are the endpoint (or the config file) and the prefix the "
+                    "right ones? Still waiting.", keys, quiet_s, ", ".join(endpoints))
     stop.wait(None if duration is None else duration - first)
 
 

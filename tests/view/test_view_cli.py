@@ -70,10 +70,11 @@ def test_a_view_that_hears_nothing_says_so_once(caplog) -> None:
 
     from sinsd.cli.view import _wait
 
-    quiet = SimpleNamespace(stats=lambda: SimpleNamespace(received=0, alive=0))
-    heard = SimpleNamespace(stats=lambda: SimpleNamespace(received=3, alive=1))
+    quiet = SimpleNamespace(stats=lambda: SimpleNamespace(received=0, alive=0),
+                            prefixes=["sinsd/uav9"])
+    heard = SimpleNamespace(stats=lambda: SimpleNamespace(received=3, alive=1), prefixes=[])
     with caplog.at_level("WARNING", logger="sinsd.cli.view"):
         _wait(quiet, threading.Event(), 0.1, endpoints=["tcp/127.0.0.1:1"], quiet_s=0.02)
         _wait(heard, threading.Event(), 0.1, endpoints=["tcp/127.0.0.1:2"], quiet_s=0.02)
     warned = [r.getMessage() for r in caplog.records if "nothing received" in r.getMessage()]
-    assert len(warned) == 1 and "tcp/127.0.0.1:1" in warned[0]
+    assert len(warned) == 1 and "tcp/127.0.0.1:1" in warned[0] and "sinsd/uav9/*" in warned[0]
