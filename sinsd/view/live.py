@@ -41,6 +41,7 @@ log = logging.getLogger(__name__)
 DEFAULT_KEY = "sinsd/**"
 DEFAULT_PORT = 8765
 STATUS_TIMEOUT_S = 2.0
+MCAP_FLUSH_S = 5.0
 # The daemon's order within an epoch (docs/zenoh.md): the status reply is logged in it.
 STATUS_ORDER = ("pose", "bias", "timing", "innovations", "health")
 
@@ -66,6 +67,9 @@ class View:
     Args:
         session: an open ``zenoh.Session`` (not closed by :meth:`close`).
         watch: follow the vehicles' liveliness tokens and seed from ``status`` (above).
+        flush_s: with ``mcap``, finish the current chunk and flush the file this often (s),
+            so a view that is killed or loses power loses at most that much of the
+            recording (the file then lacks its index; ``docs/view.md``).
         prefixes: vehicle key prefixes (e.g. ``sinsd/uav1``); empty: discover under
             ``sinsd/**``.
         port: the WebSocket port (0: any free one, see :attr:`port`).
@@ -77,7 +81,8 @@ class View:
     def __init__(self, session: zenoh.Session, *, prefixes: list[str] | tuple[str, ...] = (),
                  port: int = DEFAULT_PORT, host: str = "127.0.0.1",
                  mcap: str | Path | None = None, name: str = "sinsd view",
-                 clock_ns: Any = time.time_ns, watch: bool = True) -> None:
+                 clock_ns: Any = time.time_ns, watch: bool = True,
+                 flush_s: float = MCAP_FLUSH_S) -> None:
         import foxglove
 
         self._session = session
@@ -104,6 +109,12 @@ class View:
             self.bridge.vehicle(p)  # advertised at once, before the first sample
         keys = [f"{p}/*" for p in self.prefixes] or [DEFAULT_KEY]
         self._closed = False
+        self._stop_flush = threading.Event()
+        self._flusher: threading.Thread | None = None
+        if self._writer is not None and flush_s > 0:
+            self._flusher = threading.Thread(target=self._flush_loop, args=(flush_s,),
+                                             name="sinsd-view-mcap-flush", daemon=True)
+            self._flusher.start()
         self._subscribers = [session.declare_subscriber(k, self._on_sample) for k in keys]
         if watch:
             alive = [f"{p}/alive" for p in self.prefixes] or [f"{DEFAULT_KEY}/alive"]
@@ -139,6 +150,16 @@ class View:
             return
         with self._lock:
             self._handled += 1
+
+    def _flush_loop(self, period_s: float) -> None:
+        while not self._stop_flush.wait(period_s):
+            with self._handling:  # between two payloads, never inside one
+                if self._closed or self._writer is None:
+                    return
+                try:
+                    self._writer.flush()
+                except Exception:
+                    log.exception("MCAP flush failed")
 
     @property
     def alive(self) -> list[str]:
@@ -208,6 +229,9 @@ class View:
                 except Exception:
                     log.exception("undeclare failed")
             self.server.stop()
+            self._stop_flush.set()
+            if self._flusher is not None:
+                self._flusher.join(2.0)
             if self._writer is not None:
                 self._writer.close()
         return self.stats()

@@ -225,9 +225,32 @@ def test_location_fix_covariance_is_east_north_up() -> None:
     assert red[0] > red[1]  # an invalid pose is drawn red
 
 
-def test_a_view_started_between_epochs_shows_the_latest_from_status_and_sees_the_stop() -> None:
+def _topics_on_disk(path: Path) -> list[str]:
+    """The topics of the messages an MCAP file holds so far (no summary needed: a file
+    still being written, or left by a killed view)."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    topics: dict[int, str] = {}
+    out: list[str] = []
+    try:
+        with path.open("rb") as f:
+            for rec in StreamReader(f).records:  # chunks are opened into their records
+                if isinstance(rec, Channel):
+                    topics[rec.id] = rec.topic
+                elif isinstance(rec, Message):
+                    out.append(topics[rec.channel_id])
+    except (McapError, EOFError, struct.error):
+        pass  # the unfinished tail
+    return out
+
+
+def test_a_view_started_between_epochs_shows_the_latest_from_status_and_sees_the_stop(
+        tmp_path) -> None:
     """The pose put before the view started reaches Foxglove through the status query made
-    when the vehicle's liveliness token is seen; the token's withdrawal is seen too."""
+    when the vehicle's liveliness token is seen; the token's withdrawal is seen too. The
+    recording is on disk before the view closes (the periodic flush)."""
     from sinsd.view.live import View
 
     port = free_port()
@@ -237,11 +260,14 @@ def test_a_view_started_between_epochs_shows_the_latest_from_status_and_sees_the
     try:
         pub.publish(samples.pose(7))
         assert wait_for(lambda: pub.stats().sent == 1)
-        with View(v_session, prefixes=["sinsd/uavC"], port=0) as view:
+        mcap = tmp_path / "c.mcap"
+        with View(v_session, prefixes=["sinsd/uavC"], port=0, mcap=mcap,
+                  flush_s=0.05) as view:
             assert wait_for(lambda: view.stats().seeded == 1, timeout_s=10)
             st = view.stats()
             assert (st.alive, st.handled, st.messages) == (1, 0, 5)  # nav, fix, pose, 2 tf
             assert view.alive == ["sinsd/uavC"]
+            assert wait_for(lambda: "/sinsd/uavC/fix" in _topics_on_disk(mcap))
             pub.close()
             assert wait_for(lambda: view.stats().alive == 0, timeout_s=10)
     finally:
