@@ -16,9 +16,10 @@ The daemon keeps no history on its put keys, so the view also watches each vehic
 liveliness token ``<P>/alive`` (history on: the tokens already declared count): when one
 appears (at the view's start, or when a daemon starts or restarts) the view logs it and
 queries ``<P>/status``, and logs the reply's latest payloads of each kind that no live
-sample has superseded since, so the panels show the vehicle at once instead of after its
-next epoch; when a token disappears (a clean stop or a lost link) it logs a warning.
-Samples keep flowing after a restart without any action (the Zenoh session reconnects).
+sample has superseded since (and does not log again the same payload arriving live just
+after), so the panels show the vehicle at once instead of after its next epoch; when a
+token disappears (a clean stop or a lost link) it logs a warning. Samples keep flowing
+after a restart without any action (the Zenoh session reconnects).
 """
 
 from __future__ import annotations
@@ -93,6 +94,9 @@ class View:
         self._seeded = 0
         self._alive: set[str] = set()
         self._live_kinds: set[tuple[str, str]] = set()  # (prefix, kind) since the token
+        # (prefix, kind) -> (epoch, t) of a payload logged from a status reply: the same
+        # payload arriving live just after is not logged twice
+        self._from_status: dict[tuple[str, str], tuple[int, float]] = {}
         self.context = foxglove.Context()
         self.bridge = FoxgloveBridge(self.context)
         self._writer = (foxglove.open_mcap(Path(mcap), allow_overwrite=True,
@@ -140,7 +144,9 @@ class View:
             with self._handling:
                 if self._closed:
                     return
-                self.bridge.handle(prefix, payload, stamp_ns=self._clock_ns(), raw=data)
+                seeded = self._from_status.pop((prefix, kind), None)
+                if seeded != (payload.epoch, payload.t):
+                    self.bridge.handle(prefix, payload, stamp_ns=self._clock_ns(), raw=data)
                 self._live_kinds.add((prefix, kind))
         except Exception as exc:
             with self._lock:
@@ -181,6 +187,8 @@ class View:
         log.info("vehicle %s up: querying %s/status", prefix, prefix)
         with self._handling:
             self._live_kinds = {pk for pk in self._live_kinds if pk[0] != prefix}
+            self._from_status = {pk: v for pk, v in self._from_status.items()
+                                 if pk[0] != prefix}
         try:
             self._session.get(f"{prefix}/status", self._on_status, timeout=STATUS_TIMEOUT_S)
         except Exception as exc:
@@ -205,6 +213,7 @@ class View:
                 payload = getattr(status, kind)
                 if payload is not None and (prefix, kind) not in self._live_kinds:
                     self.bridge.handle(prefix, payload, stamp_ns=self._clock_ns())
+                    self._from_status[(prefix, kind)] = (payload.epoch, payload.t)
                     n += 1
         with self._lock:
             self._seeded += n

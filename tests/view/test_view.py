@@ -268,6 +268,11 @@ def test_a_view_started_between_epochs_shows_the_latest_from_status_and_sees_the
             assert (st.alive, st.handled, st.messages) == (1, 0, 5)  # nav, fix, pose, 2 tf
             assert view.alive == ["sinsd/uavC"]
             assert wait_for(lambda: "/sinsd/uavC/fix" in _topics_on_disk(mcap))
+            # the seeded pose arriving live is not logged twice; the next one is logged
+            pub.publish(samples.pose(7))
+            pub.publish(samples.pose(8))
+            assert wait_for(lambda: view.stats().handled == 2)
+            assert view.stats().messages == 10
             pub.close()
             assert wait_for(lambda: view.stats().alive == 0, timeout_s=10)
     finally:
