@@ -7,6 +7,9 @@ default: every vehicle under ``sinsd/**``) and serves them on a Foxglove WebSock
 ``config/foxglove/sinsd-layout.json``). ``--mcap FILE`` also records everything received.
 The Zenoh session is the same as ``sinsd echo``'s: a peer on loopback connecting to
 ``tcp/127.0.0.1:7447`` by default, or ``--zenoh-config FILE`` (TLS, user/password).
+It queries each vehicle's ``status`` when its liveliness token appears (so a view started
+between epochs, or a daemon restarted, shows the vehicle at once), warns when a token goes
+and when nothing arrives at all in 5 s, and flushes the MCAP file every 5 s.
 Topics, frames and the layout: ``docs/view.md``.
 
 Exit status: 0 on Ctrl-C, SIGTERM or ``--duration``; 2 on a bad argument, Zenoh setup or a

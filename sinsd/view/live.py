@@ -67,16 +67,16 @@ class View:
 
     Args:
         session: an open ``zenoh.Session`` (not closed by :meth:`close`).
-        watch: follow the vehicles' liveliness tokens and seed from ``status`` (above).
-        flush_s: with ``mcap``, finish the current chunk and flush the file this often (s),
-            so a view that is killed or loses power loses at most that much of the
-            recording (the file then lacks its index; ``docs/view.md``).
         prefixes: vehicle key prefixes (e.g. ``sinsd/uav1``); empty: discover under
             ``sinsd/**``.
         port: the WebSocket port (0: any free one, see :attr:`port`).
         host: the address the server binds.
         mcap: also write every message to this MCAP file (replaced if it exists).
         clock_ns: wall-clock nanoseconds, the receive time.
+        watch: follow the vehicles' liveliness tokens and seed from ``status`` (above).
+        flush_s: with ``mcap``, finish the current chunk and flush the file this often (s),
+            so a view that is killed or loses power loses at most that much of the
+            recording (the file then lacks its index; ``docs/view.md``).
     """
 
     def __init__(self, session: zenoh.Session, *, prefixes: list[str] | tuple[str, ...] = (),
