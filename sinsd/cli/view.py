@@ -7,6 +7,9 @@ default: every vehicle under ``sinsd/**``) and serves them on a Foxglove WebSock
 ``config/foxglove/sinsd-layout.json``). ``--mcap FILE`` also records everything received.
 The Zenoh session is the same as ``sinsd echo``'s: a peer on loopback connecting to
 ``tcp/127.0.0.1:7447`` by default, or ``--zenoh-config FILE`` (TLS, user/password).
+It queries each vehicle's ``status`` when its liveliness token appears (so a view started
+between epochs, or a daemon restarted, shows the vehicle at once), warns when a token goes
+and when nothing arrives at all in 5 s, and flushes the MCAP file every 5 s.
 Topics, frames and the layout: ``docs/view.md``.
 
 Exit status: 0 on Ctrl-C, SIGTERM or ``--duration``; 2 on a bad argument, Zenoh setup or a
@@ -26,6 +29,7 @@ from sinsd.cli.echo import DEFAULT_CONNECT, add_session_arguments, session_field
 
 _PREFIX = re.compile(r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$")
 log = logging.getLogger(__name__)
+QUIET_WARN_S = 5.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -98,15 +102,32 @@ def _run(args: argparse.Namespace, stop: threading.Event) -> int:
         if url:
             print(f"sinsd view: open in Foxglove: {url}", flush=True)
         try:
-            stop.wait(args.duration)
+            _wait(view, stop, args.duration, endpoints=zcfg.connect or [zcfg.config_file])
         except KeyboardInterrupt:
             pass
         st = view.close()
-        log.info("sinsd view: %d samples received, %d rejected, %d Foxglove messages, "
-                 "%d vehicles", st.received, st.rejected, st.messages, st.vehicles)
+        log.info("sinsd view: %d samples received, %d rejected, %d seeded from status, "
+                 "%d Foxglove messages, %d vehicles", st.received, st.rejected, st.seeded,
+                 st.messages, st.vehicles)
         return 0
     finally:
         session.close()
+
+
+def _wait(view, stop: threading.Event, duration: float | None, *, endpoints: list[str],
+          quiet_s: float = QUIET_WARN_S) -> None:
+    """Until ``stop`` or ``duration`` s; once, after ``quiet_s`` s without a sample or a
+    live vehicle, warn that nothing is coming (a wrong endpoint, no daemon yet)."""
+    first = quiet_s if duration is None else min(quiet_s, duration)
+    if stop.wait(first) or (duration is not None and duration <= quiet_s):
+        return
+    st = view.stats()
+    if st.received == 0 and st.alive == 0:
+        keys = ", ".join(f"{p}/*" for p in view.prefixes) or "sinsd/**"
+        log.warning("sinsd view: nothing received on %s in %.0f s from %s: is the daemon "
+                    "running, and are the endpoint (or the config file) and the prefix the "
+                    "right ones? Still waiting.", keys, quiet_s, ", ".join(endpoints))
+    stop.wait(None if duration is None else duration - first)
 
 
 def main(argv: list[str] | None = None) -> int:

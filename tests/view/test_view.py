@@ -51,6 +51,7 @@ async def _foxglove_client(port: int, want: dict[str, int], *, publish=None,
     import websockets
 
     channels: dict[int, dict] = {}
+    info: dict = {}
     got: dict[str, list[bytes]] = {t: [] for t in want}
     sub_topic: dict[int, str] = {}
     async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS) as ws:
@@ -68,6 +69,8 @@ async def _foxglove_client(port: int, want: dict[str, int], *, publish=None,
                 continue
             if isinstance(msg, str):
                 m = json.loads(msg)
+                if m["op"] == "serverInfo":
+                    info.update(m)
                 if m["op"] == "advertise":
                     subs = []
                     for c in m["channels"]:
@@ -81,7 +84,7 @@ async def _foxglove_client(port: int, want: dict[str, int], *, publish=None,
             elif msg[0] == 0x01:  # message data: opcode, u32 subscription, u64 log time
                 sid, _log_time = struct.unpack_from("<IQ", msg, 1)
                 got[sub_topic[sid]].append(bytes(msg[13:]))
-    return subprotocol, {c["topic"]: c for c in channels.values()}, got
+    return subprotocol, info, {c["topic"]: c for c in channels.values()}, got
 
 
 def test_foxglove_client_receives_the_daemons_location_and_pose(rig) -> None:
@@ -92,8 +95,11 @@ def test_foxglove_client_receives_the_daemons_location_and_pose(rig) -> None:
         rig["b"].publish(samples.pose(next(b_epoch)))
 
     want = {f"/{A}/fix": 2, f"/{A}/pose": 2, f"/{A}/tf": 2, f"/{A}/nav": 1, f"/{B}/fix": 1}
-    subprotocol, adv, got = asyncio.run(_foxglove_client(view.port, want, publish=publish_b))
+    subprotocol, info, adv, got = asyncio.run(
+        _foxglove_client(view.port, want, publish=publish_b))
     assert subprotocol in SUBPROTOCOLS
+    # read-only: no client publishing, parameters or services offered to whoever connects
+    assert info["name"] == "sinsd view" and info.get("capabilities", []) == []
     assert {t: len(v) >= want[t] for t, v in got.items()} == {t: True for t in want}
     assert adv[f"/{A}/fix"]["schemaName"] == "foxglove.LocationFix"
     assert adv[f"/{A}/pose"]["schemaName"] == "foxglove.PoseInFrame"
@@ -143,10 +149,28 @@ def test_foxglove_client_receives_the_daemons_location_and_pose(rig) -> None:
 def test_a_sample_that_is_not_a_sinsd_payload_is_counted_and_dropped(rig) -> None:
     view = rig["view"]
     before = view.stats()
-    rig["b_session"].put(f"{B}/pose", b'{"schema": "sinsd.pose/1", "t": "soon"}')
+    nan = samples.pose(1).model_dump_json().replace('"t":1.0', '"t":NaN')
+    assert "NaN" in nan
+    bad = [b'{"schema": "sinsd.pose/1", "t": "soon"}', b"\xff\xfe\x00", b"[]", b"null",
+           b'{"schema": "sinsd.pose/1"}', b'{"schema": "sinsd.pose/2"}', nan.encode()]
+    for data in bad:
+        rig["b_session"].put(f"{B}/pose", data)
     rig["b_session"].put(f"{B}/bias", samples.pose(1).model_dump_json())  # wrong key
-    assert wait_for(lambda: view.stats().rejected >= before.rejected + 2)
-    assert view.stats().handled >= before.handled
+    assert wait_for(lambda: view.stats().rejected >= before.rejected + len(bad) + 1)
+    # the view goes on: a good pose of B after the bad ones is handled
+    seen: list[tuple[str, int]] = []
+    handle = view.bridge.handle
+
+    def spy(prefix, payload, **kw):
+        seen.append((prefix, payload.epoch))
+        return handle(prefix, payload, **kw)
+
+    view.bridge.handle = spy
+    try:
+        rig["b_session"].put(f"{B}/pose", samples.pose(4242).model_dump_json())
+        assert wait_for(lambda: (B, 4242) in seen)
+    finally:
+        view.bridge.handle = handle
 
 
 def test_view_mcap_holds_both_vehicles_with_their_schemas(rig) -> None:
@@ -199,3 +223,59 @@ def test_location_fix_covariance_is_east_north_up() -> None:
     assert (ts["seconds"], ts["nanos"]) == ([1], [500_000_000])
     red = dec.doubles("foxglove.Color", m["color"][0], "r", "g")
     assert red[0] > red[1]  # an invalid pose is drawn red
+
+
+def _topics_on_disk(path: Path) -> list[str]:
+    """The topics of the messages an MCAP file holds so far (no summary needed: a file
+    still being written, or left by a killed view)."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    topics: dict[int, str] = {}
+    out: list[str] = []
+    try:
+        with path.open("rb") as f:
+            for rec in StreamReader(f).records:  # chunks are opened into their records
+                if isinstance(rec, Channel):
+                    topics[rec.id] = rec.topic
+                elif isinstance(rec, Message):
+                    out.append(topics[rec.channel_id])
+    except (McapError, EOFError, struct.error):
+        pass  # the unfinished tail
+    return out
+
+
+def test_a_view_started_between_epochs_shows_the_latest_from_status_and_sees_the_stop(
+        tmp_path) -> None:
+    """The pose put before the view started reaches Foxglove through the status query made
+    when the vehicle's liveliness token is seen; the token's withdrawal is seen too. The
+    recording is on disk before the view closes (the periodic flush)."""
+    from sinsd.view.live import View
+
+    port = free_port()
+    c_session = open_session(ZenohConfig(listen=[f"tcp/127.0.0.1:{port}"]))
+    pub = Publisher(c_session, prefix="sinsd/uavC")
+    v_session = open_session(ZenohConfig(listen=[], connect=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        pub.publish(samples.pose(7))
+        assert wait_for(lambda: pub.stats().sent == 1)
+        mcap = tmp_path / "c.mcap"
+        with View(v_session, prefixes=["sinsd/uavC"], port=0, mcap=mcap,
+                  flush_s=0.05) as view:
+            assert wait_for(lambda: view.stats().seeded == 1, timeout_s=10)
+            st = view.stats()
+            assert (st.alive, st.handled, st.messages) == (1, 0, 5)  # nav, fix, pose, 2 tf
+            assert view.alive == ["sinsd/uavC"]
+            assert wait_for(lambda: "/sinsd/uavC/fix" in _topics_on_disk(mcap))
+            # the seeded pose arriving live is not logged twice; the next one is logged
+            pub.publish(samples.pose(7))
+            pub.publish(samples.pose(8))
+            assert wait_for(lambda: view.stats().handled == 2)
+            assert view.stats().messages == 10
+            pub.close()
+            assert wait_for(lambda: view.stats().alive == 0, timeout_s=10)
+    finally:
+        pub.close()
+        v_session.close()
+        c_session.close()
