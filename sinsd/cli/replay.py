@@ -28,13 +28,8 @@ from sinsd.cli.run import run_daemon, setup_logging
 # config's Euler angles are then a guess (a log's own attitude priors replace them).
 REPLAY_ATTITUDE_SD_DEG = (10.0, 10.0, 60.0)
 DATAFLASH_MAX_DOP = 2.5  # the HDop limit a DataFlash replay checks (as PX4's EKF2_REQ_PDOP)
-# The sensor prior of an autopilot log's IMU (ULog, DataFlash, .tlog) where the config gives
-# none: the autopilot logs its IMU already calibrated (offsets, scales, temperature), so the
-# prior means of the residual errors are zero; their SDs, noise and correlation times stay
-# the configured ones (the embedded default: the paper's Table 1), which bound what a
-# calibration leaves.
-CALIBRATED_IMU_MEANS = ("accel_scale_mean", "gyro_scale_mean", "accel_bias_mean",
-                        "gyro_bias_mean")
+# An autopilot log's IMU (ULog, DataFlash, .tlog) is logged calibrated: the prior means the
+# config does not set are zero (``CALIBRATED_IMU_MEANS``), as for a live MAVLink IMU.
 AUTOPILOT_FORMATS = ("ulog", "dataflash", "tlog")
 log = logging.getLogger(__name__)
 
@@ -157,6 +152,8 @@ def replay_config(cfg, path: str, speed: str, gnss_path: str | None = None, *,
     if fmt == "ulog" and not (explicit and "sample_kind" in sensor.model_fields_set):
         sensor = sensor.model_copy(update={"sample_kind": "mean"})
     if fmt in AUTOPILOT_FORMATS:
+        from sinsd.runtime.settings import CALIBRATED_IMU_MEANS
+
         unset = [k for k in CALIBRATED_IMU_MEANS
                  if not (explicit and k in sensor.model_fields_set)]
         sensor = sensor.model_copy(update=dict.fromkeys(unset, (0.0, 0.0, 0.0)))

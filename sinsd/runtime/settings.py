@@ -13,12 +13,25 @@ from sinsd.runtime.init import InitialConditions
 from sinsd.runtime.pipeline import Settings
 from sinsd.sensors import SensorErrors
 
+# The prior means an autopilot's IMU gets where the config gives none: an autopilot streams and
+# logs its IMU already calibrated (offsets, scales, temperature), so the residual errors'
+# prior means are zero; their SDs, noise and correlation times stay the configured ones.
+CALIBRATED_IMU_MEANS = ("accel_scale_mean", "gyro_scale_mean", "accel_bias_mean",
+                        "gyro_bias_mean")
+
 
 def sensor_errors(cfg: Config) -> SensorErrors:
-    """``[sensor]`` as the model's :class:`SensorErrors` (names match one to one)."""
+    """``[sensor]`` as the model's :class:`SensorErrors` (names match one to one). With the
+    IMU from an autopilot over MAVLink (``imu.source = "mavlink"``) the
+    ``CALIBRATED_IMU_MEANS`` the file does not set are zero, as in a replay of its log."""
     s = cfg.sensor
     names = [f for f in SensorErrors.__dataclass_fields__ if hasattr(s, f)]
-    return SensorErrors(**{n: getattr(s, n) for n in names})
+    vals = {n: getattr(s, n) for n in names}
+    if cfg.imu.source == "mavlink":
+        for k in CALIBRATED_IMU_MEANS:
+            if k not in s.model_fields_set:
+                vals[k] = (0.0, 0.0, 0.0)
+    return SensorErrors(**vals)
 
 
 def settings_from_config(cfg: Config) -> Settings:

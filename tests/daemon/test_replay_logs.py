@@ -15,12 +15,13 @@ import numpy as np
 import pytest
 
 from drivers.samples import ImuSample
-from sinsd.cli.replay import CALIBRATED_IMU_MEANS, REPLAY_ATTITUDE_SD_DEG, replay_config
+from sinsd.cli.replay import REPLAY_ATTITUDE_SD_DEG, replay_config
 from sinsd.config import ConfigError, load_config
 from sinsd.daemon.inputs import Inputs, make_sources
 from sinsd.daemon.sdnotify import Notifier
 from sinsd.daemon.wiring import Daemon
 from sinsd.publish.payloads import Health, Pose
+from sinsd.runtime.settings import CALIBRATED_IMU_MEANS
 from tests.conftest import REPO, real_log
 
 MINIMAL = REPO / "config" / "replay-minimal.toml"
@@ -252,3 +253,23 @@ def test_a_damaged_real_ulog_is_counted_and_replayed(real_logs, tmp_path):
     assert end["imu.autopilot_log.samples"] == end["samples"] > 0
     poses = [x for x in d.publisher.payloads if isinstance(x, Pose)]
     assert len(poses) >= 5 and all(math.isfinite(x.lat_deg) for x in poses)
+
+
+def test_a_live_mavlink_imu_gets_the_calibrated_prior_its_replay_gets() -> None:
+    """imu.source = "mavlink": the sensor prior means the file does not set are zero, as in
+    a replay of the same link's .tlog; a mean the file sets is kept."""
+    from sinsd.config import load_config
+    from sinsd.runtime.settings import sensor_errors
+
+    flight = load_config("config/sinsd.toml")
+    live = flight.model_copy(update={"imu": flight.imu.model_copy(update={"source": "mavlink"})})
+    rep = replay_config(flight, "x.tlog", "max")
+    for k in CALIBRATED_IMU_MEANS:
+        assert getattr(sensor_errors(live), k) == (0.0, 0.0, 0.0)
+        assert getattr(sensor_errors(rep), k) == (0.0, 0.0, 0.0)
+    can = sensor_errors(flight)  # the ADIS bridge keeps the configured means
+    assert any(getattr(can, k) != (0.0, 0.0, 0.0) for k in CALIBRATED_IMU_MEANS)
+    sensor = live.sensor.model_copy(update={"gyro_bias_mean": (1e-3, 0.0, 0.0)})
+    sensor.model_fields_set.add("gyro_bias_mean")
+    assert sensor_errors(live.model_copy(update={"sensor": sensor})).gyro_bias_mean == (
+        1e-3, 0.0, 0.0)
