@@ -8,10 +8,13 @@ machine).
 ``paper``: the 28-state model, one step = predict + update with the epoch's mean IMU reading.
 ``nav``: the navigation model on 1-s epochs of 819.2-SPS readings; it has no observation, so
 one step = predict, and the step time *includes* the epoch's pre-integration (each epoch
-arrives fresh, as in the daemon); the pre-integration alone is timed on a copy of each epoch
-and reported beside it (``preint``). With both models the two runs' steps are interleaved
-(one step of each in turn, so both see the same machine load) and the nav/paper ratio of
-each filter's medians is printed. ``--nav`` adds the nav model's own
+arrives fresh, as in the daemon): this full step is the one the nav/paper ratio compares.
+Beside it are reported the pre-integration alone, timed on a copy of each epoch
+(``preint``), and the same step repeated from the same belief once the epoch's increments
+are cached (``given``, the step's cost net of the pre-integration). With both models the
+two runs' steps are interleaved (one step of each in turn, so both see the same machine
+load) and the nav/paper ratios of each filter's medians are printed (``nav/paper`` of the
+full step, ``given/paper`` of the step given the increments). ``--nav`` adds the nav model's own
 benchmark (:func:`sinsd.bench.nav.bench_nav`).
 """
 
@@ -96,7 +99,7 @@ def time_filters(name: str, *, steps: int, particles: int | None, seed: int,
                              + ", ".join(MODELS))
     runners = {m: (_paper_steps if m == "paper" else _nav_steps)(
         name, steps=steps, particles=particles, seed=seed) for m in models}
-    times: dict[str, list[tuple[float, float | None]]] = {m: [] for m in models}
+    times: dict[str, list[tuple[float, float | None, float | None]]] = {m: [] for m in models}
     for k in range(steps + WARMUP):
         for m in models:
             t = next(runners[m])
@@ -104,11 +107,12 @@ def time_filters(name: str, *, steps: int, particles: int | None, seed: int,
                 times[m].append(t)
     out: dict[str, dict[str, float]] = {}
     for m, ts in times.items():
-        out[m] = _summary([t for t, _ in ts])
-        pre = [p for _, p in ts if p is not None]
-        if pre:
-            s = _summary(pre)
-            out[m]["preint_median_ms"], out[m]["preint_iqr_ms"] = s["median_ms"], s["iqr_ms"]
+        out[m] = _summary([t for t, _, _ in ts])
+        for key, i in (("preint", 1), ("given", 2)):
+            got = [r[i] for r in ts if r[i] is not None]
+            if got:
+                s = _summary(got)
+                out[m][f"{key}_median_ms"], out[m][f"{key}_iqr_ms"] = s["median_ms"], s["iqr_ms"]
     return out
 
 
@@ -122,8 +126,8 @@ def _make(name: str, model: object, particles: int | None) -> object:
 
 
 def _paper_steps(name: str, *, steps: int, particles: int | None, seed: int
-                 ) -> Iterator[tuple[float, float | None]]:
-    """Yields (step ms, None) for each step of ``name`` on the paper model."""
+                 ) -> Iterator[tuple[float, None, None]]:
+    """Yields (step ms, None, None) for each step of ``name`` on the paper model."""
     from sinsd.models.paper import SinsModel
     from sinsd.sim.scenario import make_run
 
@@ -136,7 +140,7 @@ def _paper_steps(name: str, *, steps: int, particles: int | None, seed: int
     for k in range(1, run.t.size):
         t0 = time.perf_counter()
         b, _ = f.step(b, 1.0, run.y[k], run.R, rng=rng)  # type: ignore[attr-defined]
-        yield (time.perf_counter() - t0) * 1e3, None
+        yield (time.perf_counter() - t0) * 1e3, None, None
 
 
 def nav_workload(seconds: int, seed: int, rate_hz: float = NAV_RATE_HZ):
@@ -158,9 +162,10 @@ def nav_workload(seconds: int, seed: int, rate_hz: float = NAV_RATE_HZ):
 
 
 def _nav_steps(name: str, *, steps: int, particles: int | None, seed: int
-               ) -> Iterator[tuple[float, float | None]]:
+               ) -> Iterator[tuple[float, float, float]]:
     """Yields (step ms including the epoch's pre-integration, pre-integration ms alone on a
-    copy of the epoch) for each step of ``name`` on the nav model."""
+    copy of the epoch, step ms given the increments: the same step again from the same
+    belief, the epoch's increments cached) for each step of ``name`` on the nav model."""
     from sinsd.models.nav import ImuEpoch
 
     model, x0, P0, epochs = nav_workload(steps + WARMUP + 1, seed)
@@ -174,9 +179,12 @@ def _nav_steps(name: str, *, steps: int, particles: int | None, seed: int
         t0 = time.perf_counter()
         model.increments(copy, x_lin)
         t1 = time.perf_counter()
-        b, _ = f.step(b, u.duration, y0, R0, u=u, rng=rng)  # type: ignore[attr-defined]
+        nb, _ = f.step(b, u.duration, y0, R0, u=u, rng=rng)  # type: ignore[attr-defined]
         t2 = time.perf_counter()
-        yield (t2 - t1) * 1e3, (t1 - t0) * 1e3
+        f.step(b, u.duration, y0, R0, u=u, rng=rng)  # type: ignore[attr-defined]
+        t3 = time.perf_counter()
+        b = nb
+        yield (t2 - t1) * 1e3, (t1 - t0) * 1e3, (t3 - t2) * 1e3
 
 
 def run_daemon_benchmarks(args: argparse.Namespace) -> int:
@@ -245,8 +253,11 @@ def run(args: argparse.Namespace) -> int:
                                models=tuple(models))
             for m in models:
                 results[m][key] = got[m]
+    both = {"paper", "nav"} <= set(models)
     ratios = ({k: results["nav"][k]["median_ms"] / results["paper"][k]["median_ms"]
-               for k in results["paper"]} if {"paper", "nav"} <= set(models) else {})
+               for k in results["paper"]} if both else {})
+    given = ({k: results["nav"][k]["given_median_ms"] / results["paper"][k]["median_ms"]
+              for k in results["paper"]} if both else {})
     nav = None
     if args.nav:
         from sinsd.bench.nav import bench_nav
@@ -261,6 +272,7 @@ def run(args: argparse.Namespace) -> int:
             out["models"] = results
         if ratios:
             out["ratio_nav_paper"] = ratios
+            out["ratio_nav_given_paper"] = given
         if nav is not None:
             out["nav"] = nav
         out["machine"] = machine_info()
@@ -271,14 +283,16 @@ def run(args: argparse.Namespace) -> int:
         if io is not None:
             print(format_io(io))
         print(f"{'filter':<14}{'model':<7}{'median ms':>11}{'p99 ms':>10}{'IQR ms':>10}"
-              f"{'preint ms':>11}{'nav/paper':>11}")
+              f"{'preint ms':>11}{'given ms':>10}{'nav/paper':>11}{'given/paper':>13}")
         for key in results[models[0]]:
             for m in models:
                 r = results[m][key]
                 pre = f"{r['preint_median_ms']:>11.3f}" if "preint_median_ms" in r else " " * 11
-                ratio = f"{ratios[key]:>11.2f}" if m == "nav" and key in ratios else ""
+                giv = f"{r['given_median_ms']:>10.3f}" if "given_median_ms" in r else " " * 10
+                ratio = (f"{ratios[key]:>11.2f}{given[key]:>13.2f}"
+                         if m == "nav" and key in ratios else "")
                 print(f"{key:<14}{m:<7}{r['median_ms']:>11.3f}{r['p99_ms']:>10.3f}"
-                      f"{r['iqr_ms']:>10.3f}{pre}{ratio}")
+                      f"{r['iqr_ms']:>10.3f}{pre}{giv}{ratio}")
         if nav is not None:
             print(format_nav(nav))
     return 0

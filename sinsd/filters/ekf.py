@@ -17,10 +17,11 @@ from functools import partial
 import numpy as np
 import scipy.linalg as sla
 
-from sinsd.filters import ekf_paper
+from sinsd.filters import ekf_nav, ekf_paper
 from sinsd.filters.base import Array, Filter, Gaussian, StepDiagnostics
 from sinsd.filters.linalg import min_diag, safe_cholesky, symmetrize
 from sinsd.models.base import Measurement, Model
+from sinsd.models.nav import NavModel
 from sinsd.models.paper import SinsModel
 
 
@@ -37,9 +38,16 @@ class EKF(Filter):
         else:
             self._F, self._H = model.propagate_jacobian, model.observe_jacobian
         self._second = getattr(model, "second_order_moments", None)
+        # The nav model's single-state kernels: one propagation for F and G.
+        self._nav = type(model) is NavModel
 
     def predict(self, belief: Gaussian, dt: float, *, u: object = None,
                 rng: np.random.Generator | None = None) -> Gaussian:
+        if self._nav:
+            x, F, G = ekf_nav.propagate_jacobian_noise(self.model, belief.x, dt, u)
+            P = F @ belief.P @ F.T + G @ G.T
+            mu, Q2 = ekf_nav.second_order_moments(F, belief.P)
+            return Gaussian(ekf_nav.retract(self.model, x, mu), P + Q2)
         x, F = self._F(belief.x, dt, u)
         G = self.model.process_noise_factor(belief.x, dt, u)
         P = F @ belief.P @ F.T + G @ G.T

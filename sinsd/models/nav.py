@@ -47,7 +47,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sinsd import quat
-from sinsd.earth import earth_rate_ned, normal_gravity, normal_gravity_dh
+from sinsd.earth import (
+    _M,
+    WGS84_A,
+    WGS84_F,
+    earth_rate_ned,
+    normal_gravity,
+    normal_gravity_dh,
+)
 from sinsd.models.preintegration import (
     Increments,
     preintegrate,
@@ -216,7 +223,8 @@ class NavModel:
     dim = N_TANGENT
     n_obs = 0
 
-    __slots__ = ("_c1", "_consts", "_gm_mean", "_gm_sd", "_gm_tau", "_psd", "_w_ie", "params")
+    __slots__ = ("_c1", "_consts", "_g_consts", "_gm_mean", "_gm_sd", "_gm_tau", "_psd",
+                 "_relin_tol", "_w_ie", "params")
 
     def __init__(self, params: NavParams | None = None) -> None:
         self.params = params or NavParams()
@@ -232,6 +240,10 @@ class NavModel:
                      psd_from_sample_sd(vec3(s.accel_noise_sd), self.params.sample_rate_hz))
         self._c1 = -float(normal_gravity_dh(self.params.lat0_rad, self.params.h0_m))
         self._consts: tuple[Increments, dict] | None = None
+        self._relin_tol = self.params.relinearize_sd * self._gm_sd
+        s2 = float(np.sin(self.params.lat0_rad) ** 2)
+        self._g_consts = (float(normal_gravity(self.params.lat0_rad, 0.0)),
+                          2.0 / WGS84_A * (1.0 + WGS84_F + _M - 2.0 * WGS84_F * s2))
 
     # ------------------------------------------------------------------ manifold
     @staticmethod
@@ -242,30 +254,36 @@ class NavModel:
         return x
 
     def retract(self, x: Array, dx: Array) -> Array:
-        """x ⊕ ξ: R Exp(φ), v + R J_l(φ) ρ_v, p + R J_l(φ) ρ_p, e + δe (module docstring)."""
+        """x ⊕ ξ: R Exp(φ), v + R J_l(φ) ρ_v, p + R J_l(φ) ρ_p, e + δe (module docstring);
+        J_l(φ) ρ = ρ + β φ × ρ + γ φ × (φ × ρ), β = (1 − cos θ)/θ², γ = (θ − sin θ)/θ³."""
         x = np.asarray(x, dtype=float)
         dx = np.asarray(dx, dtype=float)
         out = np.empty((*np.broadcast_shapes(x.shape[:-1], dx.shape[:-1]), N_PARAM))
-        RJ = quat.dcm(x[..., Q]) @ so3_left_jacobian(dx[..., DTH])
-        d = RJ @ np.stack([dx[..., DP], dx[..., DV]], axis=-1)  # (…, 3, 2)
-        out[..., P] = x[..., P] + d[..., 0]
-        out[..., V] = x[..., V] + d[..., 1]
-        out[..., Q] = quat.multiply(x[..., Q], quat.from_rotvec(dx[..., DTH]))
+        phi = dx[..., DTH]
+        b, c = _jacobian_coefficients(phi)
+        R = _dcm(x[..., Q])
+        for blk, rho in ((P, dx[..., DP]), (V, dx[..., DV])):
+            pr = _cross(phi, rho)
+            j = rho + b[..., None] * pr + c[..., None] * _cross(phi, pr)  # J_l(φ) ρ
+            out[..., blk] = x[..., blk] + _matvec(R, j)
+        out[..., Q] = _qmul(x[..., Q], _qexp(phi))
         out[..., ERR] = x[..., ERR] + dx[..., DERR]
         return out
 
     def difference(self, x: Array, y: Array) -> Array:
         """x ⊖ y: φ = Log(q_y⁻¹ ⊗ q_x), ρ = J_l(φ)⁻¹ R_yᵀ (p_x − p_y) and likewise for v,
-        δe = e_x − e_y."""
+        δe = e_x − e_y; J_l(φ)⁻¹ w = w − ½ φ × w + c φ × (φ × w) (:func:`so3_left_jacobian_inv`)."""
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
         out = np.empty((*np.broadcast_shapes(x.shape[:-1], y.shape[:-1]), N_TANGENT))
-        phi = quat.to_rotvec(quat.multiply(quat.conjugate(y[..., Q]), x[..., Q]))
+        phi = _rotvec(_qmul(quat.conjugate(y[..., Q]), x[..., Q]))
         out[..., DTH] = phi
-        A = so3_left_jacobian_inv(phi) @ np.swapaxes(quat.dcm(y[..., Q]), -1, -2)
-        d = A @ np.stack([x[..., P] - y[..., P], x[..., V] - y[..., V]], axis=-1)
-        out[..., DP] = d[..., 0]
-        out[..., DV] = d[..., 1]
+        c = _jacobian_inv_coefficient(phi)[..., None]
+        Rt = np.swapaxes(_dcm(y[..., Q]), -1, -2)
+        for blk, d in ((DP, x[..., P] - y[..., P]), (DV, x[..., V] - y[..., V])):
+            w = _matvec(Rt, d)
+            pw = _cross(phi, w)
+            out[..., blk] = w - 0.5 * pw + c * _cross(phi, pw)
         out[..., DERR] = x[..., ERR] - y[..., ERR]
         return out
 
@@ -277,7 +295,9 @@ class NavModel:
         (q̄ ← q̄ ⊗ Exp(Σ wᵢ φᵢ)) from the sign-aligned chordal mean, to |step|² < 1e-24 rad²
         (at most ten iterations). Given q̄ the position and velocity parts are linear,
         Σ wᵢ J_l(φᵢ)⁻¹ R̄ᵀ (pᵢ − p̄) = 0, so p̄ = R̄ W⁻¹ Σ wᵢ J_l(φᵢ)⁻¹ R̄ᵀ pᵢ with
-        W = Σ wᵢ J_l(φᵢ)⁻¹ (likewise v̄); the sensor errors are the arithmetic mean."""
+        W = Σ wᵢ J_l(φᵢ)⁻¹ (likewise v̄); the sensor errors are the arithmetic mean. With
+        J_l(φ)⁻¹ = I − ½ [φ×] + c (φφᵀ − |φ|² I), W = (Σ wᵢ − Σ wᵢ cᵢ |φᵢ|²) I
+        − ½ [(Σ wᵢ φᵢ)×] + Σ wᵢ cᵢ φᵢ φᵢᵀ."""
         X = np.asarray(X, dtype=float)
         w = (np.full(X.shape[0], 1.0 / X.shape[0]) if w is None
              else np.asarray(w, dtype=float))
@@ -285,21 +305,26 @@ class NavModel:
         q = X[:, Q]
         sign = np.where(q @ q[int(np.argmax(w))] < 0.0, -1.0, 1.0)
         qm = (w * sign) @ q
-        qm = qm / np.linalg.norm(qm)
+        qm = qm / math.sqrt(float(qm @ qm))
         for _ in range(10):
-            phi = quat.to_rotvec(quat.multiply(quat.conjugate(qm), q))
+            phi = _rotvec(q @ _left_matrix(quat.conjugate(qm)).T)  # Log(q̄⁻¹ ⊗ qᵢ)
             d = w @ phi
-            qm = quat.multiply(qm, quat.from_rotvec(d))
-            qm = qm / np.linalg.norm(qm)
+            qm = _qmul(qm, _qexp1(d))
+            qm = qm / math.sqrt(float(qm @ qm))
             if float(d @ d) < 1e-24:
                 break
-        phi = quat.to_rotvec(quat.multiply(quat.conjugate(qm), q))
-        Jinv = so3_left_jacobian_inv(phi)  # (N, 3, 3)
+        phi = _rotvec(q @ _left_matrix(quat.conjugate(qm)).T)
+        c = _jacobian_inv_coefficient(phi)
+        wc = w * c
+        sw, wp = float(np.sum(w)), w @ phi
+        W = (sw - float(wc @ _sq_norm(phi))) * np.eye(3) - 0.5 * skew(wp) + (phi.T * wc) @ phi
         Rm = quat.dcm(qm)
-        W = np.tensordot(w, Jinv, axes=1)
-        body = np.stack([X[:, P], X[:, V]], axis=-1)  # (N, 3, 2)
-        rhs = np.tensordot(w, Jinv @ (Rm.T @ body), axes=1)  # (3, 2)
-        pv = Rm @ np.linalg.solve(W, rhs)
+        pv = np.empty((3, 2))
+        for i, blk in enumerate((P, V)):
+            b = X[:, blk] @ Rm  # R̄ᵀ pᵢ
+            pb = _cross(phi, b)
+            pv[:, i] = w @ (b - 0.5 * pb + c[:, None] * _cross(phi, pb))
+        pv = Rm @ np.linalg.solve(W, pv)
         out[P], out[V], out[Q] = pv[:, 0], pv[:, 1], qm
         return out
 
@@ -310,20 +335,18 @@ class NavModel:
         ``relinearize_sd`` prior SDs, else re-integrated at ``x_lin``'s errors."""
         memo = u._memo
         err = np.asarray(x_lin, float)[ERR]
-        owner, inc = memo.get("inc", (None, None))
-        if owner is not self.params:  # increments of another model's noise densities
-            inc = None
-        if inc is not None:
-            lin = np.concatenate([inc.lin_a[3:], inc.lin_g[3:], inc.lin_a[:3], inc.lin_g[:3]])
-            if np.all(np.abs(err - lin) <= self.params.relinearize_sd * self._gm_sd):
-                return inc
+        owner, inc, lin = memo.get("inc", (None, None, None))
+        if owner is self.params and np.all(np.abs(err - lin) <= self._relin_tol):
+            return inc  # the cached increments (of this model's noise densities) still hold
         if u.t.size == 0:
             raise ValueError("the nav model needs the epoch's IMU samples (got none)")
         inc = preintegrate(u.t, u.gyro, u.accel, t0=u.t0, gyro0=u.gyro0, accel0=u.accel0,
                            b_g=err[9:12], s_g=err[3:6], b_a=err[6:9], s_a=err[0:3],
                            gyro_psd=self._psd[0], accel_psd=self._psd[1],
                            kind=self.params.sample_kind)
-        memo["inc"] = (self.params, inc)
+        # The linearisation point in state order (s_a, s_g, b_a, b_g).
+        lin = np.concatenate([inc.lin_a[3:], inc.lin_g[3:], inc.lin_a[:3], inc.lin_g[:3]])
+        memo["inc"] = (self.params, inc, lin)
         return inc
 
     def _lin_point(self, x: Array) -> Array:
@@ -335,6 +358,13 @@ class NavModel:
         dg = np.concatenate([x[..., BG], x[..., SG]], axis=-1) - inc.lin_g
         da = np.concatenate([x[..., BA], x[..., SA]], axis=-1) - inc.lin_a
         return dg, da
+
+    def gravity_scalar(self, p_down: float) -> float:
+        """:meth:`gravity` for one height, on floats: γ₀ (1 − k h + 3 h²/a²) with the
+        latitude's γ₀ and k of :func:`sinsd.earth.normal_gravity` computed once."""
+        g0, k = self._g_consts
+        h = min(max(self.params.h0_m - p_down, GRAVITY_H_MIN_M), GRAVITY_H_MAX_M)
+        return g0 * (1.0 - k * h + 3.0 * h**2 / WGS84_A**2)
 
     def gravity(self, p_down: Array | float) -> Array:
         """γ at height h₀ − p_D (held beyond [−10 km, 100 km]), m/s²."""
@@ -353,8 +383,9 @@ class NavModel:
 
     def _epoch_constants(self, inc: Increments) -> dict:
         """What the propagation of every state over the epoch of ``inc`` shares (memoised for
-        the last increments): the stacked sensor-error Jacobians, the quaternions of ΔR and
-        of Exp(−ω_ie T), [ω_ie×]ᵀ and the Gauss–Markov decay φ."""
+        the last increments): the stacked sensor-error Jacobians (also as J^p, J^v (3, 12) in
+        the tangent's order s_a, s_g, b_a, b_g), the quaternions of ΔR and of Exp(−ω_ie T),
+        [ω_ie×]ᵀ and the Gauss–Markov decay φ."""
         if self._consts is not None and self._consts[0] is inc:
             return self._consts[1]
         T = inc.dt
@@ -363,6 +394,8 @@ class NavModel:
              "q_dR": _dcm_to_quat(inc.dR), "q_e": quat.from_rotvec(-self._w_ie * T),
              "Wt": skew(self._w_ie).T, "mn": np.stack([inc.dm, inc.dn], axis=-1),
              "phi": np.exp(-abs(T) / self._gm_tau)}
+        for key, Ja, Jg in (("Jp_e", inc.J_p_a, inc.J_p_g), ("Jv_e", inc.J_v_a, inc.J_v_g)):
+            c[key] = np.concatenate([Ja[:, 3:], Jg[:, 3:], Ja[:, :3], Jg[:, :3]], axis=1)
         self._consts = (inc, c)
         return c
 
@@ -376,7 +409,7 @@ class NavModel:
         dv = inc.dv + cg[..., 3:6] + ca[..., 0:3]
         dp = inc.dp + cg[..., 6:9] + ca[..., 3:6]
         q_i = x[..., Q]
-        R_i = quat.dcm(q_i)
+        R_i = _dcm(q_i)
         gam = self.gravity(x[..., 2])
         g = np.zeros((*x.shape[:-1], 3))
         g[..., 2] = gam
@@ -390,12 +423,21 @@ class NavModel:
                        - (Rmn[..., 0] + 2.0 * (v_i * T + Rdp + 0.5 * g * T * T)) @ Wt)
         out[..., P] = (x[..., P] + v_i * T + 0.5 * g * T * T + Rdp
                        - (Rmn[..., 1] + (v_i + (Rdv + g * T) / 3.0) * (T * T)) @ Wt)
-        q_j = quat.multiply(c["q_e"], quat.multiply(q_i, quat.multiply(
-            c["q_dR"], quat.from_rotvec(phi_g))))
+        q_j = _qmul(c["q_e"], _qmul(q_i, _qmul(c["q_dR"], _qexp(phi_g))))
         out[..., Q] = q_j / np.linalg.norm(q_j, axis=-1, keepdims=True)
         phi = c["phi"]
         out[..., ERR] = self._gm_mean + phi * (x[..., ERR] - self._gm_mean)
         return out, {"R_i": R_i, "dv": dv, "dp": dp, "phi_g": phi_g, "phi": phi, "gam": gam}
+
+    def _attitude(self, x: Array, inc: Increments) -> Array:
+        """q_j (4,) of one state x (22,) over the epoch of ``inc``, as :meth:`_propagate`:
+        Exp(−ω_ie T) ⊗ q_i ⊗ ΔR ⊗ Exp(J^R_g δg), normalised (4 × 4 products)."""
+        c = self._epoch_constants(inc)
+        dg = np.concatenate([x[BG], x[SG]]) - inc.lin_g
+        q = _qexp1(dg @ c["Jg"][:, 0:3])
+        for p in (c["q_dR"], x[Q], c["q_e"]):
+            q = _left_matrix(p) @ q
+        return q / math.sqrt(float(q @ q))
 
     def propagate_jacobian(self, x: Array, dt: float, u: object = None
                            ) -> tuple[Array, Array]:
@@ -416,7 +458,7 @@ class NavModel:
         inc = self.increments(epoch, self._lin_point(x))
         out, k = self._propagate(x, inc)
         F = self._transition(x, inc, k)
-        R_jt = np.swapaxes(quat.dcm(out[..., Q]), -1, -2)
+        R_jt = np.swapaxes(_dcm(out[..., Q]), -1, -2)
         return out, _rot_rows_cols(F, R_jt, k["R_i"])
 
     def _transition(self, x: Array, inc: Increments, k: dict) -> Array:
@@ -505,8 +547,12 @@ class NavModel:
         x = np.asarray(x, dtype=float)
         epoch = _require_epoch(u, dt)
         inc = self.increments(epoch, self._lin_point(x))
-        out, k = self._propagate(x, inc)
-        A = np.swapaxes(quat.dcm(out[..., Q]), -1, -2) @ k["R_i"]
+        if x.ndim == 1:  # one state: only its attitude is propagated, R_jᵀ R_i = C(q_j)ᵀ C(q_i)
+            q_j = self._attitude(x, inc)
+            A = _dcm(q_j).T @ _dcm(x[Q])
+        else:
+            out, k = self._propagate(x, inc)
+            A = np.swapaxes(quat.dcm(out[..., Q]), -1, -2) @ k["R_i"]
         L = increment_noise_factor(epoch, inc)  # rows (θ, v, p)
         G = np.zeros((*x.shape[:-1], N_TANGENT, N_TANGENT))
         G[..., DTH, :9] = L[0:3]
@@ -608,3 +654,119 @@ def _dcm_to_quat(C: Array) -> Array:
     q = np.array(q)
     q = q if q[0] >= 0 else -q
     return q / np.linalg.norm(q)
+
+
+def _sq_norm(v: Array) -> Array:
+    """|v|² over the last axis (..., 3)."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return x * x + y * y + z * z
+
+
+def _cross(a: Array, b: Array) -> Array:
+    """a × b over the last axis (broadcast)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
+def _matvec(R: Array, v: Array) -> Array:
+    """R v over the last axes: R (..., 3, 3), v (..., 3), broadcast (written out per row, so
+    a batch gives each member's own result to the bit)."""
+    v0, v1, v2 = v[..., 0, None], v[..., 1, None], v[..., 2, None]
+    return R[..., 0] * v0 + R[..., 1] * v1 + R[..., 2] * v2
+
+
+def _dcm(q: Array) -> Array:
+    """C(q) (..., 3, 3) for quaternions (..., 4) (the formulas of :func:`sinsd.quat.dcm`)."""
+    q0, q1, q2, q3 = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty((*q.shape[:-1], 3, 3))
+    out[..., 0, 0] = q0*q0 + q1*q1 - q2*q2 - q3*q3
+    out[..., 0, 1] = 2*(q1*q2 - q0*q3)
+    out[..., 0, 2] = 2*(q1*q3 + q0*q2)
+    out[..., 1, 0] = 2*(q1*q2 + q0*q3)
+    out[..., 1, 1] = q0*q0 - q1*q1 + q2*q2 - q3*q3
+    out[..., 1, 2] = 2*(q2*q3 - q0*q1)
+    out[..., 2, 0] = 2*(q1*q3 - q0*q2)
+    out[..., 2, 1] = 2*(q2*q3 + q0*q1)
+    out[..., 2, 2] = q0*q0 - q1*q1 - q2*q2 + q3*q3
+    return out
+
+
+def _left_matrix(p: Array) -> Array:
+    """L(p) (4, 4) with p ⊗ q = L(p) q (Hamilton, scalar first) for one quaternion p."""
+    p0, p1, p2, p3 = p.tolist()
+    return np.array([[p0, -p1, -p2, -p3], [p1, p0, -p3, p2], [p2, p3, p0, -p1],
+                     [p3, -p2, p1, p0]])
+
+
+def _qmul(p: Array, q: Array) -> Array:
+    """p ⊗ q (Hamilton), batched (broadcast), written out per component."""
+    p0, p1, p2, p3 = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    q0, q1, q2, q3 = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty(np.broadcast_shapes(p.shape, q.shape))
+    out[..., 0] = p0*q0 - p1*q1 - p2*q2 - p3*q3
+    out[..., 1] = p0*q1 + p1*q0 + p2*q3 - p3*q2
+    out[..., 2] = p0*q2 - p1*q3 + p2*q0 + p3*q1
+    out[..., 3] = p0*q3 + p1*q2 - p2*q1 + p3*q0
+    return out
+
+
+def _qexp(phi: Array) -> Array:
+    """Unit quaternions (..., 4) of rotation vectors φ (..., 3): [cos(θ/2), sin(θ/2) φ/θ],
+    sin(θ/2)/θ by its series ½ − θ²/48 below θ = 1e-6 (as :func:`sinsd.quat.from_rotvec`)."""
+    th2 = _sq_norm(phi)
+    th = np.sqrt(th2)
+    small = th < 1e-6
+    k = np.where(small, 0.5 - th2 / 48.0, np.sin(0.5 * th) / np.where(small, 1.0, th))
+    out = np.empty((*phi.shape[:-1], 4))
+    out[..., 0] = np.cos(0.5 * th)
+    out[..., 1:] = k[..., None] * phi
+    return out
+
+
+def _qexp1(phi: Array) -> Array:
+    """:func:`_qexp` of one rotation vector (3,), on floats."""
+    x, y, z = phi.tolist()
+    th = math.sqrt(x * x + y * y + z * z)
+    k = 0.5 - th * th / 48.0 if th < 1e-6 else math.sin(0.5 * th) / th
+    return np.array([math.cos(0.5 * th), k * x, k * y, k * z])
+
+
+def _rotvec(q: Array) -> Array:
+    """Rotation vector (..., 3) of unit quaternions (..., 4), shortest rotation: 2 atan2(s, |q₀|)
+    q_v/s · sign(q₀) with s = |q_v| (2 q_v below s = 1e-12), as :func:`sinsd.quat.to_rotvec`."""
+    q0 = q[..., 0]
+    v = q[..., 1:]
+    s = np.sqrt(_sq_norm(v))
+    big = s > 1e-12
+    if big.all():
+        k = 2.0 * np.arctan2(s, np.abs(q0)) / s
+    else:
+        k = np.where(big, 2.0 * np.arctan2(s, np.abs(q0)) / np.where(big, s, 1.0), 2.0)
+    return (np.where(q0 < 0, -k, k))[..., None] * v
+
+
+def _jacobian_coefficients(phi: Array) -> tuple[Array, Array]:
+    """(β, γ) of J_l(φ) = I + β [φ×] + γ [φ×]²: β = (1 − cos θ)/θ², γ = (θ − sin θ)/θ³
+    (series below θ² = 1e-10), over φ's leading axes."""
+    th2 = _sq_norm(phi)
+    small = th2 < 1e-10
+    th = np.sqrt(th2)
+    ths = np.where(small, 1.0, th)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / np.where(small, 1.0, th2))
+    c = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - np.sin(ths)) / (ths ** 3))
+    return b, c
+
+
+def _jacobian_inv_coefficient(phi: Array) -> Array:
+    """c of J_l(φ)⁻¹ = I − ½ [φ×] + c [φ×]², c = 1/θ² − cot(θ/2)/(2θ) (series below θ² = 1e-8),
+    over φ's leading axes."""
+    th2 = _sq_norm(phi)
+    small = th2 < 1e-8
+    ths = np.where(small, 1.0, np.sqrt(th2))
+    return np.where(small, 1.0 / 12.0 + th2 / 720.0,
+                    1.0 / (ths * ths) - np.cos(0.5 * ths) / (2.0 * ths * np.sin(0.5 * ths)))

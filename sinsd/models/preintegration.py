@@ -86,12 +86,17 @@ def so3_exp(phi: Array) -> Array:
     return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
-def _right_jacobian_coefficients(phi: Array) -> tuple[Array, Array]:
+def _right_jacobian_coefficients(phi: Array, th2: Array | None = None
+                                  ) -> tuple[Array, Array]:
     """(a, b) of J_r(φ) = I − a [φ×] + b [φ×]²: a = (1 − cos θ)/θ², b = (θ − sin θ)/θ³, by
-    their series below θ² = 1e-10; θ = |φ|, batched over φ's leading axes."""
-    th2 = np.sum(phi * phi, axis=-1)
-    th = np.sqrt(th2)
+    their series below θ² = 1e-10; θ = |φ|, batched over φ's leading axes (``th2``: θ²
+    if already at hand)."""
+    th2 = np.sum(phi * phi, axis=-1) if th2 is None else th2
     small = th2 < 1e-10
+    if not small.any():  # the closed forms everywhere (the series' branch unused)
+        th = np.sqrt(th2)
+        return (1.0 - np.cos(th)) / th2, (th - np.sin(th)) / (th ** 3)
+    th = np.sqrt(th2)
     ths = np.where(small, 1.0, th)
     a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / np.where(small, 1.0, th2))
     b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - np.sin(ths)) / (ths ** 3))
@@ -171,36 +176,44 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
         z3, z36 = np.zeros(3), np.zeros((3, 6))
         return Increments(0.0, np.eye(3), z3, z3, z3, z3, z36, z36, z36, z36, z36,
                           np.zeros((9, 9)), lin_g, lin_a, 0)
-    tt = np.concatenate([[t0], t])
-    dt = np.diff(tt)
+    tt = np.empty(K + 1)
+    tt[0], tt[1:] = t0, t
+    dt = tt[1:] - tt[:-1]
     if np.any(dt < 0) or not np.all(np.isfinite(dt)):
         raise ValueError("sample times must be finite and non-decreasing from t0")
-    kg, ka = 1.0 / (1.0 + lin_g[3:]), 1.0 / (1.0 + lin_a[3:])
-    w_hat = (gyro - lin_g[:3]) * kg  # (K, 3)
-    a_hat = (accel - lin_a[:3]) * ka
+    # Gyro and accelerometer side by side (K, 6): one elementwise pass serves both.
+    k6 = 1.0 / (1.0 + np.concatenate([lin_g[3:], lin_a[3:]]))
+    kg, ka = k6[:3], k6[3:]
+    b6 = np.concatenate([lin_g[:3], lin_a[:3]])
+    raw = np.empty((K, 6))
+    raw[:, :3], raw[:, 3:] = gyro, accel
+    hat = (raw - b6) * k6  # (ω̂, â) per sample
+    w_hat, a_hat = hat[:, :3], hat[:, 3:]
     # D, E per sample: δω̂ = −[diag(kg), diag(ω̂ kg)] δg; stored as the two diagonals (K, 3).
     if kind == "point":
+        start = np.empty((K, 6))
         if gyro0 is not None and accel0 is not None:
-            w_prev = (np.asarray(gyro0, float) - lin_g[:3]) * kg
-            a_prev = (np.asarray(accel0, float) - lin_a[:3]) * ka
+            start[0, :3], start[0, 3:] = gyro0, accel0
+            start[0] = (start[0] - b6) * k6
         else:
-            w_prev, a_prev = w_hat[0], a_hat[0]
-        w_start = np.vstack([w_prev, w_hat[:-1]])
-        a_start = np.vstack([a_prev, a_hat[:-1]])
-        w_bar = 0.5 * (w_start + w_hat)
-        a_bar = 0.5 * (a_start + a_hat)
+            start[0] = hat[0]
+        start[1:] = hat[:-1]
+        bar = 0.5 * (start + hat)
+        w_start, a_start = start[:, :3], start[:, 3:]
     else:
-        w_bar, a_bar = w_hat, a_hat
-    d_s = w_bar * kg  # ∂ω̄/∂s_g = −diag(ω̄/(1 + s̄_g)) (linear in the samples, so it averages)
-    e_s = a_bar * ka
+        bar = hat
+    w_bar, a_bar = bar[:, :3], bar[:, 3:]
+    es = bar * k6  # ∂ω̄/∂s_g = −diag(ω̄/(1 + s̄_g)) (linear in the samples, so it averages)
+    d_s, e_s = es[:, :3], es[:, 3:]
 
     theta = w_bar * dt[:, None]
     if kind == "point":  # coning: the rotation of a rate varying linearly over the interval
         theta = theta + cross(w_start, w_hat) * (dt * dt / 12.0)[:, None]
     # Matrices per interval are kept "column-first", X[j, i, k] = (M_k)_ij, (3, 3, K): the
     # products below are then sums of rows (K,) and one matrix product per column j.
-    Jt = _right_jacobian_t(theta)  # J_r(θ_k)
-    Rt = _rotation_prefix(theta)  # R_k, k = 0..K, (3, 3, K + 1)
+    th2 = _sq_norm(theta)
+    Jt = _right_jacobian_t(theta, th2)  # J_r(θ_k)
+    Rt = _rotation_prefix(theta, th2)  # R_k, k = 0..K, (3, 3, K + 1)
     Rkt = Rt[:, :, :-1]
     RK = Rt[:, :, -1].T
     dt2 = dt * dt
@@ -230,20 +243,33 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     # Maps of the interval noises to the end (module docstring): B_k = [[Bθg, 0], [Bvg, Bva],
     # [Bpg, Bpa]], column-first. Γ_k = R_{k+1} J_r: Γ[l, i] = Σ_j R_{k+1}[j, i] J[l, j].
     Gt = np.einsum("jik,ljk->lik", Rt[:, :, 1:], Jt)
-    B_tg = np.matmul(RK.T, Gt)  # R_Kᵀ Γ_k
-    B_vg = -_skew_times(dv - V[1:], Gt)
+    # The stacked rows (θg, vg, pg, va, va[ā×], va[ω̄×]) of the maps, (3, 18, K); the first
+    # nine are B_g = [Bθg, Bvg, Bpg].
+    M = np.empty((3, 18, K))
+    np.matmul(RK.T, Gt, out=M[:, 0:3])  # R_Kᵀ Γ_k
+    _skew_times(V[1:] - dv, Gt, out=M[:, 3:6])  # −[(Δv − V_{k+1})×] Γ_k
     lever = dp - P[1:] - V[1:] * (T - tau[1:])[:, None]
-    B_pg = -_skew_times(lever, Gt)
+    _skew_times(-lever, Gt, out=M[:, 6:9])
     wpa = T - tau[1:] + 0.5 * dt  # B_pa = wpa_k R_k
     B_va = Rkt
     # Σ_k B_k diag(N dt_k) B_kᵀ: per column j one product of (rows, K) by (K, rows).
     gpsd = np.broadcast_to(np.asarray(gyro_psd, float), (3,))
     apsd = np.broadcast_to(np.asarray(accel_psd, float), (3,))
-    Bg = np.concatenate([B_tg, B_vg, B_pg], axis=1)  # (3, 9, K)
-    Ba = np.concatenate([B_va, wpa * B_va], axis=1)  # (3, 6, K), the rows (v, p)
+    Bg = M[:, 0:9]
     cov = np.matmul(Bg * (gpsd[:, None] * dt)[:, None, :], Bg.transpose(0, 2, 1)).sum(axis=0)
-    cov[3:, 3:] += np.matmul(Ba * (apsd[:, None] * dt)[:, None, :],
-                             Ba.transpose(0, 2, 1)).sum(axis=0)
+    if np.all(apsd == apsd[0]):
+        # B_a N B_aᵀ = n dt [[R Rᵀ, wpa R Rᵀ], [wpa R Rᵀ, wpa² R Rᵀ]] with R Rᵀ = I.
+        ndt = apsd[0] * dt
+        s0, s1, s2 = float(np.sum(ndt)), float(ndt @ wpa), float(ndt @ (wpa * wpa))
+        i3 = np.arange(3)
+        cov[3 + i3, 3 + i3] += s0
+        cov[3 + i3, 6 + i3] += s1
+        cov[6 + i3, 3 + i3] += s1
+        cov[6 + i3, 6 + i3] += s2
+    else:
+        Ba = np.concatenate([B_va, wpa * B_va], axis=1)  # (3, 6, K), the rows (v, p)
+        cov[3:, 3:] += np.matmul(Ba * (apsd[:, None] * dt)[:, None, :],
+                                 Ba.transpose(0, 2, 1)).sum(axis=0)
     cov = 0.5 * (cov + cov.T)
 
     # Jacobians: w_g,k = −D_k dt_k δg, w_a,k = −E_k dt_k δa, and the sculling term
@@ -253,8 +279,6 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     # Σ_k M_k diag(d_k) for every (M, d) pair below in one product: rows of the stacked M
     # (θg, vg, pg, va, va[ā×], va[ω̄×]) against the columns d (3, 14, K): D dt, ½ dt² D,
     # wpa ½ dt² D, E dt, wpa E dt, ½ dt² E, wpa ½ dt² E, each as its two diagonals.
-    M = np.empty((3, 18, K))
-    M[:, 0:9] = Bg
     M[:, 9:12] = B_va
     _rows_cross(B_va, a_bar, out=M[:, 12:15])
     _rows_cross(B_va, w_bar, out=M[:, 15:18])
@@ -299,11 +323,12 @@ def cross(a: Array, b: Array) -> Array:
     return out
 
 
-def _skew_times(v: Array, M: Array) -> Array:
-    """[v_k×] M_k for v (K, 3) and M column-first (3, 3, K): each column crossed with v."""
+def _skew_times(v: Array, M: Array, out: Array | None = None) -> Array:
+    """[v_k×] M_k for v (K, 3) and M column-first (3, 3, K): each column crossed with v (into
+    ``out`` if given)."""
     v0, v1, v2 = v[:, 0], v[:, 1], v[:, 2]
     m0, m1, m2 = M[:, 0], M[:, 1], M[:, 2]  # (3 columns, K)
-    out = np.empty_like(M)
+    out = np.empty_like(M) if out is None else out
     out[:, 0] = v1 * m2 - v2 * m1
     out[:, 1] = v2 * m0 - v0 * m2
     out[:, 2] = v0 * m1 - v1 * m0
@@ -321,14 +346,22 @@ def _rows_cross(M: Array, a: Array, out: Array | None = None) -> Array:
     return out
 
 
-def _right_jacobian_t(phi: Array) -> Array:
+def _sq_norm(v: Array) -> Array:
+    """|v_k|² = x² + y² + z² for v (K, 3)."""
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    return x * x + y * y + z * z
+
+
+def _right_jacobian_t(phi: Array, th2: Array | None = None) -> Array:
     """J_r(φ_k) = I − a [φ×] + b [φ×]² (as :func:`so3_right_jacobian`) column-first,
-    out[j, i, k] = J_r(φ_k)_ij, with [φ×]² = φφᵀ − |φ|² I written out."""
-    a, b = _right_jacobian_coefficients(phi)
+    out[j, i, k] = J_r(φ_k)_ij, with [φ×]² = φφᵀ − |φ|² I written out (``th2``: |φ_k|²
+    if already at hand)."""
+    th2 = _sq_norm(phi) if th2 is None else th2
+    a, b = _right_jacobian_coefficients(phi, th2)
     x, y, z = phi[:, 0], phi[:, 1], phi[:, 2]
     ax, ay, az = a * x, a * y, a * z
     bx, by = b * x, b * y
-    diag = 1.0 - b * np.sum(phi * phi, axis=-1)
+    diag = 1.0 - b * th2
     out = np.empty((3, 3, phi.shape[0]))
     out[0, 0] = diag + bx * x
     out[1, 1] = diag + by * y
@@ -344,21 +377,27 @@ def _right_jacobian_t(phi: Array) -> Array:
     return out
 
 
-def _rotation_prefix(theta: Array) -> Array:
+def _rotation_prefix(theta: Array, th2: Array | None = None) -> Array:
     """R_k = Exp(θ_0) Exp(θ_1) … Exp(θ_{k−1}), k = 0..K, column-first (3, 3, K + 1): the
     prefix products taken on quaternions (an inclusive scan in log₂ K elementwise steps),
-    then as matrices."""
+    then as matrices (``th2``: |θ_k|² if already at hand)."""
     q = np.empty((theta.shape[0] + 1, 4))
     q[0] = (1.0, 0.0, 0.0, 0.0)
-    q[1:] = _prefix_quat(_quat_exp(theta))
+    q[1:] = _prefix_quat(_quat_exp(theta, th2))
     return _quat_dcm(q)
 
 
-def _quat_exp(theta: Array) -> Array:
-    """Unit quaternions of the rotation vectors θ (K, 3): [cos(θ/2), sin(θ/2) θ̂]."""
-    th2 = np.sum(theta * theta, axis=-1)
+def _quat_exp(theta: Array, th2: Array | None = None) -> Array:
+    """Unit quaternions of the rotation vectors θ (K, 3): [cos(θ/2), sin(θ/2) θ̂] (``th2``:
+    |θ_k|² if already at hand)."""
+    th2 = _sq_norm(theta) if th2 is None else th2
     th = np.sqrt(th2)
     small = th2 < 1e-12
+    if not small.any():
+        out = np.empty((theta.shape[0], 4))
+        out[:, 0] = np.cos(0.5 * th)
+        out[:, 1:] = (np.sin(0.5 * th) / th)[:, None] * theta
+        return out
     ths = np.where(small, 1.0, th)
     k = np.where(small, 0.5 - th2 / 48.0, np.sin(0.5 * ths) / ths)
     out = np.empty((theta.shape[0], 4))
@@ -371,33 +410,38 @@ def _prefix_quat(q: Array) -> Array:
     """p_k = q_0 ⊗ q_1 ⊗ … ⊗ q_k for ``(K, 4)``: an inclusive scan of Hamilton products on
     the Cayley–Dickson pair q = z₁ + z₂ j (z₁ = q₀ + q₁ i, z₂ = q₂ + q₃ i, complex), where
     (z₁ + z₂ j)(w₁ + w₂ j) = (z₁ w₁ − z₂ w̄₂) + (z₁ w₂ + z₂ w̄₁) j."""
-    z1 = q[:, 0] + 1j * q[:, 1]
-    z2 = q[:, 2] + 1j * q[:, 3]
-    n = z1.size
+    n = q.shape[0]
+    z1, z2 = np.empty(n, complex), np.empty(n, complex)
+    z1.real, z1.imag, z2.real, z2.imag = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
     d = 1
-    while d < n:
+    while d < n:  # both products from the previous pass's values, then stored in place
         a1, a2, b1, b2 = z1[:-d], z2[:-d], z1[d:], z2[d:]
-        z1, z2 = (np.concatenate([z1[:d], a1 * b1 - a2 * b2.conj()]),
-                  np.concatenate([z2[:d], a1 * b2 + a2 * b1.conj()]))
+        n1 = a1 * b1 - a2 * b2.conj()
+        n2 = a1 * b2 + a2 * b1.conj()
+        z1[d:], z2[d:] = n1, n2
         d *= 2
     out = np.empty((n, 4))
-    out[:, 0], out[:, 1], out[:, 2], out[:, 3] = z1.real, z1.imag, z2.real, z2.imag
-    return out / np.sqrt(np.sum(out * out, axis=1))[:, None]
+    q0, q1, q2, q3 = z1.real, z1.imag, z2.real, z2.imag
+    norm = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    out[:, 0], out[:, 1], out[:, 2], out[:, 3] = q0 / norm, q1 / norm, q2 / norm, q3 / norm
+    return out
 
 
 def _quat_dcm(q: Array) -> Array:
     """C(q) for unit quaternions q (K, 4), column-first: out[j, i, k] = C(q_k)_ij."""
     q0, q1, q2, q3 = q.T
     out = np.empty((3, 3, q.shape[0]))
-    out[0, 0] = q0*q0 + q1*q1 - q2*q2 - q3*q3
-    out[1, 0] = 2.0 * (q1*q2 - q0*q3)
-    out[2, 0] = 2.0 * (q1*q3 + q0*q2)
-    out[0, 1] = 2.0 * (q1*q2 + q0*q3)
-    out[1, 1] = q0*q0 - q1*q1 + q2*q2 - q3*q3
-    out[2, 1] = 2.0 * (q2*q3 - q0*q1)
-    out[0, 2] = 2.0 * (q1*q3 - q0*q2)
-    out[1, 2] = 2.0 * (q2*q3 + q0*q1)
-    out[2, 2] = q0*q0 - q1*q1 - q2*q2 + q3*q3
+    s0, s1, s2, s3 = q0*q0, q1*q1, q2*q2, q3*q3
+    q12, q03, q13, q02, q23, q01 = q1*q2, q0*q3, q1*q3, q0*q2, q2*q3, q0*q1
+    out[0, 0] = s0 + s1 - s2 - s3
+    out[1, 0] = 2.0 * (q12 - q03)
+    out[2, 0] = 2.0 * (q13 + q02)
+    out[0, 1] = 2.0 * (q12 + q03)
+    out[1, 1] = s0 - s1 + s2 - s3
+    out[2, 1] = 2.0 * (q23 - q01)
+    out[0, 2] = 2.0 * (q13 - q02)
+    out[1, 2] = 2.0 * (q23 + q01)
+    out[2, 2] = s0 - s1 - s2 + s3
     return out
 
 

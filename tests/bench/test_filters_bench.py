@@ -1,5 +1,6 @@
 """The filter bench times both models in one interleaved run and reports the nav model's
-pre-integration beside its step; the nav model's own bench is reachable from it."""
+pre-integration and its step given the increments beside its full step; the nav model's own
+bench is reachable from it."""
 
 from __future__ import annotations
 
@@ -14,8 +15,9 @@ def test_paper_and_nav_are_timed_in_one_run():
     assert set(got) == {"paper", "nav"}
     for r in got.values():
         assert r["steps"] == 3 and 0.0 < r["median_ms"] <= r["p99_ms"]
-    assert "preint_median_ms" not in got["paper"]
+    assert "preint_median_ms" not in got["paper"] and "given_median_ms" not in got["paper"]
     assert 0.0 < got["nav"]["preint_median_ms"]
+    assert 0.0 < got["nav"]["given_median_ms"]
 
 
 def test_an_unknown_model_is_a_clear_error():
