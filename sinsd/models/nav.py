@@ -309,7 +309,7 @@ class NavModel:
         for _ in range(10):
             phi = _rotvec(q @ _left_matrix(quat.conjugate(qm)).T)  # Log(q̄⁻¹ ⊗ qᵢ)
             d = w @ phi
-            qm = _qmul(qm, _qexp1(d))
+            qm = _left_matrix(qm) @ _qexp1(d)
             qm = qm / math.sqrt(float(qm @ qm))
             if float(d @ d) < 1e-24:
                 break
@@ -318,13 +318,12 @@ class NavModel:
         wc = w * c
         sw, wp = float(np.sum(w)), w @ phi
         W = (sw - float(wc @ _sq_norm(phi))) * np.eye(3) - 0.5 * skew(wp) + (phi.T * wc) @ phi
-        Rm = quat.dcm(qm)
-        pv = np.empty((3, 2))
-        for i, blk in enumerate((P, V)):
-            b = X[:, blk] @ Rm  # R̄ᵀ pᵢ
-            pb = _cross(phi, b)
-            pv[:, i] = w @ (b - 0.5 * pb + c[:, None] * _cross(phi, pb))
-        pv = Rm @ np.linalg.solve(W, pv)
+        Rm = _dcm(qm)
+        b = X[:, 0:6].reshape(-1, 2, 3) @ Rm  # R̄ᵀ pᵢ, R̄ᵀ vᵢ (N, 2, 3)
+        ph = phi[:, None, :]
+        pb = _cross(ph, b)
+        rhs = w @ (b - 0.5 * pb + c[:, None, None] * _cross(ph, pb)).reshape(-1, 6)
+        pv = Rm @ np.linalg.solve(W, rhs.reshape(2, 3).T)
         out[P], out[V], out[Q] = pv[:, 0], pv[:, 1], qm
         return out
 
@@ -367,10 +366,12 @@ class NavModel:
         return g0 * (1.0 - k * h + 3.0 * h**2 / WGS84_A**2)
 
     def gravity(self, p_down: Array | float) -> Array:
-        """γ at height h₀ − p_D (held beyond [−10 km, 100 km]), m/s²."""
+        """γ at height h₀ − p_D (held beyond [−10 km, 100 km]), m/s²:
+        :func:`sinsd.earth.normal_gravity` with its latitude terms computed once."""
+        g0, k = self._g_consts
         h = np.clip(self.params.h0_m - np.asarray(p_down, float), GRAVITY_H_MIN_M,
                     GRAVITY_H_MAX_M)
-        return normal_gravity(self.params.lat0_rad, h)
+        return g0 * (1.0 - k * h + 3.0 * h**2 / WGS84_A**2)
 
     # ------------------------------------------------------------------ dynamics
     def propagate(self, x: Array, dt: float, u: object = None) -> Array:
@@ -394,6 +395,7 @@ class NavModel:
              "q_dR": _dcm_to_quat(inc.dR), "q_e": quat.from_rotvec(-self._w_ie * T),
              "Wt": skew(self._w_ie).T, "mn": np.stack([inc.dm, inc.dn], axis=-1),
              "phi": np.exp(-abs(T) / self._gm_tau)}
+        c["L_dR"], c["L_e"] = _left_matrix(c["q_dR"]).T, _left_matrix(c["q_e"]).T  # q ↦ p ⊗ q
         for key, Ja, Jg in (("Jp_e", inc.J_p_a, inc.J_p_g), ("Jv_e", inc.J_v_a, inc.J_v_g)):
             c[key] = np.concatenate([Ja[:, 3:], Jg[:, 3:], Ja[:, :3], Jg[:, :3]], axis=1)
         self._consts = (inc, c)
@@ -423,7 +425,7 @@ class NavModel:
                        - (Rmn[..., 0] + 2.0 * (v_i * T + Rdp + 0.5 * g * T * T)) @ Wt)
         out[..., P] = (x[..., P] + v_i * T + 0.5 * g * T * T + Rdp
                        - (Rmn[..., 1] + (v_i + (Rdv + g * T) / 3.0) * (T * T)) @ Wt)
-        q_j = _qmul(c["q_e"], _qmul(q_i, _qmul(c["q_dR"], _qexp(phi_g))))
+        q_j = _qmul(q_i, _qexp(phi_g) @ c["L_dR"]) @ c["L_e"]  # q_e ⊗ q_i ⊗ q_dR ⊗ Exp(φ_g)
         out[..., Q] = q_j / np.linalg.norm(q_j, axis=-1, keepdims=True)
         phi = c["phi"]
         out[..., ERR] = self._gm_mean + phi * (x[..., ERR] - self._gm_mean)

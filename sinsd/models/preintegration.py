@@ -181,64 +181,67 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     dt = tt[1:] - tt[:-1]
     if np.any(dt < 0) or not np.all(np.isfinite(dt)):
         raise ValueError("sample times must be finite and non-decreasing from t0")
-    # Gyro and accelerometer side by side (K, 6): one elementwise pass serves both.
+    # Vectors per sample are kept component-first, (3, K) (gyro and accelerometer stacked,
+    # (6, K)): every elementwise pass runs along the K samples.
     k6 = 1.0 / (1.0 + np.concatenate([lin_g[3:], lin_a[3:]]))
     kg, ka = k6[:3], k6[3:]
     b6 = np.concatenate([lin_g[:3], lin_a[:3]])
-    raw = np.empty((K, 6))
-    raw[:, :3], raw[:, 3:] = gyro, accel
-    hat = (raw - b6) * k6  # (ω̂, â) per sample
-    w_hat, a_hat = hat[:, :3], hat[:, 3:]
-    # D, E per sample: δω̂ = −[diag(kg), diag(ω̂ kg)] δg; stored as the two diagonals (K, 3).
+    k6c, b6c = k6[:, None], b6[:, None]
+    raw = np.empty((6, K))
+    raw[:3], raw[3:] = gyro.T, accel.T
+    hat = (raw - b6c) * k6c  # (ω̂, â) per sample
+    w_hat, a_hat = hat[:3], hat[3:]
+    # D, E per sample: δω̂ = −[diag(kg), diag(ω̂ kg)] δg; stored as the two diagonals (3, K).
     if kind == "point":
-        start = np.empty((K, 6))
+        start = np.empty((6, K))
         if gyro0 is not None and accel0 is not None:
-            start[0, :3], start[0, 3:] = gyro0, accel0
-            start[0] = (start[0] - b6) * k6
+            start[:3, 0], start[3:, 0] = gyro0, accel0
+            start[:, 0] = (start[:, 0] - b6) * k6
         else:
-            start[0] = hat[0]
-        start[1:] = hat[:-1]
+            start[:, 0] = hat[:, 0]
+        start[:, 1:] = hat[:, :-1]
         bar = 0.5 * (start + hat)
-        w_start, a_start = start[:, :3], start[:, 3:]
+        w_start, a_start = start[:3], start[3:]
     else:
         bar = hat
-    w_bar, a_bar = bar[:, :3], bar[:, 3:]
-    es = bar * k6  # ∂ω̄/∂s_g = −diag(ω̄/(1 + s̄_g)) (linear in the samples, so it averages)
-    d_s, e_s = es[:, :3], es[:, 3:]
+    w_bar, a_bar = bar[:3], bar[3:]
+    es = bar * k6c  # ∂ω̄/∂s_g = −diag(ω̄/(1 + s̄_g)) (linear in the samples, so it averages)
+    d_s, e_s = es[:3], es[3:]
 
-    theta = w_bar * dt[:, None]
+    theta = w_bar * dt
     if kind == "point":  # coning: the rotation of a rate varying linearly over the interval
-        theta = theta + cross(w_start, w_hat) * (dt * dt / 12.0)[:, None]
+        theta = theta + _cross_c(w_start, w_hat) * (dt * dt / 12.0)
     # Matrices per interval are kept "column-first", X[j, i, k] = (M_k)_ij, (3, 3, K): the
     # products below are then sums of rows (K,) and one matrix product per column j.
-    th2 = _sq_norm(theta)
+    th2 = theta[0] * theta[0] + theta[1] * theta[1] + theta[2] * theta[2]
     Jt = _right_jacobian_t(theta, th2)  # J_r(θ_k)
     Rt = _rotation_prefix(theta, th2)  # R_k, k = 0..K, (3, 3, K + 1)
     Rkt = Rt[:, :, :-1]
     RK = Rt[:, :, -1].T
     dt2 = dt * dt
-    wxa = cross(w_bar, a_bar)
-    c = (a_bar * dt[:, None] + 0.5 * dt2[:, None] * wxa
-         + (dt2 * dt / 6.0)[:, None] * cross(w_bar, wxa))  # (K, 3)
+    wxa = _cross_c(w_bar, a_bar)
+    c = a_bar * dt + 0.5 * dt2 * wxa + (dt2 * dt / 6.0) * _cross_c(w_bar, wxa)  # (3, K)
     if kind == "point":  # sculling: rate and force varying linearly over the interval
-        c = c + (dt2 / 12.0)[:, None] * (cross(w_bar, a_hat - a_start)
-                                         - cross(w_hat - w_start, a_bar))
-    Rc = _matvec(Rkt, c)
+        c = c + (dt2 / 12.0) * (_cross_c(w_bar, a_hat - a_start)
+                                - _cross_c(w_hat - w_start, a_bar))
+    Rc = _matvec_c(Rkt, c)
     # Position within the interval: ∫∫ of the same expansion, ½ ā dt² + ⅙ dt³ ω̄ × ā
     # (− dt² Δa/12 for samples varying linearly).
-    s_in = 0.5 * dt2[:, None] * a_bar + (dt2 * dt / 6.0)[:, None] * wxa
+    s_in = 0.5 * dt2 * a_bar + (dt2 * dt / 6.0) * wxa
     if kind == "point":
-        s_in = s_in - (dt2 / 12.0)[:, None] * (a_hat - a_start)
-    Rs = _matvec(Rkt, s_in)
-    V = np.vstack([np.zeros(3), np.cumsum(Rc, axis=0)])  # V_k, k = 0..K
-    dpos = V[:-1] * dt[:, None] + Rs
-    P = np.vstack([np.zeros(3), np.cumsum(dpos, axis=0)])
+        s_in = s_in - (dt2 / 12.0) * (a_hat - a_start)
+    Rs = _matvec_c(Rkt, s_in)
+    V = np.zeros((3, K + 1))  # V_k, k = 0..K
+    np.cumsum(Rc, axis=1, out=V[:, 1:])
+    dpos = V[:, :-1] * dt + Rs
+    P = np.zeros((3, K + 1))
+    np.cumsum(dpos, axis=1, out=P[:, 1:])
     tau = tt - t0  # τ_k, k = 0..K
     T = float(tau[-1])
-    dv, dp = V[-1], P[-1]
+    dv, dp = V[:, -1].copy(), P[:, -1].copy()
     mid = tau[:-1] + 0.5 * dt
-    dm = mid @ Rc
-    dn = ((T - mid) * mid) @ Rc
+    dm = Rc @ mid
+    dn = Rc @ ((T - mid) * mid)
 
     # Maps of the interval noises to the end (module docstring): B_k = [[Bθg, 0], [Bvg, Bva],
     # [Bpg, Bpa]], column-first. Γ_k = R_{k+1} J_r: Γ[l, i] = Σ_j R_{k+1}[j, i] J[l, j].
@@ -247,8 +250,8 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     # nine are B_g = [Bθg, Bvg, Bpg].
     M = np.empty((3, 18, K))
     np.matmul(RK.T, Gt, out=M[:, 0:3])  # R_Kᵀ Γ_k
-    _skew_times(V[1:] - dv, Gt, out=M[:, 3:6])  # −[(Δv − V_{k+1})×] Γ_k
-    lever = dp - P[1:] - V[1:] * (T - tau[1:])[:, None]
+    _skew_times(V[:, 1:] - dv[:, None], Gt, out=M[:, 3:6])  # −[(Δv − V_{k+1})×] Γ_k
+    lever = dp[:, None] - P[:, 1:] - V[:, 1:] * (T - tau[1:])
     _skew_times(-lever, Gt, out=M[:, 6:9])
     wpa = T - tau[1:] + 0.5 * dt  # B_pa = wpa_k R_k
     B_va = Rkt
@@ -284,7 +287,7 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     _rows_cross(B_va, w_bar, out=M[:, 15:18])
     h2 = 0.5 * dt2
     d = np.empty((3, 14, K))
-    dsT, esT = d_s.T, e_s.T  # (3, K)
+    dsT, esT = d_s, e_s  # (3, K)
     d[:, 0] = kg[:, None] * dt
     d[:, 1] = dsT * dt
     d[:, 2] = kg[:, None] * h2
@@ -323,10 +326,24 @@ def cross(a: Array, b: Array) -> Array:
     return out
 
 
+def _cross_c(a: Array, b: Array) -> Array:
+    """a_k × b_k for component-first vectors a, b (3, K)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+    return out
+
+
+def _matvec_c(M: Array, v: Array) -> Array:
+    """M_k v_k for M column-first (3, 3, K) and v component-first (3, K): (3, K)."""
+    return M[0] * v[0] + M[1] * v[1] + M[2] * v[2]
+
+
 def _skew_times(v: Array, M: Array, out: Array | None = None) -> Array:
-    """[v_k×] M_k for v (K, 3) and M column-first (3, 3, K): each column crossed with v (into
-    ``out`` if given)."""
-    v0, v1, v2 = v[:, 0], v[:, 1], v[:, 2]
+    """[v_k×] M_k for v component-first (3, K) and M column-first (3, 3, K): each column
+    crossed with v (into ``out`` if given)."""
+    v0, v1, v2 = v[0], v[1], v[2]
     m0, m1, m2 = M[:, 0], M[:, 1], M[:, 2]  # (3 columns, K)
     out = np.empty_like(M) if out is None else out
     out[:, 0] = v1 * m2 - v2 * m1
@@ -336,9 +353,9 @@ def _skew_times(v: Array, M: Array, out: Array | None = None) -> Array:
 
 
 def _rows_cross(M: Array, a: Array, out: Array | None = None) -> Array:
-    """M_k [a_k×] for M column-first (3, 3, K), a (K, 3): each row of M_k crossed with a_k
-    (into ``out`` if given)."""
-    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    """M_k [a_k×] for M column-first (3, 3, K), a component-first (3, K): each row of M_k
+    crossed with a_k (into ``out`` if given)."""
+    a0, a1, a2 = a[0], a[1], a[2]
     out = np.empty_like(M) if out is None else out
     out[0] = M[1] * a2 - M[2] * a1
     out[1] = M[2] * a0 - M[0] * a2
@@ -346,23 +363,16 @@ def _rows_cross(M: Array, a: Array, out: Array | None = None) -> Array:
     return out
 
 
-def _sq_norm(v: Array) -> Array:
-    """|v_k|² = x² + y² + z² for v (K, 3)."""
-    x, y, z = v[:, 0], v[:, 1], v[:, 2]
-    return x * x + y * y + z * z
-
-
-def _right_jacobian_t(phi: Array, th2: Array | None = None) -> Array:
+def _right_jacobian_t(phi: Array, th2: Array) -> Array:
     """J_r(φ_k) = I − a [φ×] + b [φ×]² (as :func:`so3_right_jacobian`) column-first,
-    out[j, i, k] = J_r(φ_k)_ij, with [φ×]² = φφᵀ − |φ|² I written out (``th2``: |φ_k|²
-    if already at hand)."""
-    th2 = _sq_norm(phi) if th2 is None else th2
+    out[j, i, k] = J_r(φ_k)_ij, with [φ×]² = φφᵀ − |φ|² I written out; φ component-first
+    (3, K), ``th2`` = |φ_k|² (K,)."""
     a, b = _right_jacobian_coefficients(phi, th2)
-    x, y, z = phi[:, 0], phi[:, 1], phi[:, 2]
+    x, y, z = phi[0], phi[1], phi[2]
     ax, ay, az = a * x, a * y, a * z
     bx, by = b * x, b * y
     diag = 1.0 - b * th2
-    out = np.empty((3, 3, phi.shape[0]))
+    out = np.empty((3, 3, phi.shape[1]))
     out[0, 0] = diag + bx * x
     out[1, 1] = diag + by * y
     out[2, 2] = diag + b * z * z
@@ -377,42 +387,41 @@ def _right_jacobian_t(phi: Array, th2: Array | None = None) -> Array:
     return out
 
 
-def _rotation_prefix(theta: Array, th2: Array | None = None) -> Array:
+def _rotation_prefix(theta: Array, th2: Array) -> Array:
     """R_k = Exp(θ_0) Exp(θ_1) … Exp(θ_{k−1}), k = 0..K, column-first (3, 3, K + 1): the
     prefix products taken on quaternions (an inclusive scan in log₂ K elementwise steps),
-    then as matrices (``th2``: |θ_k|² if already at hand)."""
-    q = np.empty((theta.shape[0] + 1, 4))
-    q[0] = (1.0, 0.0, 0.0, 0.0)
-    q[1:] = _prefix_quat(_quat_exp(theta, th2))
+    then as matrices; θ component-first (3, K), ``th2`` = |θ_k|²."""
+    q = np.empty((4, theta.shape[1] + 1))
+    q[:, 0] = (1.0, 0.0, 0.0, 0.0)
+    _prefix_quat(_quat_exp(theta, th2), out=q[:, 1:])
     return _quat_dcm(q)
 
 
-def _quat_exp(theta: Array, th2: Array | None = None) -> Array:
-    """Unit quaternions of the rotation vectors θ (K, 3): [cos(θ/2), sin(θ/2) θ̂] (``th2``:
-    |θ_k|² if already at hand)."""
-    th2 = _sq_norm(theta) if th2 is None else th2
+def _quat_exp(theta: Array, th2: Array) -> Array:
+    """Unit quaternions (4, K) of the rotation vectors θ (3, K), component-first:
+    [cos(θ/2), sin(θ/2) θ̂]; ``th2`` = |θ_k|²."""
     th = np.sqrt(th2)
     small = th2 < 1e-12
+    out = np.empty((4, theta.shape[1]))
     if not small.any():
-        out = np.empty((theta.shape[0], 4))
-        out[:, 0] = np.cos(0.5 * th)
-        out[:, 1:] = (np.sin(0.5 * th) / th)[:, None] * theta
+        out[0] = np.cos(0.5 * th)
+        out[1:] = (np.sin(0.5 * th) / th) * theta
         return out
     ths = np.where(small, 1.0, th)
     k = np.where(small, 0.5 - th2 / 48.0, np.sin(0.5 * ths) / ths)
-    out = np.empty((theta.shape[0], 4))
-    out[:, 0] = np.where(small, 1.0 - th2 / 8.0, np.cos(0.5 * ths))
-    out[:, 1:] = k[:, None] * theta
+    out[0] = np.where(small, 1.0 - th2 / 8.0, np.cos(0.5 * ths))
+    out[1:] = k * theta
     return out
 
 
-def _prefix_quat(q: Array) -> Array:
-    """p_k = q_0 ⊗ q_1 ⊗ … ⊗ q_k for ``(K, 4)``: an inclusive scan of Hamilton products on
-    the Cayley–Dickson pair q = z₁ + z₂ j (z₁ = q₀ + q₁ i, z₂ = q₂ + q₃ i, complex), where
+def _prefix_quat(q: Array, out: Array | None = None) -> Array:
+    """p_k = q_0 ⊗ q_1 ⊗ … ⊗ q_k for quaternions component-first (4, K) (into ``out`` if
+    given): an inclusive scan of Hamilton products on the Cayley–Dickson pair
+    q = z₁ + z₂ j (z₁ = q₀ + q₁ i, z₂ = q₂ + q₃ i, complex), where
     (z₁ + z₂ j)(w₁ + w₂ j) = (z₁ w₁ − z₂ w̄₂) + (z₁ w₂ + z₂ w̄₁) j."""
-    n = q.shape[0]
+    n = q.shape[1]
     z1, z2 = np.empty(n, complex), np.empty(n, complex)
-    z1.real, z1.imag, z2.real, z2.imag = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    z1.real, z1.imag, z2.real, z2.imag = q
     d = 1
     while d < n:  # both products from the previous pass's values, then stored in place
         a1, a2, b1, b2 = z1[:-d], z2[:-d], z1[d:], z2[d:]
@@ -420,17 +429,21 @@ def _prefix_quat(q: Array) -> Array:
         n2 = a1 * b2 + a2 * b1.conj()
         z1[d:], z2[d:] = n1, n2
         d *= 2
-    out = np.empty((n, 4))
+    out = np.empty((4, n)) if out is None else out
     q0, q1, q2, q3 = z1.real, z1.imag, z2.real, z2.imag
     norm = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-    out[:, 0], out[:, 1], out[:, 2], out[:, 3] = q0 / norm, q1 / norm, q2 / norm, q3 / norm
+    np.divide(q0, norm, out=out[0])
+    np.divide(q1, norm, out=out[1])
+    np.divide(q2, norm, out=out[2])
+    np.divide(q3, norm, out=out[3])
     return out
 
 
 def _quat_dcm(q: Array) -> Array:
-    """C(q) for unit quaternions q (K, 4), column-first: out[j, i, k] = C(q_k)_ij."""
-    q0, q1, q2, q3 = q.T
-    out = np.empty((3, 3, q.shape[0]))
+    """C(q) for unit quaternions q component-first (4, K), column-first:
+    out[j, i, k] = C(q_k)_ij."""
+    q0, q1, q2, q3 = q
+    out = np.empty((3, 3, q.shape[1]))
     s0, s1, s2, s3 = q0*q0, q1*q1, q2*q2, q3*q3
     q12, q03, q13, q02, q23, q01 = q1*q2, q0*q3, q1*q3, q0*q2, q2*q3, q0*q1
     out[0, 0] = s0 + s1 - s2 - s3
@@ -443,11 +456,6 @@ def _quat_dcm(q: Array) -> Array:
     out[1, 2] = 2.0 * (q23 + q01)
     out[2, 2] = s0 - s1 - s2 + s3
     return out
-
-
-def _matvec(M: Array, v: Array) -> Array:
-    """M_k v_k for M column-first (3, 3, K) and v (K, 3): (K, 3)."""
-    return (M[0] * v[:, 0] + M[1] * v[:, 1] + M[2] * v[:, 2]).T
 
 
 def psd_from_sample_sd(sd: float | Array, rate_hz: float) -> Array:
