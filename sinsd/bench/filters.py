@@ -2,8 +2,9 @@
 
 The workload is the circle scenario with Table-1 sensor errors: a filter is warmed up on the
 first epochs of a run, then each of ``--steps`` steps is timed with ``time.perf_counter``
-(a monotonic clock). Medians, p99 and IQR are reported, never single timings (2-core
-machine).
+(a monotonic clock; ``--clock cpu``: ``time.thread_time``, the CPU time of the timing
+thread, which leaves out the time the process waits for a core on a loaded machine).
+Medians, p99 and IQR are reported, never single timings (2-core machine).
 
 ``paper``: the 28-state model, one step = predict + update with the epoch's mean IMU reading.
 ``nav``: the navigation model on 1-s epochs of 819.2-SPS readings; it has no observation, so
@@ -25,13 +26,14 @@ import json
 import os
 import platform
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
 DEFAULT_FILTERS = "ekf,ukf,ckf,sckf"
 WARMUP = 20
 MODELS = ("paper", "nav")
+CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.thread_time}
 NAV_RATE_HZ = 819.2
 
 
@@ -46,6 +48,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", default="paper",
                    help="comma-separated models to time each filter on: paper, nav "
                         "(default paper; with both, the nav/paper ratio is printed)")
+    p.add_argument("--clock", default="wall", choices=sorted(CLOCKS),
+                   help="step timer: wall (time.perf_counter, default) or cpu "
+                        "(time.thread_time: the thread's CPU time, for a loaded machine)")
     p.add_argument("--nav", action="store_true",
                    help="also time the nav model itself: pre-integration of one 819.2-SPS "
                         "epoch, propagation, Jacobian and noise factor vs the paper model's")
@@ -83,22 +88,29 @@ def _summary(times: list[float]) -> dict[str, float]:
 
 
 def time_filter(name: str, *, steps: int, particles: int | None, seed: int,
-                model: str = "paper") -> dict[str, float]:
+                model: str = "paper", clock: str = "wall") -> dict[str, float]:
     """Median, p99 and spread (IQR) of the step time in ms for one filter on ``model``
-    (module docstring); for ``nav`` also ``preint_median_ms``/``preint_iqr_ms``."""
-    return time_filters(name, steps=steps, particles=particles, seed=seed, models=(model,))[model]
+    (module docstring); for ``nav`` also ``preint_*`` and ``given_*`` (median, IQR)."""
+    return time_filters(name, steps=steps, particles=particles, seed=seed, models=(model,),
+                        clock=clock)[model]
 
 
 def time_filters(name: str, *, steps: int, particles: int | None, seed: int,
-                 models: tuple[str, ...]) -> dict[str, dict[str, float]]:
+                 models: tuple[str, ...], clock: str = "wall"
+                 ) -> dict[str, dict[str, float]]:
     """:func:`time_filter` for each of ``models``, their steps interleaved (one step of each
-    model in turn), so the models see the same machine load and their ratio is fair."""
+    model in turn), so the models see the same machine load and their ratio is fair;
+    ``clock`` one of :data:`CLOCKS`."""
     for m in models:
         if m not in MODELS:
             raise SystemExit(f"sinsd bench: --model {m!r}; expected one of: "
                              + ", ".join(MODELS))
+    if clock not in CLOCKS:
+        raise SystemExit(f"sinsd bench: --clock {clock!r}; expected one of: "
+                         + ", ".join(sorted(CLOCKS)))
+    now = CLOCKS[clock]
     runners = {m: (_paper_steps if m == "paper" else _nav_steps)(
-        name, steps=steps, particles=particles, seed=seed) for m in models}
+        name, steps=steps, particles=particles, seed=seed, now=now) for m in models}
     times: dict[str, list[tuple[float, float | None, float | None]]] = {m: [] for m in models}
     for k in range(steps + WARMUP):
         for m in models:
@@ -125,7 +137,8 @@ def _make(name: str, model: object, particles: int | None) -> object:
         raise SystemExit(f"sinsd bench: {exc}") from None
 
 
-def _paper_steps(name: str, *, steps: int, particles: int | None, seed: int
+def _paper_steps(name: str, *, steps: int, particles: int | None, seed: int,
+                 now: Callable[[], float] = time.perf_counter
                  ) -> Iterator[tuple[float, None, None]]:
     """Yields (step ms, None, None) for each step of ``name`` on the paper model."""
     from sinsd.models.paper import SinsModel
@@ -138,9 +151,9 @@ def _paper_steps(name: str, *, steps: int, particles: int | None, seed: int
     b = f.initialize(run.x0, run.P0, rng=rng)  # type: ignore[attr-defined]
     b, _ = f.update(b, run.y[0], run.R, rng=rng)  # type: ignore[attr-defined]
     for k in range(1, run.t.size):
-        t0 = time.perf_counter()
+        t0 = now()
         b, _ = f.step(b, 1.0, run.y[k], run.R, rng=rng)  # type: ignore[attr-defined]
-        yield (time.perf_counter() - t0) * 1e3, None, None
+        yield (now() - t0) * 1e3, None, None
 
 
 def nav_workload(seconds: int, seed: int, rate_hz: float = NAV_RATE_HZ):
@@ -161,7 +174,8 @@ def nav_workload(seconds: int, seed: int, rate_hz: float = NAV_RATE_HZ):
     return model, x0, P0, epochs
 
 
-def _nav_steps(name: str, *, steps: int, particles: int | None, seed: int
+def _nav_steps(name: str, *, steps: int, particles: int | None, seed: int,
+               now: Callable[[], float] = time.perf_counter
                ) -> Iterator[tuple[float, float, float]]:
     """Yields (step ms including the epoch's pre-integration, pre-integration ms alone on a
     copy of the epoch, step ms given the increments: the same step again from the same
@@ -176,13 +190,13 @@ def _nav_steps(name: str, *, steps: int, particles: int | None, seed: int
     for u in epochs:
         copy = ImuEpoch(u.t, u.gyro, u.accel, u.t0, u.gyro0, u.accel0)
         x_lin = model._lin_point(f.mean_cov(b)[0])  # type: ignore[attr-defined]
-        t0 = time.perf_counter()
+        t0 = now()
         model.increments(copy, x_lin)
-        t1 = time.perf_counter()
+        t1 = now()
         nb, _ = f.step(b, u.duration, y0, R0, u=u, rng=rng)  # type: ignore[attr-defined]
-        t2 = time.perf_counter()
+        t2 = now()
         f.step(b, u.duration, y0, R0, u=u, rng=rng)  # type: ignore[attr-defined]
-        t3 = time.perf_counter()
+        t3 = now()
         b = nb
         yield (t2 - t1) * 1e3, (t1 - t0) * 1e3, (t3 - t2) * 1e3
 
@@ -250,7 +264,7 @@ def run(args: argparse.Namespace) -> int:
                 if entry.takes("particles") else [(name, None)])
         for key, n in runs:
             got = time_filters(name, steps=args.steps, particles=n, seed=args.seed,
-                               models=tuple(models))
+                               models=tuple(models), clock=args.clock)
             for m in models:
                 results[m][key] = got[m]
     both = {"paper", "nav"} <= set(models)
@@ -262,7 +276,7 @@ def run(args: argparse.Namespace) -> int:
     if args.nav:
         from sinsd.bench.nav import bench_nav
 
-        nav = bench_nav()
+        nav = bench_nav(clock=CLOCKS[args.clock])
     if args.json:
         out: dict[str, object] = {}
         if "paper" in results:
@@ -275,6 +289,7 @@ def run(args: argparse.Namespace) -> int:
             out["ratio_nav_given_paper"] = given
         if nav is not None:
             out["nav"] = nav
+        out["clock"] = args.clock
         out["machine"] = machine_info()
         if io is not None:
             out["io"] = io

@@ -18,20 +18,23 @@ from sinsd.models.paper import SinsModel
 from sinsd.sim.truth import trajectory
 
 
-def _times(fn: Callable[[], object], repeats: int) -> dict[str, float]:
+def _times(fn: Callable[[], object], repeats: int,
+           clock: Callable[[], float] = time.perf_counter) -> dict[str, float]:
     fn()
     ts = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        ts.append(time.perf_counter() - t0)
+        ts.append(clock() - t0)
     a = np.array(ts) * 1e3
     return {"median_ms": float(np.median(a)), "p10_ms": float(np.percentile(a, 10)),
             "p90_ms": float(np.percentile(a, 90))}
 
 
-def bench_nav(*, rate_hz: float = 819.2, repeats: int = 50) -> dict[str, dict[str, float]]:
-    """Timings (ms) of one 1-s epoch at ``rate_hz`` on the circle scenario."""
+def bench_nav(*, rate_hz: float = 819.2, repeats: int = 50,
+              clock: Callable[[], float] = time.perf_counter) -> dict[str, dict[str, float]]:
+    """Timings (ms) of one 1-s epoch at ``rate_hz`` on the circle scenario, by ``clock``
+    (``time.perf_counter``, or ``time.thread_time`` for CPU time)."""
     n = round(rate_hz)
     t = np.arange(n + 1) / rate_hz
     truth = trajectory("circle", t)
@@ -51,10 +54,10 @@ def bench_nav(*, rate_hz: float = 819.2, repeats: int = 50) -> dict[str, dict[st
     xp[:16] = truth.state()[0, :16]
     xp[16:] = paper.params.sensor.mean_vector()
     return {
-        "preintegrate": _times(lambda: nav.increments(epoch(), x), repeats),
-        "nav_propagate": _times(lambda: nav.propagate(x, dt, u), repeats),
-        "nav_jacobian": _times(lambda: nav.propagate_jacobian(x, dt, u), repeats),
-        "nav_noise_factor": _times(lambda: nav.process_noise_factor(x, dt, u), repeats),
-        "paper_propagate": _times(lambda: paper.propagate(xp, 1.0), repeats),
-        "paper_jacobian": _times(lambda: paper.propagate_jacobian(xp, 1.0), repeats),
+        "preintegrate": _times(lambda: nav.increments(epoch(), x), repeats, clock),
+        "nav_propagate": _times(lambda: nav.propagate(x, dt, u), repeats, clock),
+        "nav_jacobian": _times(lambda: nav.propagate_jacobian(x, dt, u), repeats, clock),
+        "nav_noise_factor": _times(lambda: nav.process_noise_factor(x, dt, u), repeats, clock),
+        "paper_propagate": _times(lambda: paper.propagate(xp, 1.0), repeats, clock),
+        "paper_jacobian": _times(lambda: paper.propagate_jacobian(xp, 1.0), repeats, clock),
     }

@@ -44,6 +44,7 @@ from sinsd.filters.resampling import (
     normalize_log_weights,
     roughen,
 )
+from sinsd.filters.sigma import mean_and_deviations
 from sinsd.models.base import Measurement, Model
 
 DEFAULT_PARTICLES = 1000
@@ -90,8 +91,7 @@ def weighted_moments(xt: Array, w: Array) -> tuple[Array, Array]:
 def manifold_moments(model: Model, X: Array, w: Array) -> tuple[Array, Array]:
     """Weighted mean x̄ = ``model.mean`` (n,) of particles X (N, n) and their covariance in
     the tangent space at it, Σ wᵢ (xᵢ ⊖ x̄)(xᵢ ⊖ x̄)ᵀ (dim, dim)."""
-    mean = model.mean(X, w)
-    D = model.difference(X, mean)
+    mean, D = mean_and_deviations(model, X, w)
     cov = (D.T * w) @ D
     return mean, 0.5 * (cov + cov.T)
 

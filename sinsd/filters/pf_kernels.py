@@ -23,10 +23,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from sinsd import quat
 from sinsd.filters.base import Array
 from sinsd.models.base import Model
-from sinsd.models.nav import DP, DTH, DV, NavModel, increment_noise_factor
+from sinsd.models.nav import DP, DTH, DV, NavModel, _dcm, increment_noise_factor
 from sinsd.models.paper import SinsModel
 from sinsd.state import BA, BW, N_OBS, N_STATE, SA, SW, A, Q, R, V, W
 
@@ -236,7 +235,7 @@ class NavKernels:
         L = increment_noise_factor(u, inc)  # type: ignore[arg-type]
         if xpt is None:
             xpt = self.propagate(xt, dt, u)
-        A = np.swapaxes(quat.dcm(np.asarray(xpt, float)[6:10].T), -1, -2) @ quat.dcm(
+        A = np.swapaxes(_dcm(np.asarray(xpt, float)[6:10].T), -1, -2) @ _dcm(
             X[:, 6:10])  # R_jᵀ R_i (N, 3, 3)
         LE = L @ e[:9]  # (9, N) in the body frame at t_i
         out = np.empty((21, xt.shape[1]))

@@ -21,6 +21,7 @@ import scipy.linalg as sla
 
 from sinsd.filters.base import Array, Filter, StepDiagnostics
 from sinsd.filters.linalg import min_diag, tria
+from sinsd.filters.sigma import mean_and_deviations
 from sinsd.models.base import Measurement, Model
 
 
@@ -56,8 +57,8 @@ class SCKF(Filter):
     def predict(self, belief: SqrtGaussian, dt: float, *, u: object = None,
                 rng: np.random.Generator | None = None) -> SqrtGaussian:
         Xp = self.model.propagate(self.model.retract(belief.x, self._xi @ belief.S.T), dt, u)
-        x = self.model.mean(Xp)
-        chi = self.model.difference(Xp, x).T / self._sqrt_m
+        x, D = mean_and_deviations(self.model, Xp)
+        chi = D.T / self._sqrt_m
         G = self.model.process_noise_factor(belief.x, dt, u)
         return SqrtGaussian(x, tria(np.hstack([chi, G])))
 

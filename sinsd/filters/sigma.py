@@ -29,6 +29,17 @@ from sinsd.filters.linalg import min_diag, safe_cholesky, symmetrize
 from sinsd.models.base import Measurement, Model
 
 
+def mean_and_deviations(model: Model, X: Array, w: Array | None = None
+                        ) -> tuple[Array, Array]:
+    """(x̄, X ⊖ x̄): the model's ``mean_difference`` where it has one (both from one pass),
+    else ``mean`` then ``difference``."""
+    both = getattr(model, "mean_difference", None)
+    if both is not None:
+        return both(X, w)
+    x = model.mean(X, w)
+    return x, model.difference(X, x)
+
+
 class SigmaPointFilter(Filter):
     """Shared predict/update; subclasses define :meth:`unit_points`."""
 
@@ -52,8 +63,7 @@ class SigmaPointFilter(Filter):
                 rng: np.random.Generator | None = None) -> Gaussian:
         L, _ = self._factor(belief, {})
         Xp = self.model.propagate(self._points(belief.x, L), dt, u)
-        x = self.model.mean(Xp, self._wm)
-        D = self.model.difference(Xp, x)
+        x, D = mean_and_deviations(self.model, Xp, self._wm)
         G = self.model.process_noise_factor(belief.x, dt, u)
         P = (D.T * self._wc) @ D + G @ G.T
         return Gaussian(x, P)

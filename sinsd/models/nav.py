@@ -289,7 +289,19 @@ class NavModel:
 
     def mean(self, X: Array, w: Array | None = None) -> Array:
         """Weighted mean on the manifold: the point x̄ with Σ wᵢ (xᵢ ⊖ x̄) = 0; ``w`` None:
-        equal weights.
+        equal weights (:meth:`_mean`)."""
+        return self._mean(X, w, False)[0]
+
+    def mean_difference(self, X: Array, w: Array | None = None) -> tuple[Array, Array]:
+        """(x̄, D): :meth:`mean` and the deviations D = X ⊖ x̄ (N, 21) (:meth:`difference`),
+        from the quantities the mean computes: φᵢ at x̄, and ρᵢ = J_l(φᵢ)⁻¹ R̄ᵀ pᵢ −
+        J_l(φᵢ)⁻¹ R̄ᵀ p̄ (likewise for v)."""
+        out, D = self._mean(X, w, True)
+        return out, D  # type: ignore[return-value]
+
+    def _mean(self, X: Array, w: Array | None, deviations: bool
+              ) -> tuple[Array, Array | None]:
+        """The weighted mean x̄ (and, if ``deviations``, X ⊖ x̄).
 
         The attitude part, Σ wᵢ φᵢ = 0 with φᵢ = Log(q̄⁻¹ ⊗ qᵢ), involves q̄ alone: Gauss–Newton
         (q̄ ← q̄ ⊗ Exp(Σ wᵢ φᵢ)) from the sign-aligned chordal mean, to |step|² < 1e-24 rad²
@@ -322,10 +334,20 @@ class NavModel:
         b = X[:, 0:6].reshape(-1, 2, 3) @ Rm  # R̄ᵀ pᵢ, R̄ᵀ vᵢ (N, 2, 3)
         ph = phi[:, None, :]
         pb = _cross(ph, b)
-        rhs = w @ (b - 0.5 * pb + c[:, None, None] * _cross(ph, pb)).reshape(-1, 6)
+        cc = c[:, None, None]
+        Jb = b - 0.5 * pb + cc * _cross(ph, pb)  # J_l(φᵢ)⁻¹ R̄ᵀ pᵢ, J_l(φᵢ)⁻¹ R̄ᵀ vᵢ
+        rhs = w @ Jb.reshape(-1, 6)
         pv = Rm @ np.linalg.solve(W, rhs.reshape(2, 3).T)
         out[P], out[V], out[Q] = pv[:, 0], pv[:, 1], qm
-        return out
+        if not deviations:
+            return out, None
+        bm = (pv.T @ Rm)[None]  # R̄ᵀ p̄, R̄ᵀ v̄ (1, 2, 3)
+        pbm = _cross(ph, bm)
+        Jd = Jb - (bm - 0.5 * pbm + cc * _cross(ph, pbm))
+        D = np.empty((X.shape[0], N_TANGENT))
+        D[:, DP], D[:, DV], D[:, DTH] = Jd[:, 0], Jd[:, 1], phi
+        D[:, DERR] = X[:, ERR] - out[ERR]
+        return out, D
 
     # ------------------------------------------------------------------ input
     def increments(self, u: ImuEpoch, x_lin: Array) -> Increments:

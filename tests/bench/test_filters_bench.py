@@ -30,3 +30,10 @@ def test_nav_bench_reports_every_timing():
     assert {"preintegrate", "nav_propagate", "nav_jacobian", "paper_propagate"} <= set(r)
     assert all(0.0 < v["p10_ms"] <= v["median_ms"] <= v["p90_ms"] for v in r.values())
     assert "preintegrate" in format_nav(r)
+
+
+def test_the_cpu_clock_times_the_same_steps_and_a_bad_clock_is_refused():
+    got = time_filters("ekf", steps=2, particles=None, seed=0, models=("nav",), clock="cpu")
+    assert got["nav"]["steps"] == 2 and 0.0 < got["nav"]["given_median_ms"]
+    with pytest.raises(SystemExit, match="expected one of: cpu, wall"):
+        time_filters("ekf", steps=1, particles=None, seed=0, models=("nav",), clock="gpu")
