@@ -7,7 +7,7 @@ transition Jacobian and the noise factor, on 3-vectors and 3 × 3 blocks.
 per-operation overhead on a batch of one; :func:`second_order_moments` is
 :meth:`NavModel.second_order_moments` with the bilinear tensor contracted as one matrix.
 The results agree with the batched reference to rounding
-(``tests/filters/test_nav_filters.py``).
+(``tests/filters/test_ekf_nav_kernels.py``).
 """
 
 from __future__ import annotations
