@@ -119,15 +119,19 @@ class CanBridgeSource:
                 return []
             if self._bus is None and not self._connect():
                 return []
-        msgs = []
+        msgs: list = []
         try:
             bus = self._bus
-            m = bus.recv(timeout_s)
-            while m is not None:
-                msgs.append(m)
-                if len(msgs) >= self.max_batch:
-                    break
-                m = bus.recv(0.0)
+            drain = getattr(bus, "drain", None)  # a bus that hands over its frames at once
+            if drain is not None:
+                drain(timeout_s, self.max_batch, msgs)
+            else:
+                m = bus.recv(timeout_s)
+                while m is not None:
+                    msgs.append(m)
+                    if len(msgs) >= self.max_batch:
+                        break
+                    m = bus.recv(0.0)
         except Exception:
             self.counters.inc("bus_errors")
             self._on_bus_error()

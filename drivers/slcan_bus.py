@@ -92,6 +92,41 @@ class BufferedSlcanBus(can.BusABC):
             self._fill(timeout)
         return (self._frames.popleft() if self._frames else None), False
 
+    def drain(self, timeout: float | None, limit: int, out: list) -> list:
+        """The frames ``recv(timeout)`` and then ``recv(0.0)`` until None or ``limit`` frames
+        would return, appended to ``out`` (also returned; frames taken before a read error
+        stay in it), without python-can's per-call overhead: wait up to ``timeout`` s (None:
+        indefinitely) for a first frame, then take what is waiting, reading again each time
+        the parsed frames run out. With software filters set it is that ``recv`` loop."""
+        if self._filters:
+            m = self.recv(timeout)
+            while m is not None:
+                out.append(m)
+                if len(out) >= limit:
+                    break
+                m = self.recv(0.0)
+            return out
+        frames = self._frames
+        if not frames:
+            start = time.time()
+            left = timeout
+            while True:
+                self._fill(left)
+                if frames or timeout is None:
+                    if frames:
+                        break
+                    continue
+                left = timeout - (time.time() - start)
+                if left <= 0:
+                    return out
+        while len(out) < limit:
+            if not frames:
+                self._fill(0.0)
+                if not frames:
+                    break
+            out.append(frames.popleft())
+        return out
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         head = (b"T%08X" if msg.is_extended_id else b"t%03X") % msg.arbitration_id
         if msg.is_remote_frame:
@@ -128,7 +163,7 @@ def _parse(line: bytes, t: float) -> can.Message | None:
         if len(body) != 2 * n:
             return None
         return can.Message(timestamp=t, arbitration_id=cid, is_extended_id=ext,
-                           data=bytes.fromhex(body.decode("ascii")), dlc=n)
+                           data=bytearray.fromhex(body.decode("ascii")), dlc=n)
     except ValueError:
         return None
 

@@ -63,3 +63,21 @@ def test_closed_channel_is_a_bus_error(pty):
         for _ in range(10):
             bus.recv(0.05)
     bus.shutdown()
+
+
+def test_drain_hands_over_what_recv_would_one_by_one(pty):
+    master, path = pty
+    bus = BufferedSlcanBus(path)
+    os.read(master, 100)
+    assert bus.drain(0.01, 10, []) == []  # nothing waiting: back after the timeout
+    lines = b"".join(b"t0A08%016X\r" % i for i in range(5)) + b"nonsense\rt0B2\r"
+    os.write(master, lines[:17])  # a frame split across writes
+    os.write(master, lines[17:])
+    got = bus.drain(0.5, 3, [])
+    got = bus.drain(0.5, 10, got)
+    assert [int.from_bytes(m.data, "big") for m in got] == list(range(5))
+    assert bus.malformed == 2
+    os.write(master, b"t0A08DEADBEEF00112233\rt0B1201AB\r")
+    bus.set_filters([{"can_id": 0x0B1, "can_mask": 0x7FF}])  # software filter: recv's path
+    assert [m.arbitration_id for m in bus.drain(0.5, 10, [])] == [0x0B1]
+    bus.shutdown()
