@@ -2,16 +2,20 @@
 
 The workload is the circle scenario with Table-1 sensor errors: a filter is warmed up on the
 first epochs of a run, then each of ``--steps`` steps is timed with ``time.perf_counter``
-(a monotonic clock). Medians, p99 and IQR are reported, never single timings (2-core
-machine).
+(a monotonic clock; ``--clock cpu``: ``time.thread_time``, the CPU time of the timing
+thread, which leaves out the time the process waits for a core on a loaded machine).
+Medians, p99 and IQR are reported, never single timings (2-core machine).
 
 ``paper``: the 28-state model, one step = predict + update with the epoch's mean IMU reading.
 ``nav``: the navigation model on 1-s epochs of 819.2-SPS readings; it has no observation, so
 one step = predict, and the step time *includes* the epoch's pre-integration (each epoch
-arrives fresh, as in the daemon); the pre-integration alone is timed on a copy of each epoch
-and reported beside it (``preint``). With both models the two runs' steps are interleaved
-(one step of each in turn, so both see the same machine load) and the nav/paper ratio of
-each filter's medians is printed. ``--nav`` adds the nav model's own
+arrives fresh, as in the daemon): this full step is the one the nav/paper ratio compares.
+Beside it are reported the pre-integration alone, timed on a copy of each epoch
+(``preint``), and the same step repeated from the same belief once the epoch's increments
+are cached (``given``, the step's cost net of the pre-integration). With both models the
+two runs' steps are interleaved (one step of each in turn, so both see the same machine
+load) and the nav/paper ratios of each filter's medians are printed (``nav/paper`` of the
+full step, ``given/paper`` of the step given the increments). ``--nav`` adds the nav model's own
 benchmark (:func:`sinsd.bench.nav.bench_nav`).
 """
 
@@ -22,13 +26,14 @@ import json
 import os
 import platform
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
 DEFAULT_FILTERS = "ekf,ukf,ckf,sckf"
 WARMUP = 20
 MODELS = ("paper", "nav")
+CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.thread_time}
 NAV_RATE_HZ = 819.2
 
 
@@ -43,6 +48,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", default="paper",
                    help="comma-separated models to time each filter on: paper, nav "
                         "(default paper; with both, the nav/paper ratio is printed)")
+    p.add_argument("--clock", default="wall", choices=sorted(CLOCKS),
+                   help="step timer: wall (time.perf_counter, default) or cpu "
+                        "(time.thread_time: the thread's CPU time, for a loaded machine)")
     p.add_argument("--nav", action="store_true",
                    help="also time the nav model itself: pre-integration of one 819.2-SPS "
                         "epoch, propagation, Jacobian and noise factor vs the paper model's")
@@ -80,23 +88,30 @@ def _summary(times: list[float]) -> dict[str, float]:
 
 
 def time_filter(name: str, *, steps: int, particles: int | None, seed: int,
-                model: str = "paper") -> dict[str, float]:
+                model: str = "paper", clock: str = "wall") -> dict[str, float]:
     """Median, p99 and spread (IQR) of the step time in ms for one filter on ``model``
-    (module docstring); for ``nav`` also ``preint_median_ms``/``preint_iqr_ms``."""
-    return time_filters(name, steps=steps, particles=particles, seed=seed, models=(model,))[model]
+    (module docstring); for ``nav`` also ``preint_*`` and ``given_*`` (median, IQR)."""
+    return time_filters(name, steps=steps, particles=particles, seed=seed, models=(model,),
+                        clock=clock)[model]
 
 
 def time_filters(name: str, *, steps: int, particles: int | None, seed: int,
-                 models: tuple[str, ...]) -> dict[str, dict[str, float]]:
+                 models: tuple[str, ...], clock: str = "wall"
+                 ) -> dict[str, dict[str, float]]:
     """:func:`time_filter` for each of ``models``, their steps interleaved (one step of each
-    model in turn), so the models see the same machine load and their ratio is fair."""
+    model in turn), so the models see the same machine load and their ratio is fair;
+    ``clock`` one of :data:`CLOCKS`."""
     for m in models:
         if m not in MODELS:
             raise SystemExit(f"sinsd bench: --model {m!r}; expected one of: "
                              + ", ".join(MODELS))
+    if clock not in CLOCKS:
+        raise SystemExit(f"sinsd bench: --clock {clock!r}; expected one of: "
+                         + ", ".join(sorted(CLOCKS)))
+    now = CLOCKS[clock]
     runners = {m: (_paper_steps if m == "paper" else _nav_steps)(
-        name, steps=steps, particles=particles, seed=seed) for m in models}
-    times: dict[str, list[tuple[float, float | None]]] = {m: [] for m in models}
+        name, steps=steps, particles=particles, seed=seed, now=now) for m in models}
+    times: dict[str, list[tuple[float, float | None, float | None]]] = {m: [] for m in models}
     for k in range(steps + WARMUP):
         for m in models:
             t = next(runners[m])
@@ -104,11 +119,12 @@ def time_filters(name: str, *, steps: int, particles: int | None, seed: int,
                 times[m].append(t)
     out: dict[str, dict[str, float]] = {}
     for m, ts in times.items():
-        out[m] = _summary([t for t, _ in ts])
-        pre = [p for _, p in ts if p is not None]
-        if pre:
-            s = _summary(pre)
-            out[m]["preint_median_ms"], out[m]["preint_iqr_ms"] = s["median_ms"], s["iqr_ms"]
+        out[m] = _summary([t for t, _, _ in ts])
+        for key, i in (("preint", 1), ("given", 2)):
+            got = [r[i] for r in ts if r[i] is not None]
+            if got:
+                s = _summary(got)
+                out[m][f"{key}_median_ms"], out[m][f"{key}_iqr_ms"] = s["median_ms"], s["iqr_ms"]
     return out
 
 
@@ -121,9 +137,10 @@ def _make(name: str, model: object, particles: int | None) -> object:
         raise SystemExit(f"sinsd bench: {exc}") from None
 
 
-def _paper_steps(name: str, *, steps: int, particles: int | None, seed: int
-                 ) -> Iterator[tuple[float, float | None]]:
-    """Yields (step ms, None) for each step of ``name`` on the paper model."""
+def _paper_steps(name: str, *, steps: int, particles: int | None, seed: int,
+                 now: Callable[[], float] = time.perf_counter
+                 ) -> Iterator[tuple[float, None, None]]:
+    """Yields (step ms, None, None) for each step of ``name`` on the paper model."""
     from sinsd.models.paper import SinsModel
     from sinsd.sim.scenario import make_run
 
@@ -134,9 +151,9 @@ def _paper_steps(name: str, *, steps: int, particles: int | None, seed: int
     b = f.initialize(run.x0, run.P0, rng=rng)  # type: ignore[attr-defined]
     b, _ = f.update(b, run.y[0], run.R, rng=rng)  # type: ignore[attr-defined]
     for k in range(1, run.t.size):
-        t0 = time.perf_counter()
+        t0 = now()
         b, _ = f.step(b, 1.0, run.y[k], run.R, rng=rng)  # type: ignore[attr-defined]
-        yield (time.perf_counter() - t0) * 1e3, None
+        yield (now() - t0) * 1e3, None, None
 
 
 def nav_workload(seconds: int, seed: int, rate_hz: float = NAV_RATE_HZ):
@@ -157,10 +174,12 @@ def nav_workload(seconds: int, seed: int, rate_hz: float = NAV_RATE_HZ):
     return model, x0, P0, epochs
 
 
-def _nav_steps(name: str, *, steps: int, particles: int | None, seed: int
-               ) -> Iterator[tuple[float, float | None]]:
+def _nav_steps(name: str, *, steps: int, particles: int | None, seed: int,
+               now: Callable[[], float] = time.perf_counter
+               ) -> Iterator[tuple[float, float, float]]:
     """Yields (step ms including the epoch's pre-integration, pre-integration ms alone on a
-    copy of the epoch) for each step of ``name`` on the nav model."""
+    copy of the epoch, step ms given the increments: the same step again from the same
+    belief, the epoch's increments cached) for each step of ``name`` on the nav model."""
     from sinsd.models.nav import ImuEpoch
 
     model, x0, P0, epochs = nav_workload(steps + WARMUP + 1, seed)
@@ -171,12 +190,15 @@ def _nav_steps(name: str, *, steps: int, particles: int | None, seed: int
     for u in epochs:
         copy = ImuEpoch(u.t, u.gyro, u.accel, u.t0, u.gyro0, u.accel0)
         x_lin = model._lin_point(f.mean_cov(b)[0])  # type: ignore[attr-defined]
-        t0 = time.perf_counter()
+        t0 = now()
         model.increments(copy, x_lin)
-        t1 = time.perf_counter()
-        b, _ = f.step(b, u.duration, y0, R0, u=u, rng=rng)  # type: ignore[attr-defined]
-        t2 = time.perf_counter()
-        yield (t2 - t1) * 1e3, (t1 - t0) * 1e3
+        t1 = now()
+        nb, _ = f.step(b, u.duration, y0, R0, u=u, rng=rng)  # type: ignore[attr-defined]
+        t2 = now()
+        f.step(b, u.duration, y0, R0, u=u, rng=rng)  # type: ignore[attr-defined]
+        t3 = now()
+        b = nb
+        yield (t2 - t1) * 1e3, (t1 - t0) * 1e3, (t3 - t2) * 1e3
 
 
 def run_daemon_benchmarks(args: argparse.Namespace) -> int:
@@ -242,16 +264,19 @@ def run(args: argparse.Namespace) -> int:
                 if entry.takes("particles") else [(name, None)])
         for key, n in runs:
             got = time_filters(name, steps=args.steps, particles=n, seed=args.seed,
-                               models=tuple(models))
+                               models=tuple(models), clock=args.clock)
             for m in models:
                 results[m][key] = got[m]
+    both = {"paper", "nav"} <= set(models)
     ratios = ({k: results["nav"][k]["median_ms"] / results["paper"][k]["median_ms"]
-               for k in results["paper"]} if {"paper", "nav"} <= set(models) else {})
+               for k in results["paper"]} if both else {})
+    given = ({k: results["nav"][k]["given_median_ms"] / results["paper"][k]["median_ms"]
+              for k in results["paper"]} if both else {})
     nav = None
     if args.nav:
         from sinsd.bench.nav import bench_nav
 
-        nav = bench_nav()
+        nav = bench_nav(clock=CLOCKS[args.clock])
     if args.json:
         out: dict[str, object] = {}
         if "paper" in results:
@@ -261,8 +286,10 @@ def run(args: argparse.Namespace) -> int:
             out["models"] = results
         if ratios:
             out["ratio_nav_paper"] = ratios
+            out["ratio_nav_given_paper"] = given
         if nav is not None:
             out["nav"] = nav
+        out["clock"] = args.clock
         out["machine"] = machine_info()
         if io is not None:
             out["io"] = io
@@ -271,14 +298,16 @@ def run(args: argparse.Namespace) -> int:
         if io is not None:
             print(format_io(io))
         print(f"{'filter':<14}{'model':<7}{'median ms':>11}{'p99 ms':>10}{'IQR ms':>10}"
-              f"{'preint ms':>11}{'nav/paper':>11}")
+              f"{'preint ms':>11}{'given ms':>10}{'nav/paper':>11}{'given/paper':>13}")
         for key in results[models[0]]:
             for m in models:
                 r = results[m][key]
                 pre = f"{r['preint_median_ms']:>11.3f}" if "preint_median_ms" in r else " " * 11
-                ratio = f"{ratios[key]:>11.2f}" if m == "nav" and key in ratios else ""
+                giv = f"{r['given_median_ms']:>10.3f}" if "given_median_ms" in r else " " * 10
+                ratio = (f"{ratios[key]:>11.2f}{given[key]:>13.2f}"
+                         if m == "nav" and key in ratios else "")
                 print(f"{key:<14}{m:<7}{r['median_ms']:>11.3f}{r['p99_ms']:>10.3f}"
-                      f"{r['iqr_ms']:>10.3f}{pre}{ratio}")
+                      f"{r['iqr_ms']:>10.3f}{pre}{giv}{ratio}")
         if nav is not None:
             print(format_nav(nav))
     return 0

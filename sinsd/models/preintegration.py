@@ -86,12 +86,17 @@ def so3_exp(phi: Array) -> Array:
     return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
-def _right_jacobian_coefficients(phi: Array) -> tuple[Array, Array]:
+def _right_jacobian_coefficients(phi: Array, th2: Array | None = None
+                                  ) -> tuple[Array, Array]:
     """(a, b) of J_r(φ) = I − a [φ×] + b [φ×]²: a = (1 − cos θ)/θ², b = (θ − sin θ)/θ³, by
-    their series below θ² = 1e-10; θ = |φ|, batched over φ's leading axes."""
-    th2 = np.sum(phi * phi, axis=-1)
-    th = np.sqrt(th2)
+    their series below θ² = 1e-10; θ = |φ|, batched over φ's leading axes (``th2``: θ²
+    if already at hand)."""
+    th2 = np.sum(phi * phi, axis=-1) if th2 is None else th2
     small = th2 < 1e-10
+    if not small.any():  # the closed forms everywhere (the series' branch unused)
+        th = np.sqrt(th2)
+        return (1.0 - np.cos(th)) / th2, (th - np.sin(th)) / (th ** 3)
+    th = np.sqrt(th2)
     ths = np.where(small, 1.0, th)
     a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / np.where(small, 1.0, th2))
     b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - np.sin(ths)) / (ths ** 3))
@@ -171,79 +176,103 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
         z3, z36 = np.zeros(3), np.zeros((3, 6))
         return Increments(0.0, np.eye(3), z3, z3, z3, z3, z36, z36, z36, z36, z36,
                           np.zeros((9, 9)), lin_g, lin_a, 0)
-    tt = np.concatenate([[t0], t])
-    dt = np.diff(tt)
+    tt = np.empty(K + 1)
+    tt[0], tt[1:] = t0, t
+    dt = tt[1:] - tt[:-1]
     if np.any(dt < 0) or not np.all(np.isfinite(dt)):
         raise ValueError("sample times must be finite and non-decreasing from t0")
-    kg, ka = 1.0 / (1.0 + lin_g[3:]), 1.0 / (1.0 + lin_a[3:])
-    w_hat = (gyro - lin_g[:3]) * kg  # (K, 3)
-    a_hat = (accel - lin_a[:3]) * ka
-    # D, E per sample: δω̂ = −[diag(kg), diag(ω̂ kg)] δg; stored as the two diagonals (K, 3).
+    # Vectors per sample are kept component-first, (3, K) (gyro and accelerometer stacked,
+    # (6, K)): every elementwise pass runs along the K samples.
+    k6 = 1.0 / (1.0 + np.concatenate([lin_g[3:], lin_a[3:]]))
+    kg, ka = k6[:3], k6[3:]
+    b6 = np.concatenate([lin_g[:3], lin_a[:3]])
+    k6c, b6c = k6[:, None], b6[:, None]
+    raw = np.empty((6, K))
+    raw[:3], raw[3:] = gyro.T, accel.T
+    hat = (raw - b6c) * k6c  # (ω̂, â) per sample
+    w_hat, a_hat = hat[:3], hat[3:]
+    # D, E per sample: δω̂ = −[diag(kg), diag(ω̂ kg)] δg; stored as the two diagonals (3, K).
     if kind == "point":
+        start = np.empty((6, K))
         if gyro0 is not None and accel0 is not None:
-            w_prev = (np.asarray(gyro0, float) - lin_g[:3]) * kg
-            a_prev = (np.asarray(accel0, float) - lin_a[:3]) * ka
+            start[:3, 0], start[3:, 0] = gyro0, accel0
+            start[:, 0] = (start[:, 0] - b6) * k6
         else:
-            w_prev, a_prev = w_hat[0], a_hat[0]
-        w_start = np.vstack([w_prev, w_hat[:-1]])
-        a_start = np.vstack([a_prev, a_hat[:-1]])
-        w_bar = 0.5 * (w_start + w_hat)
-        a_bar = 0.5 * (a_start + a_hat)
+            start[:, 0] = hat[:, 0]
+        start[:, 1:] = hat[:, :-1]
+        bar = 0.5 * (start + hat)
+        w_start, a_start = start[:3], start[3:]
     else:
-        w_bar, a_bar = w_hat, a_hat
-    d_s = w_bar * kg  # ∂ω̄/∂s_g = −diag(ω̄/(1 + s̄_g)) (linear in the samples, so it averages)
-    e_s = a_bar * ka
+        bar = hat
+    w_bar, a_bar = bar[:3], bar[3:]
+    es = bar * k6c  # ∂ω̄/∂s_g = −diag(ω̄/(1 + s̄_g)) (linear in the samples, so it averages)
+    d_s, e_s = es[:3], es[3:]
 
-    theta = w_bar * dt[:, None]
+    theta = w_bar * dt
     if kind == "point":  # coning: the rotation of a rate varying linearly over the interval
-        theta = theta + cross(w_start, w_hat) * (dt * dt / 12.0)[:, None]
+        theta = theta + _cross_c(w_start, w_hat) * (dt * dt / 12.0)
     # Matrices per interval are kept "column-first", X[j, i, k] = (M_k)_ij, (3, 3, K): the
     # products below are then sums of rows (K,) and one matrix product per column j.
-    Jt = _right_jacobian_t(theta)  # J_r(θ_k)
-    Rt = _rotation_prefix(theta)  # R_k, k = 0..K, (3, 3, K + 1)
+    th2 = theta[0] * theta[0] + theta[1] * theta[1] + theta[2] * theta[2]
+    Jt = _right_jacobian_t(theta, th2)  # J_r(θ_k)
+    Rt = _rotation_prefix(theta, th2)  # R_k, k = 0..K, (3, 3, K + 1)
     Rkt = Rt[:, :, :-1]
     RK = Rt[:, :, -1].T
     dt2 = dt * dt
-    wxa = cross(w_bar, a_bar)
-    c = (a_bar * dt[:, None] + 0.5 * dt2[:, None] * wxa
-         + (dt2 * dt / 6.0)[:, None] * cross(w_bar, wxa))  # (K, 3)
+    wxa = _cross_c(w_bar, a_bar)
+    c = a_bar * dt + 0.5 * dt2 * wxa + (dt2 * dt / 6.0) * _cross_c(w_bar, wxa)  # (3, K)
     if kind == "point":  # sculling: rate and force varying linearly over the interval
-        c = c + (dt2 / 12.0)[:, None] * (cross(w_bar, a_hat - a_start)
-                                         - cross(w_hat - w_start, a_bar))
-    Rc = _matvec(Rkt, c)
+        c = c + (dt2 / 12.0) * (_cross_c(w_bar, a_hat - a_start)
+                                - _cross_c(w_hat - w_start, a_bar))
+    Rc = _matvec_c(Rkt, c)
     # Position within the interval: ∫∫ of the same expansion, ½ ā dt² + ⅙ dt³ ω̄ × ā
     # (− dt² Δa/12 for samples varying linearly).
-    s_in = 0.5 * dt2[:, None] * a_bar + (dt2 * dt / 6.0)[:, None] * wxa
+    s_in = 0.5 * dt2 * a_bar + (dt2 * dt / 6.0) * wxa
     if kind == "point":
-        s_in = s_in - (dt2 / 12.0)[:, None] * (a_hat - a_start)
-    Rs = _matvec(Rkt, s_in)
-    V = np.vstack([np.zeros(3), np.cumsum(Rc, axis=0)])  # V_k, k = 0..K
-    dpos = V[:-1] * dt[:, None] + Rs
-    P = np.vstack([np.zeros(3), np.cumsum(dpos, axis=0)])
+        s_in = s_in - (dt2 / 12.0) * (a_hat - a_start)
+    Rs = _matvec_c(Rkt, s_in)
+    V = np.zeros((3, K + 1))  # V_k, k = 0..K
+    np.cumsum(Rc, axis=1, out=V[:, 1:])
+    dpos = V[:, :-1] * dt + Rs
+    P = np.zeros((3, K + 1))
+    np.cumsum(dpos, axis=1, out=P[:, 1:])
     tau = tt - t0  # τ_k, k = 0..K
     T = float(tau[-1])
-    dv, dp = V[-1], P[-1]
+    dv, dp = V[:, -1].copy(), P[:, -1].copy()
     mid = tau[:-1] + 0.5 * dt
-    dm = mid @ Rc
-    dn = ((T - mid) * mid) @ Rc
+    dm = Rc @ mid
+    dn = Rc @ ((T - mid) * mid)
 
     # Maps of the interval noises to the end (module docstring): B_k = [[Bθg, 0], [Bvg, Bva],
     # [Bpg, Bpa]], column-first. Γ_k = R_{k+1} J_r: Γ[l, i] = Σ_j R_{k+1}[j, i] J[l, j].
     Gt = np.einsum("jik,ljk->lik", Rt[:, :, 1:], Jt)
-    B_tg = np.matmul(RK.T, Gt)  # R_Kᵀ Γ_k
-    B_vg = -_skew_times(dv - V[1:], Gt)
-    lever = dp - P[1:] - V[1:] * (T - tau[1:])[:, None]
-    B_pg = -_skew_times(lever, Gt)
+    # The stacked rows (θg, vg, pg, va, va[ā×], va[ω̄×]) of the maps, (3, 18, K); the first
+    # nine are B_g = [Bθg, Bvg, Bpg].
+    M = np.empty((3, 18, K))
+    np.matmul(RK.T, Gt, out=M[:, 0:3])  # R_Kᵀ Γ_k
+    _skew_times(V[:, 1:] - dv[:, None], Gt, out=M[:, 3:6])  # −[(Δv − V_{k+1})×] Γ_k
+    lever = dp[:, None] - P[:, 1:] - V[:, 1:] * (T - tau[1:])
+    _skew_times(-lever, Gt, out=M[:, 6:9])
     wpa = T - tau[1:] + 0.5 * dt  # B_pa = wpa_k R_k
     B_va = Rkt
     # Σ_k B_k diag(N dt_k) B_kᵀ: per column j one product of (rows, K) by (K, rows).
     gpsd = np.broadcast_to(np.asarray(gyro_psd, float), (3,))
     apsd = np.broadcast_to(np.asarray(accel_psd, float), (3,))
-    Bg = np.concatenate([B_tg, B_vg, B_pg], axis=1)  # (3, 9, K)
-    Ba = np.concatenate([B_va, wpa * B_va], axis=1)  # (3, 6, K), the rows (v, p)
+    Bg = M[:, 0:9]
     cov = np.matmul(Bg * (gpsd[:, None] * dt)[:, None, :], Bg.transpose(0, 2, 1)).sum(axis=0)
-    cov[3:, 3:] += np.matmul(Ba * (apsd[:, None] * dt)[:, None, :],
-                             Ba.transpose(0, 2, 1)).sum(axis=0)
+    if np.all(apsd == apsd[0]):
+        # B_a N B_aᵀ = n dt [[R Rᵀ, wpa R Rᵀ], [wpa R Rᵀ, wpa² R Rᵀ]] with R Rᵀ = I.
+        ndt = apsd[0] * dt
+        s0, s1, s2 = float(np.sum(ndt)), float(ndt @ wpa), float(ndt @ (wpa * wpa))
+        i3 = np.arange(3)
+        cov[3 + i3, 3 + i3] += s0
+        cov[3 + i3, 6 + i3] += s1
+        cov[6 + i3, 3 + i3] += s1
+        cov[6 + i3, 6 + i3] += s2
+    else:
+        Ba = np.concatenate([B_va, wpa * B_va], axis=1)  # (3, 6, K), the rows (v, p)
+        cov[3:, 3:] += np.matmul(Ba * (apsd[:, None] * dt)[:, None, :],
+                                 Ba.transpose(0, 2, 1)).sum(axis=0)
     cov = 0.5 * (cov + cov.T)
 
     # Jacobians: w_g,k = −D_k dt_k δg, w_a,k = −E_k dt_k δa, and the sculling term
@@ -253,14 +282,12 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     # Σ_k M_k diag(d_k) for every (M, d) pair below in one product: rows of the stacked M
     # (θg, vg, pg, va, va[ā×], va[ω̄×]) against the columns d (3, 14, K): D dt, ½ dt² D,
     # wpa ½ dt² D, E dt, wpa E dt, ½ dt² E, wpa ½ dt² E, each as its two diagonals.
-    M = np.empty((3, 18, K))
-    M[:, 0:9] = Bg
     M[:, 9:12] = B_va
     _rows_cross(B_va, a_bar, out=M[:, 12:15])
     _rows_cross(B_va, w_bar, out=M[:, 15:18])
     h2 = 0.5 * dt2
     d = np.empty((3, 14, K))
-    dsT, esT = d_s.T, e_s.T  # (3, K)
+    dsT, esT = d_s, e_s  # (3, K)
     d[:, 0] = kg[:, None] * dt
     d[:, 1] = dsT * dt
     d[:, 2] = kg[:, None] * h2
@@ -299,11 +326,26 @@ def cross(a: Array, b: Array) -> Array:
     return out
 
 
-def _skew_times(v: Array, M: Array) -> Array:
-    """[v_k×] M_k for v (K, 3) and M column-first (3, 3, K): each column crossed with v."""
-    v0, v1, v2 = v[:, 0], v[:, 1], v[:, 2]
+def _cross_c(a: Array, b: Array) -> Array:
+    """a_k × b_k for component-first vectors a, b (3, K)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+    return out
+
+
+def _matvec_c(M: Array, v: Array) -> Array:
+    """M_k v_k for M column-first (3, 3, K) and v component-first (3, K): (3, K)."""
+    return M[0] * v[0] + M[1] * v[1] + M[2] * v[2]
+
+
+def _skew_times(v: Array, M: Array, out: Array | None = None) -> Array:
+    """[v_k×] M_k for v component-first (3, K) and M column-first (3, 3, K): each column
+    crossed with v (into ``out`` if given)."""
+    v0, v1, v2 = v[0], v[1], v[2]
     m0, m1, m2 = M[:, 0], M[:, 1], M[:, 2]  # (3 columns, K)
-    out = np.empty_like(M)
+    out = np.empty_like(M) if out is None else out
     out[:, 0] = v1 * m2 - v2 * m1
     out[:, 1] = v2 * m0 - v0 * m2
     out[:, 2] = v0 * m1 - v1 * m0
@@ -311,9 +353,9 @@ def _skew_times(v: Array, M: Array) -> Array:
 
 
 def _rows_cross(M: Array, a: Array, out: Array | None = None) -> Array:
-    """M_k [a_k×] for M column-first (3, 3, K), a (K, 3): each row of M_k crossed with a_k
-    (into ``out`` if given)."""
-    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    """M_k [a_k×] for M column-first (3, 3, K), a component-first (3, K): each row of M_k
+    crossed with a_k (into ``out`` if given)."""
+    a0, a1, a2 = a[0], a[1], a[2]
     out = np.empty_like(M) if out is None else out
     out[0] = M[1] * a2 - M[2] * a1
     out[1] = M[2] * a0 - M[0] * a2
@@ -321,15 +363,16 @@ def _rows_cross(M: Array, a: Array, out: Array | None = None) -> Array:
     return out
 
 
-def _right_jacobian_t(phi: Array) -> Array:
+def _right_jacobian_t(phi: Array, th2: Array) -> Array:
     """J_r(φ_k) = I − a [φ×] + b [φ×]² (as :func:`so3_right_jacobian`) column-first,
-    out[j, i, k] = J_r(φ_k)_ij, with [φ×]² = φφᵀ − |φ|² I written out."""
-    a, b = _right_jacobian_coefficients(phi)
-    x, y, z = phi[:, 0], phi[:, 1], phi[:, 2]
+    out[j, i, k] = J_r(φ_k)_ij, with [φ×]² = φφᵀ − |φ|² I written out; φ component-first
+    (3, K), ``th2`` = |φ_k|² (K,)."""
+    a, b = _right_jacobian_coefficients(phi, th2)
+    x, y, z = phi[0], phi[1], phi[2]
     ax, ay, az = a * x, a * y, a * z
     bx, by = b * x, b * y
-    diag = 1.0 - b * np.sum(phi * phi, axis=-1)
-    out = np.empty((3, 3, phi.shape[0]))
+    diag = 1.0 - b * th2
+    out = np.empty((3, 3, phi.shape[1]))
     out[0, 0] = diag + bx * x
     out[1, 1] = diag + by * y
     out[2, 2] = diag + b * z * z
@@ -344,66 +387,75 @@ def _right_jacobian_t(phi: Array) -> Array:
     return out
 
 
-def _rotation_prefix(theta: Array) -> Array:
+def _rotation_prefix(theta: Array, th2: Array) -> Array:
     """R_k = Exp(θ_0) Exp(θ_1) … Exp(θ_{k−1}), k = 0..K, column-first (3, 3, K + 1): the
     prefix products taken on quaternions (an inclusive scan in log₂ K elementwise steps),
-    then as matrices."""
-    q = np.empty((theta.shape[0] + 1, 4))
-    q[0] = (1.0, 0.0, 0.0, 0.0)
-    q[1:] = _prefix_quat(_quat_exp(theta))
+    then as matrices; θ component-first (3, K), ``th2`` = |θ_k|²."""
+    q = np.empty((4, theta.shape[1] + 1))
+    q[:, 0] = (1.0, 0.0, 0.0, 0.0)
+    _prefix_quat(_quat_exp(theta, th2), out=q[:, 1:])
     return _quat_dcm(q)
 
 
-def _quat_exp(theta: Array) -> Array:
-    """Unit quaternions of the rotation vectors θ (K, 3): [cos(θ/2), sin(θ/2) θ̂]."""
-    th2 = np.sum(theta * theta, axis=-1)
+def _quat_exp(theta: Array, th2: Array) -> Array:
+    """Unit quaternions (4, K) of the rotation vectors θ (3, K), component-first:
+    [cos(θ/2), sin(θ/2) θ̂]; ``th2`` = |θ_k|²."""
     th = np.sqrt(th2)
     small = th2 < 1e-12
+    out = np.empty((4, theta.shape[1]))
+    if not small.any():
+        out[0] = np.cos(0.5 * th)
+        out[1:] = (np.sin(0.5 * th) / th) * theta
+        return out
     ths = np.where(small, 1.0, th)
     k = np.where(small, 0.5 - th2 / 48.0, np.sin(0.5 * ths) / ths)
-    out = np.empty((theta.shape[0], 4))
-    out[:, 0] = np.where(small, 1.0 - th2 / 8.0, np.cos(0.5 * ths))
-    out[:, 1:] = k[:, None] * theta
+    out[0] = np.where(small, 1.0 - th2 / 8.0, np.cos(0.5 * ths))
+    out[1:] = k * theta
     return out
 
 
-def _prefix_quat(q: Array) -> Array:
-    """p_k = q_0 ⊗ q_1 ⊗ … ⊗ q_k for ``(K, 4)``: an inclusive scan of Hamilton products on
-    the Cayley–Dickson pair q = z₁ + z₂ j (z₁ = q₀ + q₁ i, z₂ = q₂ + q₃ i, complex), where
+def _prefix_quat(q: Array, out: Array | None = None) -> Array:
+    """p_k = q_0 ⊗ q_1 ⊗ … ⊗ q_k for quaternions component-first (4, K) (into ``out`` if
+    given): an inclusive scan of Hamilton products on the Cayley–Dickson pair
+    q = z₁ + z₂ j (z₁ = q₀ + q₁ i, z₂ = q₂ + q₃ i, complex), where
     (z₁ + z₂ j)(w₁ + w₂ j) = (z₁ w₁ − z₂ w̄₂) + (z₁ w₂ + z₂ w̄₁) j."""
-    z1 = q[:, 0] + 1j * q[:, 1]
-    z2 = q[:, 2] + 1j * q[:, 3]
-    n = z1.size
+    n = q.shape[1]
+    z1, z2 = np.empty(n, complex), np.empty(n, complex)
+    z1.real, z1.imag, z2.real, z2.imag = q
     d = 1
-    while d < n:
+    while d < n:  # both products from the previous pass's values, then stored in place
         a1, a2, b1, b2 = z1[:-d], z2[:-d], z1[d:], z2[d:]
-        z1, z2 = (np.concatenate([z1[:d], a1 * b1 - a2 * b2.conj()]),
-                  np.concatenate([z2[:d], a1 * b2 + a2 * b1.conj()]))
+        n1 = a1 * b1 - a2 * b2.conj()
+        n2 = a1 * b2 + a2 * b1.conj()
+        z1[d:], z2[d:] = n1, n2
         d *= 2
-    out = np.empty((n, 4))
-    out[:, 0], out[:, 1], out[:, 2], out[:, 3] = z1.real, z1.imag, z2.real, z2.imag
-    return out / np.sqrt(np.sum(out * out, axis=1))[:, None]
+    out = np.empty((4, n)) if out is None else out
+    q0, q1, q2, q3 = z1.real, z1.imag, z2.real, z2.imag
+    norm = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    np.divide(q0, norm, out=out[0])
+    np.divide(q1, norm, out=out[1])
+    np.divide(q2, norm, out=out[2])
+    np.divide(q3, norm, out=out[3])
+    return out
 
 
 def _quat_dcm(q: Array) -> Array:
-    """C(q) for unit quaternions q (K, 4), column-first: out[j, i, k] = C(q_k)_ij."""
-    q0, q1, q2, q3 = q.T
-    out = np.empty((3, 3, q.shape[0]))
-    out[0, 0] = q0*q0 + q1*q1 - q2*q2 - q3*q3
-    out[1, 0] = 2.0 * (q1*q2 - q0*q3)
-    out[2, 0] = 2.0 * (q1*q3 + q0*q2)
-    out[0, 1] = 2.0 * (q1*q2 + q0*q3)
-    out[1, 1] = q0*q0 - q1*q1 + q2*q2 - q3*q3
-    out[2, 1] = 2.0 * (q2*q3 - q0*q1)
-    out[0, 2] = 2.0 * (q1*q3 - q0*q2)
-    out[1, 2] = 2.0 * (q2*q3 + q0*q1)
-    out[2, 2] = q0*q0 - q1*q1 - q2*q2 + q3*q3
+    """C(q) for unit quaternions q component-first (4, K), column-first:
+    out[j, i, k] = C(q_k)_ij."""
+    q0, q1, q2, q3 = q
+    out = np.empty((3, 3, q.shape[1]))
+    s0, s1, s2, s3 = q0*q0, q1*q1, q2*q2, q3*q3
+    q12, q03, q13, q02, q23, q01 = q1*q2, q0*q3, q1*q3, q0*q2, q2*q3, q0*q1
+    out[0, 0] = s0 + s1 - s2 - s3
+    out[1, 0] = 2.0 * (q12 - q03)
+    out[2, 0] = 2.0 * (q13 + q02)
+    out[0, 1] = 2.0 * (q12 + q03)
+    out[1, 1] = s0 - s1 + s2 - s3
+    out[2, 1] = 2.0 * (q23 - q01)
+    out[0, 2] = 2.0 * (q13 - q02)
+    out[1, 2] = 2.0 * (q23 + q01)
+    out[2, 2] = s0 - s1 - s2 + s3
     return out
-
-
-def _matvec(M: Array, v: Array) -> Array:
-    """M_k v_k for M column-first (3, 3, K) and v (K, 3): (K, 3)."""
-    return (M[0] * v[:, 0] + M[1] * v[:, 1] + M[2] * v[:, 2]).T
 
 
 def psd_from_sample_sd(sd: float | Array, rate_hz: float) -> Array:
