@@ -63,6 +63,13 @@ def _nan_if(x: float, unknown: float) -> float:
     return math.nan if x == unknown else float(x)
 
 
+def _satellites(m) -> int:
+    """``satellites_visible`` of a GPS_RAW_INT, GPS2_RAW or GPS_INPUT; 255 (UINT8_MAX, the
+    messages' "unknown") → −1, which the satellite check counts as unknown, not failed."""
+    n = int(getattr(m, "satellites_visible", 255))
+    return -1 if n == 255 else n
+
+
 class MavlinkDecoder:
     """MAVLink bytes -> ``ImuSample``/``GnssFix``/``AttitudePrior`` with counters. No I/O.
 
@@ -89,7 +96,8 @@ class MavlinkDecoder:
 
     GNSS: GPS_RAW_INT and GPS2_RAW (fix_type ≥ 2; ``alt_ellipsoid`` if sent, else MSL
     ``alt``; accuracies from h_acc/v_acc/vel_acc, 0 = unknown = NaN — never from eph/epv,
-    which are DOP×100), GPS_INPUT (fields per ``ignore_flags``; its alt is MSL) and
+    which are DOP×100; ``satellites_visible`` as the satellites used, 255 = unknown = −1),
+    GPS_INPUT (fields per ``ignore_flags``; its alt is MSL; satellites likewise) and
     GLOBAL_POSITION_INT (the autopilot's fused solution: MSL alt, NED velocity, no accuracy).
     ``gnss_message``: one of ``GNSS_MESSAGES``, the only one that gives fixes (the others
     count ``ignored``); None gives the fixes of GPS_RAW_INT and GPS_INPUT. The NED velocity
@@ -354,7 +362,7 @@ class MavlinkDecoder:
         return self._gnss(out, GnssFix(
             m.time_usec * 1e-6, m.lat * 1e-7, m.lon * 1e-7, alt, vel,
             _nan_if(getattr(m, "h_acc", 0), 0) * 1e-3, _nan_if(getattr(m, "v_acc", 0), 0) * 1e-3,
-            _nan_if(getattr(m, "vel_acc", 0), 0) * 1e-3, int(m.fix_type)))
+            _nan_if(getattr(m, "vel_acc", 0), 0) * 1e-3, int(m.fix_type), _satellites(m)))
 
     def _gps_input(self, m, out):
         if "GPS_INPUT" not in self._fix_messages:
@@ -371,7 +379,7 @@ class MavlinkDecoder:
             m.time_usec * 1e-6, m.lat * 1e-7, m.lon * 1e-7, m.alt if not ign & 0x01 else nan,
             vel, m.horiz_accuracy if not ign & 0x40 else nan,
             m.vert_accuracy if not ign & 0x80 else nan,
-            m.speed_accuracy if not ign & 0x20 else nan, int(m.fix_type)))
+            m.speed_accuracy if not ign & 0x20 else nan, int(m.fix_type), _satellites(m)))
 
     def _global_position_int(self, m, out):
         """The velocity of the next GPS_RAW_INT/GPS2_RAW fix; a fix of its own only when it is

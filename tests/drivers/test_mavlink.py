@@ -13,6 +13,7 @@ from drivers.adis16354 import G0_MPS2
 from drivers.mavlink import MavlinkDecoder, mavlink, read_key_file
 from drivers.samples import AttitudePrior, GnssFix, ImuSample
 from drivers.tlog import TlogWriter, iter_tlog
+from sinsd.aiding.checks import GnssQuality
 
 KEY = bytes(range(32))
 
@@ -150,6 +151,31 @@ def test_gps_raw_int_uses_accuracies_not_dop_and_global_position_velocity():
     assert math.isnan(f2.velocity_ned_mps[2])
     assert dec.counters.rejected == {"no_fix": 1}
     assert f1.to_json()["gnss"]["h_acc_m"] == 2.5
+    assert (f1.satellites, f2.satellites) == (10, 10)  # satellites_visible
+
+
+def test_satellites_visible_reaches_the_satellite_check_and_255_is_unknown():
+    """GPS_RAW_INT, GPS2_RAW and GPS_INPUT carry ``satellites_visible``: 4 fails the check
+    (≥ 6), 12 passes, 255 (UINT8_MAX) is unknown (−1), counted but not failed."""
+    p = Packer()
+
+    def raw(n, cls=mavlink.MAVLink_gps_raw_int_message):
+        extra = (0, 0) if cls is mavlink.MAVLink_gps2_raw_message else ()
+        return cls(5_000_000, 3, 564700000, 849500000, 150_000, 120, 180, 500, 9000, n,
+                   *extra, h_acc=1000, v_acc=1500, vel_acc=200)
+
+    gin = mavlink.MAVLink_gps_input_message(5_200_000, 0, 0, 0, 0, 3, 564000000, 849500000,
+                                            152.0, 1.2, 1.8, 1.0, 2.0, 0.5, 0.3, 2.0, 3.0,
+                                            255, 0)
+    dec = MavlinkDecoder(gnss_message=None)
+    fixes = dec.feed(p(raw(4)) + p(raw(12)) + p(raw(255)) + p(gin))
+    assert [f.satellites for f in fixes] == [4, 12, -1, -1]
+    (f2,) = MavlinkDecoder(gnss_message="GPS2_RAW").feed(
+        p(raw(7, mavlink.MAVLink_gps2_raw_message)))
+    assert f2.satellites == 7
+    q = GnssQuality()
+    assert [q.failures(f) for f in fixes] == [("satellites",), (), (), ()]
+    assert q.counters["unknown.satellites"] == 2
 
 
 def test_gps_input_ignore_flags():
