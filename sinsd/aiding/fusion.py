@@ -27,7 +27,11 @@ Per fix, in order:
    PaperGnssMeasurement`) and noise from the reported accuracies with floors, each gated on
    its own: the test ratio r = νᵀ S⁻¹ ν / (gate² · 3) of its block of the innovation must be
    ≤ 1, else it is discarded and counted ``rejected.<kind>``. When both pass they are fused in
-   one 6-D update; when one fails, the other is fused alone.
+   one update (6-D); when one fails, the other is fused alone. A fix whose down velocity is
+   unknown (NaN: GPS_RAW_INT's ground speed and course) but whose north and east are known
+   gives a 2-D horizontal velocity (``velocity_ne``, the first two rows of the velocity's
+   h and H, noise from vel_acc with the floor), gated on m = 2 and counted as a velocity; the
+   joint update is then 5-D.
 3. After ``reset_after_s`` of continuous rejections of one kind (fix time), the position (or
    velocity) is reset to the fix: its mean set to what the fix says, its covariance to the
    fix's, its cross-covariances zeroed; counted ``reset.<kind>``.
@@ -44,6 +48,7 @@ late, or still pending for the next epoch.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -103,7 +108,8 @@ class AidingSettings:
 @dataclass(frozen=True, slots=True)
 class Innovation:
     """One measurement's innovation record: ``t`` its measurement time (s), ``kind``
-    ("position" | "velocity" | "zupt" | "zaru"), ν (3,), the diagonal of S (3,), the test
+    ("position" | "velocity" | "velocity_ne" | "zupt" | "zaru"), ν (m,), the diagonal of S
+    (m,) with m = 2 for ``velocity_ne`` (north, east) and 3 otherwise, the test
     ratio, the NIS νᵀ S⁻¹ ν, and whether it was rejected."""
 
     t: float
@@ -150,6 +156,13 @@ class NavSteps:
     def zero_rate(self, mean_gyro: Array) -> tuple[Array, Measurement]:
         """(z, h): the mean gyro reading measures (1 + s_g) ⊙ Rᵀ ω_ie + b_g."""
         return mean_gyro, ZeroRate(self.w_ie)
+
+    @staticmethod
+    def velocity_down_var(x: Array, P: Array) -> float:
+        """Variance of the NED down velocity, (C P_v Cᵀ)[2, 2] with P_v the body-frame
+        tangent block, m²/s²."""
+        C = quat.dcm(x[QUAT])
+        return float((C @ P[DV, DV] @ C.T)[2, 2])
 
     @staticmethod
     def reset_block(kind: str, x: Array, R: Array) -> tuple[slice, slice, Array]:
@@ -203,6 +216,11 @@ class PaperSteps:
     def zero_rate(mean_gyro: Array) -> tuple[Array, Measurement]:
         """(z, h): the body's rate relative to NED, ω = 0."""
         return np.zeros(3), PaperZeroRate()
+
+    @staticmethod
+    def velocity_down_var(x: Array, P: Array) -> float:
+        """Variance of the down velocity state, m²/s²."""
+        return float(P[PAPER_V, PAPER_V][2, 2])
 
     @staticmethod
     def reset_block(kind: str, x: Array, R: Array) -> tuple[slice, slice, Array]:
@@ -319,15 +337,19 @@ class GnssFusion:
         R_p = np.diag(s.noise.position_sd(fix.h_acc_m, fix.v_acc_m) ** 2)
         y_v = np.asarray(fix.velocity_ned_mps, float)
         R_v = np.diag(s.noise.velocity_sd(fix.vel_acc_mps) ** 2)
+        cand = [("position", y_p, R_p, s.position_gate_sd)]
+        if np.all(np.isfinite(y_v)):
+            cand.append(("velocity", y_v, R_v, s.velocity_gate_sd))
+        elif np.all(np.isfinite(y_v[:2])):  # ground speed and course, no vertical speed
+            cand.append(("velocity_ne", y_v[:2], R_v[:2, :2], s.velocity_gate_sd))
         parts = [(kind, y, R, gate, self.steps.gnss(kind, ell, gyro))
-                 for kind, y, R, gate in (("position", y_p, R_p, s.position_gate_sd),
-                                          ("velocity", y_v, R_v, s.velocity_gate_sd))
-                 if np.all(np.isfinite(y))]
+                 for kind, y, R, gate in cand if np.all(np.isfinite(y))]
         if len(parts) == 2:
             joint = self._joint(belief, parts, t_m, rng)
             if joint is not None:
                 return joint
         for kind, y, R, gate, h in parts:
+            key = _counted_as(kind)
             nb, d = self.filter.update(belief, y, R, rng=rng, measurement=h)
             r = innovation_test_ratio(d.innovation, d.innovation_cov, gate)
             rejected = r > 1.0
@@ -336,19 +358,19 @@ class GnssFusion:
                                                float(d.nis)))
             if not rejected:
                 belief = nb
-                c[f"fused.{kind}"] += 1
-                self._rejecting_since[kind] = None
+                c[f"fused.{key}"] += 1
+                self._rejecting_since[key] = None
                 if kind == "position":
                     self.last_fused_t = t_m
                 continue
-            c[f"rejected.{kind}"] += 1
-            since = self._rejecting_since[kind]
+            c[f"rejected.{key}"] += 1
+            since = self._rejecting_since[key]
             if since is None:
-                self._rejecting_since[kind] = t_m
+                self._rejecting_since[key] = t_m
             elif t_m - since >= s.reset_after_s:
                 belief = self._reset(belief, kind, y, R, h, rng)
-                c[f"reset.{kind}"] += 1
-                self._rejecting_since[kind] = None
+                c[f"reset.{key}"] += 1
+                self._rejecting_since[key] = None
                 if kind == "position":
                     self.last_fused_t = t_m
         return belief
@@ -358,13 +380,16 @@ class GnssFusion:
         own block of the joint innovation covariance), else None: the caller then updates
         with each in turn, so a rejected one does not hold back the other."""
         ys = np.concatenate([p[1] for p in parts])
-        Rj = np.zeros((6, 6))
-        Rj[:3, :3], Rj[3:, 3:] = parts[0][2], parts[1][2]
+        m = ys.size
+        Rj = np.zeros((m, m))
+        ends = np.cumsum([0] + [p[1].size for p in parts])
+        blocks = [slice(int(a), int(b)) for a, b in itertools.pairwise(ends)]
+        for sl, p in zip(blocks, parts, strict=True):
+            Rj[sl, sl] = p[2]
         h = StackedMeasurement(tuple(p[4] for p in parts))
         nb, d = self.filter.update(belief, ys, Rj, rng=rng, measurement=h)
         recs = []
-        for i, (kind, _, _, gate, _) in enumerate(parts):
-            sl = slice(3 * i, 3 * i + 3)
+        for sl, (kind, _, _, gate, _) in zip(blocks, parts, strict=True):
             nu, S = d.innovation[sl], d.innovation_cov[sl, sl]
             r = innovation_test_ratio(nu, S, gate)
             if r > 1.0:
@@ -373,8 +398,8 @@ class GnssFusion:
                                    float(nu @ np.linalg.solve(S, nu))))
         self.innovations.extend(recs)
         for kind, *_ in parts:
-            self.counters[f"fused.{kind}"] += 1
-            self._rejecting_since[kind] = None
+            self.counters[f"fused.{_counted_as(kind)}"] += 1
+            self._rejecting_since[_counted_as(kind)] = None
         self.last_fused_t = t_m
         return nb
 
@@ -382,12 +407,20 @@ class GnssFusion:
                rng) -> object:
         """The belief with its position (or velocity) set to what the fix says (the state's
         prediction moved by the innovation), that block's covariance the fix's (nav: in the
-        body-frame tangent, Cᵀ R C with C = C(q)), its cross-covariances zero."""
+        body-frame tangent, Cᵀ R C with C = C(q)), its cross-covariances zero. A horizontal
+        velocity (``velocity_ne``) resets north and east; the down component keeps its mean
+        and its current variance."""
         x, P = self.filter.mean_cov(belief)
         x = x.copy()
         P = P.copy()
+        nu = y - h.observe(x)
+        if kind == "velocity_ne":
+            nu = np.append(nu, 0.0)
+            R = np.pad(R, ((0, 1), (0, 1)))
+            R[2, 2] = self.steps.velocity_down_var(x, P)
+            kind = "velocity"
         blk, sl, R_blk = self.steps.reset_block(kind, x, R)
-        x[sl] += y - h.observe(x)
+        x[sl] += nu
         P[blk, :] = 0.0
         P[:, blk] = 0.0
         P[blk, blk] = R_blk
@@ -403,6 +436,8 @@ class GnssFusion:
         speed = None
         if fix is not None:
             v = np.asarray(fix.velocity_ned_mps, float)
+            if not np.isfinite(v[2]):  # ground speed only: the horizontal speed
+                v = v[:2]
             speed = float(np.linalg.norm(v)) if np.all(np.isfinite(v)) else None
         if not at_rest(u.gyro, u.accel, gravity=self._g, accel_noise_sd=sa * k,
                        gyro_noise_sd=sg * k, speed_mps=speed, limits=self.settings.rest):
@@ -430,6 +465,11 @@ class GnssFusion:
     def seconds_since_fused(self, t: float) -> float | None:
         """Sensor seconds from the last fused (or reset) position fix to ``t``; None if none."""
         return None if self.last_fused_t is None else t - self.last_fused_t
+
+
+def _counted_as(kind: str) -> str:
+    """The counter a measurement kind is counted under: a horizontal velocity as a velocity."""
+    return "velocity" if kind == "velocity_ne" else kind
 
 
 class Prefixed(dict):

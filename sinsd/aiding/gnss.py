@@ -31,6 +31,11 @@ dynamics)::
 with M(Q, b) = ∂(C b)/∂Q / |Q|² − 2 (C b) Qᵀ / |Q|⁴ (``sinsd.models.paper._d_rotate_dq``);
 no gyro reading is needed.
 
+**Horizontal velocity** (``kind = "velocity_ne"``, both models): a receiver that reports its
+ground speed and course but no vertical speed (MAVLink GPS_RAW_INT's ``vel``/``cog`` without a
+GLOBAL_POSITION_INT) measures the first two rows of v_ant, h = (v_ant,N, v_ant,E), with the
+first two rows of the velocity Jacobian above.
+
 Noise: the receiver's 1-σ accuracies with floors, σ_p = max(h_acc, floor_p) horizontally and
 max(v_acc, floor_p) vertically, σ_v = max(s_acc, floor_v) on each axis; an unknown (NaN)
 accuracy takes the configured default.
@@ -59,7 +64,9 @@ from sinsd.state import W as PW
 
 Array = NDArray[np.float64]
 
-KINDS = ("position", "velocity")
+KINDS = ("position", "velocity", "velocity_ne")
+# The rows of the 3-D quantity (position or velocity, NED) each kind measures.
+_ROWS = {"position": slice(0, 3), "velocity": slice(0, 3), "velocity_ne": slice(0, 2)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,7 +96,8 @@ class GnssNoise:
 class NavGnssMeasurement:
     """One fix's position or velocity as a function of nav states (see the module docstring).
 
-    ``kind``: ``"position"`` or ``"velocity"``; ``lever_arm_b`` (3,) m; ``gyro_radps`` (3,)
+    ``kind``: ``"position"``, ``"velocity"`` or ``"velocity_ne"`` (north and east only);
+    ``lever_arm_b`` (3,) m; ``gyro_radps`` (3,)
     the gyro reading at the fix's time (used by the velocity's lever-arm term);
     ``w_ie_ned`` (3,) the Earth rate in the NED frame, rad/s."""
 
@@ -104,7 +112,7 @@ class NavGnssMeasurement:
 
     @property
     def dim(self) -> int:
-        return 3
+        return 2 if self.kind == "velocity_ne" else 3
 
     def _omega_eb(self, x: Array, R: Array) -> tuple[Array, Array]:
         """(ω̂_ib, ω_eb) (…, 3): the corrected body rate and the rate relative to the Earth."""
@@ -113,17 +121,18 @@ class NavGnssMeasurement:
         return w_ib, w_ib - w_ie_b
 
     def observe(self, x: Array) -> Array:
-        """Predicted antenna position (NED m) or velocity (NED m/s), (…, 3) for x (…, 22)."""
+        """Predicted antenna position (NED m) or velocity (NED m/s), (…, dim) for x (…, 22)."""
         x = np.asarray(x, dtype=float)
         R = quat.dcm(x[..., QUAT])
         ell = np.asarray(self.lever_arm_b, float)
         if self.kind == "position":
             return x[..., POS] + R @ ell
         _, w_eb = self._omega_eb(x, R)
-        return x[..., V] + np.einsum("...ij,...j->...i", R, np.cross(w_eb, ell))
+        v = x[..., V] + np.einsum("...ij,...j->...i", R, np.cross(w_eb, ell))
+        return v[..., _ROWS[self.kind]]
 
     def jacobian(self, x: Array) -> Array:
-        """∂h/∂ξ (3, 21) at one state x (22,), ξ the model's tangent (module docstring)."""
+        """∂h/∂ξ (dim, 21) at one state x (22,), ξ the model's tangent (module docstring)."""
         x = np.asarray(x, dtype=float)
         R = quat.dcm(x[QUAT])
         ell = np.asarray(self.lever_arm_b, float)
@@ -139,13 +148,14 @@ class NavGnssMeasurement:
         H[:, DTH] = -R @ skew(np.cross(w_eb, ell)) + RL @ skew(R.T @ self.w_ie_ned)
         H[:, DBG] = RL / one_s
         H[:, DSG] = RL * (w_ib / one_s)
-        return H
+        return H[_ROWS[self.kind]]
 
 
 @dataclass(frozen=True)
 class PaperGnssMeasurement:
     """One fix's position or velocity as a function of the paper model's 28 states (module
-    docstring). ``kind``: ``"position"`` or ``"velocity"``; ``lever_arm_b`` (3,) m."""
+    docstring). ``kind``: ``"position"``, ``"velocity"`` or ``"velocity_ne"`` (north and east
+    only); ``lever_arm_b`` (3,) m."""
 
     kind: str
     lever_arm_b: Array
@@ -156,7 +166,7 @@ class PaperGnssMeasurement:
 
     @property
     def dim(self) -> int:
-        return 3
+        return 2 if self.kind == "velocity_ne" else 3
 
     def _arm(self, x: Array) -> Array:
         """The body-frame vector the attitude rotates: ℓ (position) or ω × ℓ (velocity)."""
@@ -166,15 +176,17 @@ class PaperGnssMeasurement:
         return np.cross(x[..., PW], ell)
 
     def observe(self, x: Array) -> Array:
-        """Predicted antenna position (NED m) or velocity (NED m/s), (…, 3) for x (…, 28)."""
+        """Predicted antenna position (NED m) or velocity (NED m/s), (…, dim) for x (…, 28)."""
         x = np.asarray(x, dtype=float)
         q = x[..., PQ]
         n = np.sum(q * q, axis=-1)[..., None]
         rot = quat.rotate(q, self._arm(x)) / n
-        return x[..., PR if self.kind == "position" else PV] + rot
+        out = x[..., PR if self.kind == "position" else PV] + rot
+        return out[..., _ROWS[self.kind]]
 
     def jacobian(self, x: Array) -> Array:
-        """∂h/∂x (3, 28) at one state x (28,) (module docstring); also batched, (N, 3, 28)."""
+        """∂h/∂x (dim, 28) at one state x (28,) (module docstring); also batched,
+        (N, dim, 28)."""
         x = np.asarray(x, dtype=float)
         q = x[..., PQ]
         n = np.sum(q * q, axis=-1)[..., None, None]
@@ -189,7 +201,7 @@ class PaperGnssMeasurement:
         if not pos:
             ell = np.asarray(self.lever_arm_b, float)
             H[..., PW] = -(C / n) @ skew(ell)
-        return H
+        return H[..., _ROWS[self.kind], :]
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
@@ -112,16 +112,27 @@ class Health(_Payload):
 class InnovationRecord(BaseModel):
     """One measurement of an epoch: its time (s), kind, innovation ν = z − h(x̂) and the
     diagonal of its covariance S (units of the measurement: m, m/s or rad/s), the test ratio
-    νᵀS⁻¹ν / (gate² · 3) (rejected when > 1) and whether it was rejected."""
+    νᵀS⁻¹ν / (gate² · m) (rejected when > 1) and whether it was rejected. ν and S have
+    m = 3 components (NED for GNSS), except ``velocity_ne`` (a horizontal GNSS velocity
+    without a vertical one): m = 2, north and east."""
 
     model_config = _MODEL_CONFIG
 
     t: float
-    kind: Literal["position", "velocity", "zupt", "zaru"]
-    innovation: Vec3
-    variance: Annotated[list[NonNeg], Field(min_length=3, max_length=3)]
+    kind: Literal["position", "velocity", "velocity_ne", "zupt", "zaru"]
+    innovation: Annotated[list[float], Field(min_length=2, max_length=3)]
+    variance: Annotated[list[NonNeg], Field(min_length=2, max_length=3)]
     test_ratio: NonNeg
     rejected: bool
+
+    @model_validator(mode="after")
+    def _dimension(self) -> InnovationRecord:
+        m = 2 if self.kind == "velocity_ne" else 3
+        if len(self.innovation) != m or len(self.variance) != m:
+            raise ValueError(f"a {self.kind} record has {m} innovation and variance "
+                             f"components (got {len(self.innovation)} and "
+                             f"{len(self.variance)})")
+        return self
 
 
 class Innovations(_Payload):

@@ -58,7 +58,7 @@ from sinsd.publish.schemas import SCHEMA_DIR
 
 # Health state -> the number ``/P/state.code`` plots.
 STATE_CODES = {"WAIT_INIT": 0, "ALIGNING": 1, "RUNNING": 2, "DEGRADED": 3, "STALE": 4}
-INNOVATION_KINDS = ("position", "velocity", "zupt", "zaru")
+INNOVATION_KINDS = ("position", "velocity", "velocity_ne", "zupt", "zaru")
 _SQRT_HALF = math.sqrt(0.5)
 ENU_FROM_NED_XYZW = (_SQRT_HALF, _SQRT_HALF, 0.0, 0.0)  # rotation ENU <- NED, (x, y, z, w)
 VALID_COLOR = Color(r=0.1, g=0.8, b=0.2, a=1.0)

@@ -144,3 +144,26 @@ def test_write_and_check(tmp_path, monkeypatch) -> None:
     assert S.main(["--check"]) == 0
     (tmp_path / "pose.json").write_text("{}\n")
     assert S.main(["--check"]) == 1
+
+
+def test_a_horizontal_velocity_record_has_two_components_and_old_records_still_validate(
+        ) -> None:
+    """``velocity_ne`` (a GNSS ground speed and course without a vertical speed) carries ν
+    and S for north and east only; every other kind keeps three, and a record of the earlier
+    form (3 components) validates against the committed schema unchanged."""
+    ne = P.InnovationRecord(t=1.2, kind="velocity_ne", innovation=[0.2, -0.1],
+                            variance=[0.1, 0.1], test_ratio=0.03, rejected=False)
+    inn = P.Innovations(t=2.0, epoch=2, filter="sckf",
+                        records=[*samples.innovations(2).records, ne])
+    wire = json.loads(P.to_json(inn))
+    assert S.validate(wire, _schema("innovations.json")) == []
+    assert P.parse_payload(P.to_json(inn)) == inn
+    with pytest.raises(ValidationError, match="3 innovation and variance"):
+        P.InnovationRecord(t=1.2, kind="velocity", innovation=[0.2, -0.1],
+                           variance=[0.1, 0.1], test_ratio=0.03, rejected=False)
+    with pytest.raises(ValidationError, match="2 innovation and variance"):
+        P.InnovationRecord(t=1.2, kind="velocity_ne", innovation=[0.2, -0.1, 0.0],
+                           variance=[0.1, 0.1, 0.1], test_ratio=0.03, rejected=False)
+    bad = json.loads(P.to_json(inn))
+    bad["records"][0]["innovation"] = [0.1]
+    assert any("fewer than 2" in e for e in S.validate(bad, _schema("innovations.json")))
