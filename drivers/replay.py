@@ -12,13 +12,23 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from drivers.bridge import BridgeDecoder
 from drivers.samples import Counters, Item, without_imu
 
 if TYPE_CHECKING:  # imported on use: replaying a CAN log does not import pymavlink
     from drivers.mavlink import MavlinkDecoder
+
+class TimeMap(Protocol):
+    """What a replay needs of a map from the GNSS link's times to the IMU's."""
+
+    unmapped: int
+
+    def observe_imu(self, items: list[Item], host_rx: float) -> None: ...
+
+    def to_imu_time(self, items: list[Item], host_rx: float) -> list[Item]: ...
+
 
 CAN_LOG_SUFFIXES = (".asc", ".blf", ".log", ".trc", ".csv")
 # Largest gap (s) between the starts of a main log and its GNSS log: beyond it the two are
@@ -146,7 +156,15 @@ class ReplaySource:
     both are wall-clock receive times — and decoded by ``gnss_decoder`` (default: a
     ``MavlinkDecoder()``), so its fixes and attitude priors reach the daemon in recorded
     order. As live, IMU messages on that link are dropped and counted (``gnss.imu_ignored``);
-    its decoder's counters appear under ``gnss.``."""
+    its decoder's counters appear under ``gnss.``.
+
+    ``time_map``: puts the GNSS link's times on the IMU's time base as the live daemon did —
+    an object with ``observe_imu(items, host_rx)``, ``to_imu_time(items, host_rx) -> items``
+    and ``unmapped`` (the daemon's ``sinsd.daemon.timebase.TimeBaseMap``). It is given each
+    record's decoded items with the record's host receive time (a .tlog's per-packet time,
+    a CAN log's frame timestamp): the receive times the live map was built from, so the
+    replay rebuilds the live run's offsets and drops (``gnss.time_unmapped``) the fixes that
+    came before both settled. Without it the GNSS log's times are used as they are."""
 
     kind = "replay"
 
@@ -154,6 +172,7 @@ class ReplaySource:
                  decoder: BridgeDecoder | MavlinkDecoder | None = None,
                  gnss_path: str | Path | None = None,
                  gnss_decoder: MavlinkDecoder | None = None, batch: int = 4096,
+                 time_map: TimeMap | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         self.path = Path(path)
@@ -171,6 +190,10 @@ class ReplaySource:
                                              f"{self.gnss_path}: gnss_decoder")
         elif gnss_decoder is not None:
             raise ValueError("gnss_decoder is given without a gnss_path")
+        if time_map is not None and self.gnss_path is None:
+            raise ValueError("time_map is given without a gnss_path")
+        self.time_map = time_map
+        self._rx: float | None = None  # the latest recorded host receive time
         self._imu_ignored = 0
         self._it: Iterator | None = None
         self._held = None  # an item read but not yet due (paced replay)
@@ -186,6 +209,8 @@ class ReplaySource:
         c.merge(self.decoder.counters)
         c.merge(self.gnss_decoder.counters, prefix="gnss.")
         c.inc("gnss.imu_ignored", self._imu_ignored)
+        if self.time_map is not None:
+            c.inc("gnss.time_unmapped", self.time_map.unmapped)
         return c
 
     def open(self) -> None:
@@ -227,14 +252,31 @@ class ReplaySource:
         self.decoder.counters.inc("received")
         self.decoder.counters.reject("bad_data")
 
-    def _feed(self, item) -> list[Item]:
+    def _feed(self, item, t: float | None = None) -> list[Item]:
+        """The items of one record; ``t`` its recorded host time (None: not recorded, the
+        previous record's is used for the time map)."""
+        if t is not None:
+            self._rx = t
+        tm = self.time_map
         if self.gnss_decoder is not None:
             tag, item = item
             if tag == 1:
-                return self._gnss_items(self.gnss_decoder.feed(item))
+                got = self._gnss_items(self.gnss_decoder.feed(item))
+                if tm is not None and got:
+                    got = tm.to_imu_time(got, self._host_rx())
+                return got
         if self.format == "can":
-            return self.decoder.feed_messages((item,))
-        return self.decoder.feed(item)
+            got = self.decoder.feed_messages((item,))
+        else:
+            got = self.decoder.feed(item)
+        if tm is not None and got:
+            tm.observe_imu(got, self._host_rx())
+        return got
+
+    def _host_rx(self) -> float:
+        """The latest recorded host receive time, NaN before the first (the map then
+        observes nothing and maps nothing)."""
+        return math.nan if self._rx is None else self._rx
 
     def poll(self, timeout_s: float = 0.0) -> list[Item]:
         if self._it is None or self.eof:
@@ -256,7 +298,10 @@ class ReplaySource:
                     else:
                         out += self.decoder.flush()
                     if self.gnss_decoder is not None:
-                        out += self._gnss_items(self.gnss_decoder.flush())
+                        got = self._gnss_items(self.gnss_decoder.flush())
+                        if self.time_map is not None and got:
+                            got = self.time_map.to_imu_time(got, self._host_rx())
+                        out += got
                     return out
             if self.speed is not None and t is not None:
                 if self._t0_wall is None:
@@ -270,7 +315,7 @@ class ReplaySource:
                             self._sleep(max(0.0, deadline - now))
                         return out
                     self._sleep(due - now)
-            out += self._feed(item)
+            out += self._feed(item, t)
             n += 1
         return out
 

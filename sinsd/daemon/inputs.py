@@ -19,8 +19,11 @@ simulator or another MAVLink URL) stamps its fixes with its own clock; :meth:`In
 puts them on the IMU's time base through the host's receive times
 (:class:`sinsd.daemon.timebase.TimeBaseMap`). Fixes that arrive before both clocks are known
 are dropped and counted ``<role>.<kind>.time_unmapped``; the shift between the two clocks is
-logged at INFO when first known and whenever a clock is re-anchored. A replay and a source
-that carries IMU and GNSS together are on one time base already and are not mapped.
+logged at INFO when first known and whenever a clock is re-anchored. A source that carries
+IMU and GNSS together is on one time base already and is not mapped. A replay of an IMU log
+with a separate GNSS .tlog (a live run's two recordings) rebuilds the same map from the
+host receive times the two logs hold (``drivers.replay.ReplaySource``'s ``time_map``); its
+unmapped fixes are counted ``imu.replay.gnss.time_unmapped``.
 """
 
 from __future__ import annotations
@@ -135,7 +138,7 @@ def make_sources(cfg: Config, *, bus_counters: Counters | None = None
             path=r.path, speed=None if r.speed == "max" else r.speed, decoder=decoder,
             gnss_path=r.gnss_path or None,
             gnss_decoder=_mavlink_decoder(gnss.mavlink, cfg, imu=False) if r.gnss_path else None,
-            batch=MAX_BATCH_RECORDS)
+            batch=MAX_BATCH_RECORDS, time_map=TimeBaseMap() if r.gnss_path else None)
         log.info("replay %s: format = %s", r.path, {"can": "python-can log of the bridge",
                                                       "tlog": "MAVLink .tlog"}[src.format])
         log.info("replay %s: time base = %s", r.path,
@@ -254,13 +257,20 @@ class Inputs:
                 got = tm.to_imu_time(got, now)
                 self._counters[f"{role}.{getattr(s, 'kind', 'source')}.time_unmapped"] = \
                     tm.unmapped
-                anchors = (tm.imu.resets, tm.link.resets)
-                if tm.shift_s is not None and self._anchors.get(i) != anchors:
-                    self._anchors[i] = anchors
-                    log.info("%s link times onto the IMU's: %+.6f s (host receive times)",
-                             role, tm.shift_s)
+                self._log_shift(i, role, tm)
+            replay_map = getattr(s, "time_map", None)  # a replay of two links' logs
+            if isinstance(replay_map, TimeBaseMap):
+                self._log_shift(-1, "gnss", replay_map, " recorded in the logs")
             items += got
         return items
+
+    def _log_shift(self, key: int, role: str, tm: TimeBaseMap, what: str = "") -> None:
+        """Log the shift of ``tm`` when first known and whenever a clock re-anchors."""
+        anchors = (tm.imu.resets, tm.link.resets)
+        if tm.shift_s is not None and self._anchors.get(key) != anchors:
+            self._anchors[key] = anchors
+            log.info("%s link times onto the IMU's: %+.6f s (host receive times%s)",
+                     role, tm.shift_s, what)
 
     @property
     def sample_rate_hz(self) -> float | None:

@@ -151,7 +151,8 @@ def test_decode_cli_tlog_gnss_and_human_output(tmp_path, capsys, subprocess_env)
     lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
     g = [x["gnss"] for x in lines if "gnss" in x]
     assert g and set(g[0]) == {"t", "lat_deg", "lon_deg", "alt_m", "velocity_ned_mps",
-                               "h_acc_m", "v_acc_m", "fix_type"}
+                               "h_acc_m", "v_acc_m", "fix_type", "satellites"}
+    assert g[0]["satellites"] > 0  # GPS_RAW_INT's satellites_visible
     assert main([str(path)]) == 0
     text = capsys.readouterr().out
     assert "GNSS fix 3" in text and text.splitlines()[-3].startswith("received")

@@ -62,8 +62,10 @@ def test_simulated_bridge_is_recorded_and_replays_bit_for_bit(tmp_path):
 
 def test_replay_of_split_links_initialises_from_the_gnss_log(tmp_path):
     """``sinsd replay IMU.blf --gnss GNSS.tlog``: the daemon waits in WAIT_INIT until the
-    first good fix of the GNSS log (merged by recorded time), initialises from it, and two
-    replays give the same estimates bit for bit."""
+    first good fix of the GNSS log (merged by recorded time) that the two links' clock map
+    takes (as live, once both offsets have settled: a second of host time after the GNSS
+    log's first record), initialises from it, and two replays give the same estimates bit
+    for bit."""
     import subprocess
 
     import can
@@ -81,7 +83,7 @@ def test_replay_of_split_links_initialises_from_the_gnss_log(tmp_path):
     mav = mavlink.MAVLink(None, 1, 1)
     gnss_log = tmp_path / "gnss.tlog"
     with TlogWriter(gnss_log) as w:
-        for k, dt in enumerate((1.5, 2.5, 3.5)):
+        for k, dt in enumerate((1.5, 2.0, 2.5, 3.0, 3.5)):
             gps = mavlink.MAVLink_gps_raw_int_message(
                 int(dt * 1e6), 3, 564700000, 849500000, 150_000, 120, 180, 0, 0, 10,
                 h_acc=1500, v_acc=2500, vel_acc=100)
@@ -106,7 +108,8 @@ def test_replay_of_split_links_initialises_from_the_gnss_log(tmp_path):
     a, b, plain = runs
     assert a == b  # deterministic, exact floats
     assert plain[0]["t"] < 0.5  # [gnss.config]: running from the first epoch
-    # waited for the first fix: received at 1.5 s, measured gnss.delay_s (0.11 s) earlier,
-    # published at the end of the 5-Hz epoch that holds that time
-    assert 1.5 - 0.11 - 0.2 <= a[0]["t"] <= 2.0
+    # waited for the first mapped fix: received at 2.5 s (those at 1.5 and 2.0 s came before
+    # the GNSS clock's offset settled), measured gnss.delay_s (0.11 s) earlier, published at
+    # the end of the 5-Hz epoch that holds that time
+    assert 2.5 - 0.11 - 0.2 <= a[0]["t"] <= 3.0
     assert a[0]["P"][0] < plain[0]["P"][0]  # position σ from the fix's 1.5 m, not 3 m
