@@ -5,9 +5,9 @@ loopback, stamped by an autopilot's boot clock 777 s apart) and ``sinsd run`` fu
 The daemon puts the fixes on the IMU's time base through the host's receive times; a 30-s
 outage turns ``valid`` false after ``runtime.deadreckon_timeout_s`` and true again after it.
 
-The sender paces itself on the simulator's clock (its ``streaming <t0>`` line) and sends, as an
-autopilot streams them, a GLOBAL_POSITION_INT with the fix's NED velocity just before each
-GPS_RAW_INT (GPS_RAW_INT alone carries no down velocity)."""
+The sender paces itself on the simulator's clock (its ``streaming <t0>`` line) and sends
+GPS_RAW_INT alone, as a bare receiver does: its ground speed and course, with no vertical
+speed, are fused as a horizontal velocity."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ from tests.e2e.procs import (
     wait_for,
 )
 
-PRE_S, OUTAGE_S, POST_S = 7.0, 30.0, 5.5  # aided after the start, the outage, aided after it
+PRE_S, OUTAGE_S, POST_S = 5.5, 30.0, 5.0  # aided after the start, the outage, aided after it
 SPS = 204.8  # the bridge's rate (SMPL_PRD 0x07): a quarter of the default, for a loaded host
 TIMEOUT_S = 5.0  # runtime.deadreckon_timeout_s
 BOOT_S = 777.0  # the GNSS link's clock at sim time 0
@@ -71,9 +71,6 @@ class GnssSender(threading.Thread):
                     continue
                 v = np.asarray(f.velocity_ned_mps)
                 boot = f.t_s + BOOT_S
-                mav.global_position_int_send(round(boot * 1e3), round(f.lat_deg * 1e7),
-                                             round(f.lon_deg * 1e7), round(f.alt_m * 1e3), 0,
-                                             *(round(c * 100) for c in v), 0)
                 mav.gps_raw_int_send(
                     round(boot * 1e6), 3, round(f.lat_deg * 1e7), round(f.lon_deg * 1e7),
                     round(f.alt_m * 1e3), 120, 180, round(math.hypot(v[0], v[1]) * 100),
@@ -225,6 +222,8 @@ def test_fixes_mapped_onto_the_imu_clock(flight):
     assert unmapped <= GNSS_HZ * (t_first + 1.0) + 1, (unmapped, t_first)
     assert c["aiding.late"] == 0
     assert c["aiding.fused.position"] >= GNSS_HZ * (PRE_S + POST_S) - 2, c
+    # GPS_RAW_INT's ground speed and course: every fused fix brought its horizontal velocity
+    assert c["aiding.fused.velocity"] >= c["aiding.fused.position"] - 2, c
     line = [s for s in flight["daemon"].stderr.splitlines() if "onto the IMU's" in s]
     assert line and abs(float(line[0].split(":")[-1].split()[0]) + BOOT_S) < 0.05, (
         line, flight["daemon"].stderr[-3000:])
