@@ -96,6 +96,9 @@ def test_real_px4_gnss_units_and_reference(px4):
     assert g[0].lat_deg == pytest.approx(raw["lat"][0] * 1e-7, abs=1e-12)
     assert g[0].alt_m == pytest.approx(raw["alt_ellipsoid"][0] * 1e-3)
     assert g[0].h_acc_m == pytest.approx(float(raw["eph"][0]))
+    # satellites_used reaches the satellite check
+    assert [x.satellites for x in g] == [int(n) for n in raw["satellites_used"]]
+    assert min(x.satellites for x in g) >= 6
     tg = np.array([x.t_s for x in g])
     assert (len(tg) - 1) / (tg[-1] - tg[0]) == pytest.approx(2.0, rel=0.05)
     ref = read_reference(p)
