@@ -120,6 +120,34 @@ class NavGnssMeasurement:
         H[:, DSG] = RL * (w_ib / one_s)
         return H
 
+    def jacobian_batch(self, X: Array) -> Array:
+        """:meth:`jacobian` of every state of X (N, 22) at once: (N, 3, 21)."""
+        X = np.asarray(X, dtype=float)
+        R = quat.dcm(X[:, QUAT])  # (N, 3, 3)
+        ell = np.asarray(self.lever_arm_b, float)
+        H = np.zeros((X.shape[0], 3, N_TANGENT))
+        RL = R @ skew(ell)
+        if self.kind == "position":
+            H[:, :, DP] = R
+            H[:, :, DTH] = -RL
+            return H
+        w_ib, w_eb = self._omega_eb(X, R)
+        one_s = 1.0 + X[:, SG]
+        w_ie_b = np.einsum("nji,j->ni", R, self.w_ie_ned)
+        H[:, :, DV] = R
+        H[:, :, DTH] = -R @ skew_batch(np.cross(w_eb, ell)) + RL @ skew_batch(w_ie_b)
+        H[:, :, DBG] = RL / one_s[:, None, :]
+        H[:, :, DSG] = RL * (w_ib / one_s)[:, None, :]
+        return H
+
+
+def skew_batch(v: Array) -> Array:
+    """[v×] of every row of v (N, 3): (N, 3, 3)."""
+    out = np.zeros((v.shape[0], 3, 3))
+    out[:, 0, 1], out[:, 0, 2], out[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return out
+
 
 @dataclass(frozen=True)
 class StackedMeasurement:
@@ -136,6 +164,12 @@ class StackedMeasurement:
 
     def jacobian(self, x: Array) -> Array:
         return np.vstack([p.jacobian(x) for p in self.parts])
+
+    def jacobian_batch(self, X: Array) -> Array:
+        """[H₁; H₂; …] of every state of X (N, 22): (N, dim, 21)."""
+        return np.concatenate([p.jacobian_batch(X) if hasattr(p, "jacobian_batch") else
+                               np.stack([p.jacobian(x) for x in X]) for p in self.parts],
+                              axis=1)
 
 
 def fix_to_ned(lat_deg: float, lon_deg: float, alt_m: float,

@@ -26,10 +26,20 @@ Array = NDArray[np.float64]
 
 def cut_epoch(u: ImuEpoch, t_m: float, kind: str = "point") -> tuple[ImuEpoch, ImuEpoch]:
     """(before, after): ``u`` cut at time ``t_m`` with ``u.t0 < t_m < u.t[-1]`` (see the
-    module docstring). Raises ValueError for a time outside the epoch."""
+    module docstring). Raises ValueError for a time outside the epoch. The parts are
+    memoised on ``u``: filters that share an epoch share its parts and their increments."""
     t = u.t
     if not (u.t0 < t_m < t[-1]):
         raise ValueError(f"cut time {t_m} is outside the epoch ({u.t0}, {t[-1]})")
+    key = ("cut", float(t_m), kind)
+    got = u._memo.get(key)
+    if got is None:
+        got = u._memo[key] = _cut(u, float(t_m), kind)
+    return got
+
+
+def _cut(u: ImuEpoch, t_m: float, kind: str) -> tuple[ImuEpoch, ImuEpoch]:
+    t = u.t
     j = int(np.searchsorted(t, t_m, side="left"))  # first sample at or after t_m
     if t[j] == t_m:  # a sample at t_m: cut there, no synthetic sample
         return (ImuEpoch(t[:j + 1], u.gyro[:j + 1], u.accel[:j + 1], u.t0, u.gyro0, u.accel0),

@@ -19,7 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None,
                         help="study TOML (default: the packaged sinsd/data/study/paper.toml)")
     parser.add_argument("--scenarios", type=_csv(str), default=None,
-                        help="comma list, e.g. accel,circle")
+                        help="comma list, e.g. accel,circle; 'none' runs only the GNSS cases")
     parser.add_argument("--filters", type=_csv(str), default=None,
                         help="comma list of registered filters (default: the config's)")
     parser.add_argument("--particles", type=_csv(int), default=None,
@@ -34,6 +34,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="nav model: IMU sample rate, Hz (default: the config's, 100)")
     parser.add_argument("--nav-sample-kind", choices=("mean", "point"), default=None,
                         help="nav model: samples as interval means (default) or points")
+    parser.add_argument("--gnss", type=_csv(str), default=None,
+                        help="GNSS-aided cases on the nav model, comma list of aided, outage, "
+                             "align (default: the config's, none); 'none' for none")
+    parser.add_argument("--gnss-trajectories", type=_csv(str), default=None,
+                        help="trajectories of the GNSS cases (default: circle,copter,car)")
+    parser.add_argument("--gnss-runs", type=int, default=None,
+                        help="runs per GNSS case and trajectory (default: --runs)")
     parser.add_argument("--runs", type=int, default=None, help="Monte Carlo runs")
     parser.add_argument("--duration", type=float, default=None, help="seconds per run")
     parser.add_argument("--sensor", choices=("table1", "table2"), default=None,
@@ -57,7 +64,15 @@ def run(args: argparse.Namespace) -> int:
             "nav_rate_hz": args.nav_rate, "nav_sample_kind": args.nav_sample_kind}
     if args.filters is not None:
         over["filters"] = args.filters
+    if args.scenarios == ("none",):
+        over["scenarios"] = ()
     try:
+        gover = {"cases": None if args.gnss is None else
+                 (() if args.gnss == ("none",) else args.gnss),
+                 "trajectories": args.gnss_trajectories, "runs": args.gnss_runs}
+        gover = {k: v for k, v in gover.items() if v is not None}
+        if gover:
+            over["gnss"] = dataclasses.replace(config.gnss, **gover)
         config = dataclasses.replace(config, **{k: v for k, v in over.items()
                                                 if v is not None})
     except ValueError as e:
@@ -75,6 +90,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"sinsd study: {e}", file=sys.stderr)
         return 2
     print(f"sinsd study: wrote {args.out} in {summary['wall_s']:.1f} s")
+    for case, trajs in summary.get("gnss", {}).items():
+        for traj, c in trajs.items():
+            for label, row in c["rows"].items():
+                keys = ("hrmse_second_half_m", "crb_ratio_second_half", "anees_second_half")
+                vals = "  ".join(f"{k} {row[k]:.3f}" for k in keys if row.get(k) is not None)
+                print(f"  gnss {case:6s} {traj:7s} {label:11s} {vals}")
     for name, s in summary["scenarios"].items():
         for label, row in s["filters"].items():
             ci = row["ci95_m"]

@@ -5,7 +5,9 @@ observability rank."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
@@ -222,4 +224,195 @@ def nav_crb(model: NavModel, runs: list[NavRun], check: bool = True) -> tuple[Ar
                  "per_run_max_rel_diff": max(diffs) if diffs else None}
 
 
-__all__ = ["baseline", "crb", "nav_crb", "observability"]
+# ------------------------------------------------------------------ aided nav bound
+@dataclass(frozen=True)
+class AidedStep:
+    """One step of the aided bound's recursion: a prediction over (t_a, t_b] of epoch
+    ``epoch`` (its samples cut at the fix times) with F at the truth, or an update with the
+    fix ``fix`` at t_b with gain K (21 × 6) and H (6 × 21) at the truth."""
+
+    epoch: int
+    t_a: float
+    t_b: float
+    F: Array | None = None
+    K: Array | None = None
+    H: Array | None = None
+    fix: int | None = None
+
+
+def _true_state(run: NavRun, traj, k_epoch: int, i: int | None, E: Array | None = None
+                ) -> Array:
+    """The true state (22,) at fix i (the trajectory's p, v, q at its time) or at the start of
+    epoch ``k_epoch`` (i None), with the sensor errors ``E`` (default the run's) held over
+    epoch ``k_epoch``."""
+    x = run.x_true[k_epoch].copy()
+    if E is not None:
+        x[10:] = E
+    if i is not None:
+        x[0:3], x[3:6], x[6:10] = traj.r_ned[i], traj.v_ned[i], traj.q[i]
+    return x
+
+
+def _fix_traj(model: NavModel, scenario: str, fix_times: Array):
+    from sinsd.sim.truth import trajectory
+
+    p = model.params
+    return trajectory(scenario, fix_times, lat0_rad=p.lat0_rad, h0_m=p.h0_m)
+
+
+def _intervals(u: ImuEpoch, fix_times: Array, nxt: int, kind: str, tol: float = 1e-9):
+    """The epoch ``u`` cut at the fix times inside it, as the fusion cuts it: a list of
+    (part, fix index or None) — the fix fused at the part's end — and the next fix index.
+    A fix at u.t0 comes first with part None."""
+    from sinsd.aiding.timing import cut_epoch
+
+    out: list[tuple[ImuEpoch | None, int | None]] = []
+    rest: ImuEpoch | None = u
+    while nxt < fix_times.size and fix_times[nxt] <= u.t[-1] + tol:
+        t_m = float(fix_times[nxt])
+        if t_m < u.t0 - tol:
+            nxt += 1
+            continue
+        if rest is None:
+            break
+        if abs(t_m - rest.t0) <= tol:
+            out.append((None, nxt))
+        elif t_m < rest.t[-1] - tol:
+            part, rest = cut_epoch(rest, t_m, kind)
+            out.append((part, nxt))
+        else:
+            out.append((rest, nxt))
+            rest = None
+        nxt += 1
+    if rest is not None:
+        out.append((rest, None))
+    return out, nxt
+
+
+def aided_crb(model: NavModel, runs: list[NavRun], fix_times: Array, R: Array,
+              errors: Array | None = None) -> tuple[Array, Array, dict]:
+    """Posterior Cramér–Rao bound of the nav model aided by GNSS position and velocity fixes
+    (zero lever arm) measured at ``fix_times`` (s) with white noise of covariance ``R``
+    (6 × 6, NED position then velocity; the data's). Returns (3-D position bound (K,) m,
+    horizontal bound (K,) m, info) at the runs' epoch ends; info carries ``final_cov`` (the
+    21 × 21 tangent covariance at the last epoch: the sensor errors' bounds) and ``steps``
+    (the recursion, :class:`AidedStep`, for :func:`aided_linearised_errors`).
+
+    Tichavský, Muravchik & Nehorai (1998) in covariance form for additive Gaussian noise,
+    the Jacobians at the truth:
+
+        P⁻ = F P Fᵀ + G Gᵀ          (each interval between fixes; F, G at the true state
+                                     with the true increments of that interval)
+        P  = P⁻ − K H P⁻,   K = P⁻Hᵀ (H P⁻ Hᵀ + R)⁻¹,   H = ∂(p, v)/∂ξ at the truth
+
+    from P₀ the filters' prior (the runs' mean). As in :func:`nav_crb` the truth's navigation
+    part is common to the runs and F depends on a run only through the 1/(1 + s) of its
+    sensor errors, so one F per interval at the runs' mean errors (or ``errors`` (K, 12),
+    held per epoch) is used. The epochs are cut
+    at the fix times as the fusion cuts them (:func:`sinsd.aiding.timing.cut_epoch`); a fix
+    at an epoch's start is fused with that epoch. The bound on the NED position is
+    √trace R P_ρρ Rᵀ (``ned_covariance``), the horizontal one √(P_NN + P_EE)."""
+    from sinsd.aiding.gnss import NavGnssMeasurement, StackedMeasurement
+    from sinsd.earth import earth_rate_ned
+
+    run0 = runs[0]
+    p = model.params
+    X = np.stack([r.x_true for r in runs]).mean(axis=0)
+    X[:, 6:10] = run0.x_true[:, 6:10]
+    if errors is not None:
+        X[:, 10:] = errors
+    epochs = clean_epochs(model, run0, X[:, 10:])
+    P = np.mean([r.P0 for r in runs], axis=0)
+    w_ie = earth_rate_ned(p.lat0_rad)
+    Rm = np.asarray(R, float)
+    fix_times = np.sort(np.asarray(fix_times, float))
+    traj = _fix_traj(model, run0.scenario, fix_times) if fix_times.size else None
+    K_ep = run0.t.size
+    Ps = np.empty((K_ep, *P.shape))
+    Ps[0] = P
+    steps: list[AidedStep] = []
+    nxt = 0
+    for k, u in enumerate(epochs, start=1):
+        x = X[k - 1]
+        t_a = float(u.t0)
+        parts, nxt = _intervals(u, fix_times, nxt, p.sample_kind)
+        for part, i in parts:
+            if part is not None:
+                _, F = model.propagate_jacobian(x, part.duration, part)
+                G = model.process_noise_factor(x, part.duration, part)
+                P = F @ P @ F.T + G @ G.T
+                steps.append(AidedStep(k - 1, t_a, float(part.t[-1]), F=F))
+                t_a = float(part.t[-1])
+            if i is None:
+                continue
+            x = _true_state(run0, traj, k - 1, i, X[k - 1, 10:])
+            g = u.gyro0 if part is None else part.gyro[-1]
+            h = StackedMeasurement(tuple(NavGnssMeasurement(kd, np.zeros(3), g, w_ie)
+                                         for kd in ("position", "velocity")))
+            H = h.jacobian(x)
+            S = H @ P @ H.T + Rm
+            Kg = sla.cho_solve(sla.cho_factor(S, lower=True), H @ P).T
+            IKH = np.eye(P.shape[0]) - Kg @ H
+            P = IKH @ P @ IKH.T + Kg @ Rm @ Kg.T
+            P = 0.5 * (P + P.T)
+            steps.append(AidedStep(k - 1, t_a, t_a, K=Kg, H=H, fix=i))
+        Ps[k] = P
+    C = ned_covariance(X, Ps)
+    pos3 = np.sqrt(np.trace(C[:, 0:3, 0:3], axis1=-2, axis2=-1))
+    hor = np.sqrt(C[:, 0, 0] + C[:, 1, 1])
+    return pos3, hor, {"method": "posterior CRB (covariance form) with GNSS position and "
+                                 "velocity at the fix times, Jacobians at the truth",
+                       "fixes": int(fix_times.size), "final_cov": Ps[-1], "steps": steps,
+                       "ned_cov": C}
+
+
+def aided_linearised_errors(model: NavModel, run: NavRun, fixes_ned: Array,
+                            fix_times: Array, steps: list[AidedStep]) -> Array:
+    """(K, 3) NED position error, at the run's epoch ends, of the bound's own linear
+    estimator on this run's noise: e ← F e + d over each interval and e ← (I − K H) e + K n
+    at each fix, with e₀ = x₀ ⊖ x_true, d = f(x(t_a), u_(t_a, t_b]) ⊖ x(t_b) the step's
+    noise as it fell in the run (its increments, white noise and Gauss–Markov innovation;
+    f with the epoch's increments corrected to first order) and n = the fix's noise
+    (``fixes_ned`` (F, 6): the fixes' NED position and velocity minus the truth). Its mean
+    square is the bound's to first order, and its run-to-run scatter is that of the
+    filters' errors on the same runs: the ratio of the two RMSEs measures a filter against
+    the bound without the Monte Carlo error of either (docs/study.md)."""
+    from sinsd.models.nav import NavModel as _NM
+
+    lin = _NM(dataclasses.replace(model.params, relinearize_sd=math.inf))
+    fix_times = np.asarray(fix_times, float)
+    traj = _fix_traj(model, run.scenario, fix_times) if fix_times.size else None
+    e = model.difference(run.x0, run.x_true[0])
+    out = np.empty((run.t.size, 3))
+    out[0] = _ned_pos(run.x_true[0], e)
+    nxt = 0
+    si = 0
+    for k, u in enumerate(run.epochs, start=1):
+        parts, nxt = _intervals(u, fix_times, nxt, model.params.sample_kind)
+        x_a = run.x_true[k - 1]
+        for part, i in parts:
+            if part is not None:
+                st = steps[si]
+                si += 1
+                at_end = i is None or part.t[-1] >= u.t[-1]
+                x_b = run.x_true[k] if at_end else _true_state(run, traj, k - 1, i)
+                d = lin.difference(lin.propagate(x_a, part.duration, part), x_b)
+                e = st.F @ e + d
+                x_a = x_b
+            if i is None:
+                continue
+            st = steps[si]
+            si += 1
+            n = fixes_ned[i]
+            e = e + st.K @ (n - st.H @ e)
+        out[k] = _ned_pos(run.x_true[k], e)
+    return out
+
+
+def _ned_pos(x: Array, e: Array) -> Array:
+    """The NED position error of the tangent error e (21,) at state x: R ρ_p."""
+    return quat.dcm(x[6:10]) @ e[0:3]
+
+
+__all__ = ["AidedStep", "aided_crb", "aided_linearised_errors", "baseline", "crb",
+           "nav_crb", "observability"]

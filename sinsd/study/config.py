@@ -14,7 +14,9 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from sinsd.earth import DEFAULT_ORIGIN
 from sinsd.filters.registry import REGISTRY
@@ -23,6 +25,10 @@ from sinsd.models.paper import ModelParams
 from sinsd.models.preintegration import SAMPLE_KINDS
 from sinsd.sensors import TABLE1, TABLE2, SensorErrors
 from sinsd.sim.scenario import InitialSigmas
+
+if TYPE_CHECKING:
+    from sinsd.aiding.fusion import AidingSettings
+    from sinsd.sim.gnss import GnssSimSettings
 
 # The paper's Table 3 (experiment, 50 runs, position error SD at 60 s, m). Its "MPF" is the
 # particle filter of its Fig. 1.
@@ -37,6 +43,73 @@ DEFAULT_CONFIG_PATH = Path(str(resources.files("sinsd") / "data" / "study" / "pa
 MODELS = ("paper", "nav")
 # The rate at which the sensor tables' per-sample noise SDs hold (ADIS16354, 819.2 SPS).
 TABLE_RATE_HZ = 819.2
+
+# The GNSS-aided cases on the nav model (sinsd.study.aided).
+GNSS_CASES = ("aided", "outage", "align")
+
+
+@dataclass(frozen=True)
+class GnssCaseConfig:
+    """The GNSS cases' settings (TOML ``[gnss]``; all "ours": the paper has no aiding)."""
+
+    cases: tuple[str, ...] = ()
+    trajectories: tuple[str, ...] = ("circle", "copter", "car")
+    rate_hz: float = 5.0  # fix rate, Hz
+    pos_sd_m: float = 1.5  # per axis, m
+    vel_sd_mps: float = 0.1  # per axis, m/s
+    delay_s: float = 0.0  # receive delay, s (the fusion subtracts it)
+    aided_s: float = 300.0  # duration of the aided case, s
+    outage_start_s: float = 120.0  # the outage case: aided this long, then no fixes
+    outage_s: float = 60.0
+    outage_probe_s: tuple[float, ...] = (10.0, 30.0, 60.0)  # s into the outage
+    align_s: float = 60.0  # duration of the align case, s
+    align_tol_deg: float = 5.0
+    runs: int | None = None  # None: the study's runs
+
+    def __post_init__(self) -> None:
+        bad = [c for c in self.cases if c not in GNSS_CASES]
+        if bad:
+            raise ValueError(f"gnss.cases: unknown {bad!r}; allowed values: "
+                             f"{', '.join(GNSS_CASES)}")
+        if not self.rate_hz > 0:
+            raise ValueError(f"gnss.rate_hz must be > 0, got {self.rate_hz}")
+        if not (self.pos_sd_m > 0 and self.vel_sd_mps > 0):
+            raise ValueError("gnss.pos_sd_m and gnss.vel_sd_mps must be > 0")
+        if any(not 0 < p <= self.outage_s for p in self.outage_probe_s):
+            raise ValueError(f"gnss.outage_probe_s must lie in (0, outage_s = {self.outage_s}]"
+                             f", got {list(self.outage_probe_s)}")
+
+    def duration(self, case: str) -> float:
+        return {"aided": self.aided_s, "outage": self.outage_start_s + self.outage_s,
+                "align": self.align_s}[case]
+
+    def outages(self, case: str) -> tuple[tuple[float, float], ...]:
+        if case != "outage":
+            return ()
+        return ((self.outage_start_s, self.outage_start_s + self.outage_s + 1.0),)
+
+    def sim_settings(self, case: str) -> GnssSimSettings:
+        from sinsd.sim.gnss import GnssSimSettings as Sim
+
+        return Sim(rate_hz=self.rate_hz, h_sigma_m=self.pos_sd_m,
+                               v_sigma_m=self.pos_sd_m, vel_sigma_mps=self.vel_sd_mps,
+                               delay_s=self.delay_s, outages=self.outages(case))
+
+    def aiding(self) -> AidingSettings:
+        """The fusion's settings: the receiver's σ as reported (no floors), trusted from the
+        first fix, no rest detection (the cases never stop)."""
+        from sinsd.aiding.checks import GnssCheckLimits
+        from sinsd.aiding.fusion import AidingSettings as Aiding
+        from sinsd.aiding.gnss import GnssNoise
+
+        return Aiding(delay_s=self.delay_s,
+                              noise=GnssNoise(position_floor_m=0.0, velocity_floor_mps=0.0),
+                              checks=GnssCheckLimits(check_pass_s=0.0), zero_velocity=False)
+
+    def R(self) -> np.ndarray:
+        """The fixes' 6 × 6 noise covariance (position, velocity)."""
+        return np.diag([self.pos_sd_m**2] * 3 + [self.vel_sd_mps**2] * 3)
+
 
 _SENSOR_KEYS = ("accel_noise_sd", "gyro_noise_sd", "accel_scale_mean", "gyro_scale_mean",
                 "accel_bias_mean", "gyro_bias_mean", "accel_scale_sd", "gyro_scale_sd",
@@ -88,6 +161,8 @@ class StudyConfig:
     nav_rate_hz: float = 100.0
     nav_sample_kind: str = "mean"
     nav_relinearize_sd: float = NavParams.relinearize_sd
+    # The GNSS-aided cases (none by default: the paper has no aiding), TOML [gnss].
+    gnss: GnssCaseConfig = field(default_factory=GnssCaseConfig)
 
     def __post_init__(self) -> None:
         bad = [m for m in self.models if m not in MODELS]
@@ -132,6 +207,8 @@ class StudyConfig:
         d["models"] = list(self.models)
         d["particles"] = {k: list(v) for k, v in self.particles.items()}
         d["ic"]["pos_sd_m"] = list(self.ic.pos_sd_m)
+        for k in ("cases", "trajectories", "outage_probe_s"):
+            d["gnss"][k] = list(d["gnss"][k])
         return d
 
 
@@ -222,6 +299,18 @@ def load_config(path: str | Path | None = None) -> StudyConfig:
     kw["nav_sample_kind"] = _take(nav, "sample_kind", "nav", str, d.nav_sample_kind)
     kw["nav_relinearize_sd"] = _take(nav, "relinearize_sd", "nav", float,
                                      d.nav_relinearize_sd)
+    gn = _section(doc, "gnss")
+    g = d.gnss
+    gkw: dict[str, Any] = {}
+    for key in ("cases", "trajectories"):
+        gkw[key] = _take(gn, key, "gnss", strs, getattr(g, key))
+    for key in ("rate_hz", "pos_sd_m", "vel_sd_mps", "delay_s", "aided_s", "outage_start_s",
+                "outage_s", "align_s", "align_tol_deg"):
+        gkw[key] = _take(gn, key, "gnss", float, getattr(g, key))
+    gkw["outage_probe_s"] = _take(gn, "outage_probe_s", "gnss",
+                                  lambda v: tuple(float(x) for x in v), g.outage_probe_s)
+    gkw["runs"] = _take(gn, "runs", "gnss", lambda v: None if v == "study" else int(v), g.runs)
+    kw["gnss"] = GnssCaseConfig(**gkw)
     paper = _section(doc, "paper")
     kw["paper_table3_m"] = _take(paper, "table3_m", "paper",
                                  lambda v: {str(k): float(x) for k, x in v.items()},
@@ -229,10 +318,10 @@ def load_config(path: str | Path | None = None) -> StudyConfig:
 
     for name, sec in (("study", study), ("origin", origin), ("sensor", sensor),
                       ("initial", ic), ("tuning", tun), ("analysis", ana),
-                      ("nav", nav), ("paper", paper)):
+                      ("nav", nav), ("gnss", gn), ("paper", paper)):
         _no_leftovers(sec, name)
     extra = set(doc) - {"study", "origin", "sensor", "initial", "tuning", "analysis", "nav",
-                        "paper"}
+                        "gnss", "paper"}
     if extra:
         raise ValueError(f"unknown section(s): {', '.join(sorted(extra))}")
     return StudyConfig(**kw)

@@ -27,12 +27,31 @@ def output_files(scenarios: tuple[str, ...], models: tuple[str, ...] = ("paper",
                  ) -> list[str]:
     """Files a study writes: per scenario ``rmse_<s>.png``/``nees_<s>.png`` for the paper
     model and ``rmse_<s>_nav.png``/``nees_<s>_nav.png`` for the nav model."""
-    out = list(OUTPUT_FILES)
+    out = list(OUTPUT_FILES) if scenarios else ["summary.json", "summary.md", "rmse.csv"]
     for suffix, m in (("", "paper"), ("_nav", "nav")):
         if m in models:
             out += [f"rmse_{s}{suffix}.png" for s in scenarios]
             out += [f"nees_{s}{suffix}.png" for s in scenarios]
     return out
+
+
+def run_gnss_cases(config: StudyConfig, specs: list, out: Path, *, workers: int,
+                   progress: bool) -> dict | None:
+    """The GNSS-aided cases (``config.gnss.cases``; none: None) with every row of ``specs``
+    that runs the nav model: their JSON (summary.json's ``gnss``) and plots in ``out``."""
+    if not config.gnss.cases:
+        return None
+    from sinsd.models.nav import NavModel
+    from sinsd.study.aided import run_gnss
+    from sinsd.study.aided_report import plot_gnss, summarize_gnss
+    from sinsd.study.runner import nav_input_refusal
+
+    nav = NavModel(config.nav_params())
+    ok = [s for s in specs if nav_input_refusal(s, nav) is None]
+    results = run_gnss(config, ok, workers=workers, progress=progress)
+    js, curves = summarize_gnss(config, results)
+    plot_gnss(out, config, curves)
+    return js
 
 
 def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
@@ -48,7 +67,9 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
     if not specs:
         raise ValueError("no filter to run")
     t1 = time.perf_counter()
-    results = run_study(config, specs, workers=workers, progress=progress)
+    results = run_study(config, specs, workers=workers, progress=progress) \
+        if config.scenarios else {}
+    gnss = run_gnss_cases(config, specs, out, workers=workers, progress=bool(progress))
     t2 = time.perf_counter()
     scen_json, series = summarize(config, results)
     t = {k: r.t for k, r in results.items()}
@@ -69,8 +90,9 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
                              cn, meta)
             report.plot_nees(out / f"nees_{name}_nav.png", f"{name}, nav model", tn, nrow,
                              chi2_band(21, config.runs, config.ci_level), meta, dof=21)
-    report.plot_compute_time(out / "compute_time.png", scen_json)
-    report.plot_pareto(out / "pareto.png", scen_json)
+    if scen_json:
+        report.plot_compute_time(out / "compute_time.png", scen_json)
+        report.plot_pareto(out / "pareto.png", scen_json)
     t3 = time.perf_counter()
     summary = {
         "config": config.to_dict(),
@@ -101,8 +123,15 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
         "versions": {"sinsd": __version__, "numpy": np.__version__,
                      "python": platform.python_version()},
     }
+    if gnss is not None:
+        summary["gnss"] = gnss
     summary["wall_s"] = time.perf_counter() - t0
     report.write_markdown(out / "summary.md", summary, config)
+    if gnss is not None:
+        from sinsd.study.aided_report import markdown_gnss
+
+        with open(out / "summary.md", "a") as fh:
+            fh.write("\n".join(markdown_gnss(gnss, config)) + "\n")
     with open(out / "summary.json", "w") as fh:
         json.dump(summary, fh, indent=2, allow_nan=False)
     return summary

@@ -76,15 +76,15 @@ from sinsd.models.nav import (
     so3_left_jacobian_inv,
 )
 
-NAV_PARTITION = Partition(nonlinear=indices(Q, SG, BG), linear=indices(P, V, SA, BA),
-                          static=indices(SG, BG), unit_norm=(indices(Q),))
+NAV_PARTITION = Partition(nonlinear=indices(Q), linear=indices(P, V, SA, SG, BA, BG),
+                          unit_norm=(indices(Q),))
 
-# Tangent indices of xⁿ (δθ, δs_g, δb_g) and xˡ (p, v, s_a, b_a), and the parameter indices
-# of xˡ and of the vector part of xⁿ (s_g, b_g).
-NT = np.array(indices(DTH, DSG, DBG), dtype=np.intp)
-LT = np.array(indices(DP, DV, DSA, DBA), dtype=np.intp)
-LX = np.array(indices(P, V, SA, BA), dtype=np.intp)
-EX = np.array(indices(SG, BG), dtype=np.intp)
+# Tangent indices of xⁿ (δθ) and xˡ (p, v, s_a, s_g, b_a, b_g), the parameter indices of xˡ
+# and of the vector part of xⁿ (none: the particle part is the attitude alone).
+NT = np.array(indices(DTH), dtype=np.intp)
+LT = np.array(indices(DP, DV, DSA, DSG, DBA, DBG), dtype=np.intp)
+LX = np.array(indices(P, V, SA, SG, BA, BG), dtype=np.intp)
+EX = np.array((), dtype=np.intp)
 PERM = np.concatenate([NT, LT])
 
 
@@ -183,7 +183,7 @@ class NavEngine:
         J = F[:, :, LT]  # (N, 21, 12)
         Sig = (J @ b.P) @ np.swapaxes(J, -1, -2) + G @ np.swapaxes(G, -1, -2)
         if self.jitter > 0.0:
-            i = np.arange(3)
+            i = np.arange(DTH.start, DTH.stop)  # Σ is in the model's tangent order
             Sig[:, i, i] += self.jitter**2 * abs(dt)
         return self._belief(Xp, batched_symmetrize(Sig), b.log_weights, pending=True)
 
@@ -196,7 +196,9 @@ class NavEngine:
         if measurement is None:
             H = self.model.observe_jacobian(X)
         else:
-            H = np.stack([measurement.jacobian(x) for x in X])
+            batch = getattr(measurement, "jacobian_batch", None)
+            H = batch(X) if batch is not None else np.stack([measurement.jacobian(x)
+                                                             for x in X])
         return H @ np.swapaxes(ned_transform(X), -1, -2)
 
     def update(self, belief: NavMixture, y: Array, R: Array, rng: np.random.Generator,
