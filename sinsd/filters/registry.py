@@ -114,7 +114,7 @@ class FilterEntry:
 
     name: str
     cls: type[Filter]
-    defaults: Mapping[str, OptionValue] = field(default_factory=dict)
+    defaults: Mapping[str, OptionValue | None] = field(default_factory=dict)
 
     @property
     def options(self) -> tuple[str, ...]:
@@ -128,7 +128,8 @@ class FilterEntry:
         n = self.defaults.get("particles")
         return n if isinstance(n, int) else None
 
-    def resolve(self, given: Mapping[str, OptionValue | None]) -> dict[str, OptionValue]:
+    def resolve(self, given: Mapping[str, OptionValue | None]
+                ) -> dict[str, OptionValue | None]:
         """Every option of this kind: the valid value of ``given`` or the default. An option
         this kind does not take, or a bad value, raises :class:`FilterOptionError`."""
         out = dict(self.defaults)
@@ -155,8 +156,8 @@ REGISTRY: dict[str, FilterEntry] = {e.name: e for e in (
     FilterEntry("sckf", SCKF),
     FilterEntry("pf", PF, {"particles": _pf.DEFAULT_PARTICLES, **_PARTICLE, "roughening": 0.0}),
     FilterEntry("mpf", MPF, {"particles": _mpf.DEFAULT_PARTICLES, **_PARTICLE,
-                             "roughening": _mpf.DEFAULT_ROUGHENING,
-                             "attitude_jitter": _mpf.DEFAULT_ATTITUDE_JITTER}),
+                             # None: the model's own defaults (paper and nav differ)
+                             "roughening": None, "attitude_jitter": None}),
 )}
 
 FILTERS: dict[str, type[Filter]] = {k: e.cls for k, e in REGISTRY.items()}

@@ -95,3 +95,19 @@ def test_rest_pseudo_measurements_jacobians_match_central_differences():
     z = ZeroRate(W_IE).observe(x)
     w_b = quat.dcm(x[6:10]).T @ W_IE
     np.testing.assert_allclose(z, (1 + x[13:16]) * w_b + x[19:22])
+
+
+def test_batched_jacobian_equals_the_per_state_one():
+    from sinsd.aiding.gnss import StackedMeasurement
+
+    rng = np.random.default_rng(4)
+    X = np.tile(NavModel().initial_belief(r_ned=np.zeros(3), v_ned=np.ones(3),
+                                          q=np.array([0.9, 0.1, -0.2, 0.3]), pos_sd=1.0,
+                                          vel_sd=0.1, att_sd_rad=0.01)[0], (5, 1))
+    X[:, 10:] += 0.01 * rng.standard_normal((5, 12))
+    h = StackedMeasurement(tuple(NavGnssMeasurement(k, np.array([0.3, -0.2, 0.1]),
+                                                    np.array([0.1, 0.2, -0.3]),
+                                                    earth_rate_ned(0.9)) for k in
+                                 ("position", "velocity")))
+    np.testing.assert_allclose(h.jacobian_batch(X), np.stack([h.jacobian(x) for x in X]),
+                               rtol=1e-13, atol=1e-15)

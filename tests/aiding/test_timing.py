@@ -46,3 +46,11 @@ def test_gyro_at_interpolates():
     u = split_epochs(np.array([0.1, 0.5, 0.9]), np.arange(9.0).reshape(3, 3),
                      np.zeros((3, 3)), t0=0.0)[0]
     np.testing.assert_allclose(gyro_at(u, 0.3), [1.5, 2.5, 3.5])
+
+
+def test_cuts_are_memoised_on_the_epoch():
+    t = np.arange(1, 101) / 100.0
+    u = split_epochs(t, np.zeros((100, 3)), np.tile([0.0, 0.0, -9.8], (100, 1)), t0=0.0)[0]
+    a, b = cut_epoch(u, 0.2, "mean"), cut_epoch(u, 0.2, "mean")
+    assert a[0] is b[0] and a[1] is b[1]
+    assert cut_epoch(u, 0.2, "point")[0] is not a[0]

@@ -155,3 +155,25 @@ def test_batched_transition_and_noise_equal_the_per_state_ones(copter):
     e = rng.standard_normal((21, X.shape[0]))
     np.testing.assert_allclose(NavKernels(m).noise_from_normals(X.T, u.duration, u, e),
                                np.einsum("nij,jn->in", G, e), rtol=1e-12, atol=1e-18)
+
+
+def test_mpf_attitude_jitter_enters_the_attitude_block_only(copter):
+    """The jitter σ_j adds σ_j² |dt| I to the predicted attitude block (tangent δθ) and
+    nothing elsewhere; the particle part is the attitude alone."""
+    truth, epochs = copter
+    m = NavModel(NavParams(sensor=IDEAL))
+    x0, P0 = _start(m, truth)
+    out = {}
+    for j in (0.0, 0.01):
+        f = make_filter("mpf", m, particles=4, attitude_jitter=j)
+        b = f.initialize(x0, P0, rng=np.random.default_rng(1))
+        out[j] = f.predict(b, epochs[0].duration, u=epochs[0], rng=np.random.default_rng(2)).P
+    d = out[0.01] - out[0.0]
+    th = slice(6, 9)
+    np.testing.assert_allclose(d[:, th, th], np.broadcast_to(1e-4 * epochs[0].duration *
+                                                             np.eye(3), d[:, th, th].shape),
+                               rtol=1e-9, atol=1e-15)
+    d[:, th, th] = 0.0
+    assert np.abs(d).max() < 1e-15
+    from sinsd.filters.mpf.nav import NAV_PARTITION
+    assert NAV_PARTITION.nonlinear == (6, 7, 8, 9)

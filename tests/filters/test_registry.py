@@ -25,7 +25,17 @@ def test_defaults_are_what_the_filter_gets_when_unset() -> None:
         entry = REGISTRY[name]
         f = make_filter(name, m)
         for opt, default in entry.defaults.items():
-            assert getattr(f, opt) == default, (name, opt)
+            if default is not None:  # None: the model's own default (below)
+                assert getattr(f, opt) == default, (name, opt)
+    from sinsd.filters.mpf import filter as mpf
+    from sinsd.models.nav import NavModel
+
+    f = make_filter("mpf", m)
+    assert (f.roughening, f.attitude_jitter) == (mpf.DEFAULT_ROUGHENING,
+                                                 mpf.DEFAULT_ATTITUDE_JITTER)
+    f = make_filter("mpf", NavModel())
+    assert (f.roughening, f.attitude_jitter) == (mpf.NAV_DEFAULT_ROUGHENING,
+                                                 mpf.NAV_DEFAULT_ATTITUDE_JITTER)
     assert REGISTRY["pf"].default_particles == 1000 and REGISTRY["mpf"].default_particles == 100
     assert REGISTRY["sckf"].default_particles is None
 

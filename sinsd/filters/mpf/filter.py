@@ -84,6 +84,9 @@ from sinsd.models.nav import NavModel
 DEFAULT_PARTICLES = 100
 DEFAULT_ROUGHENING = 0.5
 DEFAULT_ATTITUDE_JITTER = 1e-2  # rad/√s
+# The nav model's engine (docs/mpf.md, "The nav model"): no jitter, a full Liu–West refresh.
+NAV_DEFAULT_ROUGHENING = 1.0
+NAV_DEFAULT_ATTITUDE_JITTER = 0.0
 
 
 class MPF(Filter):
@@ -164,9 +167,12 @@ class MPF(Filter):
         """The nav model's MPF (:mod:`sinsd.filters.mpf.nav`): its own partition only."""
         if partition is not None and partition != NAV_PARTITION:
             raise ValueError("mpf: the nav model runs with its own partition (particles on "
-                             "q, s_g, b_g; a KF on p, v, s_a, b_a) only")
+                             "q; a KF on p, v, s_a, s_g, b_a, b_g) only")
         self.partition = NAV_PARTITION
-        self._set_options(particles, resampling, roughening, attitude_jitter)
+        self._set_options(particles, resampling,
+                          NAV_DEFAULT_ROUGHENING if roughening is None else roughening,
+                          NAV_DEFAULT_ATTITUDE_JITTER if attitude_jitter is None
+                          else attitude_jitter)
         self._structure = None
         self._nav = NavEngine(model, particles=self.particles, resample=self._resample,
                               roughening=self.roughening, attitude_jitter=self.attitude_jitter)
