@@ -93,7 +93,7 @@ def test_align_time_is_when_the_error_stays_below_the_tolerance():
 def test_gnss_config_keys_are_checked(tmp_path):
     p = tmp_path / "s.toml"
     p.write_text('[gnss]\ncases = ["aided", "fly"]\n')
-    with pytest.raises(ValueError, match="gnss.cases"):
+    with pytest.raises(ValueError, match=r"gnss\.cases"):
         load_config(p)
     p.write_text('[gnss]\nrate = 5\n')
     with pytest.raises(ValueError, match=r"\[gnss\]: rate"):
