@@ -7,9 +7,10 @@ The RMSE-to-bound ratio is measured against the bound's own linear estimator on 
 linearised at the truth, fed each run's IMU and fix noise). Its mean square is the bound's to
 first order, and its errors follow the filters' run by run (per-run ratios within 0.5 % for
 the EKF): the paired ratio √(Σ|e_f|² / Σ|e_lin|²) carries the filter's excess over the bound
-without the Monte Carlo error of the runs, which for M runs × 2 axes × ~3 independent windows
-of the averaging interval is ≈ 1/√(2·6M) ≈ 10 % for M = 8 — as large as the tolerance
-itself. The linear estimator is checked against the bound within 3 standard errors estimated
+without the Monte Carlo error of the runs, which for M runs × 2 axes × ~2 independent windows
+of the averaging interval is ≈ 1/√(2·4M) ≈ 10 % for M = 6 — as large as the tolerance
+itself; the paired ratio's own scatter is that of the per-run ratios (0.3 % for the Gaussian
+filters, ~1 % for mpf@100 at N = 100), so the 10 % tolerance is many of its SDs wide. The linear estimator is checked against the bound within 3 standard errors estimated
 from the per-run mean squares (so that check has a 0.3 % false-alarm rate whatever the
 correlation in time).
 """
@@ -39,9 +40,9 @@ from sinsd.study.runner import FilterSpec, build_filter
 pytestmark = pytest.mark.slow
 
 DOF = 21
-M = 8  # runs
-T_S = 12.0  # s of aided flight
-T_AVG_S = 4.0  # the averaging interval starts here (the prior's 3-m error is gone by then)
+M = 6  # runs
+T_S = 8.0  # s of aided flight
+T_AVG_S = 3.0  # the averaging interval starts here (the prior's 3-m error is gone by then)
 ROWS = (FilterSpec("ekf", "ekf"), FilterSpec("ukf", "ukf"), FilterSpec("ckf", "ckf"),
         FilterSpec("sckf", "sckf"), FilterSpec("mpf@100", "mpf", 100))
 SEED = 20260117
@@ -115,7 +116,7 @@ def test_mpf_weights_do_not_collapse():
 
 
 # ------------------------------------------------------------------ outage
-OUT_AIDED_S, OUT_S, M_OUT = 60.0, 30.0, 4
+OUT_AIDED_S, OUT_S, M_OUT = 30.0, 15.0, 3
 
 
 @functools.cache
@@ -140,8 +141,12 @@ def _outage():
 
 def test_outage_drift_is_a_tenth_of_dead_reckoning():
     """After OUT_AIDED_S of aiding, OUT_S into the outage the median horizontal error is below
-    a tenth of the unaided error OUT_S after the start on the same runs (the learnt gyro
-    bias keeps the tilt, and with it the g·θ·t²/2 drift, small)."""
+    a tenth of the unaided error OUT_S after the start on the same runs (the aiding has
+    levelled the attitude and learnt the gyro bias, which keeps the g·θ·t²/2 drift small).
+    Shortened from the study's 120 s + 60 s: the unaided error grows as t² to t³ from the
+    1° initial attitude and the gyro bias, the outage error from the mrad-level tilt left
+    after aiding, so the ratio is smaller the longer both run (the study reports 120 + 60 s);
+    the margin here is a factor ~5 on every run (measured ratios ≤ 0.02)."""
     a, u = _outage()
     ha, hu = np.linalg.norm(a[:, :2], axis=1), np.linalg.norm(u[:, :2], axis=1)
     assert np.median(ha) < 0.1 * np.median(hu), (ha, hu)

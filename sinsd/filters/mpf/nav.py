@@ -207,6 +207,8 @@ class NavEngine:
         y, R = np.asarray(y, float), np.asarray(R, float)
         lw = belief.log_weights
         w0 = np.exp(lw)
+        target = (self._target(belief, y, R, w0, measurement)
+                  if belief.pending and self.roughening > 0.0 else None)
         if belief.pending:
             X, P_, log_ratio, Yh0, S0 = self._propose(belief, y, R, rng, repairs, measurement)
         else:
@@ -233,7 +235,9 @@ class NavEngine:
         if ess < ESS_FRACTION * self.particles:
             idx = self._resample(w, rng)
             Xs, Pu = Xu[idx], Pu[idx]
-            if self.roughening > 0.0:
+            if target is not None:
+                Xs = self._match(Xs, Pu, target, rng)
+            elif self.roughening > 0.0:
                 Xs = self._move(Xu, w, idx, rng)
             Xu, lw = Xs, np.full(self.particles, -np.log(self.particles))
         diag = StepDiagnostics(innov, Smix, nis, factor_min_diag(estimate[1]), repairs, ess)
@@ -268,6 +272,64 @@ class NavEngine:
         X, P_ = self._draw(m, L, z)
         return X, P_, log_ratio, Yh, S
 
+    def _target(self, belief: NavMixture, y: Array, R: Array, w: Array,
+                measurement: Measurement | None) -> tuple[Array, Array, Array]:
+        """The Gaussian (linear-MMSE) update of the predicted mixture: (x̄, μ, Π⁺) with x̄ its
+        manifold mean, μ (21,) the updated mean and Π⁺ (21, 21) the updated covariance, both
+        as NED errors about x̄ (δθ the body rotation vector at x̄). With Dᵢ = mᵢ ⊖ x̄ and
+        the particles' predicted Σᵢ, ŷᵢ, Hᵢ:
+
+            Π = Σ wᵢ (Σᵢ + D̃ᵢ D̃ᵢᵀ),   C = Σ wᵢ (Σᵢ Hᵢᵀ + D̃ᵢ δŷᵢᵀ),
+            S = Σ wᵢ (Hᵢ Σᵢ Hᵢᵀ + δŷᵢ δŷᵢᵀ) + R,   K = C S⁻¹,
+            μ = D̄ + K (y − ŷ),   Π⁺ = Π − K Cᵀ     (D̃ = D − D̄, δŷ = ŷᵢ − ŷ)."""
+        X, Sig = belief.X, belief.P
+        xbar = self.model.mean(X, w)
+        D = np.zeros((X.shape[0], 21))
+        D[:, NT] = self.model.difference(X, xbar)[:, NT]
+        D[:, LT] = X[:, LX] - xbar[LX]
+        Dm = w @ D
+        Dc = D - Dm
+        H = self._H(X, measurement)
+        Yh = self._h(X, measurement)
+        yhat = w @ Yh
+        dy = Yh - yhat
+        SHt = Sig @ np.swapaxes(H, -1, -2)
+        Pi = np.tensordot(w, Sig, axes=1) + (Dc.T * w) @ Dc
+        C = np.tensordot(w, SHt, axes=1) + (Dc.T * w) @ dy
+        S = np.tensordot(w, H @ SHt, axes=1) + (dy.T * w) @ dy + R
+        K = np.linalg.solve(0.5 * (S + S.T), C.T).T
+        mu = Dm + K @ (y - yhat)
+        Pp = Pi - K @ C.T
+        return xbar, mu, 0.5 * (Pp + Pp.T)
+
+    def _match(self, Xs: Array, Ps: Array, target: tuple[Array, Array, Array],
+               rng: np.random.Generator) -> Array:
+        """The resampled particles moved so that the equal-weight mixture has exactly the
+        target's mean and covariance (module docstring, "Resample-move"): the attitudes
+        z' = √(1 − h²) z + h ε (z the survivors' whitened δθ), the KF means the target's
+        regression on δθ plus a draw of the target's conditional covariance less the mean
+        KF covariance (clamped PSD), the joint draw whitened exactly; Pᵢ kept."""
+        xbar, mu, Pi = target
+        N, k = Xs.shape[0], NT.size
+        h = min(self.roughening, 1.0)
+        d = self.model.difference(Xs, xbar)[:, NT]
+        z = _whiten_rows(d) if h < 1.0 else None
+        E = antithetic_normal(rng, N, 21)
+        if z is not None:
+            E[:, :k] = np.sqrt(1.0 - h * h) * z + h * E[:, :k]
+        E = _whiten_rows(E)
+        if E is None:
+            return Xs
+        Ptt, Plt = Pi[np.ix_(NT, NT)], Pi[np.ix_(LT, NT)]
+        Lt = _psd_factor(Ptt)
+        B = Plt @ np.linalg.pinv(Ptt)
+        Lq = _psd_factor(Pi[np.ix_(LT, LT)] - B @ Plt.T - Ps.mean(axis=0))
+        dth = mu[NT] + E[:, :k] @ Lt.T
+        out = np.broadcast_to(xbar, Xs.shape).copy()
+        out[:, LX] = xbar[LX] + mu[LT] + (dth - mu[NT]) @ B.T + E[:, k:] @ Lq.T
+        out[:, Q] = quat.multiply(np.broadcast_to(xbar[Q], (N, 4)), quat.from_rotvec(dth))
+        return self.model.normalize(out)
+
     def _move(self, X: Array, w: Array, idx: Array, rng: np.random.Generator) -> Array:
         """The Liu–West move of the resampled particles X[idx] (module docstring)."""
         xbar = self.model.mean(X, w)
@@ -289,3 +351,21 @@ class NavEngine:
         xn = self._retract_n(xn, d1)
         xn[:, LX] = X[idx][:, LX] + (d1 - d) @ B.T
         return xn
+
+
+def _whiten_rows(Z: Array) -> Array | None:
+    """Z (N, m) affinely mapped to exactly zero mean and unit sample covariance (1/N), or
+    None when its sample covariance is singular."""
+    Zc = Z - Z.mean(axis=0)
+    C = Zc.T @ Zc / Z.shape[0]
+    try:
+        L = np.linalg.cholesky(0.5 * (C + C.T))
+    except np.linalg.LinAlgError:
+        return None
+    return np.linalg.solve(L, Zc.T).T
+
+
+def _psd_factor(A: Array) -> Array:
+    """L with L Lᵀ = A clamped to its non-negative eigenvalues."""
+    lam, V = np.linalg.eigh(0.5 * (A + A.T))
+    return V * np.sqrt(np.clip(lam, 0.0, None))
