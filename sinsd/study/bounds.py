@@ -332,7 +332,7 @@ def aided_crb(model: NavModel, runs: list[NavRun], fix_times: Array, R: Array,
     Ps[0] = P
     steps: list[AidedStep] = []
     nxt = 0
-    for k, u in enumerate(epochs, start=1):
+    for k, u in enumerate(epochs[:K_ep - 1], start=1):
         x = X[k - 1]
         t_a = float(u.t0)
         parts, nxt = _intervals(u, fix_times, nxt, p.sample_kind)

@@ -10,9 +10,9 @@ the EKF): the paired ratio √(Σ|e_f|² / Σ|e_lin|²) carries the filter's exc
 without the Monte Carlo error of the runs, which for M runs × 2 axes × ~2 independent windows
 of the averaging interval is ≈ 1/√(2·4M) ≈ 10 % for M = 6 — as large as the tolerance
 itself; the paired ratio's own scatter is that of the per-run ratios (0.3 % for the Gaussian
-filters, ~1 % for mpf@100 at N = 100), so the 10 % tolerance is many of its SDs wide. The linear estimator is checked against the bound within 3 standard errors estimated
-from the per-run mean squares (so that check has a 0.3 % false-alarm rate whatever the
-correlation in time).
+filters, 1–2 % for mpf@100), so the 10 % tolerance is several of its SDs wide. The linear
+estimator is checked against the bound within 3 standard errors estimated from the per-run
+mean squares (a 0.3 % false-alarm rate for a normal mean, whatever the correlation in time).
 """
 
 from __future__ import annotations
@@ -116,7 +116,7 @@ def test_mpf_weights_do_not_collapse():
 
 
 # ------------------------------------------------------------------ outage
-OUT_AIDED_S, OUT_S, M_OUT = 30.0, 15.0, 3
+OUT_AIDED_S, OUT_S, M_OUT = 60.0, 60.0, 3
 
 
 @functools.cache
@@ -142,11 +142,15 @@ def _outage():
 def test_outage_drift_is_a_tenth_of_dead_reckoning():
     """After OUT_AIDED_S of aiding, OUT_S into the outage the median horizontal error is below
     a tenth of the unaided error OUT_S after the start on the same runs (the aiding has
-    levelled the attitude and learnt the gyro bias, which keeps the g·θ·t²/2 drift small).
-    Shortened from the study's 120 s + 60 s: the unaided error grows as t² to t³ from the
-    1° initial attitude and the gyro bias, the outage error from the mrad-level tilt left
-    after aiding, so the ratio is smaller the longer both run (the study reports 120 + 60 s);
-    the margin here is a factor ~5 on every run (measured ratios ≤ 0.02)."""
+    levelled the attitude and learnt the gyro bias, which keeps the drift small).
+
+    The expected ratio is the bounds' (aided CRB at the outage's end over the unaided nav
+    CRB at OUT_S, RMS sense): 0.058 on `copter` after 60 s of aiding and 0.055 after the
+    study's 120 s (car 0.051 / 0.066, circle 0.058 / 0.057) — the gyro-bias residual is at
+    its bound within a minute, so 60 s of aiding stands for 120 s here at half the cost. On
+    these 3 runs the ratio of medians is 0.063 (per run 0.02–0.08). With 3 runs the margin
+    (a factor 1.6 on the expectation) is not wide: the unaided error scales with each run's
+    gyro-bias draw, so a median of 3 scatters by tens of per cent."""
     a, u = _outage()
     ha, hu = np.linalg.norm(a[:, :2], axis=1), np.linalg.norm(u[:, :2], axis=1)
     assert np.median(ha) < 0.1 * np.median(hu), (ha, hu)

@@ -1,25 +1,25 @@
-"""The MPF on the nav model (docs/mpf.md): particles on the attitude and the gyro errors, a
-Kalman filter per particle on position, velocity and the accelerometer errors.
+"""The MPF on the nav model (docs/mpf.md): particles on the attitude, a Kalman filter per
+particle on position, velocity and all the sensor errors.
 
 Partition (:data:`NAV_PARTITION`, tangent blocks of :mod:`sinsd.models.nav`)::
 
-    xⁿ = (q, s_g, b_g)            tangent (δθ, δs_g, δb_g), 9
-    xˡ = (p, v, s_a, b_a)         12, a vector space (tangent = parameters)
+    xⁿ = q                              tangent δθ, 3
+    xˡ = (p, v, s_a, s_g, b_a, b_g)     18, a vector space (tangent = parameters)
 
-Over one epoch the attitude and gyro errors do not depend on xˡ (R_j = Exp(−ω_ie T) R_i ΔR
-Exp(J^R_g δg), e_j = ē + φ (e_i − ē)), and p_j, v_j are affine in (p_i, v_i, δa) given R_i and
-δg (Δv + J^v_a δa, Δp + J^p_a δa rotated by R_i; gravity linearised in p_D, exact to
-γ'' T² δp_D²). The KF runs on xˡ itself (NED p and v), so the model's left-invariant
-Jacobians are carried to the NED errors (δθ, δe, δp, δv) by T = :func:`ned_transform`
-(orthogonal): F_NED = T(x⁺) F Tᵀ(x), G_NED = T(x⁺) G, H_NED = H Tᵀ(x) (exact at first order; given
-the particle's attitude ρ_p = Rᵀ δp is linear, so nothing of the substructure changes). Per
-particle, with J = F_NED[:, xˡ] the xˡ columns, the predicted joint over (δxⁿ, xˡ) is
+Given R_i, p_j and v_j are affine in (p_i, v_i, δa, δg) (Δv + J^v δe, Δp + J^p δe rotated by
+R_i; gravity linearised in p_D, exact to γ'' T² δp_D²), and the attitude depends on the gyro
+errors through Exp(J^R_g δg), linear to first order over an interval between fixes (the
+"full" case: the attitude's dynamics depend on xˡ). The KF runs on xˡ itself (NED p and v), so
+the model's left-invariant Jacobians are carried to the NED errors (δp, δv, δθ, δe) by
+T = :func:`ned_transform` (orthogonal): F_NED = T(x⁺) F Tᵀ(x), G_NED = T(x⁺) G, H_NED = H Tᵀ(x).
+Per particle, with J = F_NED[:, xˡ] the xˡ columns, the predicted joint over (δxⁿ, xˡ) is
 
-    N(f(xᵢ), Σᵢ),   Σᵢ = Jᵢ Pᵢ Jᵢᵀ + G_NED,ᵢ G_NED,ᵢᵀ + σ_j² |T| blkdiag(I₃, 0)
+    N(f(xᵢ), Σᵢ),   Σᵢ = Jᵢ Pᵢ Jᵢᵀ + G_NED,ᵢ G_NED,ᵢᵀ + σ_j² |T| I_δθ
 
-(the last term the attitude jitter, a rotation-vector random walk of σ_j rad/√s). The
-increments' noise correlates δθ with δv, δp, so the KF on xˡ given the drawn xⁿ is the Schur
-complement of Σᵢ: with L its Cholesky factor ordered [n, l] and δn = L_nn ε,
+(the last term the attitude jitter, a rotation-vector random walk of σ_j rad/√s on the δθ
+block). The KF on xˡ given the drawn xⁿ is the Schur complement of Σᵢ (which carries the
+attitude's dependence on the gyro errors and the increments' noise): with L its Cholesky
+factor ordered [n, l] and δn = L_nn ε,
 
     xⁿ = f(xᵢ)ⁿ ⊕ δn,   x̂ˡ = f(xᵢ)ˡ + L_ln ε,   P = L_ll L_llᵀ.
 
@@ -31,10 +31,13 @@ then log wᵢ += log N(y; h(xᵢ), Cᵢ Pᵢ Cᵢᵀ + R), C = H[:, xˡ], and th
 A model without an observation (``n_obs = 0``) is only predicted; two predicts in a row draw
 xⁿ from the prior (the weights are then unchanged).
 
-**Resample-move** (ESS < N/2, ``roughening`` h > 0): the Liu–West kernel on the tangent of xⁿ
-at the weighted mean x̄ⁿ, δ' = √(1 − h²) δ + h Lₙ ε with Lₙ Lₙᵀ the weighted covariance of
-δ = xⁿ ⊖ x̄ⁿ (the first two moments of the resampled set are kept in expectation), and each
-KF mean moved along the mixture's regression of xˡ on δ, x̂ˡ += B (δ' − δ), B = Π_ln Π_nn⁺.
+**Resample-move** (ESS < N/2, ``roughening`` h > 0): at an update of a predicted belief the
+survivors are moved to the Gaussian update of the predicted mixture (:meth:`NavEngine._target`,
+:meth:`NavEngine._match`): the equal-weight mixture gets its mean and covariance exactly, the
+attitudes z' = √(1 − h²) z + h ε, the KF means the target's regression on δθ plus a draw of the
+target's conditional covariance less the mean KF covariance. Otherwise the Liu–West kernel on
+the tangent of xⁿ at the weighted mean x̄ⁿ, δ' = √(1 − h²) δ + h Lₙ ε, each KF mean moved along
+the mixture's regression of xˡ on δ, x̂ˡ += B (δ' − δ), B = Π_ln Π_nn⁺.
 
 Output: the mixture's mean (``model.mean``) and covariance in the model's tangent at it,
 Σ wᵢ [(xᵢ ⊖ x̄)(xᵢ ⊖ x̄)ᵀ + Aᵢ blkdiag(0, Pᵢ) Aᵢᵀ] (Σᵢ instead of Pᵢ for a predicted belief),
