@@ -126,7 +126,13 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
     if gnss is not None:
         summary["gnss"] = gnss
     summary["wall_s"] = time.perf_counter() - t0
-    report.write_markdown(out / "summary.md", summary, config)
+    if scen_json:
+        report.write_markdown(out / "summary.md", summary, config)
+    else:  # the GNSS cases alone (--scenarios none)
+        with open(out / "summary.md", "w") as fh:
+            fh.write(f"# sinsd study — GNSS-aided cases\n\nSeed {config.seed}, workers "
+                     f"{workers}; wall time {summary['wall_s']:.1f} s (load average "
+                     f"{load0[0]:.1f} at the start: the host is shared).\n")
     if gnss is not None:
         from sinsd.study.aided_report import markdown_gnss
 
