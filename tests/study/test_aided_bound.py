@@ -79,6 +79,25 @@ def test_runs_do_not_depend_on_the_chunking(setup):
     np.testing.assert_array_equal(both["ekf"][1].pos_err, one["ekf"][0].pos_err)
     np.testing.assert_array_equal(both["linearised"][1].pos_err,
                                   one["linearised"][0].pos_err)
+    # The summary of those runs: the keys the docs list and a table row per filter.
+    from sinsd.models.nav import NavModel
+    from sinsd.study.aided import CaseResult, case_bound, task_run
+    from sinsd.study.aided_report import markdown_gnss, summarize_case
+
+    task = AidedTask(run_indices=(0, 1), **kw)
+    model = NavModel(config.nav_params())
+    ar = task_run(task, model, 0)
+    c3, ch, info = case_bound(model, ar, gc)
+    res = CaseResult("aided", "copter", ar.nav.t, c3, ch, info["final_cov"], both)
+    cfg = dataclasses.replace(config, gnss=gc)
+    js, _ = summarize_case(res, cfg, model)
+    row = js["rows"]["ekf"]
+    for key in ("hrmse_final_m", "crb_ratio_second_half", "vs_linearised_second_half",
+                "anees_final", "anees_band", "sensor_rmse_over_prior", "nees_blocks_final"):
+        assert key in row, key
+    assert 0.8 < row["vs_linearised_second_half"] < 1.25
+    md = "\n".join(markdown_gnss({"aided": {"copter": js}}, cfg))
+    assert "| copter | ekf |" in md and "| copter | CRB |" in md
 
 
 def test_align_time_is_when_the_error_stays_below_the_tolerance():
