@@ -8,7 +8,11 @@ Layout, from the inside out:
   the nav model), one filter over one run with failure detection, the spawn-safe worker
   tasks (nav: every filter over a chunk of runs, sharing the runs' IMU epochs)
 * ``bounds``   – batched over runs: direct-integration baseline, posterior CRB, observability;
-  the nav model's CRB (covariance of the linearisation at the truth)
+  the nav model's CRB (covariance of the linearisation at the truth) and its aided CRB with
+  GNSS fixes, with the bound's own linear estimator on a run
+* ``aided``    – the GNSS-aided cases (aided, outage, align): runs with fixes through the
+  runtime's fusion, worker tasks, the driver; ``aided_report`` – their statistics, plots and
+  summary.md section
 * ``study``    – runs in the parent, filters in worker processes (bit-identical for any count)
 * ``summary``  – RMSE with bootstrap intervals, NEES (total and per block), failures, pairs
 * ``report``   – rmse.csv, plots, summary.md with interpretation computed from the numbers
@@ -20,6 +24,7 @@ Usage::
                 [--filters ekf,ukf,ckf,sckf] [--particles 100,1000] [--runs 100]
                 [--duration 60] [--sensor table1|table2] [--seed S] [--workers 2]
                 [--model paper,nav] [--nav-rate 100] [--nav-sample-kind mean|point]
+                [--gnss aided,outage,align] [--gnss-runs N] [--gnss-trajectories ...]
 
 The nav model's runs (IMU samples from the truth) are built by ``sinsd.sim.navrun``.
 """
