@@ -27,9 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", type=_csv(str), default=None,
                         help="comma list of models: paper (the paper's 1-Hz data model, the "
                              "default: the reproduction), nav (the IMU as the input at the "
-                             "sensor's rate; rows '<filter>/nav'). pf and mpf do not take "
-                             "the nav model's input yet: their nav rows are skipped with "
-                             "the reason")
+                             "sensor's rate; rows '<filter>/nav'); a filter that cannot "
+                             "take its input is skipped with the reason")
     parser.add_argument("--nav-rate", type=float, default=None,
                         help="nav model: IMU sample rate, Hz (default: the config's, 100)")
     parser.add_argument("--nav-sample-kind", choices=("mean", "point"), default=None,
