@@ -36,7 +36,7 @@ from sinsd import quat
 from sinsd.aiding.align import YawBankFilter
 from sinsd.aiding.fusion import GnssFusion
 from sinsd.filters import Filter, FilterError
-from sinsd.models.nav import TANGENT_BLOCKS, NavModel, NavParams, ned_covariance
+from sinsd.models.nav import TANGENT_BLOCKS, NavModel, NavParams
 from sinsd.sim.gnss import GnssSim
 from sinsd.sim.navrun import NavRun, make_nav_run
 from sinsd.sim.scenario import InitialSigmas
@@ -292,12 +292,6 @@ def _lin_result(j: int, e: Array) -> AidedResult:
     nan = np.full(K, np.nan)
     return AidedResult(j, e, nan, np.full((K, len(TANGENT_BLOCKS)), np.nan), nan.copy(),
                        np.full(12, np.nan), np.full(K - 1, np.nan))
-
-
-def horizontal_ned_sd(x: Array, P: Array) -> float:
-    """√(σ_N² + σ_E²) of a nav belief's position, m."""
-    C = ned_covariance(x, P)
-    return math.sqrt(max(float(C[0, 0] + C[1, 1]), 0.0))
 
 
 def fix_noise(ar: AidedRun, model: NavModel, delay_s: float) -> tuple[Array, Array]:
