@@ -1,25 +1,25 @@
-"""The MPF on the nav model (docs/mpf.md): particles on the attitude and the gyro errors, a
-Kalman filter per particle on position, velocity and the accelerometer errors.
+"""The MPF on the nav model (docs/mpf.md): particles on the attitude, a Kalman filter per
+particle on position, velocity and all the sensor errors.
 
 Partition (:data:`NAV_PARTITION`, tangent blocks of :mod:`sinsd.models.nav`)::
 
-    xⁿ = (q, s_g, b_g)            tangent (δθ, δs_g, δb_g), 9
-    xˡ = (p, v, s_a, b_a)         12, a vector space (tangent = parameters)
+    xⁿ = q                              tangent δθ, 3
+    xˡ = (p, v, s_a, s_g, b_a, b_g)     18, a vector space (tangent = parameters)
 
-Over one epoch the attitude and gyro errors do not depend on xˡ (R_j = Exp(−ω_ie T) R_i ΔR
-Exp(J^R_g δg), e_j = ē + φ (e_i − ē)), and p_j, v_j are affine in (p_i, v_i, δa) given R_i and
-δg (Δv + J^v_a δa, Δp + J^p_a δa rotated by R_i; gravity linearised in p_D, exact to
-γ'' T² δp_D²). The KF runs on xˡ itself (NED p and v), so the model's left-invariant
-Jacobians are carried to the NED errors (δθ, δe, δp, δv) by T = :func:`ned_transform`
-(orthogonal): F_NED = T(x⁺) F Tᵀ(x), G_NED = T(x⁺) G, H_NED = H Tᵀ(x) (exact at first order; given
-the particle's attitude ρ_p = Rᵀ δp is linear, so nothing of the substructure changes). Per
-particle, with J = F_NED[:, xˡ] the xˡ columns, the predicted joint over (δxⁿ, xˡ) is
+Given R_i, p_j and v_j are affine in (p_i, v_i, δa, δg) (Δv + J^v δe, Δp + J^p δe rotated by
+R_i; gravity linearised in p_D, exact to γ'' T² δp_D²), and the attitude depends on the gyro
+errors through Exp(J^R_g δg), linear to first order over an interval between fixes (the
+"full" case: the attitude's dynamics depend on xˡ). The KF runs on xˡ itself (NED p and v), so
+the model's left-invariant Jacobians are carried to the NED errors (δp, δv, δθ, δe) by
+T = :func:`ned_transform` (orthogonal): F_NED = T(x⁺) F Tᵀ(x), G_NED = T(x⁺) G, H_NED = H Tᵀ(x).
+Per particle, with J = F_NED[:, xˡ] the xˡ columns, the predicted joint over (δxⁿ, xˡ) is
 
-    N(f(xᵢ), Σᵢ),   Σᵢ = Jᵢ Pᵢ Jᵢᵀ + G_NED,ᵢ G_NED,ᵢᵀ + σ_j² |T| blkdiag(I₃, 0)
+    N(f(xᵢ), Σᵢ),   Σᵢ = Jᵢ Pᵢ Jᵢᵀ + G_NED,ᵢ G_NED,ᵢᵀ + σ_j² |T| I_δθ
 
-(the last term the attitude jitter, a rotation-vector random walk of σ_j rad/√s). The
-increments' noise correlates δθ with δv, δp, so the KF on xˡ given the drawn xⁿ is the Schur
-complement of Σᵢ: with L its Cholesky factor ordered [n, l] and δn = L_nn ε,
+(the last term the attitude jitter, a rotation-vector random walk of σ_j rad/√s on the δθ
+block). The KF on xˡ given the drawn xⁿ is the Schur complement of Σᵢ (which carries the
+attitude's dependence on the gyro errors and the increments' noise): with L its Cholesky
+factor ordered [n, l] and δn = L_nn ε,
 
     xⁿ = f(xᵢ)ⁿ ⊕ δn,   x̂ˡ = f(xᵢ)ˡ + L_ln ε,   P = L_ll L_llᵀ.
 
@@ -31,10 +31,13 @@ then log wᵢ += log N(y; h(xᵢ), Cᵢ Pᵢ Cᵢᵀ + R), C = H[:, xˡ], and th
 A model without an observation (``n_obs = 0``) is only predicted; two predicts in a row draw
 xⁿ from the prior (the weights are then unchanged).
 
-**Resample-move** (ESS < N/2, ``roughening`` h > 0): the Liu–West kernel on the tangent of xⁿ
-at the weighted mean x̄ⁿ, δ' = √(1 − h²) δ + h Lₙ ε with Lₙ Lₙᵀ the weighted covariance of
-δ = xⁿ ⊖ x̄ⁿ (the first two moments of the resampled set are kept in expectation), and each
-KF mean moved along the mixture's regression of xˡ on δ, x̂ˡ += B (δ' − δ), B = Π_ln Π_nn⁺.
+**Resample-move** (ESS < N/2, ``roughening`` h > 0): at an update of a predicted belief the
+survivors are moved to the Gaussian update of the predicted mixture (:meth:`NavEngine._target`,
+:meth:`NavEngine._match`): the equal-weight mixture gets its mean and covariance exactly, the
+attitudes z' = √(1 − h²) z + h ε, the KF means the target's regression on δθ plus a draw of the
+target's conditional covariance less the mean KF covariance. Otherwise the Liu–West kernel on
+the tangent of xⁿ at the weighted mean x̄ⁿ, δ' = √(1 − h²) δ + h Lₙ ε, each KF mean moved along
+the mixture's regression of xˡ on δ, x̂ˡ += B (δ' − δ), B = Π_ln Π_nn⁺.
 
 Output: the mixture's mean (``model.mean``) and covariance in the model's tangent at it,
 Σ wᵢ [(xᵢ ⊖ x̄)(xᵢ ⊖ x̄)ᵀ + Aᵢ blkdiag(0, Pᵢ) Aᵢᵀ] (Σᵢ instead of Pᵢ for a predicted belief),
@@ -76,15 +79,15 @@ from sinsd.models.nav import (
     so3_left_jacobian_inv,
 )
 
-NAV_PARTITION = Partition(nonlinear=indices(Q, SG, BG), linear=indices(P, V, SA, BA),
-                          static=indices(SG, BG), unit_norm=(indices(Q),))
+NAV_PARTITION = Partition(nonlinear=indices(Q), linear=indices(P, V, SA, SG, BA, BG),
+                          unit_norm=(indices(Q),))
 
-# Tangent indices of xⁿ (δθ, δs_g, δb_g) and xˡ (p, v, s_a, b_a), and the parameter indices
-# of xˡ and of the vector part of xⁿ (s_g, b_g).
-NT = np.array(indices(DTH, DSG, DBG), dtype=np.intp)
-LT = np.array(indices(DP, DV, DSA, DBA), dtype=np.intp)
-LX = np.array(indices(P, V, SA, BA), dtype=np.intp)
-EX = np.array(indices(SG, BG), dtype=np.intp)
+# Tangent indices of xⁿ (δθ) and xˡ (p, v, s_a, s_g, b_a, b_g), the parameter indices of xˡ
+# and of the vector part of xⁿ (none: the particle part is the attitude alone).
+NT = np.array(indices(DTH), dtype=np.intp)
+LT = np.array(indices(DP, DV, DSA, DSG, DBA, DBG), dtype=np.intp)
+LX = np.array(indices(P, V, SA, SG, BA, BG), dtype=np.intp)
+EX = np.array((), dtype=np.intp)
 PERM = np.concatenate([NT, LT])
 
 
@@ -183,7 +186,7 @@ class NavEngine:
         J = F[:, :, LT]  # (N, 21, 12)
         Sig = (J @ b.P) @ np.swapaxes(J, -1, -2) + G @ np.swapaxes(G, -1, -2)
         if self.jitter > 0.0:
-            i = np.arange(3)
+            i = np.arange(DTH.start, DTH.stop)  # Σ is in the model's tangent order
             Sig[:, i, i] += self.jitter**2 * abs(dt)
         return self._belief(Xp, batched_symmetrize(Sig), b.log_weights, pending=True)
 
@@ -196,7 +199,9 @@ class NavEngine:
         if measurement is None:
             H = self.model.observe_jacobian(X)
         else:
-            H = np.stack([measurement.jacobian(x) for x in X])
+            batch = getattr(measurement, "jacobian_batch", None)
+            H = batch(X) if batch is not None else np.stack([measurement.jacobian(x)
+                                                             for x in X])
         return H @ np.swapaxes(ned_transform(X), -1, -2)
 
     def update(self, belief: NavMixture, y: Array, R: Array, rng: np.random.Generator,
@@ -205,6 +210,8 @@ class NavEngine:
         y, R = np.asarray(y, float), np.asarray(R, float)
         lw = belief.log_weights
         w0 = np.exp(lw)
+        target = (self._target(belief, y, R, w0, measurement)
+                  if belief.pending and self.roughening > 0.0 else None)
         if belief.pending:
             X, P_, log_ratio, Yh0, S0 = self._propose(belief, y, R, rng, repairs, measurement)
         else:
@@ -231,7 +238,9 @@ class NavEngine:
         if ess < ESS_FRACTION * self.particles:
             idx = self._resample(w, rng)
             Xs, Pu = Xu[idx], Pu[idx]
-            if self.roughening > 0.0:
+            if target is not None:
+                Xs = self._match(Xs, Pu, target, rng)
+            elif self.roughening > 0.0:
                 Xs = self._move(Xu, w, idx, rng)
             Xu, lw = Xs, np.full(self.particles, -np.log(self.particles))
         diag = StepDiagnostics(innov, Smix, nis, factor_min_diag(estimate[1]), repairs, ess)
@@ -266,6 +275,64 @@ class NavEngine:
         X, P_ = self._draw(m, L, z)
         return X, P_, log_ratio, Yh, S
 
+    def _target(self, belief: NavMixture, y: Array, R: Array, w: Array,
+                measurement: Measurement | None) -> tuple[Array, Array, Array]:
+        """The Gaussian (linear-MMSE) update of the predicted mixture: (x̄, μ, Π⁺) with x̄ its
+        manifold mean, μ (21,) the updated mean and Π⁺ (21, 21) the updated covariance, both
+        as NED errors about x̄ (δθ the body rotation vector at x̄). With Dᵢ = mᵢ ⊖ x̄ and
+        the particles' predicted Σᵢ, ŷᵢ, Hᵢ:
+
+            Π = Σ wᵢ (Σᵢ + D̃ᵢ D̃ᵢᵀ),   C = Σ wᵢ (Σᵢ Hᵢᵀ + D̃ᵢ δŷᵢᵀ),
+            S = Σ wᵢ (Hᵢ Σᵢ Hᵢᵀ + δŷᵢ δŷᵢᵀ) + R,   K = C S⁻¹,
+            μ = D̄ + K (y − ŷ),   Π⁺ = Π − K Cᵀ     (D̃ = D − D̄, δŷ = ŷᵢ − ŷ)."""
+        X, Sig = belief.X, belief.P
+        xbar = self.model.mean(X, w)
+        D = np.zeros((X.shape[0], 21))
+        D[:, NT] = self.model.difference(X, xbar)[:, NT]
+        D[:, LT] = X[:, LX] - xbar[LX]
+        Dm = w @ D
+        Dc = D - Dm
+        H = self._H(X, measurement)
+        Yh = self._h(X, measurement)
+        yhat = w @ Yh
+        dy = Yh - yhat
+        SHt = Sig @ np.swapaxes(H, -1, -2)
+        Pi = np.tensordot(w, Sig, axes=1) + (Dc.T * w) @ Dc
+        C = np.tensordot(w, SHt, axes=1) + (Dc.T * w) @ dy
+        S = np.tensordot(w, H @ SHt, axes=1) + (dy.T * w) @ dy + R
+        K = np.linalg.solve(0.5 * (S + S.T), C.T).T
+        mu = Dm + K @ (y - yhat)
+        Pp = Pi - K @ C.T
+        return xbar, mu, 0.5 * (Pp + Pp.T)
+
+    def _match(self, Xs: Array, Ps: Array, target: tuple[Array, Array, Array],
+               rng: np.random.Generator) -> Array:
+        """The resampled particles moved so that the equal-weight mixture has exactly the
+        target's mean and covariance (module docstring, "Resample-move"): the attitudes
+        z' = √(1 − h²) z + h ε (z the survivors' whitened δθ), the KF means the target's
+        regression on δθ plus a draw of the target's conditional covariance less the mean
+        KF covariance (clamped PSD), the joint draw whitened exactly; Pᵢ kept."""
+        xbar, mu, Pi = target
+        N, k = Xs.shape[0], NT.size
+        h = min(self.roughening, 1.0)
+        d = self.model.difference(Xs, xbar)[:, NT]
+        z = _whiten_rows(d) if h < 1.0 else None
+        E = antithetic_normal(rng, N, 21)
+        if z is not None:
+            E[:, :k] = np.sqrt(1.0 - h * h) * z + h * E[:, :k]
+        E = _whiten_rows(E)
+        if E is None:
+            return Xs
+        Ptt, Plt = Pi[np.ix_(NT, NT)], Pi[np.ix_(LT, NT)]
+        Lt = _psd_factor(Ptt)
+        B = Plt @ np.linalg.pinv(Ptt)
+        Lq = _psd_factor(Pi[np.ix_(LT, LT)] - B @ Plt.T - Ps.mean(axis=0))
+        dth = mu[NT] + E[:, :k] @ Lt.T
+        out = np.broadcast_to(xbar, Xs.shape).copy()
+        out[:, LX] = xbar[LX] + mu[LT] + (dth - mu[NT]) @ B.T + E[:, k:] @ Lq.T
+        out[:, Q] = quat.multiply(np.broadcast_to(xbar[Q], (N, 4)), quat.from_rotvec(dth))
+        return self.model.normalize(out)
+
     def _move(self, X: Array, w: Array, idx: Array, rng: np.random.Generator) -> Array:
         """The Liu–West move of the resampled particles X[idx] (module docstring)."""
         xbar = self.model.mean(X, w)
@@ -287,3 +354,21 @@ class NavEngine:
         xn = self._retract_n(xn, d1)
         xn[:, LX] = X[idx][:, LX] + (d1 - d) @ B.T
         return xn
+
+
+def _whiten_rows(Z: Array) -> Array | None:
+    """Z (N, m) affinely mapped to exactly zero mean and unit sample covariance (1/N), or
+    None when its sample covariance is singular."""
+    Zc = Z - Z.mean(axis=0)
+    C = Zc.T @ Zc / Z.shape[0]
+    try:
+        L = np.linalg.cholesky(0.5 * (C + C.T))
+    except np.linalg.LinAlgError:
+        return None
+    return np.linalg.solve(L, Zc.T).T
+
+
+def _psd_factor(A: Array) -> Array:
+    """L with L Lᵀ = A clamped to its non-negative eigenvalues."""
+    lam, V = np.linalg.eigh(0.5 * (A + A.T))
+    return V * np.sqrt(np.clip(lam, 0.0, None))
