@@ -54,9 +54,10 @@ def _config() -> tuple[StudyConfig, GnssCaseConfig, NavModel]:
     return config, gc, NavModel(config.nav_params())
 
 
-@functools.cache
-def _aided():
-    """Runs, bound, linearised errors and each row's results (computed once)."""
+@pytest.fixture(scope="module")
+def aided():
+    """Runs, bound, linearised errors and each row's results (computed once; a module
+    fixture, so every test using it runs in the same worker process)."""
     config, gc, model = _config()
     origin = (config.lat_deg, config.lon_deg, config.h_m)
     runs = [make_aided_run(model, "aided", "copter", ss, gc, rate_hz=config.nav_rate_hz,
@@ -78,9 +79,9 @@ def _h2(e: np.ndarray) -> np.ndarray:
     return np.sum(e[..., :2] ** 2, axis=-1)
 
 
-def test_linearised_estimator_meets_the_bound():
+def test_linearised_estimator_meets_the_bound(aided):
     """The bound's linear estimator has the bound's mean square (the pairing's premise)."""
-    t, crb_h, lin, _ = _aided()
+    t, crb_h, lin, _ = aided
     k = t >= T_AVG_S
     per_run = _h2(lin)[:, k].mean(axis=1)  # (M,)
     ms, se = per_run.mean(), per_run.std(ddof=1) / math.sqrt(M)
@@ -89,8 +90,8 @@ def test_linearised_estimator_meets_the_bound():
 
 
 @pytest.mark.parametrize("label", [s.label for s in ROWS])
-def test_horizontal_rmse_within_10_percent_of_the_aided_bound(label):
-    t, _, lin, res = _aided()
+def test_horizontal_rmse_within_10_percent_of_the_aided_bound(aided, label):
+    t, _, lin, res = aided
     rs = res[label]
     assert all(r.failure is None for r in rs)
     k = t >= T_AVG_S
@@ -100,17 +101,17 @@ def test_horizontal_rmse_within_10_percent_of_the_aided_bound(label):
 
 
 @pytest.mark.parametrize("label", [s.label for s in ROWS])
-def test_anees_within_half_and_twice_the_dimension(label):
+def test_anees_within_half_and_twice_the_dimension(aided, label):
     """ANEES over the runs and the averaging interval's epochs, and at the last epoch."""
-    t, _, _, res = _aided()
+    t, _, _, res = aided
     nees = np.stack([r.nees for r in res[label]])
     k = t >= T_AVG_S
     assert 0.5 * DOF <= float(nees[:, k].mean()) <= 2.0 * DOF
     assert 0.5 * DOF <= float(nees[:, -1].mean()) <= 2.0 * DOF
 
 
-def test_mpf_weights_do_not_collapse():
-    _, _, _, res = _aided()
+def test_mpf_weights_do_not_collapse(aided):
+    _, _, _, res = aided
     ess = np.concatenate([r.ess for r in res["mpf@100"]])
     assert np.median(ess) > 30 and np.quantile(ess, 0.05) > 5
 
