@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("sinsd.cli.replay", "run the daemon's pipeline over a recorded log"),
     "bench": ("sinsd.bench.filters", "time the filters on the paper and nav models (--model)"),
     "study": ("sinsd.cli.study", "Monte Carlo comparison of the filters (the paper's study)"),
+    "sweep": ("sinsd.cli.sweep", "the study over a grid of parameters, on a Dask cluster"),
     "decode": ("sinsd.cli.decode", "decode a bridge CAN log or MAVLink .tlog, one line a sample"),
     "echo": ("sinsd.cli.echo", "subscribe to the daemon's Zenoh keys and print the payloads"),
     "sim": ("sinsd.cli.sim", "the simulated bridge/autopilot on a pty, a bus, MAVLink or a log"),

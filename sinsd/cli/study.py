@@ -39,7 +39,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sensor", choices=("table1", "table2"), default=None,
                         help="sensor table of the paper (table1: simulation)")
     parser.add_argument("--seed", type=int, default=None, help="master seed")
-    parser.add_argument("--workers", type=int, default=2, help="worker processes (>= 1)")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="worker processes of the local Dask cluster (>= 1)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="run on an existing Dask cluster (tcp://HOST:PORT, started with "
+                             "`dask scheduler` and `dask worker`) instead of a local one")
     parser.add_argument("--out", required=True, help="output directory")
 
 
@@ -70,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
         from sinsd.study.pipeline import run_pipeline
 
         summary = run_pipeline(config, args.out, workers=args.workers,
-                               particles=args.particles, t_start=t_start)
+                               particles=args.particles, t_start=t_start,
+                               scheduler=args.scheduler)
     except ValueError as e:
         print(f"sinsd study: {e}", file=sys.stderr)
         return 2

@@ -15,6 +15,7 @@ import numpy as np
 from sinsd import __version__
 from sinsd.study import report
 from sinsd.study.config import StudyConfig
+from sinsd.study.engine import Engine
 from sinsd.study.metrics import chi2_band
 from sinsd.study.runner import resolve_filters
 from sinsd.study.study import run_study
@@ -37,8 +38,11 @@ def output_files(scenarios: tuple[str, ...], models: tuple[str, ...] = ("paper",
 
 def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
                  particles: tuple[int, ...] | None = None,
-                 progress: bool | None = None, t_start: float | None = None) -> dict:
-    """Run the study and write every output into ``out``; returns summary.json's content."""
+                 progress: bool | None = None, t_start: float | None = None,
+                 scheduler: str | None = None, engine: Engine | None = None) -> dict:
+    """Run the study and write every output into ``out``; returns summary.json's content.
+    The filters run on ``engine``, else on a local cluster of ``workers`` processes or on
+    the cluster at ``scheduler`` (:func:`sinsd.study.study.run_study`)."""
     t0 = time.perf_counter() if t_start is None else t_start
     cpu0 = time.process_time()
     out = Path(out)
@@ -48,7 +52,8 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
     if not specs:
         raise ValueError("no filter to run")
     t1 = time.perf_counter()
-    results = run_study(config, specs, workers=workers, progress=progress)
+    results = run_study(config, specs, workers=workers, progress=progress, engine=engine,
+                        scheduler=scheduler)
     t2 = time.perf_counter()
     scen_json, series = summarize(config, results)
     t = {k: r.t for k, r in results.items()}
@@ -80,6 +85,7 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
         "filters_run": [s.label for s in specs],
         "particles_override": list(particles) if particles else None,
         "workers": workers,
+        "scheduler": scheduler or ("engine" if engine is not None else "local"),
         "load_average": [float(v) for v in load0],
         "timing_s": {"setup": t1 - t0, "runs_filters_references": t2 - t1,
                      "summary_and_plots": t3 - t2},

@@ -1,28 +1,28 @@
 """The Monte Carlo study: runs, baseline, CRB and observability in the parent (batched over
-runs), the filters over runs in worker processes.
+runs), the filters over chunks of runs on the Dask engine (:mod:`sinsd.study.engine`).
 
-Workers are always separate processes (``spawn``), also for ``workers=1``, and use
-single-threaded BLAS, so every number is computed in the same environment whatever the
-worker count: results are bit-identical for any ``workers``.
+Filters always run in worker processes with single-threaded BLAS, also for ``workers=1``, so
+every number is computed in the same environment whatever the worker count or cluster:
+results are bit-identical for any ``workers`` and for a remote ``scheduler``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
-import multiprocessing as mp
 import sys
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from sinsd.blas import single_threaded
 from sinsd.models.nav import NavModel
 from sinsd.models.paper import SinsModel
 from sinsd.sim.scenario import MonteCarloRun
 from sinsd.study import bounds
 from sinsd.study.config import StudyConfig
+from sinsd.study.engine import Engine
 from sinsd.study.runner import (
     FilterSpec,
     FilterTask,
@@ -67,33 +67,58 @@ class ScenarioResult:
     nav: NavResult | None = None
 
 
-def _tasks(config: StudyConfig, specs: list[FilterSpec], scenario: str,
-           runs: list[MonteCarloRun], chunk: int) -> list[FilterTask]:
-    out = []
-    for spec in specs:
-        for lo in range(0, len(runs), chunk):
-            idx = tuple(range(lo, min(lo + chunk, len(runs))))
-            out.append(FilterTask(config, spec, scenario, idx, tuple(runs[i] for i in idx)))
-    return out
+def _paper_chunk(config: StudyConfig, spec: FilterSpec, scenario: str,
+                 run_indices: tuple[int, ...], runs: list[MonteCarloRun]
+                 ) -> tuple[str, str, list[RunResult], float]:
+    """Engine task: one filter over a chunk of runs (the runs arrive scattered)."""
+    return run_task(FilterTask(config, spec, scenario, run_indices, tuple(runs)))
+
+
+def _nav_chunk(config: StudyConfig, specs: tuple[FilterSpec, ...], scenario: str,
+               run_indices: tuple[int, ...], runs: list
+               ) -> tuple[str, dict[str, list[RunResult]], dict[str, float]]:
+    """Engine task: every nav filter over a chunk of nav runs."""
+    return run_nav_task(NavTask(config, specs, scenario, run_indices, tuple(runs)))
 
 
 def run_study(config: StudyConfig, specs: list[FilterSpec], *, workers: int = 2,
-              progress: bool | None = None) -> dict[str, ScenarioResult]:
+              progress: bool | None = None, engine: Engine | None = None,
+              scheduler: str | None = None) -> dict[str, ScenarioResult]:
     """Run everything; returns per-scenario results (filters' runs in run order). With
     ``"nav"`` in ``config.models`` every spec also runs on the nav model (rows
     ``<label>/nav``) unless it refuses the model's input (then it is listed in
-    ``NavResult.skipped`` with the reason)."""
+    ``NavResult.skipped`` with the reason).
+
+    The filters run on ``engine`` if given (left open), else on an engine started here and
+    closed on return: a local cluster of ``workers`` processes, or the cluster at
+    ``scheduler``. The local cluster starts in a thread while the parent draws the runs."""
     if workers < 1:
         raise ValueError("workers must be >= 1")
     if progress is None:
         progress = sys.stderr.isatty()
+    own = engine is None
+    if own:
+        engine = Engine(scheduler, workers, progress=progress)
+    starter = ThreadPoolExecutor(1) if own else None
+    started = starter.submit(engine.__enter__) if starter is not None else None
+    try:
+        return _run_study(config, specs, engine, started, workers)
+    finally:
+        if started is not None:
+            with contextlib.suppress(BaseException):
+                started.result()
+            starter.shutdown()
+            engine.close()
+
+
+def _run_study(config: StudyConfig, specs: list[FilterSpec], engine: Engine,
+               started, workers: int) -> dict[str, ScenarioResult]:
     use_paper = "paper" in config.models
     use_nav = "nav" in config.models
     model = SinsModel(config.model_params())
     nav = NavModel(config.nav_params()) if use_nav else None
     results: dict[str, ScenarioResult] = {}
     chunk = max(1, min(10, math.ceil(config.runs / (2 * workers))))
-    tasks: list = []
     paper_runs: dict[str, list[MonteCarloRun]] = {}
     nav_runs: dict[str, list] = {}
     nav_specs: list[FilterSpec] = []
@@ -109,56 +134,61 @@ def run_study(config: StudyConfig, specs: list[FilterSpec], *, workers: int = 2,
     for scen in config.scenarios:
         if use_paper:
             paper_runs[scen] = make_runs(config, model, scen)
-            tasks += _tasks(config, specs, scen, paper_runs[scen], chunk)
         if nav is not None:
-            nav_runs[scen] = runs = make_nav_runs(config, nav, scen)
-            if nav_specs:
-                for lo in range(0, len(runs), chunk):
-                    idx = tuple(range(lo, min(lo + chunk, len(runs))))
-                    tasks.append(NavTask(config, tuple(nav_specs), scen, idx,
-                                         tuple(runs[i] for i in idx)))
-    # Particle filters first: they are the long tasks, so the pool ends balanced.
-    tasks.sort(key=lambda t: not isinstance(t, NavTask) and t.spec.particles is None)
+            nav_runs[scen] = make_nav_runs(config, nav, scen)
+    if started is not None:
+        started.result()  # the engine is up
+    # Tasks: (kind, row spec(s), scenario, run indices, scattered runs). Each chunk of runs
+    # is sent to the cluster once and shared by the filters that run over it.
+    conf = engine.scatter(config)
+    tasks: list[tuple] = []
+    for scen in config.scenarios:
+        for kind, runs in (("paper", paper_runs.get(scen)), ("nav", nav_runs.get(scen))):
+            if runs is None or (kind == "nav" and not nav_specs):
+                continue
+            for lo in range(0, len(runs), chunk):
+                idx = tuple(range(lo, min(lo + chunk, len(runs))))
+                data = engine.scatter([runs[i] for i in idx])
+                if kind == "nav":
+                    tasks.append(("nav", tuple(nav_specs), scen, idx, data))
+                else:
+                    tasks += [("paper", spec, scen, idx, data) for spec in specs]
+    # Particle filters first: they are the long tasks, so the cluster ends balanced.
+    tasks.sort(key=lambda t: not (t[0] == "paper" and t[1].particles is not None))
     collected: dict[tuple[str, str], list[RunResult]] = {}
     cpu: dict[tuple[str, str], float] = {}
-    total = sum(len(t.run_indices) * (len(t.specs) if isinstance(t, NavTask) else 1)
-                for t in tasks)
+    total = sum(len(t[3]) * (len(t[1]) if t[0] == "nav" else 1) for t in tasks)
 
-    from tqdm import tqdm
+    def units(task: tuple, res: tuple) -> int:
+        return len(task[3]) * (len(task[1]) if task[0] == "nav" else 1)
 
-    bar = tqdm(total=total, unit="run", desc="study", disable=not progress, file=sys.stderr)
-    # Children inherit the environment at spawn: one BLAS thread per worker process.
-    with single_threaded(), ProcessPoolExecutor(
-            max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        futures = {pool.submit(run_nav_task if isinstance(t, NavTask) else run_task, t): t
-                   for t in tasks}
-        # The batched references run in the parent while the workers start and run.
-        for scen in config.scenarios:
-            res = ScenarioResult(scen, None, None, None, None, None, None)
-            if use_paper:
-                runs = paper_runs[scen]
-                res.t = runs[0].t
-                res.baseline_err, res.baseline_step_s = bounds.baseline(model, runs)
-                res.crb, res.crb_info = bounds.crb(bounds.truth_model(model), runs)
-                res.observability = bounds.observability(model, runs[0], config.obs_rank_rtol)
-            if nav is not None:
-                crb, info = bounds.nav_crb(nav, nav_runs[scen])
-                res.nav = NavResult(runs[0].t, crb, info, dict(skipped))
-            results[scen] = res
-        for fut in as_completed(futures):
-            task = futures[fut]
-            if isinstance(task, NavTask):
-                scen, rows, cpus = fut.result()
-                for label, rs in rows.items():
-                    collected.setdefault((scen, label), []).extend(rs)
-                    cpu[(scen, label)] = cpu.get((scen, label), 0.0) + cpus[label]
-                    bar.update(len(rs))
-                continue
-            scen, label, rs, cpu_s = fut.result()
-            collected.setdefault((scen, label), []).extend(rs)
-            cpu[(scen, label)] = cpu.get((scen, label), 0.0) + cpu_s
-            bar.update(len(rs))
-    bar.close()
+    def fn_args(task: tuple) -> tuple:
+        return (_nav_chunk if task[0] == "nav" else _paper_chunk, conf, *task[1:])
+
+    done = engine.run(_call, tasks, total=total, units=units, desc="study", args=fn_args)
+    # The batched references run in the parent while the workers run the filters.
+    for scen in config.scenarios:
+        res = ScenarioResult(scen, None, None, None, None, None, None)
+        if use_paper:
+            runs = paper_runs[scen]
+            res.t = runs[0].t
+            res.baseline_err, res.baseline_step_s = bounds.baseline(model, runs)
+            res.crb, res.crb_info = bounds.crb(bounds.truth_model(model), runs)
+            res.observability = bounds.observability(model, runs[0], config.obs_rank_rtol)
+        if nav is not None:
+            crb, info = bounds.nav_crb(nav, nav_runs[scen])
+            res.nav = NavResult(nav_runs[scen][0].t, crb, info, dict(skipped))
+        results[scen] = res
+    for task, out in done:
+        if task[0] == "nav":
+            scen, rows, cpus = out
+            for label, rs in rows.items():
+                collected.setdefault((scen, label), []).extend(rs)
+                cpu[(scen, label)] = cpu.get((scen, label), 0.0) + cpus[label]
+            continue
+        scen, label, rs, cpu_s = out
+        collected.setdefault((scen, label), []).extend(rs)
+        cpu[(scen, label)] = cpu.get((scen, label), 0.0) + cpu_s
     labels = ([s.label for s in specs] if use_paper else []) + \
         [nav_label(s.label) for s in nav_specs]
     for scen in config.scenarios:
@@ -167,3 +197,8 @@ def run_study(config: StudyConfig, specs: list[FilterSpec], *, workers: int = 2,
             results[scen].filters[label] = rs
             results[scen].filter_cpu_s[label] = cpu[(scen, label)]
     return results
+
+
+def _call(fn, *args):
+    """Engine task: ``fn(*args)`` (lets one submission carry the function to run)."""
+    return fn(*args)

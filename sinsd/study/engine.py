@@ -1,0 +1,187 @@
+"""The compute engine of ``sinsd study`` and ``sinsd sweep``: Dask distributed.
+
+:class:`Engine` is a context manager around one ``distributed.Client``:
+
+* ``scheduler=None`` (default): a ``LocalCluster`` of worker *processes* on this machine,
+  ``workers`` of them (default: the number of cores), one thread each, bound to 127.0.0.1,
+  started on entry and closed on exit; the dashboard is off unless ``dashboard=True`` (then on
+  127.0.0.1 at a free port, if Bokeh is installed);
+* ``scheduler="tcp://host:port"``: an existing cluster started with ``dask scheduler`` and
+  ``dask worker`` (the workers must import ``sinsd``); nothing is started or stopped.
+
+Worker processes run with one BLAS/OpenMP thread (the environment is set around the spawn,
+:func:`sinsd.blas.single_threaded`, and Dask's nanny sets the same variables), so a task's
+numbers do not depend on where it runs. :meth:`Engine.run` submits tasks and yields
+``(task, result)`` pairs as they complete, with a tqdm progress bar on the terminal.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import sys
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+from sinsd.blas import single_threaded
+
+# Loggers that print tracebacks while a cluster shuts down (heartbeats to a closing scheduler).
+_NOISY = ("distributed", "distributed.worker", "distributed.nanny", "distributed.core",
+          "distributed.comm", "distributed.scheduler", "tornado")
+
+
+@dataclass(frozen=True)
+class EngineInfo:
+    """Where the work ran: ``scheduler`` is ``"local"`` or the scheduler's address."""
+
+    scheduler: str
+    workers: int
+    threads: int
+    dashboard: str | None
+
+
+def default_workers() -> int:
+    """Worker processes of the local cluster: the cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def validate_scheduler(address: str) -> str:
+    """``tcp://host:port`` (or ``tls://``, ``inproc://``); raises ValueError naming the forms."""
+    if not isinstance(address, str) or "://" not in address:
+        raise ValueError(f"--scheduler: {address!r} is not a scheduler address; expected "
+                         f"tcp://HOST:PORT (e.g. tcp://10.0.0.5:8786), tls://HOST:PORT")
+    proto = address.split("://", 1)[0]
+    if proto not in ("tcp", "tls", "inproc", "ucx"):
+        raise ValueError(f"--scheduler: protocol {proto!r} of {address!r}; allowed: tcp, "
+                         f"tls, inproc, ucx")
+    return address
+
+
+class Engine:
+    """A Dask client over a local process cluster or an existing scheduler.
+
+    ``progress``: draw a tqdm bar (default: when stderr is a terminal). ``timeout_s``: how
+    long to wait for the scheduler and, on a remote cluster, for its first worker.
+    """
+
+    def __init__(self, scheduler: str | None = None, workers: int | None = None, *,
+                 dashboard: bool = False, progress: bool | None = None,
+                 timeout_s: float = 60.0) -> None:
+        if workers is not None and workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.scheduler = None if scheduler is None else validate_scheduler(scheduler)
+        self.n_workers = workers
+        self.dashboard = dashboard
+        self.progress = sys.stderr.isatty() if progress is None else progress
+        self.timeout_s = timeout_s
+        self.client: Any = None
+        self._cluster: Any = None
+        self._stack = contextlib.ExitStack()
+
+    # -------------------------------------------------------------- lifecycle
+    def __enter__(self) -> Engine:
+        from distributed import Client, LocalCluster
+
+        try:
+            if self.scheduler is None:
+                n = self.n_workers or default_workers()
+                with single_threaded():
+                    self._cluster = LocalCluster(
+                        n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                        dashboard_address="127.0.0.1:0" if self.dashboard else None,
+                        silence_logs=logging.ERROR)
+                self.client = Client(self._cluster, timeout=self.timeout_s)
+            else:
+                self.client = Client(self.scheduler, timeout=self.timeout_s)
+                self.client.wait_for_workers(1, timeout=self.timeout_s)
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the client and, for a local cluster, the cluster (quietly)."""
+        levels = {n: logging.getLogger(n).level for n in _NOISY}
+        for n in _NOISY:
+            logging.getLogger(n).setLevel(logging.CRITICAL)
+        try:
+            if self.client is not None:
+                with contextlib.suppress(Exception):
+                    self.client.close()
+            if self._cluster is not None:
+                with contextlib.suppress(Exception):
+                    self._cluster.close()
+        finally:
+            self.client = self._cluster = None
+            for n, lv in levels.items():
+                logging.getLogger(n).setLevel(lv)
+
+    # -------------------------------------------------------------- introspection
+    def info(self) -> EngineInfo:
+        """The scheduler (``"local"`` or its address), worker and thread counts, dashboard."""
+        if self.client is None:
+            raise RuntimeError("engine not started")
+        workers = self.client.scheduler_info(n_workers=-1)["workers"] \
+            if _takes_n_workers(self.client) else self.client.scheduler_info()["workers"]
+        threads = sum(int(w.get("nthreads", 1)) for w in workers.values())
+        dash = None
+        if self.dashboard or self.scheduler is not None:
+            with contextlib.suppress(Exception):
+                link = self.client.dashboard_link
+                dash = link if link and "/status" in link else None
+        return EngineInfo("local" if self.scheduler is None else self.scheduler,
+                          len(workers), threads, dash)
+
+    # -------------------------------------------------------------- work
+    def scatter(self, data: Any) -> Any:
+        """Send ``data`` to the cluster once; the returned future can be a task argument."""
+        return self.client.scatter(data, hash=False)
+
+    def run(self, fn: Callable[..., Any], tasks: Iterable[tuple], *, total: int,
+            units: Callable[[Any, Any], int], desc: str = "runs",
+            args: Callable[[Any], tuple] | None = None) -> Iterator[tuple[Any, Any]]:
+        """Submit ``fn(*args(task))`` for every task (``args`` default: the task itself as
+        the only argument) now, and return an iterator of ``(task, result)`` in completion
+        order (the work proceeds while the caller does something else). The bar counts
+        ``units(task, result)`` per result up to ``total``. A task that raises re-raises here;
+        closing the generator early cancels what is still queued."""
+        from distributed import as_completed
+        from tqdm import tqdm
+
+        tasks = list(tasks)
+        futures = {}
+        for i, t in enumerate(tasks):
+            a = args(t) if args is not None else (t,)
+            futures[self.client.submit(fn, *a, pure=False, priority=len(tasks) - i)] = t
+        bar = tqdm(total=total, unit="run", desc=desc, disable=not self.progress,
+                   file=sys.stderr, dynamic_ncols=True)
+        def results() -> Iterator[tuple[Any, Any]]:
+            try:
+                for fut, res in as_completed(list(futures), with_results=True):
+                    t = futures.pop(fut)
+                    bar.update(units(t, res))
+                    yield t, res
+            finally:
+                bar.close()
+                if futures:
+                    with contextlib.suppress(Exception):
+                        self.client.cancel(list(futures))
+
+        return results()
+
+
+def _takes_n_workers(client: Any) -> bool:
+    import inspect
+
+    try:
+        return "n_workers" in inspect.signature(client.scheduler_info).parameters
+    except (TypeError, ValueError):  # pragma: no cover
+        return False
