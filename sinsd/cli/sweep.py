@@ -48,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fresh", action="store_true",
                         help="discard results stored in --out instead of resuming")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--no-plots", action="store_true", help="no PNG plots")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -93,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
                   + (f", dashboard {info.dashboard}" if info.dashboard else ""),
                   file=sys.stderr)
             doc = run_sweep(spec, args.out, engine=engine, fresh=args.fresh, plan=plan,
-                            t_start=t_start)
+                            t_start=t_start, plots=not args.no_plots)
     except ValueError as e:
         print(f"sinsd sweep: {e}", file=sys.stderr)
         return 2

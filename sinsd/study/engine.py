@@ -93,8 +93,11 @@ class Engine:
                 with single_threaded():
                     self._cluster = LocalCluster(
                         n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                        dashboard_address="127.0.0.1:0" if self.dashboard else None,
-                        silence_logs=logging.ERROR)
+                        dashboard_address=None, silence_logs=logging.ERROR,
+                        # The scheduler's HTTP server (health, and the dashboard when on)
+                        # on a free loopback port, never the shared default 8787.
+                        scheduler_kwargs={"dashboard": self.dashboard,
+                                          "dashboard_address": "127.0.0.1:0"})
                 self.client = Client(self._cluster, timeout=self.timeout_s)
             else:
                 self.client = Client(self.scheduler, timeout=self.timeout_s)

@@ -378,14 +378,15 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, engine: Engine | None = None,
               workers: int | None = None, scheduler: str | None = None,
               progress: bool | None = None, fresh: bool = False,
               on_task: Callable[[str, Any], None] | None = None,
-              plan: Plan | None = None, t_start: float | None = None) -> dict:
+              plan: Plan | None = None, t_start: float | None = None,
+              plots: bool = True) -> dict:
     """Run (or resume) the sweep into ``out``; returns sweep.json's content.
 
     ``engine``: an open engine to use (left open); otherwise one is started here (a local
     cluster of ``workers`` processes, or the cluster at ``scheduler``) and closed at the end.
     ``on_task(kind, task)`` is called after each task's result is stored (``kind`` "runs" or
     "bound"). ``fresh`` discards stored results first. ``wall_s`` counts from ``t_start``
-    (a ``time.perf_counter()`` value; default: this call)."""
+    (a ``time.perf_counter()`` value; default: this call). ``plots=False`` skips the PNGs."""
     from sinsd.study import sweep_report
 
     t0 = time.perf_counter() if t_start is None else t_start
@@ -447,7 +448,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, engine: Engine | None = None,
             engine.close()
     table = store.gather()
     stats.wall_s = time.perf_counter() - t0
-    return sweep_report.write_outputs(out, plan, table, store.done_bounds(), info, stats)
+    return sweep_report.write_outputs(out, plan, table, store.done_bounds(), info, stats,
+                                      plots=plots)
 
 
 def _gnss_args(cell: Cell) -> dict | None:

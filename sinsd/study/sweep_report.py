@@ -108,7 +108,7 @@ def _fmt(v: Any) -> str:
 
 
 def write_outputs(out: Path, plan: Any, table: Any, bounds: dict[str, dict],
-                  info: EngineInfo, stats: Any) -> dict:
+                  info: EngineInfo, stats: Any, plots: bool = True) -> dict:
     """sweep.json, sweep.md and the plots into ``out``; returns sweep.json's content."""
     cells = summarize(plan, table, bounds)
     spec = plan.spec
@@ -134,7 +134,7 @@ def write_outputs(out: Path, plan: Any, table: Any, bounds: dict[str, dict],
     tmp = out / ".sweep.json.tmp"
     tmp.write_text(json.dumps(doc, indent=1, allow_nan=False))
     os.replace(tmp, out / "sweep.json")
-    plots = plot_all(out, doc, spec)
+    plots = plot_all(out, doc, spec) if plots else []
     (out / "sweep.md").write_text(markdown(doc, spec, plots))
     return doc
 
