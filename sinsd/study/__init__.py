@@ -9,17 +9,22 @@ Layout, from the inside out:
   tasks (nav: every filter over a chunk of runs, sharing the runs' IMU epochs)
 * ``bounds``   – batched over runs: direct-integration baseline, posterior CRB, observability;
   the nav model's CRB (covariance of the linearisation at the truth)
-* ``study``    – runs in the parent, filters in worker processes (bit-identical for any count)
+* ``engine``   – the Dask distributed engine: a local process cluster or ``--scheduler``
+* ``study``    – runs in the parent, filters on the engine (bit-identical for any count)
 * ``summary``  – RMSE with bootstrap intervals, NEES (total and per block), failures, pairs
 * ``report``   – rmse.csv, plots, summary.md with interpretation computed from the numbers
 * ``pipeline`` – configuration → all files; ``cli`` – the subcommand
+* ``sweep_grid``, ``sweep_config``, ``sweep``, ``sweep_report``, ``sweep_gnss`` –
+  ``sinsd sweep``: grid keys and cells, TOML, tasks with Parquet storage and resume, outputs,
+  the GNSS keys' interface; ``sweep_bench`` – the engine's benchmarks (docs/sweep.md)
 
 Usage::
 
     sinsd study --out DIR [--config FILE.toml] [--scenarios accel,circle]
                 [--filters ekf,ukf,ckf,sckf] [--particles 100,1000] [--runs 100]
                 [--duration 60] [--sensor table1|table2] [--seed S] [--workers 2]
-                [--model paper,nav] [--nav-rate 100] [--nav-sample-kind mean|point]
+                [--scheduler tcp://HOST:PORT] [--model paper,nav] [--nav-rate 100]
+                [--nav-sample-kind mean|point]
 
 The nav model's runs (IMU samples from the truth) are built by ``sinsd.sim.navrun``.
 """
