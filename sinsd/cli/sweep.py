@@ -68,6 +68,11 @@ def run(args: argparse.Namespace) -> int:
         if args.scheduler is not None:
             from sinsd.study.engine import validate_scheduler
 
+            if args.workers is not None or args.dashboard:
+                raise ValueError("--workers and --dashboard apply to the local cluster; an "
+                                 "existing cluster (--scheduler) has its own workers and "
+                                 "dashboard")
+
             validate_scheduler(args.scheduler)
         grids = [cli_grid(args.grid)] if args.grid else None
         bounds = [cli_grid(args.bound_grid)] if args.bound_grid else None

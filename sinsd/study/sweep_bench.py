@@ -5,9 +5,10 @@
     python -m sinsd.study.sweep_bench scaling   [--cells 20] [--runs 100] [--duration 5]
 
 * ``rates``: runs per second on one core for each filter on one cell (``circle``, the
-  default study configuration): one process, the sweep's task function, wall time;
+  default study configuration): one process, the sweep's task function, per wall second
+  and per CPU second;
 * ``overhead``: engine cost per task: empty tasks through a local cluster of one worker,
-  (wall − nothing) / tasks;
+  wall / tasks, and the client's (scheduler included) and the worker's CPU per task;
 * ``scaling``: a sweep of cells × runs EKF runs on a local cluster of 1 and of 2 workers
   (cluster start excluded): runs/s each and their ratio, the workers' CPU seconds and the
   cores they got (CPU / wall: below the worker count on a host shared with other work).
@@ -43,10 +44,11 @@ def rates(runs: int, duration: float) -> dict:
     out = {}
     for spec in resolve_filters(base.filters, base.particles, None):
         runs_task(base, (spec,), None, (0,))  # warm-up: imports, model, kernels
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rows = runs_task(base, (spec,), None, tuple(range(runs)))
-        dt = time.perf_counter() - t0
-        out[spec.label] = {"runs_per_s": runs / dt, "s_per_run": dt / runs,
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
+        out[spec.label] = {"runs_per_s_wall": runs / dt, "runs_per_cpu_s": runs / dc,
+                           "cpu_s_per_run": dc / runs,
                            "failures": sum(r["failure"] != "" for r in rows)}
     return out
 
@@ -60,10 +62,14 @@ def overhead(tasks: int) -> dict:
 
     with Engine(workers=1, progress=False) as eng:
         list(eng.run(_noop, range(20), total=20, units=lambda t, r: 1))  # warm-up
-        t0 = time.perf_counter()
+        w0 = eng.client.run(time.process_time)
+        t0, c0 = time.perf_counter(), time.process_time()
         n = sum(1 for _ in eng.run(_noop, range(tasks), total=tasks, units=lambda t, r: 1))
-        dt = time.perf_counter() - t0
-    return {"tasks": n, "wall_s": dt, "ms_per_task": 1e3 * dt / n}
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
+        w1 = eng.client.run(time.process_time)
+    wc = sum(w1[k] - w0[k] for k in w1)
+    return {"tasks": n, "wall_s": dt, "ms_per_task": 1e3 * dt / n,
+            "parent_cpu_ms_per_task": 1e3 * dc / n, "worker_cpu_ms_per_task": 1e3 * wc / n}
 
 
 def scaling(cells: int, runs: int, duration: float) -> dict:

@@ -226,7 +226,10 @@ def plot_key(plt: Any, path: Path, doc: dict, key: str, spec: Any) -> None:
     values span a decade or more."""
     scens = list(dict.fromkeys(c["scenario"] for c in doc["cells"]))
     others = [k for k in doc["swept"] if k not in (key, "scenario")]
-    fig, axes = plt.subplots(1, len(scens), figsize=(6.5 * len(scens), 5.2), squeeze=False)
+    n_leg = max(len({tuple(repr(c["params"].get(k)) for k in others)
+                     for c in doc["cells"] if c["scenario"] == s}) for s in scens)
+    fig, axes = plt.subplots(1, len(scens), figsize=(6.5 * len(scens), 5.0 + 0.45 * n_leg),
+                             squeeze=False)
     for ax, scen in zip(axes[0], scens, strict=True):
         cs = [c for c in doc["cells"] if c["scenario"] == scen]
         groups: dict[tuple, list[dict]] = {}
@@ -271,7 +274,8 @@ def plot_key(plt: Any, path: Path, doc: dict, key: str, spec: Any) -> None:
         ax.set_ylabel("position RMSE at the last epoch, m")
         ax.set_title(f"'{scen}': RMSE (markers, 95% CI) and CRB (lines) vs {key}")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=6, loc="best")
+        ax.legend(fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=1,
+                  frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

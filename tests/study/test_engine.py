@@ -19,7 +19,6 @@ from sinsd.cli import main
 from sinsd.study.engine import Engine, validate_scheduler
 from sinsd.study.sweep import TIMING_COLUMNS, run_sweep
 
-ROOT = Path(__file__).resolve().parents[2]
 SMALL = ["--grid", "gyro_bias_sd=1e-4,1e-3", "--grid", "scenario=accel", "--filters", "ekf",
          "--runs", "4", "--duration", "4", "--seed", "11", "--chunk", "1", "--no-progress"]
 
@@ -31,9 +30,8 @@ def _numbers(path: Path) -> dict:
     return {k: t.column(k).to_pylist() for k in t.column_names if k not in TIMING_COLUMNS}
 
 
-def _spawn(args: list[str], log: Path) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONPATH=str(ROOT), OPENBLAS_NUM_THREADS="1",
-               OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+def _spawn(args: list[str], log: Path, env: dict[str, str]) -> subprocess.Popen:
+    env = dict(env, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     return subprocess.Popen([sys.executable, "-m", *args], stdout=log.open("w"),
                             stderr=subprocess.STDOUT, env=env, start_new_session=True)
 
@@ -53,7 +51,7 @@ def _stop(proc: subprocess.Popen) -> None:
 
 
 @pytest.fixture
-def cluster(tmp_path):
+def cluster(tmp_path, subprocess_env):
     """A ``dask scheduler`` on 127.0.0.1 (free port) and a function starting workers on it;
     every process is stopped at the end, whatever happens."""
     procs: list[subprocess.Popen] = []
@@ -62,7 +60,7 @@ def cluster(tmp_path):
         procs.append(_spawn(["distributed.cli.dask_scheduler", "--host", "127.0.0.1",
                              "--port", "0", "--no-dashboard", "--dashboard-address",
                              "127.0.0.1:0", "--scheduler-file",
-                             str(sched_file)], tmp_path / "scheduler.log"))
+                             str(sched_file)], tmp_path / "scheduler.log", subprocess_env))
         deadline = time.monotonic() + 30
         while not sched_file.exists():
             assert procs[0].poll() is None, (tmp_path / "scheduler.log").read_text()
@@ -74,7 +72,8 @@ def cluster(tmp_path):
         def add_worker(name: str, nworkers: int = 1) -> None:
             procs.append(_spawn(["distributed.cli.dask_worker", address, "--nthreads", "1",
                                  "--nworkers", str(nworkers), "--no-dashboard", "--host",
-                                 "127.0.0.1", "--name", name], tmp_path / f"{name}.log"))
+                                 "127.0.0.1", "--name", name], tmp_path / f"{name}.log",
+                                subprocess_env))
 
         yield address, add_worker
     finally:
@@ -82,6 +81,7 @@ def cluster(tmp_path):
             _stop(p)
 
 
+@pytest.mark.slow
 def test_local_and_scheduler_processes_give_identical_tables(cluster, tmp_path):
     """The same sweep through ``--scheduler`` on a separate scheduler with two worker
     processes, and on a local cluster of one worker (both started at once)."""
