@@ -62,11 +62,13 @@ def cluster(tmp_path, subprocess_env):
                              "127.0.0.1:0", "--scheduler-file",
                              str(sched_file)], tmp_path / "scheduler.log", subprocess_env))
         deadline = time.monotonic() + 30
-        while not sched_file.exists():
+        address = None
+        while address is None:  # the file appears before its content does
             assert procs[0].poll() is None, (tmp_path / "scheduler.log").read_text()
             assert time.monotonic() < deadline, "scheduler did not start"
             time.sleep(0.05)
-        address = json.loads(sched_file.read_text())["address"]
+            with contextlib.suppress(OSError, ValueError, KeyError):
+                address = json.loads(sched_file.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
 
         def add_worker(name: str, nworkers: int = 1) -> None:
