@@ -29,9 +29,8 @@ import math
 import os
 import shutil
 import time
-import zlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -353,7 +352,6 @@ class SweepStats:
     filter_runs: int = 0
     wall_s: float = 0.0
     bound_cpu_s: float = 0.0
-    extra: dict = field(default_factory=dict)
 
 
 def _prepare_dir(out: Path, plan: Plan, fresh: bool) -> None:
@@ -465,7 +463,3 @@ def _call(fn: Callable[..., Any], *args: Any) -> Any:
     """Engine task: ``fn(*args)``."""
     return fn(*args)
 
-
-def task_key(config: StudyConfig, label: str) -> int:
-    """A stable 32-bit key of (seed, label) for bootstrap generators."""
-    return zlib.crc32(f"{config.seed}:{label}".encode())

@@ -3,6 +3,7 @@
     python -m sinsd.study.sweep_bench rates     [--runs 10] [--duration 60]
     python -m sinsd.study.sweep_bench overhead  [--tasks 400]
     python -m sinsd.study.sweep_bench scaling   [--cells 20] [--runs 100] [--duration 5]
+                                                [--chunk 10]
 
 * ``rates``: runs per second on one core for each filter on one cell (``circle``, the
   default study configuration): one process, the sweep's task function, per wall second
@@ -72,7 +73,7 @@ def overhead(tasks: int) -> dict:
             "parent_cpu_ms_per_task": 1e3 * dc / n, "worker_cpu_ms_per_task": 1e3 * wc / n}
 
 
-def scaling(cells: int, runs: int, duration: float) -> dict:
+def scaling(cells: int, runs: int, duration: float, chunk: int = 10) -> dict:
     import numpy as np
 
     from sinsd.study.config import StudyConfig
@@ -83,8 +84,8 @@ def scaling(cells: int, runs: int, duration: float) -> dict:
     base = dataclasses.replace(StudyConfig(), runs=runs, duration_s=duration,
                                filters=("ekf",), scenarios=("circle",))
     grid = parse_grid({"gyro_bias_sd": [float(v) for v in np.geomspace(1e-5, 3e-3, cells)]})
-    spec = SweepSpec(base, (grid,), chunk=10)
-    out: dict = {"filter_runs": cells * runs}
+    spec = SweepSpec(base, (grid,), chunk=chunk)
+    out: dict = {"filter_runs": cells * runs, "chunk": chunk}
     tables = {}
     for w in (1, 2):
         d = tempfile.mkdtemp(prefix=f"sweep_bench_{w}_")
@@ -124,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=None)
     p.add_argument("--tasks", type=int, default=400)
     p.add_argument("--cells", type=int, default=20)
+    p.add_argument("--chunk", type=int, default=10, help="scaling: runs per task")
     a = p.parse_args(argv)
     load0 = _load()
     if a.what == "rates":
@@ -131,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     elif a.what == "overhead":
         res = overhead(a.tasks)
     else:
-        res = scaling(a.cells, a.runs or 100, a.duration or 5.0)
+        res = scaling(a.cells, a.runs or 100, a.duration or 5.0, a.chunk)
     print(json.dumps({"bench": a.what, "result": res, "load_before": load0,
                       "load_after": _load(), "cpus": os.cpu_count()}))
     return 0
