@@ -18,6 +18,7 @@ numbers do not depend on where it runs. :meth:`Engine.run` submits tasks and yie
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import logging
 import os
 import sys
@@ -136,7 +137,10 @@ class Engine:
             if _takes_n_workers(self.client) else self.client.scheduler_info()["workers"]
         threads = sum(int(w.get("nthreads", 1)) for w in workers.values())
         dash = None
-        if self.dashboard or self.scheduler is not None:
+        # The dashboard needs Bokeh (in this process for a local cluster; a remote
+        # scheduler reports its own link).
+        local_ok = importlib.util.find_spec("bokeh") is not None
+        if (self.dashboard and local_ok) or self.scheduler is not None:
             with contextlib.suppress(Exception):
                 link = self.client.dashboard_link
                 dash = link if link and "/status" in link else None

@@ -71,11 +71,11 @@ def cluster(tmp_path, subprocess_env):
                 address = json.loads(sched_file.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
 
-        def add_worker(name: str, nworkers: int = 1) -> None:
+        def add_worker(name: str) -> None:
+            # No nanny: the worker is the process itself (one interpreter less to start).
             procs.append(_spawn(["distributed.cli.dask_worker", address, "--nthreads", "1",
-                                 "--nworkers", str(nworkers), "--no-dashboard", "--host",
-                                 "127.0.0.1", "--name", name], tmp_path / f"{name}.log",
-                                subprocess_env))
+                                 "--no-nanny", "--no-dashboard", "--host", "127.0.0.1",
+                                 "--name", name], tmp_path / f"{name}.log", subprocess_env))
 
         yield address, add_worker
     finally:
@@ -88,7 +88,8 @@ def test_local_and_scheduler_processes_give_identical_tables(cluster, tmp_path):
     """The same sweep through ``--scheduler`` on a separate scheduler with two worker
     processes, and on a local cluster of one worker (both started at once)."""
     address, add_worker = cluster
-    add_worker("w", nworkers=2)
+    add_worker("w1")
+    add_worker("w2")
     with Engine(workers=1, progress=False) as local:
         from sinsd.study.sweep import make_plan
         from sinsd.study.sweep_config import build_spec
