@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
 
         summary = run_pipeline(config, args.out, workers=args.workers,
                                particles=args.particles, t_start=t_start,
-                               scheduler=args.scheduler)
+                               scheduler=args.scheduler, shared=False)
     except ValueError as e:
         print(f"sinsd study: {e}", file=sys.stderr)
         return 2

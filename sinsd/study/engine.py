@@ -17,11 +17,13 @@ numbers do not depend on where it runs. :meth:`Engine.run` submits tasks and yie
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import importlib.util
 import logging
 import os
 import sys
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -68,11 +70,13 @@ class Engine:
 
     ``progress``: draw a tqdm bar (default: when stderr is a terminal). ``timeout_s``: how
     long to wait for the scheduler and, on a remote cluster, for its first worker.
+    ``preload``: modules a local cluster's workers import while they start (so the import
+    is done when the first task arrives).
     """
 
     def __init__(self, scheduler: str | None = None, workers: int | None = None, *,
                  dashboard: bool = False, progress: bool | None = None,
-                 timeout_s: float = 60.0) -> None:
+                 timeout_s: float = 60.0, preload: tuple[str, ...] = ()) -> None:
         if workers is not None and workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
         self.scheduler = None if scheduler is None else validate_scheduler(scheduler)
@@ -80,6 +84,7 @@ class Engine:
         self.dashboard = dashboard
         self.progress = sys.stderr.isatty() if progress is None else progress
         self.timeout_s = timeout_s
+        self.preload = tuple(preload)
         self.client: Any = None
         self._cluster: Any = None
         self._stack = contextlib.ExitStack()
@@ -98,7 +103,8 @@ class Engine:
                         # The scheduler's HTTP server (health, and the dashboard when on)
                         # on a free loopback port, never the shared default 8787.
                         scheduler_kwargs={"dashboard": self.dashboard,
-                                          "dashboard_address": "127.0.0.1:0"})
+                                          "dashboard_address": "127.0.0.1:0"},
+                        **({"preload": list(self.preload)} if self.preload else {}))
                 self.client = Client(self._cluster, timeout=self.timeout_s)
             else:
                 self.client = Client(self.scheduler, timeout=self.timeout_s)
@@ -154,10 +160,12 @@ class Engine:
 
     def run(self, fn: Callable[..., Any], tasks: Iterable[tuple], *, total: int,
             units: Callable[[Any, Any], int], desc: str = "runs",
-            args: Callable[[Any], tuple] | None = None) -> Iterator[tuple[Any, Any]]:
+            args: Callable[[Any], tuple] | None = None,
+            progress: bool | None = None) -> Iterator[tuple[Any, Any]]:
         """Submit ``fn(*args(task))`` for every task (``args`` default: the task itself as
         the only argument) now, and return an iterator of ``(task, result)`` in completion
-        order (the work proceeds while the caller does something else). The bar counts
+        order (the work proceeds while the caller does something else). ``progress``
+        overrides the engine's bar setting for this call. The bar counts
         ``units(task, result)`` per result up to ``total``. A task that raises re-raises here;
         closing the generator early cancels what is still queued."""
         from distributed import as_completed
@@ -168,7 +176,8 @@ class Engine:
         for i, t in enumerate(tasks):
             a = args(t) if args is not None else (t,)
             futures[self.client.submit(fn, *a, pure=False, priority=len(tasks) - i)] = t
-        bar = tqdm(total=total, unit="run", desc=desc, disable=not self.progress,
+        show = self.progress if progress is None else progress
+        bar = tqdm(total=total, unit="run", desc=desc, disable=not show,
                    file=sys.stderr, dynamic_ncols=True)
         def results() -> Iterator[tuple[Any, Any]]:
             try:
@@ -183,6 +192,35 @@ class Engine:
                         self.client.cancel(list(futures))
 
         return results()
+
+
+_SHARED: dict[tuple, Engine] = {}
+_SHARED_LOCK = threading.Lock()
+
+
+def shared_engine(workers: int, preload: tuple[str, ...] = ()) -> Engine:
+    """A started local engine of ``workers`` processes, shared by the library calls of this
+    process that pass no engine (a test session runs many small studies; each would pay a
+    cluster start): started on first use, closed when the interpreter exits. Commands
+    start and close their own engine instead."""
+    key = (workers, tuple(preload))
+    with _SHARED_LOCK:
+        eng = _SHARED.get(key)
+        if eng is not None and eng.client is not None and eng.client.status == "running":
+            return eng
+        eng = Engine(None, workers, progress=False, preload=preload).__enter__()
+        if not _SHARED:
+            atexit.register(close_shared)
+        _SHARED[key] = eng
+        return eng
+
+
+def close_shared() -> None:
+    """Close every shared engine (registered with atexit)."""
+    with _SHARED_LOCK:
+        for eng in _SHARED.values():
+            eng.close()
+        _SHARED.clear()
 
 
 def _takes_n_workers(client: Any) -> bool:

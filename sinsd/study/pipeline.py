@@ -39,10 +39,12 @@ def output_files(scenarios: tuple[str, ...], models: tuple[str, ...] = ("paper",
 def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
                  particles: tuple[int, ...] | None = None,
                  progress: bool | None = None, t_start: float | None = None,
-                 scheduler: str | None = None, engine: Engine | None = None) -> dict:
+                 scheduler: str | None = None, engine: Engine | None = None,
+                 shared: bool = True) -> dict:
     """Run the study and write every output into ``out``; returns summary.json's content.
-    The filters run on ``engine``, else on a local cluster of ``workers`` processes or on
-    the cluster at ``scheduler`` (:func:`sinsd.study.study.run_study`)."""
+    The filters run on ``engine``, else on the cluster at ``scheduler``, else on a local
+    cluster of ``workers`` processes, this process's shared one unless ``shared=False``
+    (:func:`sinsd.study.study.run_study`)."""
     t0 = time.perf_counter() if t_start is None else t_start
     cpu0 = time.process_time()
     out = Path(out)
@@ -53,7 +55,7 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
         raise ValueError("no filter to run")
     t1 = time.perf_counter()
     results = run_study(config, specs, workers=workers, progress=progress, engine=engine,
-                        scheduler=scheduler)
+                        scheduler=scheduler, shared=shared)
     t2 = time.perf_counter()
     scen_json, series = summarize(config, results)
     t = {k: r.t for k, r in results.items()}

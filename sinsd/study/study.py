@@ -22,7 +22,7 @@ from sinsd.models.paper import SinsModel
 from sinsd.sim.scenario import MonteCarloRun
 from sinsd.study import bounds
 from sinsd.study.config import StudyConfig
-from sinsd.study.engine import Engine
+from sinsd.study.engine import Engine, shared_engine
 from sinsd.study.runner import (
     FilterSpec,
     FilterTask,
@@ -37,6 +37,9 @@ from sinsd.study.runner import (
 )
 
 Array = NDArray[np.float64]
+
+# Modules the local cluster's workers import while they start.
+PRELOAD = ("sinsd.study.runner",)
 
 
 @dataclass
@@ -83,36 +86,44 @@ def _nav_chunk(config: StudyConfig, specs: tuple[FilterSpec, ...], scenario: str
 
 def run_study(config: StudyConfig, specs: list[FilterSpec], *, workers: int = 2,
               progress: bool | None = None, engine: Engine | None = None,
-              scheduler: str | None = None) -> dict[str, ScenarioResult]:
+              scheduler: str | None = None, shared: bool = True
+              ) -> dict[str, ScenarioResult]:
     """Run everything; returns per-scenario results (filters' runs in run order). With
     ``"nav"`` in ``config.models`` every spec also runs on the nav model (rows
     ``<label>/nav``) unless it refuses the model's input (then it is listed in
     ``NavResult.skipped`` with the reason).
 
-    The filters run on ``engine`` if given (left open), else on an engine started here and
-    closed on return: a local cluster of ``workers`` processes, or the cluster at
-    ``scheduler``. The local cluster starts in a thread while the parent draws the runs."""
+    The filters run on ``engine`` if given (left open); else, with ``scheduler``, on that
+    cluster (connected here, disconnected on return); else on a local cluster of
+    ``workers`` processes: with ``shared`` this process's shared one
+    (:func:`sinsd.study.engine.shared_engine`, closed at exit), otherwise one started here
+    and closed on return (the command line's). A cluster that has to start starts in a
+    thread while the parent draws the runs."""
     if workers < 1:
         raise ValueError("workers must be >= 1")
     if progress is None:
         progress = sys.stderr.isatty()
-    own = engine is None
+    own = engine is None and (scheduler is not None or not shared)
+    starter = ThreadPoolExecutor(1) if engine is None else None
+    started = None
     if own:
-        engine = Engine(scheduler, workers, progress=progress)
-    starter = ThreadPoolExecutor(1) if own else None
-    started = starter.submit(engine.__enter__) if starter is not None else None
+        engine = Engine(scheduler, workers, progress=progress, preload=PRELOAD)
+        started = starter.submit(engine.__enter__)
+    elif engine is None:
+        started = starter.submit(shared_engine, workers, PRELOAD)
     try:
-        return _run_study(config, specs, engine, started, workers)
+        return _run_study(config, specs, engine, started, workers, progress)
     finally:
-        if started is not None:
+        if starter is not None:
             with contextlib.suppress(BaseException):
                 started.result()
             starter.shutdown()
+        if own:
             engine.close()
 
 
-def _run_study(config: StudyConfig, specs: list[FilterSpec], engine: Engine,
-               started, workers: int) -> dict[str, ScenarioResult]:
+def _run_study(config: StudyConfig, specs: list[FilterSpec], engine: Engine | None,
+               started, workers: int, progress: bool) -> dict[str, ScenarioResult]:
     use_paper = "paper" in config.models
     use_nav = "nav" in config.models
     model = SinsModel(config.model_params())
@@ -137,7 +148,8 @@ def _run_study(config: StudyConfig, specs: list[FilterSpec], engine: Engine,
         if nav is not None:
             nav_runs[scen] = make_nav_runs(config, nav, scen)
     if started is not None:
-        started.result()  # the engine is up
+        up = started.result()  # the engine is up
+        engine = engine if engine is not None else up
     # Tasks: (kind, row spec(s), scenario, run indices, scattered runs). Each chunk of runs
     # is sent to the cluster once and shared by the filters that run over it.
     conf = engine.scatter(config)
@@ -165,7 +177,8 @@ def _run_study(config: StudyConfig, specs: list[FilterSpec], engine: Engine,
     def fn_args(task: tuple) -> tuple:
         return (_nav_chunk if task[0] == "nav" else _paper_chunk, conf, *task[1:])
 
-    done = engine.run(_call, tasks, total=total, units=units, desc="study", args=fn_args)
+    done = engine.run(_call, tasks, total=total, units=units, desc="study", args=fn_args,
+                      progress=progress)
     # The batched references run in the parent while the workers run the filters.
     for scen in config.scenarios:
         res = ScenarioResult(scen, None, None, None, None, None, None)
