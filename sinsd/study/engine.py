@@ -95,8 +95,13 @@ class Engine:
 
         try:
             if self.scheduler is None:
+                import dask
+
                 n = self.n_workers or default_workers()
-                with single_threaded():
+                # The workers' statistical profiler (a stack sample every 10 ms, for the
+                # dashboard) costs a few per cent of every task: off.
+                with single_threaded(), dask.config.set(
+                        {"distributed.worker.profile.enabled": False}):
                     self._cluster = LocalCluster(
                         n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                         dashboard_address=None, silence_logs=logging.ERROR,
