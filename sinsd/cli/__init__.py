@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("sinsd.cli.sweep", "the study over a grid of parameters, on a Dask cluster"),
     "decode": ("sinsd.cli.decode", "decode a bridge CAN log or MAVLink .tlog, one line a sample"),
     "echo": ("sinsd.cli.echo", "subscribe to the daemon's Zenoh keys and print the payloads"),
+    "view": ("sinsd.cli.view", "serve the daemon's Zenoh keys to Foxglove (WebSocket, MCAP)"),
     "sim": ("sinsd.cli.sim", "the simulated bridge/autopilot on a pty, a bus, MAVLink or a log"),
 }
 
