@@ -99,9 +99,13 @@ class Engine:
 
                 n = self.n_workers or default_workers()
                 # The workers' statistical profiler (a stack sample every 10 ms, for the
-                # dashboard) costs a few per cent of every task: off.
+                # dashboard) costs a few per cent of every task: off. Worker saturation
+                # inf: every task is assigned to a worker's queue at once, so a worker does
+                # not wait for the scheduler (a thread of this process, which also computes
+                # the study's references) between two tasks.
                 with single_threaded(), dask.config.set(
-                        {"distributed.worker.profile.enabled": False}):
+                        {"distributed.worker.profile.enabled": False,
+                         "distributed.scheduler.worker-saturation": float("inf")}):
                     self._cluster = LocalCluster(
                         n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                         dashboard_address=None, silence_logs=logging.ERROR,
