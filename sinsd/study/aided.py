@@ -355,16 +355,17 @@ def gnss_tasks(config, specs: list[FilterSpec]) -> list[AidedTask]:
 
 
 def run_gnss(config, specs: list[FilterSpec], *, workers: int = 2,
-             progress: bool = False) -> dict[tuple[str, str], CaseResult]:
+             progress: bool = False, engine=None, scheduler: str | None = None,
+             shared: bool = True) -> dict[tuple[str, str], CaseResult]:
     """Run every GNSS case (``config.gnss.cases``) on its trajectories with every filter of
-    ``specs`` that runs the nav model; bounds in the parent while the workers run. Workers are
-    ``spawn`` processes with one BLAS thread each, so the numbers do not depend on
-    ``workers``."""
-    import multiprocessing as mp
-    import sys
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    from sinsd.blas import single_threaded
+    ``specs`` that runs the nav model, on the study's Dask engine
+    (:class:`sinsd.study.engine.Engine`): ``engine`` if given (left open), else the cluster
+    at ``scheduler``, else a local cluster of ``workers`` processes (this process's shared
+    one unless ``shared=False``). The bounds are computed in the parent while the workers
+    run. Each task builds its runs from their seeds, so the numbers do not depend on the
+    workers, the chunking or the cluster."""
+    from sinsd.study.engine import Engine, shared_engine
+    from sinsd.study.study import PRELOAD
 
     if workers < 1:
         raise ValueError("workers must be >= 1")
@@ -372,9 +373,16 @@ def run_gnss(config, specs: list[FilterSpec], *, workers: int = 2,
     model = NavModel(config.nav_params())
     gc = config.gnss
     results: dict[tuple[str, str], CaseResult] = {}
-    with single_threaded(), ProcessPoolExecutor(
-            max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        futures = {pool.submit(run_aided_task, t): t for t in tasks}
+    own = engine is None and (scheduler is not None or not shared)
+    if own:
+        engine = Engine(scheduler, workers, progress=progress, preload=PRELOAD).__enter__()
+    elif engine is None:
+        engine = shared_engine(workers, PRELOAD)
+    try:
+        total = sum(len(t.run_indices) * len(t.specs) for t in tasks)
+        done = engine.run(run_aided_task, tasks, total=total, desc="gnss",
+                          units=lambda t, _: len(t.run_indices) * len(t.specs),
+                          progress=progress)
         for case in gc.cases:
             for traj in gc.trajectories:
                 t0 = tasks[[(t.case, t.traj) for t in tasks].index((case, traj))]
@@ -384,16 +392,14 @@ def run_gnss(config, specs: list[FilterSpec], *, workers: int = 2,
                     crb3, crb_h, info = case_bound(model, ar, gc)
                     cov = info["final_cov"]
                 results[(case, traj)] = CaseResult(case, traj, ar.nav.t, crb3, crb_h, cov)
-        done = 0
-        for fut in as_completed(futures):
-            case, traj, rows, cpu = fut.result()
+        for _, (case, traj, rows, cpu) in done:
             r = results[(case, traj)]
             for label, rs in rows.items():
                 r.rows.setdefault(label, []).extend(rs)
                 r.cpu_s[label] = r.cpu_s.get(label, 0.0) + cpu.get(label, 0.0)
-            done += 1
-            if progress:
-                print(f"sinsd study: gnss task {done}/{len(tasks)}", file=sys.stderr)
+    finally:
+        if own:
+            engine.close()
     for r in results.values():
         for label in r.rows:
             r.rows[label].sort(key=lambda x: x.run)

@@ -15,9 +15,10 @@ import numpy as np
 from sinsd import __version__
 from sinsd.study import report
 from sinsd.study.config import StudyConfig
+from sinsd.study.engine import Engine
 from sinsd.study.metrics import chi2_band
 from sinsd.study.runner import resolve_filters
-from sinsd.study.study import run_study
+from sinsd.study.study import PRELOAD, run_study
 from sinsd.study.summary import is_nav, summarize
 
 OUTPUT_FILES = ("summary.json", "summary.md", "rmse.csv", "compute_time.png", "pareto.png")
@@ -36,7 +37,7 @@ def output_files(scenarios: tuple[str, ...], models: tuple[str, ...] = ("paper",
 
 
 def run_gnss_cases(config: StudyConfig, specs: list, out: Path, *, workers: int,
-                   progress: bool) -> dict | None:
+                   progress: bool, engine: Engine | None = None) -> dict | None:
     """The GNSS-aided cases (``config.gnss.cases``; none: None) with every row of ``specs``
     that runs the nav model: their JSON (summary.json's ``gnss``) and plots in ``out``."""
     if not config.gnss.cases:
@@ -48,7 +49,7 @@ def run_gnss_cases(config: StudyConfig, specs: list, out: Path, *, workers: int,
 
     nav = NavModel(config.nav_params())
     ok = [s for s in specs if nav_input_refusal(s, nav) is None]
-    results = run_gnss(config, ok, workers=workers, progress=progress)
+    results = run_gnss(config, ok, workers=workers, progress=progress, engine=engine)
     js, curves = summarize_gnss(config, results)
     plot_gnss(out, config, curves)
     return js
@@ -56,8 +57,13 @@ def run_gnss_cases(config: StudyConfig, specs: list, out: Path, *, workers: int,
 
 def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
                  particles: tuple[int, ...] | None = None,
-                 progress: bool | None = None, t_start: float | None = None) -> dict:
-    """Run the study and write every output into ``out``; returns summary.json's content."""
+                 progress: bool | None = None, t_start: float | None = None,
+                 scheduler: str | None = None, engine: Engine | None = None,
+                 shared: bool = True) -> dict:
+    """Run the study and write every output into ``out``; returns summary.json's content.
+    The filters run on ``engine``, else on the cluster at ``scheduler``, else on a local
+    cluster of ``workers`` processes, this process's shared one unless ``shared=False``
+    (:func:`sinsd.study.study.run_study`)."""
     t0 = time.perf_counter() if t_start is None else t_start
     cpu0 = time.process_time()
     out = Path(out)
@@ -67,9 +73,20 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
     if not specs:
         raise ValueError("no filter to run")
     t1 = time.perf_counter()
-    results = run_study(config, specs, workers=workers, progress=progress) \
-        if config.scenarios else {}
-    gnss = run_gnss_cases(config, specs, out, workers=workers, progress=bool(progress))
+    # One engine for the scenarios and the GNSS cases: the one given, else (the command
+    # line: a scheduler, or a cluster of its own) one started here, else the shared one.
+    own = engine is None and (scheduler is not None or not shared) and bool(config.gnss.cases)
+    if own:
+        engine = Engine(scheduler, workers, progress=progress, preload=PRELOAD).__enter__()
+    try:
+        results = run_study(config, specs, workers=workers, progress=progress,
+                            engine=engine, scheduler=scheduler,
+                            shared=shared) if config.scenarios else {}
+        gnss = run_gnss_cases(config, specs, out, workers=workers, progress=bool(progress),
+                              engine=engine)
+    finally:
+        if own:
+            engine.close()
     t2 = time.perf_counter()
     scen_json, series = summarize(config, results)
     t = {k: r.t for k, r in results.items()}
@@ -102,6 +119,7 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
         "filters_run": [s.label for s in specs],
         "particles_override": list(particles) if particles else None,
         "workers": workers,
+        "scheduler": scheduler or ("engine" if engine is not None else "local"),
         "load_average": [float(v) for v in load0],
         "timing_s": {"setup": t1 - t0, "runs_filters_references": t2 - t1,
                      "summary_and_plots": t3 - t2},

@@ -117,3 +117,26 @@ def test_gnss_config_keys_are_checked(tmp_path):
     p.write_text('[gnss]\nrate = 5\n')
     with pytest.raises(ValueError, match=r"\[gnss\]: rate"):
         load_config(p)
+
+
+def test_gnss_cases_run_on_the_engine_and_do_not_depend_on_the_workers():
+    """The GNSS cases go through the study's Dask engine; one worker and two (and a chunk
+    per run) give the same errors bit for bit."""
+    import dataclasses
+
+    from sinsd.study import aided
+    from sinsd.study.config import GnssCaseConfig, StudyConfig
+    from sinsd.study.runner import FilterSpec
+
+    config = dataclasses.replace(
+        StudyConfig(), runs=3, models=("nav",), scenarios=(),
+        gnss=GnssCaseConfig(cases=("aided",), trajectories=("copter",), aided_s=2.0))
+    spec = [FilterSpec("ekf", "ekf")]
+    one = aided.run_gnss(config, spec, workers=1)
+    two = aided.run_gnss(config, spec, workers=2)
+    a, b = one[("aided", "copter")], two[("aided", "copter")]
+    assert [r.run for r in a.rows["ekf"]] == [0, 1, 2]
+    for ra, rb in zip(a.rows["ekf"], b.rows["ekf"], strict=True):
+        assert np.array_equal(ra.pos_err, rb.pos_err)
+        assert np.array_equal(ra.nees, rb.nees)
+    assert np.array_equal(a.crb_h, b.crb_h)
