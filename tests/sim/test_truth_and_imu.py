@@ -94,7 +94,8 @@ def test_runs_are_reproducible_from_the_generator():
 def test_bench_json_contract(capsys):
     assert cli.main(["bench", "--filters", "ekf,sckf", "--steps", "200", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"filters", "machine"}
+    assert set(out) == {"filters", "machine", "clock"}
+    assert out["clock"] in ("wall", "cpu")
     assert set(out["filters"]) == {"ekf", "sckf"}
     for r in out["filters"].values():
         assert set(r) == {"median_ms", "p99_ms"}
