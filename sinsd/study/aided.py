@@ -404,3 +404,78 @@ def run_gnss(config, specs: list[FilterSpec], *, workers: int = 2,
         for label in r.rows:
             r.rows[label].sort(key=lambda x: x.run)
     return results
+
+
+# ------------------------------------------------------------------ ``sinsd sweep``'s GNSS cells
+def sweep_case(config, gnss) -> GnssCaseConfig:
+    """The ``aided`` case's settings for a sweep cell: the study's ``[gnss]`` settings with
+    the cell's fix rate (``gnss.rate_hz``, None = the study's ``gnss.rate_hz``) over the
+    cell's ``duration_s`` (``config`` a :class:`~sinsd.study.config.StudyConfig`, ``gnss`` a
+    :class:`~sinsd.study.sweep_gnss.GnssCell`)."""
+    rate = config.gnss.rate_hz if gnss.rate_hz is None else float(gnss.rate_hz)
+    return dataclasses.replace(config.gnss, cases=(), rate_hz=rate,
+                               aided_s=float(config.duration_s), runs=None)
+
+
+def sweep_run(model: NavModel, config, gnss, scenario: str, j: int) -> AidedRun:
+    """Run j of a sweep cell with GNSS: the ``aided`` case on trajectory ``scenario`` from the
+    sweep's seed of run j, ``SeedSequence([seed, crc32(scenario)], spawn_key=(j,))``, so its
+    nav run (first child) is the one the cell with ``gnss=off`` draws, and the fixes come from
+    the second child. With ``gnss.outage_s`` > 0 the fixes measured at t ≥ T − outage_s
+    (T = ``duration_s``) are dropped: one outage ending at the end of the run. The fixes
+    before it are those of the same cell without an outage (the simulator draws the noise of
+    every fix, so the outage's length does not shift the stream)."""
+    gc = sweep_case(config, gnss)
+    ss = np.random.SeedSequence([config.seed, key32(scenario)], spawn_key=(j,))
+    ar = make_aided_run(model, "aided", scenario, ss, gc, rate_hz=config.nav_rate_hz,
+                        kind=config.nav_sample_kind, ic=config.ic,
+                        origin=(config.lat_deg, config.lon_deg, config.h_m))
+    if gnss.outage_s > 0:
+        t_out = float(config.duration_s) - float(gnss.outage_s)
+        ar = dataclasses.replace(ar, fixes=tuple(f for f in ar.fixes
+                                                 if f.t_s - gc.delay_s < t_out))
+    return ar
+
+
+def _run_result(r: AidedResult):
+    """An aided run as the sweep's :class:`~sinsd.study.runner.RunResult`: the NED position
+    error, the 21-dim NEES, the epoch times (fusion included); ``pos_err_any`` is the position
+    error itself (NaN after a failure), ``repairs`` 0 (the fusion does not count them)."""
+    from sinsd.study.runner import RunResult
+
+    return RunResult(r.run, r.pos_err, r.nees, r.nees_blocks, r.step_s, failure=r.failure,
+                     failed_at=r.failed_at, repairs=0, pos_err_any=r.pos_err.copy(),
+                     ess=r.ess)
+
+
+def run_sweep_chunk(config, gnss, specs: tuple[FilterSpec, ...], scenario: str,
+                    run_indices: tuple[int, ...]) -> dict[str, list]:
+    """``sinsd sweep``'s runner for a cell with ``gnss=on``: every filter of ``specs`` over
+    runs ``run_indices`` of :func:`sweep_run` (each run built once and shared by the
+    filters), fused by :func:`fly`; a particle filter's generator is the sweep's, the study's
+    :func:`sinsd.study.runner.filter_rng` of (scenario, j, ``"<label>/nav"``). Returns
+    {row label: [RunResult, ...]} in the order of ``run_indices``."""
+    from sinsd.study.runner import filter_rng as study_filter_rng
+    from sinsd.study.runner import nav_label
+
+    model = NavModel(config.nav_params())
+    gc = sweep_case(config, gnss)
+    filters = {s.label: build_filter(s, model) for s in specs}
+    out: dict[str, list] = {s.label: [] for s in specs}
+    with np.errstate(all="ignore"):
+        for j in run_indices:
+            ar = sweep_run(model, config, gnss, scenario, j)
+            for s in specs:
+                rng = study_filter_rng(config, scenario, j, nav_label(s.label))
+                out[s.label].append(_run_result(fly(filters[s.label], ar, j, gc, rng)))
+    return out
+
+
+def sweep_bound(config, gnss, scenario: str) -> tuple[float, float]:
+    """(the aided Cramér–Rao bound of the 3-D position at the last epoch (m), the time of
+    that epoch (s)) of a sweep cell with GNSS: :func:`case_bound` on run 0's trajectory with
+    run 0's fix times (the outage's fixes removed, so the bound grows through it)."""
+    model = NavModel(config.nav_params())
+    ar = sweep_run(model, config, gnss, scenario, 0)
+    crb3, _, _ = case_bound(model, ar, sweep_case(config, gnss))
+    return float(crb3[-1]), float(ar.nav.t[-1])

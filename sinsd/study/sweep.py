@@ -10,7 +10,9 @@ study's seed of run j (:func:`sinsd.study.runner.run_seeds`), and a particle fil
 generator is the study's (:func:`sinsd.study.runner.filter_rng`). A cell's numbers therefore
 depend on its parameters, its scenario and j only — not on the chunking, the number of
 workers or the cluster — and cells share random numbers: two cells that differ in one
-parameter see the same standard-normal draws, so their difference is a paired one.
+parameter see the same standard-normal draws, so their difference is a paired one. A cell
+with ``gnss=on`` runs through :func:`sinsd.study.aided.run_sweep_chunk` with the same run
+seeds (its nav run is the ``gnss=off`` cell's; the fixes come from the seed's second child).
 
 Storage (``out``): each finished task is written at once to ``parts/`` (a Parquet file per
 chunk of runs, a JSON file per CRB, written to a temporary name and renamed), and the plan
@@ -232,13 +234,21 @@ def runs_task(config: StudyConfig, specs: tuple[FilterSpec, ...], gnss: dict | N
     return out
 
 
-def bound_task(config: StudyConfig) -> dict[str, Any]:
-    """Engine task: the cell's posterior CRB at the last epoch, over the cell's runs."""
+def bound_task(config: StudyConfig, gnss: dict | None = None) -> dict[str, Any]:
+    """Engine task: the cell's posterior CRB at the last epoch, over the cell's runs; with
+    ``gnss`` (a cell with gnss=on) the aided bound on run 0's trajectory and fix times
+    (:func:`sinsd.study.aided.sweep_bound`)."""
     from sinsd.study import bounds
     from sinsd.study.runner import _model, _nav_model, make_nav_runs, make_runs
 
     scen = config.scenarios[0]
     t0 = time.process_time()
+    if gnss is not None:
+        from sinsd.study.aided import sweep_bound
+        from sinsd.study.sweep_gnss import GnssCell
+
+        crb_m, t_final = sweep_bound(config, GnssCell(**gnss), scen)
+        return {"crb_m": crb_m, "t_final_s": t_final, "cpu_s": time.process_time() - t0}
     if config.models[0] == "paper":
         model = _model(config.model_params())
         runs = make_runs(config, model, scen)
@@ -421,7 +431,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, engine: Engine | None = None,
             def args(t: tuple) -> tuple:
                 kind, i, idx = t
                 if kind == "bound":
-                    return (bound_task, confs[i])
+                    return (bound_task, confs[i], _gnss_args(plan.cells[i]))
                 gnss = _gnss_args(plan.cells[i])
                 return (runs_task, confs[i], plan.rows[i], gnss, idx)
 
