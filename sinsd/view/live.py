@@ -51,7 +51,8 @@ STATUS_ORDER = ("pose", "bias", "timing", "innovations", "health")
 class ViewStats:
     """Counts since start: Zenoh samples ``received``, ``rejected`` (not a sinsd payload,
     or under the wrong key), ``handled``, Foxglove ``messages`` logged, ``vehicles`` seen,
-    payloads ``seeded`` from status replies, vehicles ``alive`` now (liveliness tokens)."""
+    payloads ``seeded`` from status replies (those no live sample had already brought),
+    ``status_replies`` accepted, vehicles ``alive`` now (liveliness tokens)."""
 
     received: int
     rejected: int
@@ -60,6 +61,7 @@ class ViewStats:
     vehicles: int
     seeded: int = 0
     alive: int = 0
+    status_replies: int = 0
 
 
 class View:
@@ -92,6 +94,7 @@ class View:
         self._handling = threading.Lock()  # one payload at a time, none after close
         self._received = self._rejected = self._handled = 0
         self._seeded = 0
+        self._status_replies = 0
         self._alive: set[str] = set()
         self._live_kinds: set[tuple[str, str]] = set()  # (prefix, kind) since the token
         # (prefix, kind) -> (epoch, t) of a payload logged from a status reply: the same
@@ -217,6 +220,7 @@ class View:
                     n += 1
         with self._lock:
             self._seeded += n
+            self._status_replies += 1
         log.info("vehicle %s: %d latest payloads from its status (uptime %.1f s)", prefix, n,
                  status.uptime_s)
 
@@ -225,7 +229,7 @@ class View:
             return ViewStats(received=self._received, rejected=self._rejected,
                              handled=self._handled, messages=self.bridge.stats.messages,
                              vehicles=self.bridge.stats.vehicles, seeded=self._seeded,
-                             alive=len(self._alive))
+                             alive=len(self._alive), status_replies=self._status_replies)
 
     def close(self) -> ViewStats:
         """Undeclare the subscriptions, stop the server, finish the MCAP file. Idempotent."""

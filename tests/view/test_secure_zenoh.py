@@ -113,11 +113,13 @@ def test_ground_station_receives_poses_over_tls_with_sinsd_echo(link, capsys) ->
 
 
 def test_sinsd_view_over_tls_sees_the_vehicle_its_status_and_its_poses(ground) -> None:
-    """The view's liveliness watch and status query pass the vehicle's access control."""
+    """The view's liveliness watch and status query pass the vehicle's access control (the
+    reply arrives; whether it seeds anything depends on whether live samples beat it)."""
     from sinsd.view.live import View
 
     with View(ground, prefixes=[PREFIX], port=0) as view:
-        assert wait_for(lambda: view.stats().handled >= 2 and view.stats().seeded >= 1)
+        assert wait_for(lambda: view.stats().handled >= 2 and view.stats().status_replies >= 1,
+                        timeout_s=20.0)
         st = view.stats()
     assert (st.alive, st.rejected) == (1, 0)
 
