@@ -84,7 +84,11 @@ def test_mpf_on_coupled_linear_model_matches_kf() -> None:
     np.testing.assert_allclose(np.mean(covs, axis=0), Pk, rtol=0.1, atol=0.02 * Pk.max())
 
 
-RUNS = 100
+# Runs per scenario. On `circle` the ratio sits within 1 % of the 5 % tolerance (1.042 over
+# 100 runs; 1.044–1.055 over the first 30–60), so it keeps 100 runs. On `accel` it is
+# 1.002–1.007 over the first 30, 40, 50 or 60 runs and 0.995 over 100, far inside the
+# tolerance at any of them: 50 runs there save a quarter of this file's time.
+RUNS = {"accel": 50, "circle": 100}
 # Validation seeds: 20000 + r played no part in choosing the MPF's defaults (docs/mpf.md
 # lists the tuning and check sets).
 SEED0 = 20000
@@ -93,12 +97,12 @@ SEED0 = 20000
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["accel", "circle"])
 def test_mpf_100_against_sckf(scenario: str) -> None:
-    """mpf@100's 60-s position RMSE over 100 runs is within 5 % of sckf's on the same runs
-    (common random numbers), and its ANEES over the 27 error dimensions is inside
-    [0.5, 2] × 27 (a consistent filter)."""
+    """mpf@100's 60-s position RMSE over ``RUNS[scenario]`` runs is within 5 % of sckf's on
+    the same runs (common random numbers), and its ANEES over the 27 error dimensions is
+    inside [0.5, 2] × 27 (a consistent filter)."""
     m = SinsModel()
     se_mpf, se_sckf, ne = [], [], []
-    for r in range(RUNS):
+    for r in range(RUNS[scenario]):
         run = make_run(m, scenario, np.random.default_rng(SEED0 + r))
         bs = _run_filter(make_filter("sckf", m), run, r)
         bm = _run_filter(make_filter("mpf", m, particles=100), run, r)
