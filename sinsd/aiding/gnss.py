@@ -92,8 +92,23 @@ class GnssNoise:
         return np.full(3, max(s, self.velocity_floor_mps))
 
 
+class _FixKind:
+    """The ``kind`` of a fix measurement, checked, and its dimension (2 for the north-east
+    velocity, else 3)."""
+
+    kind: str
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS} (got {self.kind!r})")
+
+    @property
+    def dim(self) -> int:
+        return 2 if self.kind == "velocity_ne" else 3
+
+
 @dataclass(frozen=True)
-class NavGnssMeasurement:
+class NavGnssMeasurement(_FixKind):
     """One fix's position or velocity as a function of nav states (see the module docstring).
 
     ``kind``: ``"position"``, ``"velocity"`` or ``"velocity_ne"`` (north and east only);
@@ -106,13 +121,6 @@ class NavGnssMeasurement:
     gyro_radps: Array
     w_ie_ned: Array
 
-    def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ValueError(f"kind must be one of {KINDS} (got {self.kind!r})")
-
-    @property
-    def dim(self) -> int:
-        return 2 if self.kind == "velocity_ne" else 3
 
     def _omega_eb(self, x: Array, R: Array) -> tuple[Array, Array]:
         """(ω̂_ib, ω_eb) (…, 3): the corrected body rate and the rate relative to the Earth."""
@@ -152,7 +160,7 @@ class NavGnssMeasurement:
 
 
 @dataclass(frozen=True)
-class PaperGnssMeasurement:
+class PaperGnssMeasurement(_FixKind):
     """One fix's position or velocity as a function of the paper model's 28 states (module
     docstring). ``kind``: ``"position"``, ``"velocity"`` or ``"velocity_ne"`` (north and east
     only); ``lever_arm_b`` (3,) m."""
@@ -160,13 +168,6 @@ class PaperGnssMeasurement:
     kind: str
     lever_arm_b: Array
 
-    def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ValueError(f"kind must be one of {KINDS} (got {self.kind!r})")
-
-    @property
-    def dim(self) -> int:
-        return 2 if self.kind == "velocity_ne" else 3
 
     def _arm(self, x: Array) -> Array:
         """The body-frame vector the attitude rotates: ℓ (position) or ω × ℓ (velocity)."""

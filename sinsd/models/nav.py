@@ -63,6 +63,7 @@ from sinsd.models.preintegration import (
     so3_exp,
     so3_right_jacobian,
 )
+from sinsd.models.preintegration import cross as _cross
 from sinsd.sensors import SensorErrors, vec3
 
 Array = NDArray[np.float64]
@@ -684,17 +685,6 @@ def _sq_norm(v: Array) -> Array:
     """|v|² over the last axis (..., 3)."""
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     return x * x + y * y + z * z
-
-
-def _cross(a: Array, b: Array) -> Array:
-    """a × b over the last axis (broadcast)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a1 * b2 - a2 * b1
-    out[..., 1] = a2 * b0 - a0 * b2
-    out[..., 2] = a0 * b1 - a1 * b0
-    return out
 
 
 def _matvec(R: Array, v: Array) -> Array:
