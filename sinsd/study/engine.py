@@ -103,9 +103,17 @@ class Engine:
                 # inf: every task is assigned to a worker's queue at once, so a worker does
                 # not wait for the scheduler (a thread of this process, which also computes
                 # the study's references) between two tasks.
+                # The nanny's default MALLOC_TRIM_THRESHOLD_ (64 kB) makes glibc return
+                # freed memory to the system at once, so the filters' many small numpy
+                # arrays cost page faults on every allocation (tasks measured up to 40 %
+                # slower than in a plain process): dropped, the one-BLAS-thread variables kept.
+                environ = {k: v for k, v in dask.config.get(
+                    "distributed.nanny.pre-spawn-environ", {}).items()
+                    if k != "MALLOC_TRIM_THRESHOLD_"}
                 with single_threaded(), dask.config.set(
                         {"distributed.worker.profile.enabled": False,
-                         "distributed.scheduler.worker-saturation": float("inf")}):
+                         "distributed.scheduler.worker-saturation": float("inf"),
+                         "distributed.nanny.pre-spawn-environ": environ}):
                     self._cluster = LocalCluster(
                         n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                         dashboard_address=None, silence_logs=logging.ERROR,
