@@ -15,6 +15,7 @@ from sinsd.earth import earth_rate_ned
 from sinsd.models.nav import NavModel, NavParams, split_epochs
 from sinsd.sensors import SensorErrors
 from sinsd.sim.truth import trajectory
+from tests.aiding.imu_samples import noisy_imu
 
 W_IE = earth_rate_ned(math.radians(56.47))
 FS, GNSS_HZ, T = 100.0, 5.0, 15.0
@@ -26,12 +27,7 @@ def _align(name: str, seed: int) -> list[tuple[float, float, bool]]:
     truth = trajectory(name, np.arange(0, int(T * FS) + 1) / FS)
     rng = np.random.default_rng(seed)
     m = NavModel(NavParams(sensor=sensor))
-    e = sensor.mean_vector() + sensor.sd_vector() * rng.standard_normal(12)
-    sc = math.sqrt(FS / 819.2)  # the table's per-sample SDs hold at 819.2 SPS
-    ac = (1 + e[0:3]) * truth.f_b + e[6:9] + sensor.accel_noise_sd * sc * \
-        rng.standard_normal(truth.f_b.shape)
-    gy = (1 + e[3:6]) * truth.w_ib_b + e[9:12] + sensor.gyro_noise_sd * sc * \
-        rng.standard_normal(truth.f_b.shape)
+    gy, ac = noisy_imu(truth, sensor, rng, FS)
     roll, pitch, _ = quat.to_euler(truth.q[0])
     bank = YawBank(m, r_ned=truth.r_ned[0], v_ned=truth.v_ned[0], roll=roll, pitch=pitch,
                    pos_sd=2.0, vel_sd=0.3, yaw0=rng.uniform(-math.pi, math.pi))

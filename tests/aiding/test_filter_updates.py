@@ -58,13 +58,19 @@ class _PaperPosition:
         return np.eye(3, 28)
 
 
-def test_particle_filter_weights_by_the_measurement():
+def _paper_prior():
+    """The paper model level at rest, 5 m / 0.5 m/s / 0.02 rad prior SDs: (model, x0, P0)."""
     from sinsd.models.paper import SinsModel, initial_state
 
     m = SinsModel()
     x0, P0 = initial_state(m, r_ned=np.zeros(3), v_ned=np.zeros(3),
                            q=np.array([1.0, 0, 0, 0]), y0=np.array([0, 0, -9.8, 0, 0, 0]),
                            pos_sd=5.0, vel_sd=0.5, att_sd_rad=0.02)
+    return m, x0, P0
+
+
+def test_particle_filter_weights_by_the_measurement():
+    m, x0, P0 = _paper_prior()
     f = make_filter("pf", m, particles=4000)
     rng = np.random.default_rng(5)
     b = f.initialize(x0, P0, rng=rng)
@@ -77,12 +83,7 @@ def test_particle_filter_weights_by_the_measurement():
 
 
 def test_mpf_on_the_paper_model_updates_with_a_measurement():
-    from sinsd.models.paper import SinsModel, initial_state
-
-    m = SinsModel()
-    x0, P0 = initial_state(m, r_ned=np.zeros(3), v_ned=np.zeros(3),
-                           q=np.array([1.0, 0, 0, 0]), y0=np.array([0, 0, -9.8, 0, 0, 0]),
-                           pos_sd=5.0, vel_sd=0.5, att_sd_rad=0.02)
+    m, x0, P0 = _paper_prior()
     f = make_filter("mpf", m, particles=50)
     rng = np.random.default_rng(5)
     b = f.initialize(x0, P0, rng=rng)

@@ -20,6 +20,7 @@ from sinsd.models.paper import ModelParams, SinsModel, initial_state
 from sinsd.sensors import SensorErrors
 from sinsd.sim.gnss import GnssSim
 from sinsd.sim.truth import trajectory
+from tests.aiding.imu_samples import noisy_imu
 
 ORIGIN = (56.47, 84.95, 150.0)
 FS, T = 100.0, 6.0
@@ -31,13 +32,7 @@ def _truth(t):
 
 
 def _imu(sensor: SensorErrors, truth, rng):
-    e = sensor.mean_vector() + sensor.sd_vector() * rng.standard_normal(12)
-    sc = math.sqrt(FS / 819.2)
-    ac = (1 + e[0:3]) * truth.f_b + e[6:9] + sensor.accel_noise_sd * sc * \
-        rng.standard_normal(truth.f_b.shape)
-    gy = (1 + e[3:6]) * truth.w_ib_b + e[9:12] + sensor.gyro_noise_sd * sc * \
-        rng.standard_normal(truth.f_b.shape)
-    return gy, ac
+    return noisy_imu(truth, sensor, rng, FS)
 
 
 def _blank(fix, rows: slice):

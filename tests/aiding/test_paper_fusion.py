@@ -23,6 +23,7 @@ from sinsd.models.paper import ModelParams, SinsModel, initial_state
 from sinsd.sensors import SensorErrors
 from sinsd.sim.gnss import GnssSim, GnssSimSettings
 from sinsd.sim.truth import trajectory
+from tests.aiding.imu_samples import noisy_imu
 
 ORIGIN = (56.47, 84.95, 150.0)
 FS, T = 100.0, 12.0
@@ -44,12 +45,7 @@ def _fly(name: str, *, aided: bool = True):
     # and ~0.3 rad/s within a second, far beyond the model's defaults (1e-4, 1e-6).
     m = SinsModel(ModelParams(sensor=sensor, lat0_rad=math.radians(ORIGIN[0]), h0_m=ORIGIN[2],
                               q_accel=0.1, q_gyro=1e-3))
-    e = sensor.mean_vector() + sensor.sd_vector() * rng.standard_normal(12)
-    sc = math.sqrt(FS / 819.2)
-    ac = (1 + e[0:3]) * truth.f_b + e[6:9] + sensor.accel_noise_sd * sc * \
-        rng.standard_normal(truth.f_b.shape)
-    gy = (1 + e[3:6]) * truth.w_ib_b + e[9:12] + sensor.gyro_noise_sd * sc * \
-        rng.standard_normal(truth.f_b.shape)
+    gy, ac = noisy_imu(truth, sensor, rng, FS)
     sim = GnssSim(_truth, ORIGIN, rng, GnssSimSettings(
         delay_s=0.11, glitches=[(*GLITCH, (50.0, 0.0, 0.0))]))
     f = make_filter(name, m, **OPTIONS.get(name, {}))
