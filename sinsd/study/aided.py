@@ -364,7 +364,7 @@ def run_gnss(config, specs: list[FilterSpec], *, workers: int = 2,
     one unless ``shared=False``). The bounds are computed in the parent while the workers
     run. Each task builds its runs from their seeds, so the numbers do not depend on the
     workers, the chunking or the cluster."""
-    from sinsd.study.engine import Engine, shared_engine
+    from sinsd.study.engine import engine_for
     from sinsd.study.study import PRELOAD
 
     if workers < 1:
@@ -373,14 +373,10 @@ def run_gnss(config, specs: list[FilterSpec], *, workers: int = 2,
     model = NavModel(config.nav_params())
     gc = config.gnss
     results: dict[tuple[str, str], CaseResult] = {}
-    own = engine is None and (scheduler is not None or not shared)
-    if own:
-        engine = Engine(scheduler, workers, progress=progress, preload=PRELOAD).__enter__()
-    elif engine is None:
-        engine = shared_engine(workers, PRELOAD)
-    try:
+    with engine_for(engine, scheduler=scheduler, workers=workers, shared=shared,
+                    progress=progress, preload=PRELOAD) as eng:
         total = sum(len(t.run_indices) * len(t.specs) for t in tasks)
-        done = engine.run(run_aided_task, tasks, total=total, desc="gnss",
+        done = eng.run(run_aided_task, tasks, total=total, desc="gnss",
                           units=lambda t, _: len(t.run_indices) * len(t.specs),
                           progress=progress)
         for case in gc.cases:
@@ -397,9 +393,6 @@ def run_gnss(config, specs: list[FilterSpec], *, workers: int = 2,
             for label, rs in rows.items():
                 r.rows.setdefault(label, []).extend(rs)
                 r.cpu_s[label] = r.cpu_s.get(label, 0.0) + cpu.get(label, 0.0)
-    finally:
-        if own:
-            engine.close()
     for r in results.values():
         for label in r.rows:
             r.rows[label].sort(key=lambda x: x.run)

@@ -232,6 +232,22 @@ def shared_engine(workers: int, preload: tuple[str, ...] = ()) -> Engine:
         return eng
 
 
+@contextlib.contextmanager
+def engine_for(engine: Engine | None, *, scheduler: str | None, workers: int, shared: bool,
+               progress: bool | None = None, preload: tuple[str, ...] = ()
+               ) -> Iterator[Engine]:
+    """The engine a library call runs on: ``engine`` if given (left open); else, with
+    ``scheduler`` or ``shared=False``, one started here and closed on exit (the command
+    line's); else this process's shared local one (:func:`shared_engine`)."""
+    if engine is not None:
+        yield engine
+    elif scheduler is not None or not shared:
+        with Engine(scheduler, workers, progress=progress, preload=preload) as own:
+            yield own
+    else:
+        yield shared_engine(workers, preload)
+
+
 def close_shared() -> None:
     """Close every shared engine (registered with atexit)."""
     with _SHARED_LOCK:

@@ -4,6 +4,7 @@ plots; their keys are listed in docs/study.md). The CLI and the tests both go th
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
@@ -15,7 +16,7 @@ import numpy as np
 from sinsd import __version__
 from sinsd.study import report
 from sinsd.study.config import StudyConfig
-from sinsd.study.engine import Engine
+from sinsd.study.engine import Engine, engine_for
 from sinsd.study.metrics import chi2_band
 from sinsd.study.runner import resolve_filters
 from sinsd.study.study import PRELOAD, run_study
@@ -75,18 +76,18 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
     t1 = time.perf_counter()
     # One engine for the scenarios and the GNSS cases: the one given, else (the command
     # line: a scheduler, or a cluster of its own) one started here, else the shared one.
-    own = engine is None and (scheduler is not None or not shared) and bool(config.gnss.cases)
-    if own:
-        engine = Engine(scheduler, workers, progress=progress, preload=PRELOAD).__enter__()
-    try:
+    # (Without GNSS cases run_study picks its engine itself, starting one while it draws the
+    # runs.)
+    with contextlib.ExitStack() as stack:
+        if config.gnss.cases:
+            engine = stack.enter_context(engine_for(
+                engine, scheduler=scheduler, workers=workers, shared=shared,
+                progress=progress, preload=PRELOAD))
         results = run_study(config, specs, workers=workers, progress=progress,
                             engine=engine, scheduler=scheduler,
                             shared=shared) if config.scenarios else {}
         gnss = run_gnss_cases(config, specs, out, workers=workers, progress=bool(progress),
                               engine=engine)
-    finally:
-        if own:
-            engine.close()
     t2 = time.perf_counter()
     scen_json, series = summarize(config, results)
     t = {k: r.t for k, r in results.items()}
