@@ -198,7 +198,11 @@ class Engine:
                    file=sys.stderr, dynamic_ncols=True)
         def results() -> Iterator[tuple[Any, Any]]:
             try:
-                for fut, res in as_completed(list(futures), with_results=True):
+                # On this client's event loop: as_completed defaults to the process's
+                # default client, the most recently started one, and tracking futures on
+                # another client's loop can miss their completion for good (a hang).
+                for fut, res in as_completed(list(futures), with_results=True,
+                                             loop=self.client.loop):
                     t = futures.pop(fut)
                     bar.update(units(t, res))
                     yield t, res

@@ -117,3 +117,31 @@ def test_scheduler_address_is_checked():
         validate_scheduler("10.0.0.5:8786")
     with pytest.raises(ValueError, match="allowed: tcp"):
         validate_scheduler("http://10.0.0.5:8786")
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def test_results_arrive_on_the_engine_that_ran_them_whatever_client_came_after():
+    """Two engines in one process: results submitted on the first are collected while the
+    second, started after it (the process's default client), has its event loop busy. The
+    first engine's results do not wait for the other's loop."""
+    import threading
+
+    with Engine(workers=1, progress=False) as first, \
+            Engine(workers=1, progress=False) as second:
+        release = threading.Event()
+        second.client.loop.add_callback(release.wait, 30.0)  # blocks the second's loop
+        try:
+            done = first.run(_square, [(i,) for i in range(6)], total=6,
+                             units=lambda t, r: 1, args=lambda t: t)
+            got: dict[int, int] = {}
+            consumer = threading.Thread(target=lambda: got.update(
+                {t[0]: r for t, r in done}), daemon=True)
+            consumer.start()
+            consumer.join(15)
+            assert not consumer.is_alive(), "the results waited for another engine's loop"
+        finally:
+            release.set()
+    assert got == {i: i * i for i in range(6)}
