@@ -110,10 +110,17 @@ class Engine:
                 environ = {k: v for k, v in dask.config.get(
                     "distributed.nanny.pre-spawn-environ", {}).items()
                     if k != "MALLOC_TRIM_THRESHOLD_"}
+                # Dask's own periodic work (the event-loop tick every 20 ms, the nannies'
+                # memory check every 100 ms, the system monitor every 500 ms) wakes threads
+                # that take the GIL from a running filter and cores from the other worker:
+                # slowed down, they cost a few per cent less on a small host.
                 with single_threaded(), dask.config.set(
                         {"distributed.worker.profile.enabled": False,
                          "distributed.scheduler.worker-saturation": float("inf"),
-                         "distributed.nanny.pre-spawn-environ": environ}):
+                         "distributed.nanny.pre-spawn-environ": environ,
+                         "distributed.admin.tick.interval": "500ms",
+                         "distributed.worker.memory.monitor-interval": "1s",
+                         "distributed.admin.system-monitor.interval": "5s"}):
                     self._cluster = LocalCluster(
                         n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                         dashboard_address=None, silence_logs=logging.ERROR,
