@@ -147,7 +147,28 @@ def _run_study(config: StudyConfig, specs: list[FilterSpec], engine: Engine | No
             paper_runs[scen] = make_runs(config, model, scen)
         if nav is not None:
             nav_runs[scen] = make_nav_runs(config, nav, scen)
+
+    def references(scen: str) -> ScenarioResult:
+        """The scenario's batched references (baseline, CRB, observability; the nav CRB)."""
+        res = ScenarioResult(scen, None, None, None, None, None, None)
+        if use_paper:
+            runs = paper_runs[scen]
+            res.t = runs[0].t
+            res.baseline_err, res.baseline_step_s = bounds.baseline(model, runs)
+            res.crb, res.crb_info = bounds.crb(bounds.truth_model(model), runs)
+            res.observability = bounds.observability(model, runs[0], config.obs_rank_rtol)
+        if nav is not None:
+            crb, info = bounds.nav_crb(nav, nav_runs[scen])
+            res.nav = NavResult(nav_runs[scen][0].t, crb, info, dict(skipped))
+        return res
+
+    # The references run in the parent: one scenario after another while the local cluster
+    # starts, the rest while the workers run the filters.
+    pending = list(config.scenarios)
     if started is not None:
+        while pending and not started.done():
+            scen = pending.pop(0)
+            results[scen] = references(scen)
         up = started.result()  # the engine is up
         engine = engine if engine is not None else up
     # Tasks: (kind, row spec(s), scenario, run indices, scattered runs). Each chunk of runs
@@ -179,19 +200,8 @@ def _run_study(config: StudyConfig, specs: list[FilterSpec], engine: Engine | No
 
     done = engine.run(_call, tasks, total=total, units=units, desc="study", args=fn_args,
                       progress=progress)
-    # The batched references run in the parent while the workers run the filters.
-    for scen in config.scenarios:
-        res = ScenarioResult(scen, None, None, None, None, None, None)
-        if use_paper:
-            runs = paper_runs[scen]
-            res.t = runs[0].t
-            res.baseline_err, res.baseline_step_s = bounds.baseline(model, runs)
-            res.crb, res.crb_info = bounds.crb(bounds.truth_model(model), runs)
-            res.observability = bounds.observability(model, runs[0], config.obs_rank_rtol)
-        if nav is not None:
-            crb, info = bounds.nav_crb(nav, nav_runs[scen])
-            res.nav = NavResult(nav_runs[scen][0].t, crb, info, dict(skipped))
-        results[scen] = res
+    for scen in pending:
+        results[scen] = references(scen)
     for task, out in done:
         if task[0] == "nav":
             scen, rows, cpus = out
