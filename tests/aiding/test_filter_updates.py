@@ -15,6 +15,7 @@ from sinsd.filters import make_filter
 from sinsd.models.nav import NavModel, NavParams, split_epochs
 from sinsd.sensors import SensorErrors
 from sinsd.sim.truth import trajectory
+from tests.aiding.imu_samples import noisy_imu
 
 W_IE = earth_rate_ned(math.radians(56.47))
 GAUSSIAN = ["ekf", "ukf", "ckf", "sckf"]
@@ -103,12 +104,7 @@ def test_gnss_aided_copter_stays_on_the_truth(name):
     truth = trajectory("copter", np.arange(0, int(60 * fs) + 1) / fs)
     rng = np.random.default_rng(11)
     m = NavModel(NavParams(sensor=sensor, sample_rate_hz=819.2))
-    e = sensor.mean_vector() + sensor.sd_vector() * rng.standard_normal(12)
-    scale = math.sqrt(fs / 819.2)
-    ac = (1 + e[0:3]) * truth.f_b + e[6:9] + sensor.accel_noise_sd * scale * \
-        rng.standard_normal(truth.f_b.shape)
-    gy = (1 + e[3:6]) * truth.w_ib_b + e[9:12] + sensor.gyro_noise_sd * scale * \
-        rng.standard_normal(truth.w_ib_b.shape)
+    gy, ac = noisy_imu(truth, sensor, rng, fs)
     x0, P0 = m.initial_belief(r_ned=truth.r_ned[0] + rng.normal(0, 1.0, 3),
                               v_ned=truth.v_ned[0], q=truth.q[0], pos_sd=1.0, vel_sd=0.1,
                               att_sd_rad=0.01)
