@@ -131,6 +131,10 @@ import numpy as np, scipy.linalg, pydantic, can, cantools, zenoh
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
 import sinsd.config, sinsd.publish.zenoh_pub
+from sinsd.models import kernels
+from sinsd.bench.nav import bench_nav
+bench_nav(repeats=2)  # the nav model's compiled kernels (pre-integration, propagation, ...)
+assert kernels.FAST or not os.environ.get("CI"), kernels.BACKEND
 a = np.random.default_rng(0).normal(size=(84, 28))
 scipy.linalg.qr(a, mode="economic"); np.linalg.eigh(a.T @ a)
 can.Bus(interface="virtual", channel="mdwe").shutdown()

@@ -4,8 +4,9 @@ transition Jacobian and the noise factor, on 3-vectors and 3 × 3 blocks.
 :func:`propagate_jacobian_noise` computes what :meth:`NavModel.propagate_jacobian` and
 :meth:`NavModel.process_noise_factor` compute for one state (same equations, docstrings of
 :mod:`sinsd.models.nav`), without propagating twice and without the batched code's
-per-operation overhead on a batch of one; :func:`second_order_moments` is
-:meth:`NavModel.second_order_moments` with the bilinear tensor contracted as one matrix.
+per-operation overhead on a batch of one (compiled, :mod:`sinsd.models.kernels`, with a numpy
+fallback); :func:`second_order_moments` is :meth:`NavModel.second_order_moments` summed over
+the bilinear tensor's nonzero entries (numpy fallback: the tensor contracted as one matrix).
 The results agree with the batched reference to rounding
 (``tests/filters/test_ekf_nav_kernels.py``).
 """
@@ -17,6 +18,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from sinsd.models import kernels as _k
 from sinsd.models.nav import (
     _BCH2,
     DBG,
@@ -37,8 +39,11 @@ Array = NDArray[np.float64]
 
 _I3 = np.eye(3)
 _IDX_E = np.arange(9, 21)
-# The bilinear map b_i = M[i, j, k] a_j c_k as a (9, 81) matrix on vec(a cᵀ).
+# The bilinear map b_i = M[i, j, k] a_j c_k as a (9, 81) matrix on vec(a cᵀ), and its nonzero
+# entries.
 _M81 = _BCH2.reshape(9, 81)
+_NZ_IDX = np.argwhere(_BCH2 != 0.0).astype(np.int64)
+_NZ_VAL = _BCH2[_BCH2 != 0.0].copy()
 
 
 def _skew(v: Array) -> Array:
@@ -92,10 +97,23 @@ def propagate_jacobian_noise(m: NavModel, x: Array, dt: float, u: object
     """(x(t + T) (22,), F (21, 21), G (21, 21)) for one state x (22,) over the epoch ``u``:
     the model's propagation, its tangent transition F (:meth:`NavModel.propagate_jacobian`)
     and its noise factor G, Q_d = G Gᵀ (:meth:`NavModel.process_noise_factor`)."""
-    x = np.asarray(x, dtype=float)
+    x = np.ascontiguousarray(x, dtype=float)
     epoch = _require_epoch(u, dt)
     inc = m.increments(epoch, x)
     c = m._epoch_constants(inc)
+    if not _k.FAST:
+        return _propagate_jacobian_noise_numpy(m, x, epoch, inc, c)
+    L = increment_noise_factor(epoch, inc)
+    return _k.transition_noise(x, c["lin"], c["Jg"], c["Ja"], c["inc"], c["q_dR"], c["q_e"],
+                               m._w_ie, float(inc.dt), m._gm_mean, c["phi"], m._grav,
+                               inc.dR, inc.J_R_g, c["Jp_e"], c["Jv_e"], L,
+                               m.markov_noise_sd(inc.dt), m._c1)
+
+
+def _propagate_jacobian_noise_numpy(m: NavModel, x: Array, epoch: object, inc: object,
+                                    c: dict) -> tuple[Array, Array, Array]:
+    """:func:`propagate_jacobian_noise` on numpy arrays (the fallback of
+    :mod:`sinsd.models.kernels`)."""
     T = inc.dt
     dg, da = m._corrections(inc, x)
     cg = dg @ c["Jg"]
@@ -167,19 +185,24 @@ def propagate_jacobian_noise(m: NavModel, x: Array, dt: float, u: object
 
 
 def second_order_moments(F: Array, P: Array) -> tuple[Array, Array]:
-    """:meth:`NavModel.second_order_moments` for one F (21, 21) and P (21, 21): with
-    M the (9, 81) matrix of b = ½ ad_a c on vec(a cᵀ),
-    μ = M vec(S_ac) and Q₂ = M (S_aa ⊗ S_cc + X) Mᵀ, X[(j, k), (m, n)] = S_ac[j, n] S_ac[m, k]."""
+    """:meth:`NavModel.second_order_moments` for one F (21, 21) and P (21, 21), summing over
+    the 30 nonzero entries of the bilinear tensor M only
+    (:func:`sinsd.models.kernels.bch2_moments`)."""
     A = F[:9, :9] @ P[:9]
     Fe = F[:9, 9:]
     Saa = A[:, :9] @ F[:9, :9].T
     Sac = A[:, 9:] @ Fe.T
     Scc = Fe @ P[9:, 9:] @ Fe.T
-    mu = np.zeros(N_TANGENT)
-    mu[:9] = _M81 @ Sac.reshape(81)
-    X = np.kron(Saa, Scc)
-    X += (Sac[:, None, None, :] * Sac.T[None, :, :, None]).reshape(81, 81)
-    Q = _M81 @ X @ _M81.T
+    if not _k.FAST:
+        mu = np.zeros(N_TANGENT)
+        mu[:9] = _M81 @ Sac.reshape(81)
+        X = np.kron(Saa, Scc)
+        X += (Sac[:, None, None, :] * Sac.T[None, :, :, None]).reshape(81, 81)
+        Q = _M81 @ X @ _M81.T
+    else:
+        m9, Q = _k.bch2_moments(_NZ_IDX, _NZ_VAL, Saa, Sac, Scc)
+        mu = np.zeros(N_TANGENT)
+        mu[:9] = m9
     Q2 = np.zeros((N_TANGENT, N_TANGENT))
     Q2[:9, :9] = 0.5 * (Q + Q.T)
     return mu, Q2
@@ -188,6 +211,17 @@ def second_order_moments(F: Array, P: Array) -> tuple[Array, Array]:
 def retract(m: NavModel, x: Array, dx: Array) -> Array:
     """x ⊕ ξ for one state (22,) and tangent vector (21,) (:meth:`NavModel.retract`), with the
     quaternion normalised."""
+    if not _k.FAST:
+        return _retract_numpy(x, dx)
+    out = _k.retract(np.ascontiguousarray(x, dtype=float).reshape(1, N_PARAM),
+                     np.ascontiguousarray(dx, dtype=float).reshape(1, N_TANGENT))[0]
+    q = out[6:10]
+    out[6:10] = q / math.sqrt(float(q @ q))
+    return out
+
+
+def _retract_numpy(x: Array, dx: Array) -> Array:
+    """:func:`retract` on numpy arrays (the fallback of :mod:`sinsd.models.kernels`)."""
     phi = dx[6:9]
     q = x[6:10].tolist()
     R = _dcm(*q)

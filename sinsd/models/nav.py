@@ -55,6 +55,7 @@ from sinsd.earth import (
     normal_gravity,
     normal_gravity_dh,
 )
+from sinsd.models import kernels as _k
 from sinsd.models.preintegration import (
     Increments,
     preintegrate,
@@ -224,13 +225,26 @@ class NavModel:
     dim = N_TANGENT
     n_obs = 0
 
-    __slots__ = ("_c1", "_consts", "_g_consts", "_gm_mean", "_gm_sd", "_gm_tau", "_psd",
-                 "_relin_tol", "_w_ie", "params")
+    __slots__ = (
+        "_Wt",
+        "_c1",
+        "_consts",
+        "_g_consts",
+        "_gm_mean",
+        "_gm_sd",
+        "_gm_tau",
+        "_grav",
+        "_psd",
+        "_relin_tol",
+        "_w_ie",
+        "params",
+    )
 
     def __init__(self, params: NavParams | None = None) -> None:
         self.params = params or NavParams()
         s = self.params.sensor
         self._w_ie = earth_rate_ned(self.params.lat0_rad)
+        self._Wt = np.ascontiguousarray(skew(self._w_ie).T)  # ω_ie × a = a [ω_ie×]ᵀ
         # Sensor errors in state order (s_a, s_g, b_a, b_g).
         self._gm_mean = np.concatenate([vec3(s.accel_scale_mean), vec3(s.gyro_scale_mean),
                                         vec3(s.accel_bias_mean), vec3(s.gyro_bias_mean)])
@@ -245,6 +259,8 @@ class NavModel:
         s2 = float(np.sin(self.params.lat0_rad) ** 2)
         self._g_consts = (float(normal_gravity(self.params.lat0_rad, 0.0)),
                           2.0 / WGS84_A * (1.0 + WGS84_F + _M - 2.0 * WGS84_F * s2))
+        self._grav = np.array([*self._g_consts, self.params.h0_m, WGS84_A, GRAVITY_H_MIN_M,
+                               GRAVITY_H_MAX_M])
 
     # ------------------------------------------------------------------ manifold
     @staticmethod
@@ -259,6 +275,8 @@ class NavModel:
         J_l(φ) ρ = ρ + β φ × ρ + γ φ × (φ × ρ), β = (1 − cos θ)/θ², γ = (θ − sin θ)/θ³."""
         x = np.asarray(x, dtype=float)
         dx = np.asarray(dx, dtype=float)
+        if _k.FAST:
+            return _batched(_k.retract, x, dx, N_PARAM)
         out = np.empty((*np.broadcast_shapes(x.shape[:-1], dx.shape[:-1]), N_PARAM))
         phi = dx[..., DTH]
         b, c = _jacobian_coefficients(phi)
@@ -276,6 +294,8 @@ class NavModel:
         δe = e_x − e_y; J_l(φ)⁻¹ w = w − ½ φ × w + c φ × (φ × w) (:func:`so3_left_jacobian_inv`)."""
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
+        if _k.FAST:
+            return _batched(_k.difference, x, y, N_TANGENT)
         out = np.empty((*np.broadcast_shapes(x.shape[:-1], y.shape[:-1]), N_TANGENT))
         phi = _rotvec(_qmul(quat.conjugate(y[..., Q]), x[..., Q]))
         out[..., DTH] = phi
@@ -311,9 +331,12 @@ class NavModel:
         W = Σ wᵢ J_l(φᵢ)⁻¹ (likewise v̄); the sensor errors are the arithmetic mean. With
         J_l(φ)⁻¹ = I − ½ [φ×] + c (φφᵀ − |φ|² I), W = (Σ wᵢ − Σ wᵢ cᵢ |φᵢ|²) I
         − ½ [(Σ wᵢ φᵢ)×] + Σ wᵢ cᵢ φᵢ φᵢᵀ."""
-        X = np.asarray(X, dtype=float)
+        X = np.ascontiguousarray(X, dtype=float)
         w = (np.full(X.shape[0], 1.0 / X.shape[0]) if w is None
-             else np.asarray(w, dtype=float))
+             else np.ascontiguousarray(w, dtype=float))
+        if _k.FAST:
+            out, D = _k.mean(X, w, deviations)
+            return out, (D if deviations else None)
         out = w @ X
         q = X[:, Q]
         sign = np.where(q @ q[int(np.argmax(w))] < 0.0, -1.0, 1.0)
@@ -415,10 +438,11 @@ class NavModel:
         T = inc.dt
         c = {"Jg": np.concatenate([inc.J_R_g, inc.J_v_g, inc.J_p_g]).T,  # (6, 9)
              "Ja": np.concatenate([inc.J_v_a, inc.J_p_a]).T,  # (6, 6)
-             "q_dR": _dcm_to_quat(inc.dR), "q_e": quat.from_rotvec(-self._w_ie * T),
-             "Wt": skew(self._w_ie).T, "mn": np.stack([inc.dm, inc.dn], axis=-1),
-             "phi": np.exp(-abs(T) / self._gm_tau)}
-        c["L_dR"], c["L_e"] = _left_matrix(c["q_dR"]).T, _left_matrix(c["q_e"]).T  # q ↦ p ⊗ q
+             "q_dR": inc.dq, "q_e": _qexp1(-self._w_ie * T), "Wt": self._Wt,
+             "phi": np.exp(-abs(T) / self._gm_tau),
+             "lin": np.concatenate([inc.lin_g, inc.lin_a]),
+             "inc": np.stack([inc.dv, inc.dp, inc.dm, inc.dn])}
+        c["Jg"], c["Ja"] = np.ascontiguousarray(c["Jg"]), np.ascontiguousarray(c["Ja"])
         for key, Ja, Jg in (("Jp_e", inc.J_p_a, inc.J_p_g), ("Jv_e", inc.J_v_a, inc.J_v_g)):
             c[key] = np.concatenate([Ja[:, 3:], Jg[:, 3:], Ja[:, :3], Jg[:, :3]], axis=1)
         self._consts = (inc, c)
@@ -427,6 +451,20 @@ class NavModel:
     def _propagate(self, x: Array, inc: Increments) -> tuple[Array, dict]:
         T = inc.dt
         c = self._epoch_constants(inc)
+        if not _k.FAST:
+            return self._propagate_numpy(x, inc, c)
+        lead = x.shape[:-1]
+        out, R_i, dv, dp, phi_g, gam = _k.propagate(
+            np.ascontiguousarray(x.reshape(-1, N_PARAM)), c["lin"], c["Jg"], c["Ja"], c["inc"],
+            c["q_dR"], c["q_e"], self._w_ie, float(T), self._gm_mean, c["phi"], self._grav)
+        return out.reshape(x.shape), {
+            "R_i": R_i.reshape(*lead, 3, 3), "dv": dv.reshape(*lead, 3),
+            "dp": dp.reshape(*lead, 3), "phi_g": phi_g.reshape(*lead, 3), "phi": c["phi"],
+            "gam": gam.reshape(lead)}
+
+    def _propagate_numpy(self, x: Array, inc: Increments, c: dict) -> tuple[Array, dict]:
+        """:meth:`_propagate` on numpy arrays (the fallback of :mod:`sinsd.models.kernels`)."""
+        T = inc.dt
         dg, da = self._corrections(inc, x)
         cg = dg @ c["Jg"]  # (…, 9): J^R_g δg, J^v_g δg, J^p_g δg
         ca = da @ c["Ja"]  # (…, 6): J^v_a δa, J^p_a δa
@@ -440,7 +478,7 @@ class NavModel:
         g[..., 2] = gam
         Rd = R_i @ np.stack([dv, dp], axis=-1)  # (…, 3, 2)
         Rdv, Rdp = Rd[..., 0], Rd[..., 1]
-        Rmn = R_i @ c["mn"]  # R_i Δm, R_i Δn
+        Rmn = R_i @ c["inc"][2:4].T  # R_i Δm, R_i Δn
         v_i = x[..., V]
         Wt = c["Wt"]  # ω_ie × a = a [ω_ie×]ᵀ
         out = np.empty_like(x)
@@ -448,7 +486,7 @@ class NavModel:
                        - (Rmn[..., 0] + 2.0 * (v_i * T + Rdp + 0.5 * g * T * T)) @ Wt)
         out[..., P] = (x[..., P] + v_i * T + 0.5 * g * T * T + Rdp
                        - (Rmn[..., 1] + (v_i + (Rdv + g * T) / 3.0) * (T * T)) @ Wt)
-        q_j = _qmul(q_i, _qexp(phi_g) @ c["L_dR"]) @ c["L_e"]  # q_e ⊗ q_i ⊗ q_dR ⊗ Exp(φ_g)
+        q_j = _qmul(c["q_e"], _qmul(q_i, _qmul(c["q_dR"], _qexp(phi_g))))
         out[..., Q] = q_j / np.linalg.norm(q_j, axis=-1, keepdims=True)
         phi = c["phi"]
         out[..., ERR] = self._gm_mean + phi * (x[..., ERR] - self._gm_mean)
@@ -639,6 +677,19 @@ def increment_noise_factor(u: ImuEpoch, inc: Increments) -> Array:
         got = (inc, _psd_factor(inc.cov))
         u._memo["inc_factor"] = got
     return got[1]
+
+
+def _batched(kernel, x: Array, y: Array, width: int) -> Array:
+    """``kernel`` (rows of x, rows of y → rows of width ``width``) over the broadcast leading
+    axes of x (..., n_x) and y (..., n_y)."""
+    lead = np.broadcast_shapes(x.shape[:-1], y.shape[:-1])
+    n = math.prod(lead)
+    xs = x.reshape(-1, x.shape[-1]) if math.prod(x.shape[:-1]) in (1, n) else None
+    ys = y.reshape(-1, y.shape[-1]) if math.prod(y.shape[:-1]) in (1, n) else None
+    if xs is None or ys is None:  # broadcasting along more than one axis: spell it out
+        xs = np.broadcast_to(x, (*lead, x.shape[-1])).reshape(-1, x.shape[-1])
+        ys = np.broadcast_to(y, (*lead, y.shape[-1])).reshape(-1, y.shape[-1])
+    return kernel(np.ascontiguousarray(xs), np.ascontiguousarray(ys)).reshape(*lead, width)
 
 
 def _require_epoch(u: object, dt: float) -> ImuEpoch:

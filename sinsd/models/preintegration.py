@@ -57,6 +57,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from sinsd.models import kernels as _k
+
 Array = NDArray[np.float64]
 
 SAMPLE_KINDS = ("point", "mean")
@@ -136,6 +138,7 @@ class Increments:
 
     dt: float  # T = t_K − t_0, s
     dR: Array  # (3, 3)
+    dq: Array  # (4,) ΔR as a unit quaternion, scalar first (q₀ ≥ 0)
     dv: Array  # (3,) m/s
     dp: Array  # (3,) m
     dm: Array  # (3,) m·s, first moment ∫(t − t_0) ΔR(t) â dt
@@ -174,13 +177,40 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     lin_a = np.concatenate([np.asarray(b_a, float), np.asarray(s_a, float)])
     if K == 0:
         z3, z36 = np.zeros(3), np.zeros((3, 6))
-        return Increments(0.0, np.eye(3), z3, z3, z3, z3, z36, z36, z36, z36, z36,
-                          np.zeros((9, 9)), lin_g, lin_a, 0)
+        return Increments(0.0, np.eye(3), np.array([1.0, 0.0, 0.0, 0.0]), z3, z3, z3, z3,
+                          z36, z36, z36, z36, z36, np.zeros((9, 9)), lin_g, lin_a, 0)
     tt = np.empty(K + 1)
     tt[0], tt[1:] = t0, t
     dt = tt[1:] - tt[:-1]
     if np.any(dt < 0) or not np.all(np.isfinite(dt)):
         raise ValueError("sample times must be finite and non-decreasing from t0")
+    gpsd = np.ascontiguousarray(np.broadcast_to(np.asarray(gyro_psd, float), (3,)))
+    apsd = np.ascontiguousarray(np.broadcast_to(np.asarray(accel_psd, float), (3,)))
+    k6 = 1.0 / (1.0 + np.concatenate([lin_g[3:], lin_a[3:]]))
+    b6 = np.concatenate([lin_g[:3], lin_a[:3]])
+    if gyro0 is not None and accel0 is not None:
+        start0 = (np.concatenate([np.asarray(gyro0, float), np.asarray(accel0, float)])
+                  - b6) * k6
+    else:  # the first sample held over the first interval
+        start0 = (np.concatenate([gyro[0], accel[0]]) - b6) * k6
+    if not _k.FAST:
+        return _preintegrate_numpy(tt, gyro, accel, gyro0, accel0, lin_g, lin_a, gpsd, apsd,
+                                   kind)
+    dR, dq, dv, dp, dm, dn, J, cov = _k.preintegrate(
+        tt, np.ascontiguousarray(gyro), np.ascontiguousarray(accel), start0, lin_g, lin_a,
+        gpsd, apsd, kind == "point")
+    return Increments(float(tt[-1] - t0), dR, dq, dv, dp, dm, dn, J[0], J[1], J[2], J[3], J[4],
+                      cov, lin_g, lin_a, K)
+
+
+def _preintegrate_numpy(tt: Array, gyro: Array, accel: Array, gyro0: Array | None,
+                        accel0: Array | None, lin_g: Array, lin_a: Array, gpsd: Array,
+                        apsd: Array, kind: str) -> Increments:
+    """:func:`preintegrate` on numpy arrays (the fallback of :mod:`sinsd.models.kernels`):
+    the same equations, vectorised along the samples."""
+    K = gyro.shape[0]
+    t0 = float(tt[0])
+    dt = tt[1:] - tt[:-1]
     # Vectors per sample are kept component-first, (3, K) (gyro and accelerometer stacked,
     # (6, K)): every elementwise pass runs along the K samples.
     k6 = 1.0 / (1.0 + np.concatenate([lin_g[3:], lin_a[3:]]))
@@ -215,7 +245,11 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     # products below are then sums of rows (K,) and one matrix product per column j.
     th2 = theta[0] * theta[0] + theta[1] * theta[1] + theta[2] * theta[2]
     Jt = _right_jacobian_t(theta, th2)  # J_r(θ_k)
-    Rt = _rotation_prefix(theta, th2)  # R_k, k = 0..K, (3, 3, K + 1)
+    qt = np.empty((4, K + 1))
+    qt[:, 0] = (1.0, 0.0, 0.0, 0.0)
+    _prefix_quat(_quat_exp(theta, th2), out=qt[:, 1:])
+    Rt = _quat_dcm(qt)  # R_k, k = 0..K, (3, 3, K + 1)
+    dq = qt[:, -1] if qt[0, -1] >= 0.0 else -qt[:, -1]
     Rkt = Rt[:, :, :-1]
     RK = Rt[:, :, -1].T
     dt2 = dt * dt
@@ -256,8 +290,6 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     wpa = T - tau[1:] + 0.5 * dt  # B_pa = wpa_k R_k
     B_va = Rkt
     # Σ_k B_k diag(N dt_k) B_kᵀ: per column j one product of (rows, K) by (K, rows).
-    gpsd = np.broadcast_to(np.asarray(gyro_psd, float), (3,))
-    apsd = np.broadcast_to(np.asarray(accel_psd, float), (3,))
     Bg = M[:, 0:9]
     cov = np.matmul(Bg * (gpsd[:, None] * dt)[:, None, :], Bg.transpose(0, 2, 1)).sum(axis=0)
     if np.all(apsd == apsd[0]):
@@ -310,8 +342,8 @@ def preintegrate(t: Array, gyro: Array, accel: Array, *, t0: float,
     J_p_g = -blk(pg, 0) + blk(vA, 4)
     J_v_a = -blk(va, 6) - blk(vW, 10)
     J_p_a = -blk(va, 8) - blk(vW, 12)
-    return Increments(T, RK, dv, dp, dm, dn, J_R_g, J_v_g, J_v_a, J_p_g, J_p_a, cov, lin_g, lin_a,
-                      K)
+    return Increments(T, RK, dq, dv, dp, dm, dn, J_R_g, J_v_g, J_v_a, J_p_g, J_p_a, cov, lin_g,
+                      lin_a, K)
 
 
 def cross(a: Array, b: Array) -> Array:
@@ -385,16 +417,6 @@ def _right_jacobian_t(phi: Array, th2: Array) -> Array:
     out[0, 2] = ay + bxz  # (2, 0): −a(−y)
     out[1, 2] = -ax + byz  # (2, 1): −a(x)
     return out
-
-
-def _rotation_prefix(theta: Array, th2: Array) -> Array:
-    """R_k = Exp(θ_0) Exp(θ_1) … Exp(θ_{k−1}), k = 0..K, column-first (3, 3, K + 1): the
-    prefix products taken on quaternions (an inclusive scan in log₂ K elementwise steps),
-    then as matrices; θ component-first (3, K), ``th2`` = |θ_k|²."""
-    q = np.empty((4, theta.shape[1] + 1))
-    q[:, 0] = (1.0, 0.0, 0.0, 0.0)
-    _prefix_quat(_quat_exp(theta, th2), out=q[:, 1:])
-    return _quat_dcm(q)
 
 
 def _quat_exp(theta: Array, th2: Array) -> Array:
