@@ -69,8 +69,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def machine_info() -> dict[str, object]:
+    from sinsd.models import kernels
+
     info: dict[str, object] = {"python": platform.python_version(), "numpy": np.__version__,
-                               "cpus": os.cpu_count(), "platform": platform.platform()}
+                               "cpus": os.cpu_count(), "platform": platform.platform(),
+                               "nav_kernels": kernels.BACKEND}
     try:
         from threadpoolctl import threadpool_info
 
@@ -310,6 +313,10 @@ def run(args: argparse.Namespace) -> int:
                       f"{r['iqr_ms']:>10.3f}{pre}{giv}{ratio}")
         if nav is not None:
             print(format_nav(nav))
+        if "nav" in models or nav is not None:
+            from sinsd.models import kernels
+
+            print(f"nav model kernels: {kernels.BACKEND} (SINSD_KERNELS)")
     return 0
 
 

@@ -75,6 +75,8 @@ from sinsd.models.nav import (
     P,
     Q,
     V,
+    _require_epoch,
+    increment_noise_factor,
     ned_transform,
     so3_left_jacobian_inv,
 )
@@ -178,13 +180,22 @@ class NavEngine:
     def predict(self, belief: NavMixture, dt: float, u: object, rng: np.random.Generator
                 ) -> NavMixture:
         b = self.resolve(belief, rng)
-        Xp, F = self.model.propagate_jacobian(b.X, dt, u)
-        G = self.model.process_noise_factor(b.X, dt, u)
-        Tp = ned_transform(Xp)
-        F = Tp @ F @ np.swapaxes(ned_transform(b.X), -1, -2)  # F_NED = T(x⁺) F Tᵀ(x)
-        G = Tp @ G
-        J = F[:, :, LT]  # (N, 21, 12)
-        Sig = (J @ b.P) @ np.swapaxes(J, -1, -2) + G @ np.swapaxes(G, -1, -2)
+        m = self.model
+        epoch = _require_epoch(u, dt)
+        inc = m.increments(epoch, m._lin_point(b.X))  # one set for the cloud
+        Xp, k = m._propagate(b.X, inc)
+        # F_NED = T(x⁺) F Tᵀ(x) is the model's NED transition itself; G_NED = T(x⁺) G has the
+        # rows L_θ, R_i L_v, R_i L_p (R_j R_jᵀ = I) and the Gauss–Markov SDs.
+        J = m._transition(b.X, inc, k)[:, :, LT]  # (N, 21, 12)
+        L = increment_noise_factor(epoch, inc)
+        GL = np.empty((b.X.shape[0], m.dim, 9))
+        GL[:, DP] = k["R_i"] @ L[6:9]
+        GL[:, DV] = k["R_i"] @ L[3:6]
+        GL[:, DTH] = L[0:3]
+        GL[:, 9:] = 0.0
+        Sig = (J @ b.P) @ np.swapaxes(J, -1, -2) + GL @ np.swapaxes(GL, -1, -2)
+        ie = np.arange(9, m.dim)
+        Sig[:, ie, ie] += m.markov_noise_sd(inc.dt) ** 2
         if self.jitter > 0.0:
             i = np.arange(DTH.start, DTH.stop)  # Σ is in the model's tangent order
             Sig[:, i, i] += self.jitter**2 * abs(dt)
