@@ -158,6 +158,26 @@ class NavGnssMeasurement(_FixKind):
         H[:, DSG] = RL * (w_ib / one_s)
         return H[_ROWS[self.kind]]
 
+    def jacobian_batch(self, X: Array) -> Array:
+        """:meth:`jacobian` of every state of X (N, 22) at once: (N, dim, 21)."""
+        X = np.asarray(X, dtype=float)
+        R = quat.dcm(X[:, QUAT])  # (N, 3, 3)
+        ell = np.asarray(self.lever_arm_b, float)
+        H = np.zeros((X.shape[0], 3, N_TANGENT))
+        RL = R @ skew(ell)
+        if self.kind == "position":
+            H[:, :, DP] = R
+            H[:, :, DTH] = -RL
+            return H[:, _ROWS[self.kind]]
+        w_ib, w_eb = self._omega_eb(X, R)
+        one_s = 1.0 + X[:, SG]
+        w_ie_b = np.einsum("nji,j->ni", R, self.w_ie_ned)
+        H[:, :, DV] = R
+        H[:, :, DTH] = -R @ skew_batch(np.cross(w_eb, ell)) + RL @ skew_batch(w_ie_b)
+        H[:, :, DBG] = RL / one_s[:, None, :]
+        H[:, :, DSG] = RL * (w_ib / one_s)[:, None, :]
+        return H[:, _ROWS[self.kind]]
+
 
 @dataclass(frozen=True)
 class PaperGnssMeasurement(_FixKind):
@@ -205,24 +225,8 @@ class PaperGnssMeasurement(_FixKind):
         return H[..., _ROWS[self.kind], :]
 
     def jacobian_batch(self, X: Array) -> Array:
-        """:meth:`jacobian` of every state of X (N, 22) at once: (N, 3, 21)."""
-        X = np.asarray(X, dtype=float)
-        R = quat.dcm(X[:, QUAT])  # (N, 3, 3)
-        ell = np.asarray(self.lever_arm_b, float)
-        H = np.zeros((X.shape[0], 3, N_TANGENT))
-        RL = R @ skew(ell)
-        if self.kind == "position":
-            H[:, :, DP] = R
-            H[:, :, DTH] = -RL
-            return H
-        w_ib, w_eb = self._omega_eb(X, R)
-        one_s = 1.0 + X[:, SG]
-        w_ie_b = np.einsum("nji,j->ni", R, self.w_ie_ned)
-        H[:, :, DV] = R
-        H[:, :, DTH] = -R @ skew_batch(np.cross(w_eb, ell)) + RL @ skew_batch(w_ie_b)
-        H[:, :, DBG] = RL / one_s[:, None, :]
-        H[:, :, DSG] = RL * (w_ib / one_s)[:, None, :]
-        return H
+        """:meth:`jacobian` of every state of X (N, 28): (N, dim, 28)."""
+        return self.jacobian(np.asarray(X, dtype=float))
 
 
 def skew_batch(v: Array) -> Array:

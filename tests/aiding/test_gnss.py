@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from sinsd import quat
-from sinsd.aiding.gnss import GnssNoise, NavGnssMeasurement, fix_to_ned, innovation_test_ratio
+from sinsd.aiding.gnss import (
+    KINDS,
+    GnssNoise,
+    NavGnssMeasurement,
+    fix_to_ned,
+    innovation_test_ratio,
+)
 from sinsd.earth import earth_rate_ned, ned_to_geodetic
 from sinsd.models.nav import NavModel
 
@@ -105,9 +111,13 @@ def test_batched_jacobian_equals_the_per_state_one():
                                           q=np.array([0.9, 0.1, -0.2, 0.3]), pos_sd=1.0,
                                           vel_sd=0.1, att_sd_rad=0.01)[0], (5, 1))
     X[:, 10:] += 0.01 * rng.standard_normal((5, 12))
-    h = StackedMeasurement(tuple(NavGnssMeasurement(k, np.array([0.3, -0.2, 0.1]),
-                                                    np.array([0.1, 0.2, -0.3]),
-                                                    earth_rate_ned(0.9)) for k in
-                                 ("position", "velocity")))
+    parts = tuple(NavGnssMeasurement(k, np.array([0.3, -0.2, 0.1]), np.array([0.1, 0.2, -0.3]),
+                                     earth_rate_ned(0.9)) for k in KINDS)
+    for p in parts:  # each kind's own batched code, not the per-state fallback
+        got = type(p).jacobian_batch(p, X)
+        assert got.shape == (5, p.dim, 21)
+        np.testing.assert_allclose(got, np.stack([p.jacobian(x) for x in X]), rtol=1e-13,
+                                   atol=1e-15)
+    h = StackedMeasurement(parts)
     np.testing.assert_allclose(h.jacobian_batch(X), np.stack([h.jacobian(x) for x in X]),
                                rtol=1e-13, atol=1e-15)

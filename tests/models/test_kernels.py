@@ -55,7 +55,7 @@ def _epoch(seed: int, K: int = 300, rate: float = 400.0):
     rng = np.random.default_rng(seed)
     t = np.sort(rng.uniform(0.0, K / rate, K)) + 1e-4  # uneven spacing
     g = rng.normal(0.0, 0.7, (K, 3))
-    a = rng.normal(0.0, 3.0, (K, 3)) + [0.0, 0.0, -9.8]
+    a = rng.normal(0.0, 3.0, (K, 3)) + np.array([0.0, 0.0, -9.8])
     return t, g, a
 
 
