@@ -21,7 +21,6 @@ import atexit
 import contextlib
 import importlib.util
 import logging
-import multiprocessing
 import os
 import sys
 import threading
@@ -64,16 +63,6 @@ def validate_scheduler(address: str) -> str:
         raise ValueError(f"--scheduler: protocol {proto!r} of {address!r}; allowed: tcp, "
                          f"tls, inproc, ucx")
     return address
-
-
-def _forkserver_preload(modules: tuple[str, ...]) -> None:
-    """Have the forkserver import Dask, numpy and ``modules`` when it starts (no effect once
-    it runs: it is shared by every local cluster of the process). Dask's own list is set on
-    its first call of ``get_mp_context``; this one replaces it."""
-    from distributed.utils import get_mp_context
-
-    ctx = get_mp_context()
-    ctx.set_forkserver_preload(["distributed", "numpy", *modules])
 
 
 class Engine:
@@ -125,21 +114,13 @@ class Engine:
                 # memory check every 100 ms, the system monitor every 500 ms) wakes threads
                 # that take the GIL from a running filter and cores from the other worker:
                 # slowed down, they cost a few per cent less on a small host.
-                # Workers forked from a forkserver that has imported Dask, numpy and the
-                # preload modules once start without importing them again (spawn: each
-                # worker imports everything, ~2 CPU s apiece); spawn where there is none.
-                method = ("forkserver" if "forkserver" in
-                          multiprocessing.get_all_start_methods() else "spawn")
                 with single_threaded(), dask.config.set(
-                        {"distributed.worker.multiprocessing-method": method,
-                         "distributed.worker.profile.enabled": False,
+                        {"distributed.worker.profile.enabled": False,
                          "distributed.scheduler.worker-saturation": float("inf"),
                          "distributed.nanny.pre-spawn-environ": environ,
                          "distributed.admin.tick.interval": "500ms",
                          "distributed.worker.memory.monitor-interval": "1s",
                          "distributed.admin.system-monitor.interval": "5s"}):
-                    if method == "forkserver":
-                        _forkserver_preload(self.preload)
                     self._cluster = LocalCluster(
                         n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                         dashboard_address=None, silence_logs=logging.ERROR,
