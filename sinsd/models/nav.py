@@ -709,29 +709,6 @@ def _psd_factor(S: Array) -> Array:
         return U * np.sqrt(np.clip(w, 0.0, None))
 
 
-def _dcm_to_quat(C: Array) -> Array:
-    """Unit quaternion (scalar first, q0 ≥ 0) of a rotation matrix (Shepperd's method)."""
-    C = np.asarray(C, dtype=float)
-    tr = np.trace(C)
-    cand = np.array([tr, C[0, 0], C[1, 1], C[2, 2]])
-    i = int(np.argmax(cand))
-    if i == 0:
-        s = 2.0 * math.sqrt(1.0 + tr)
-        q = [0.25 * s, (C[2, 1] - C[1, 2]) / s, (C[0, 2] - C[2, 0]) / s, (C[1, 0] - C[0, 1]) / s]
-    elif i == 1:
-        s = 2.0 * math.sqrt(1.0 + C[0, 0] - C[1, 1] - C[2, 2])
-        q = [(C[2, 1] - C[1, 2]) / s, 0.25 * s, (C[0, 1] + C[1, 0]) / s, (C[0, 2] + C[2, 0]) / s]
-    elif i == 2:
-        s = 2.0 * math.sqrt(1.0 + C[1, 1] - C[0, 0] - C[2, 2])
-        q = [(C[0, 2] - C[2, 0]) / s, (C[0, 1] + C[1, 0]) / s, 0.25 * s, (C[1, 2] + C[2, 1]) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + C[2, 2] - C[0, 0] - C[1, 1])
-        q = [(C[1, 0] - C[0, 1]) / s, (C[0, 2] + C[2, 0]) / s, (C[1, 2] + C[2, 1]) / s, 0.25 * s]
-    q = np.array(q)
-    q = q if q[0] >= 0 else -q
-    return q / np.linalg.norm(q)
-
-
 def _sq_norm(v: Array) -> Array:
     """|v|² over the last axis (..., 3)."""
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
