@@ -436,13 +436,12 @@ class NavModel:
         if self._consts is not None and self._consts[0] is inc:
             return self._consts[1]
         T = inc.dt
-        c = {"Jg": np.concatenate([inc.J_R_g, inc.J_v_g, inc.J_p_g]).T,  # (6, 9)
-             "Ja": np.concatenate([inc.J_v_a, inc.J_p_a]).T,  # (6, 6)
+        c = {"Jg": np.ascontiguousarray(np.concatenate([inc.J_R_g, inc.J_v_g, inc.J_p_g]).T),
+             "Ja": np.ascontiguousarray(np.concatenate([inc.J_v_a, inc.J_p_a]).T),  # (6, 6)
              "q_dR": inc.dq, "q_e": _qexp1(-self._w_ie * T), "Wt": self._Wt,
              "phi": np.exp(-abs(T) / self._gm_tau),
              "lin": np.concatenate([inc.lin_g, inc.lin_a]),
              "inc": np.stack([inc.dv, inc.dp, inc.dm, inc.dn])}
-        c["Jg"], c["Ja"] = np.ascontiguousarray(c["Jg"]), np.ascontiguousarray(c["Ja"])
         for key, Ja, Jg in (("Jp_e", inc.J_p_a, inc.J_p_g), ("Jv_e", inc.J_v_a, inc.J_v_g)):
             c[key] = np.concatenate([Ja[:, 3:], Jg[:, 3:], Ja[:, :3], Jg[:, :3]], axis=1)
         self._consts = (inc, c)
