@@ -402,7 +402,8 @@ class FilterConfig(_Section):
     mean observation (per-sample SD / √count is floored at this). ``seed``: the filter's
     random generator (particle filters), so runs and replays are reproducible.
 
-    ``particles``, ``resampling``, ``roughening``, ``attitude_jitter``: the filter options of
+    ``particles``, ``resampling``, ``roughening``, ``attitude_jitter``, ``regularization``,
+    ``resample_threshold``: the filter options of
     :mod:`sinsd.filters.registry` (allowed values and defaults there); unset = the kind's
     default. Each filter (``kind``, and ``fallback`` when it runs) takes the options it has
     and ignores the others."""
@@ -417,6 +418,8 @@ class FilterConfig(_Section):
     resampling: str | None = None
     roughening: float | None = None
     attitude_jitter: float | None = None
+    regularization: float | None = None
+    resample_threshold: float | None = None
     seed: Annotated[int, Field(ge=0)] = 0
     q_accel: NonNegFloat = 1e-4
     q_gyro: NonNegFloat = 1e-6
@@ -435,7 +438,9 @@ class FilterConfig(_Section):
     def filter_options(self) -> FilterOptions:
         """The registry's options as set here (None = the kind's default)."""
         return FilterOptions(particles=self.particles, resampling=self.resampling,
-                             roughening=self.roughening, attitude_jitter=self.attitude_jitter)
+                             roughening=self.roughening, attitude_jitter=self.attitude_jitter,
+                             regularization=self.regularization,
+                             resample_threshold=self.resample_threshold)
 
     @model_validator(mode="after")
     def _fallback_differs(self) -> FilterConfig:

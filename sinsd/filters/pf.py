@@ -5,7 +5,15 @@ process-noise sampler), the weight is the observation likelihood:
 
     predict:  xᵢ⁻ = f(xᵢ, u) ⊕ wᵢ,  wᵢ ~ N(0, Q_d(xᵢ))      (quaternion renormalised per particle)
     update:   log wᵢ += −½ ‖L_R⁻¹ (y − h(xᵢ⁻))‖²,  normalise (log-sum-exp),
-              ESS = 1/Σwᵢ²;  resample when ESS < N/2 (then optional roughening)
+              ESS = 1/Σwᵢ²;  resample when ESS < τ N (``resample_threshold`` τ, default ½;
+              τ = 1: at every update), then the optional move (roughening or regularisation)
+
+Regularisation (``regularization`` h ∈ [0, 1], Liu & West 2001 kernel shrinkage): after
+resampling each survivor is moved to x̄ ⊕ (√(1 − h²) (xᵢ ⊖ x̄) + h L εᵢ), εᵢ ~ N(0, I), with
+x̄ and L Lᵀ = P the weighted mean and covariance before resampling (x ⊖ x̄ = x − x̄ on a vector
+state). The move keeps the cloud's mean and covariance in expectation and renews every
+component, where resampling alone duplicates particles that near-noiseless dynamics (constant
+sensor errors, a few mm of position noise between fixes) never separate again.
 
 The estimate is the weighted mean and the centred weighted covariance Σ wᵢ (xᵢ − x̄)(xᵢ − x̄)ᵀ,
 taken *before* resampling (resampling adds noise, not information); the mean's quaternion is
@@ -28,6 +36,7 @@ model.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -78,6 +87,27 @@ def check_nonneg(name: str, value: float, unit: str = "") -> float:
 
 def check_roughening(roughening: float | None) -> float:
     return 0.0 if roughening is None else check_nonneg("roughening", roughening)
+
+
+def check_unit(name: str, value: float) -> float:
+    """``value`` as a float in [0, 1], else ValueError naming ``name``."""
+    v = check_nonneg(name, value)
+    if v > 1.0:
+        raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
+    return v
+
+
+def check_threshold(threshold: float | None, default: float) -> float:
+    """The resampling threshold τ (a fraction of N in (0, 1]); None: ``default``."""
+    v = default if threshold is None else check_unit("resample_threshold", threshold)
+    if v <= 0.0:
+        raise ValueError(f"resample_threshold must be a number in (0, 1], got {threshold!r}")
+    return v
+
+
+def resample_due(ess: float, particles: int, threshold: float) -> bool:
+    """Resample when ESS < τ N; τ = 1 resamples at every update."""
+    return threshold >= 1.0 or ess < threshold * particles
 
 
 def weighted_moments(xt: Array, w: Array) -> tuple[Array, Array]:
@@ -184,12 +214,17 @@ class PF(Filter):
     name = "pf"
 
     def __init__(self, model: Model, *, particles: int | None = None,
-                 resampling: str = "systematic", roughening: float | None = None) -> None:
+                 resampling: str = "systematic", roughening: float | None = None,
+                 regularization: float | None = None,
+                 resample_threshold: float | None = None) -> None:
         super().__init__(model)
         self.particles = check_particles(particles, DEFAULT_PARTICLES)
         self.resampling = resampling
         self._resample = get_resampler(resampling)
         self.roughening = check_roughening(roughening)
+        self.regularization = check_unit("regularization", 0.0 if regularization is None
+                                         else regularization)
+        self.resample_threshold = check_threshold(resample_threshold, ESS_FRACTION)
         self._kernels = kernels_for(model)
         # A state on a manifold (dim < n): moments in the tangent space, draws retracted.
         self._manifold = model.dim != model.n
@@ -211,6 +246,21 @@ class PF(Filter):
 
     def _ess(self, belief: object) -> float | None:
         return effective_sample_size(np.exp(belief.log_weights))  # type: ignore[attr-defined]
+
+    def _regularize(self, xt: Array, estimate: tuple[Array, Array],
+                    rng: np.random.Generator) -> Array:
+        """The Liu–West move of the module docstring on the resampled particles ``xt``."""
+        h = self.regularization
+        mean, P = estimate
+        L, _ = safe_cholesky(symmetrize(P, {}), {})
+        eps = rng.standard_normal((self.particles, L.shape[0]))
+        if self._manifold:
+            D = self.model.difference(xt.T, mean)
+            out = self.model.retract(mean, math.sqrt(1.0 - h * h) * D + h * eps @ L.T).T
+        else:
+            out = (mean[:, None] + math.sqrt(1.0 - h * h) * (xt - mean[:, None])
+                   + h * L @ eps.T)
+        return self._normalize(np.ascontiguousarray(out))
 
     # ------------------------------------------------------------------ interface
     def initialize(self, x0: Array, P0: Array, *, rng: np.random.Generator | None = None
@@ -254,9 +304,11 @@ class PF(Filter):
             raise FilterError(f"pf: {exc}") from None
         ess = effective_sample_size(w)
         estimate = self._estimate(xt, w)
-        if ess < ESS_FRACTION * self.particles:
+        if resample_due(ess, self.particles, self.resample_threshold):
             idx = self._resample(w, rng)
             xt = np.take(xt, idx, axis=1)
+            if self.regularization > 0.0:
+                xt = self._regularize(xt, estimate, rng)
             if self.roughening > 0.0:
                 xt = self._normalize(roughen(xt, rng, self.roughening, axis=1))
             lw = np.full(self.particles, -np.log(self.particles))

@@ -13,6 +13,11 @@ Options (see ``docs/filters.md`` and ``docs/mpf.md`` for what they do):
                      the pCN step β of the scale factors toward their prior.
 ``attitude_jitter``  ``mpf`` only: SD (rad/√s) of the rotation-vector random walk added to
                      the particles' attitude in the time update, a number in [0, 1]; 0 = off.
+``regularization``   ``pf`` only: bandwidth h in [0, 1] of the Liu–West move after
+                     resampling (keeps the cloud's mean and covariance, renews every
+                     component); 0 = off.
+``resample_threshold``  resample when ESS < τ N, τ a number in (0, 1]; 1 = at every update
+                     (``pf``, ``mpf``).
 
 An option left ``None`` takes the kind's default (:attr:`FilterEntry.defaults`).
 """
@@ -58,6 +63,9 @@ OPTIONS: dict[str, Option] = {o.name: o for o in (
     Option("roughening", "a finite number >= 0", lambda v: _is_number(v) and v >= 0),
     Option("attitude_jitter", "a number in [0, 1] (rad/√s)",
            lambda v: _is_number(v) and 0 <= v <= 1),
+    Option("regularization", "a number in [0, 1]", lambda v: _is_number(v) and 0 <= v <= 1),
+    Option("resample_threshold", "a number in (0, 1]",
+           lambda v: _is_number(v) and 0 < v <= 1),
 )}
 
 
@@ -90,6 +98,8 @@ class FilterOptions:
     resampling: str | None = None
     roughening: float | None = None
     attitude_jitter: float | None = None
+    regularization: float | None = None
+    resample_threshold: float | None = None
 
     def __post_init__(self) -> None:
         for k, v in self.given().items():
@@ -154,10 +164,12 @@ REGISTRY: dict[str, FilterEntry] = {e.name: e for e in (
     FilterEntry("ukf", UKF),
     FilterEntry("ckf", CKF),
     FilterEntry("sckf", SCKF),
-    FilterEntry("pf", PF, {"particles": _pf.DEFAULT_PARTICLES, **_PARTICLE, "roughening": 0.0}),
+    # None: the model's own default (paper and nav differ)
+    FilterEntry("pf", PF, {"particles": _pf.DEFAULT_PARTICLES, **_PARTICLE, "roughening": 0.0,
+                           "regularization": None, "resample_threshold": None}),
     FilterEntry("mpf", MPF, {"particles": _mpf.DEFAULT_PARTICLES, **_PARTICLE,
-                             # None: the model's own defaults (paper and nav differ)
-                             "roughening": None, "attitude_jitter": None}),
+                             "roughening": None, "attitude_jitter": None,
+                             "resample_threshold": None}),
 )}
 
 FILTERS: dict[str, type[Filter]] = {k: e.cls for k, e in REGISTRY.items()}
@@ -175,10 +187,12 @@ def filter_entry(name: str) -> FilterEntry:
 
 def make_filter(name: str, model: Model, *, particles: int | None = None,
                 resampling: str | None = None, roughening: float | None = None,
-                attitude_jitter: float | None = None) -> Filter:
+                attitude_jitter: float | None = None, regularization: float | None = None,
+                resample_threshold: float | None = None) -> Filter:
     """Instantiate filter ``name`` with the options of the module docstring (``None`` = the
     kind's default). An unknown name, a bad value, or an option the kind does not take
     raises ``ValueError`` naming the allowed values."""
     options = FilterOptions(particles=particles, resampling=resampling, roughening=roughening,
-                            attitude_jitter=attitude_jitter)
+                            attitude_jitter=attitude_jitter, regularization=regularization,
+                            resample_threshold=resample_threshold)
     return filter_entry(name).build(model, options.given())

@@ -70,8 +70,10 @@ from sinsd.filters.pf import (
     check_nonneg,
     check_particles,
     check_roughening,
+    check_threshold,
     factor_min_diag,
     require_rng,
+    resample_due,
 )
 from sinsd.filters.resampling import (
     effective_sample_size,
@@ -87,6 +89,8 @@ DEFAULT_ATTITUDE_JITTER = 1e-2  # rad/√s
 # The nav model's engine (docs/mpf.md, "The nav model"): no jitter, a full Liu–West refresh.
 NAV_DEFAULT_ROUGHENING = 1.0
 NAV_DEFAULT_ATTITUDE_JITTER = 0.0
+# The nav engine resamples (and moves) at every update: docs/mpf.md, "Path degeneracy".
+NAV_DEFAULT_RESAMPLE_THRESHOLD = 1.0
 
 
 class MPF(Filter):
@@ -103,13 +107,16 @@ class MPF(Filter):
     def __init__(self, model: Model, *, particles: int | None = None,
                  resampling: str = "systematic", roughening: float | None = None,
                  attitude_jitter: float | None = None, partition: Partition | None = None,
-                 structured: bool = True) -> None:
+                 structured: bool = True, resample_threshold: float | None = None) -> None:
         super().__init__(model)
         self._nav: NavEngine | None = None
         if isinstance(model, NavModel):
+            self.resample_threshold = check_threshold(resample_threshold,
+                                                      NAV_DEFAULT_RESAMPLE_THRESHOLD)
             self._init_nav(model, particles, resampling, roughening, attitude_jitter,
                            partition)
             return
+        self.resample_threshold = check_threshold(resample_threshold, ESS_FRACTION)
         structure = structure_for(model)
         if partition is None:
             if structure is None:
@@ -175,7 +182,8 @@ class MPF(Filter):
                           else attitude_jitter)
         self._structure = None
         self._nav = NavEngine(model, particles=self.particles, resample=self._resample,
-                              roughening=self.roughening, attitude_jitter=self.attitude_jitter)
+                              roughening=self.roughening, attitude_jitter=self.attitude_jitter,
+                              resample_threshold=self.resample_threshold)
 
     def _ess(self, belief: object) -> float | None:
         return effective_sample_size(np.exp(belief.log_weights))  # type: ignore[attr-defined]
@@ -306,7 +314,7 @@ class MPF(Filter):
             raise FilterError(f"mpf: {exc}") from None
         ess = effective_sample_size(w)
         estimate = mixture_moments(Xu, Pu, w, self.partition.linear, self.model.normalize)
-        if ess < ESS_FRACTION * self.particles:
+        if resample_due(ess, self.particles, self.resample_threshold):
             idx = self._resample(w, rng)
             Pu = Pu[idx]
             lw = np.full(self.particles, -np.log(self.particles))

@@ -56,7 +56,7 @@ from sinsd.filters.linalg import batched_factor, batched_symmetrize, batched_whi
 from sinsd.filters.mpf.belief import mixture_innovation, whitened_kf_update
 from sinsd.filters.mpf.moves import MOVE_REL_FLOOR, antithetic_normal
 from sinsd.filters.mpf.partition import Partition, indices
-from sinsd.filters.pf import ESS_FRACTION, WeightedBelief, factor_min_diag
+from sinsd.filters.pf import WeightedBelief, factor_min_diag, resample_due
 from sinsd.filters.resampling import effective_sample_size, normalize_log_weights
 from sinsd.models.base import Measurement
 from sinsd.models.nav import (
@@ -131,9 +131,10 @@ class NavEngine:
     """The MPF's initialise, predict and update on the nav model (module docstring)."""
 
     def __init__(self, model: NavModel, *, particles: int, resample, roughening: float,
-                 attitude_jitter: float) -> None:
+                 attitude_jitter: float, resample_threshold: float = 1.0) -> None:
         self.model = model
         self.particles = particles
+        self.resample_threshold = resample_threshold
         self._resample = resample
         self.roughening = roughening
         self.jitter = attitude_jitter
@@ -246,7 +247,7 @@ class NavEngine:
             raise FilterError(f"mpf: {exc}") from None
         ess = effective_sample_size(w)
         estimate = nav_mixture_moments(self.model, Xu, Pu, w, False)
-        if ess < ESS_FRACTION * self.particles:
+        if resample_due(ess, self.particles, self.resample_threshold):
             idx = self._resample(w, rng)
             Xs, Pu = Xu[idx], Pu[idx]
             if target is not None:
