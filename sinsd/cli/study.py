@@ -34,10 +34,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--nav-sample-kind", choices=("mean", "point"), default=None,
                         help="nav model: samples as interval means (default) or points")
     parser.add_argument("--gnss", type=_csv(str), default=None,
-                        help="GNSS-aided cases on the nav model, comma list of aided, outage, "
+                        help="GNSS-aided cases, comma list of aided, outage, "
                              "align (default: the config's, none); 'none' for none")
     parser.add_argument("--gnss-trajectories", type=_csv(str), default=None,
                         help="trajectories of the GNSS cases (default: circle,copter,car)")
+    parser.add_argument("--gnss-models", type=_csv(str), default=None,
+                        help="models of the GNSS cases' rows, comma list of nav, paper "
+                             "(default: the config's, both; paper rows '<filter>/paper')")
     parser.add_argument("--gnss-runs", type=int, default=None,
                         help="runs per GNSS case and trajectory (default: --runs)")
     parser.add_argument("--runs", type=int, default=None, help="Monte Carlo runs")
@@ -72,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         gover = {"cases": None if args.gnss is None else
                  (() if args.gnss == ("none",) else args.gnss),
-                 "trajectories": args.gnss_trajectories, "runs": args.gnss_runs}
+                 "trajectories": args.gnss_trajectories, "runs": args.gnss_runs,
+                 "models": args.gnss_models}
         gover = {k: v for k, v in gover.items() if v is not None}
         if gover:
             over["gnss"] = dataclasses.replace(config.gnss, **gover)

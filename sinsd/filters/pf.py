@@ -8,7 +8,8 @@ process-noise sampler), the weight is the observation likelihood:
               ESS = 1/Σwᵢ²;  resample when ESS < τ N (``resample_threshold`` τ, default ½;
               τ = 1: at every update), then the optional move (roughening or regularisation)
 
-Regularisation (``regularization`` h ∈ [0, 1], Liu & West 2001 kernel shrinkage): after
+Regularisation (``regularization`` h ∈ [0, 1], Liu & West 2001 kernel shrinkage; on a
+manifold state h = 1 and τ = 1 by default, on a vector state none and τ = ½): after
 resampling each survivor is moved to x̄ ⊕ (√(1 − h²) (xᵢ ⊖ x̄) + h L εᵢ), εᵢ ~ N(0, I), with
 x̄ and L Lᵀ = P the weighted mean and covariance before resampling (x ⊖ x̄ = x − x̄ on a vector
 state). The move keeps the cloud's mean and covariance in expectation and renews every
@@ -59,6 +60,10 @@ from sinsd.models.base import Measurement, Model
 DEFAULT_PARTICLES = 1000
 # Resample when ESS < ESS_FRACTION · N.
 ESS_FRACTION = 0.5
+# On a manifold state (the nav model): the Liu–West bandwidth and resampling at every
+# update (docs/filters.md, "Particle filters on the nav model").
+NAV_REGULARIZATION = 1.0
+NAV_RESAMPLE_THRESHOLD = 1.0
 
 
 def require_rng(rng: np.random.Generator | None, name: str) -> np.random.Generator:
@@ -222,12 +227,16 @@ class PF(Filter):
         self.resampling = resampling
         self._resample = get_resampler(resampling)
         self.roughening = check_roughening(roughening)
-        self.regularization = check_unit("regularization", 0.0 if regularization is None
-                                         else regularization)
-        self.resample_threshold = check_threshold(resample_threshold, ESS_FRACTION)
         self._kernels = kernels_for(model)
         # A state on a manifold (dim < n): moments in the tangent space, draws retracted.
         self._manifold = model.dim != model.n
+        # Defaults: the nav model (a manifold state) regularises at every update, the paper
+        # model keeps the paper's plain SIR.
+        h0, tau0 = (NAV_REGULARIZATION, NAV_RESAMPLE_THRESHOLD) if self._manifold \
+            else (0.0, ESS_FRACTION)
+        self.regularization = check_unit("regularization", h0 if regularization is None
+                                         else regularization)
+        self.resample_threshold = check_threshold(resample_threshold, tau0)
 
     def _normalize(self, xt: Array) -> Array:
         self.model.normalize(xt.T)  # in place through the (N, n) view

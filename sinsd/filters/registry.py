@@ -15,9 +15,9 @@ Options (see ``docs/filters.md`` and ``docs/mpf.md`` for what they do):
                      the particles' attitude in the time update, a number in [0, 1]; 0 = off.
 ``regularization``   ``pf`` only: bandwidth h in [0, 1] of the Liu–West move after
                      resampling (keeps the cloud's mean and covariance, renews every
-                     component); 0 = off.
+                     component); 0 = off; default the model's (1 on ``nav``, 0 on ``paper``).
 ``resample_threshold``  resample when ESS < τ N, τ a number in (0, 1]; 1 = at every update
-                     (``pf``, ``mpf``).
+                     (``pf``, ``mpf``); default the model's (1 on ``nav``, ½ on ``paper``).
 
 An option left ``None`` takes the kind's default (:attr:`FilterEntry.defaults`).
 """

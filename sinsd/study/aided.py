@@ -1,8 +1,13 @@
-"""The study's GNSS-aided cases on the nav model (docs/study.md, "GNSS-aided cases").
+"""The study's GNSS-aided cases (docs/study.md, "GNSS-aided cases").
 
 Three cases, each on a nav run of :mod:`sinsd.sim.navrun` (the paper's sensor tables, IMU at
 ``nav_rate_hz``) with fixes of :class:`sinsd.sim.gnss.GnssSim` fused by the runtime's own
-:class:`sinsd.aiding.fusion.GnssFusion` (each fix at its measurement time inside the epoch):
+:class:`sinsd.aiding.fusion.GnssFusion` (each fix at its measurement time inside the epoch).
+Every filter runs on the nav model (rows by label) and, with ``"paper"`` in ``gnss.models``,
+on the paper model too (rows ``"<label>/paper"``): the same runs, each epoch's samples as a
+:class:`sinsd.aiding.timing.MeanSpan` whose mean reading the paper model observes, its
+errors scored on the 21 components the two models share (position, velocity, attitude, the
+scale factors and biases; the paper model's specific force and rate are left out):
 
 - ``aided``: fixes over the whole run; position error against the aided Cramér–Rao bound
   (:func:`sinsd.study.bounds.aided_crb`), NEES, and the final sensor-error estimates;
@@ -35,14 +40,18 @@ from numpy.typing import NDArray
 from sinsd import quat
 from sinsd.aiding.align import YawBankFilter
 from sinsd.aiding.fusion import GnssFusion
+from sinsd.aiding.timing import MeanSpan
+from sinsd.config import FilterConfig
 from sinsd.filters import Filter, FilterError
 from sinsd.models.nav import TANGENT_BLOCKS, NavModel, NavParams
+from sinsd.models.paper import ModelParams, SinsModel, initial_state
 from sinsd.sim.gnss import GnssSim
 from sinsd.sim.navrun import NavRun, make_nav_run
 from sinsd.sim.scenario import InitialSigmas
 from sinsd.sim.truth import trajectory
 from sinsd.study.bounds import aided_linearised_errors
 from sinsd.study.config import GnssCaseConfig
+from sinsd.study.metrics import error_map, state_error
 from sinsd.study.runner import FilterSpec, build_filter, key32, nees_tangent
 
 Array = NDArray[np.float64]
@@ -202,6 +211,172 @@ def fly(filt: Filter, ar: AidedRun, run_index: int, gc: GnssCaseConfig,
     return res
 
 
+PAPER_SUFFIX = "/paper"
+# The paper rows' floor on the SD of a span's mean reading: the daemon's defaults
+# (filter.obs_floor_accel_mps2, filter.obs_floor_gyro_radps), accel then gyro.
+OBS_FLOOR = np.array([FilterConfig().obs_floor_accel_mps2] * 3
+                     + [FilterConfig().obs_floor_gyro_radps] * 3)
+# The paper model's 27-dim error (metrics.state_error) without the specific force and the
+# rate: p, v, θ, s_a, s_ω, b_a, b_ω, in the nav tangent's block order.
+_SHARED = np.r_[0:9, 15:27]
+
+
+def paper_label(label: str) -> str:
+    return label + PAPER_SUFFIX
+
+
+def paper_model(config, gc: GnssCaseConfig) -> SinsModel:
+    """The paper model of the study's sensor and origin with the cases' process noise
+    (``gnss.paper_q_accel``, ``gnss.paper_q_gyro``: a manoeuvring vehicle's specific force and
+    rate change far faster than the paper's unaided defaults assume)."""
+    return SinsModel(paper_params(config.model_params(), gc))
+
+
+def paper_params(params: ModelParams, gc: GnssCaseConfig) -> ModelParams:
+    return dataclasses.replace(params, q_accel=gc.paper_q_accel, q_gyro=gc.paper_q_gyro)
+
+
+def paper_prior(model: SinsModel, r: Array, v: Array, q: Array, y0: Array, pos_sd, vel_sd,
+                att_sd_rad, ic: InitialSigmas) -> tuple[Array, Array]:
+    """The paper model's (x₀, P₀) at the given position, velocity, attitude and SDs, the
+    specific force and rate from the reading ``y0`` = [accel, gyro] (vague SDs of ``ic``),
+    the sensor errors at their prior (:func:`sinsd.models.paper.initial_state`)."""
+    return initial_state(model, r_ned=r, v_ned=v, q=q, y0=y0, pos_sd=pos_sd, vel_sd=vel_sd,
+                         att_sd_rad=att_sd_rad, accel_sd=ic.accel_sd_mps2,
+                         rate_sd=ic.rate_sd_radps)
+
+
+def _first_reading(u) -> Array:
+    g = u.gyro[0] if u.gyro0 is None else u.gyro0
+    a = u.accel[0] if u.accel0 is None else u.accel0
+    return np.concatenate([a, g])
+
+
+def _span(u) -> MeanSpan:
+    """An epoch's samples as the paper model's input."""
+    return MeanSpan(float(u.t0), float(u.t[-1]), u.t, u.gyro, u.accel)
+
+
+def _paper_from_nav(model: SinsModel, nav: NavModel, x: Array, P: Array, u,
+                    ic: InitialSigmas) -> tuple[Array, Array]:
+    """The paper prior at a nav estimate (x (22,), P (21, 21) in the nav tangent): position,
+    velocity and attitude with the SDs of P's marginals (p and v rotated to NED), the rate and
+    specific force from ``u``'s last sample, the sensor errors at their prior."""
+    R = quat.dcm(x[6:10])
+    sd = np.sqrt(np.clip(np.diagonal(P), 0.0, None))
+    pos = np.sqrt(np.diagonal(R @ P[0:3, 0:3] @ R.T))
+    vel = np.sqrt(np.diagonal(R @ P[3:6, 3:6] @ R.T))
+    y = np.concatenate([u.accel[-1], u.gyro[-1]])
+    return paper_prior(model, x[0:3], x[3:6], x[6:10], y, pos, vel, sd[6:9], ic)
+
+
+def paper_errors(x: Array, P: Array, x_true_nav: Array) -> tuple[Array, Array]:
+    """(e (21,), Pₑ (21, 21)): the paper estimate's error against a nav truth on the shared
+    components, with its covariance J P Jᵀ restricted to them (attitude as a rotation vector,
+    :func:`sinsd.study.metrics.error_map`)."""
+    xt = np.empty(28)
+    xt[0:10] = x_true_nav[0:10]
+    xt[10:16] = x[10:16]  # the specific force and rate are not scored
+    xt[16:28] = x_true_nav[10:22]
+    e = state_error(x, xt)[_SHARED]
+    J = error_map(x[6:10])
+    return e, (J @ P @ J.T)[np.ix_(_SHARED, _SHARED)]
+
+
+def fly_paper(filt: Filter, ar: AidedRun, run_index: int, gc: GnssCaseConfig,
+              rng: np.random.Generator | None, *, nav: NavModel, ic: InitialSigmas,
+              obs_floor: Array, bank: bool = False) -> AidedResult:
+    """:func:`fly` for a filter on the paper model: the epochs as :class:`MeanSpan` (the
+    samples' mean observed once per span, each span cut at the fixes' measurement times),
+    the prior of :func:`paper_prior` at the run's x₀ and ``ic``, the errors of
+    :func:`paper_errors`. With ``bank`` the nav yaw bank aligns first and the paper filter
+    starts from its decided estimate (:func:`_paper_from_nav`); the fixes the bank's fusion
+    still held are offered to the paper filter's. The observation covariance of a mean of n
+    samples is the model's, its SDs floored at ``obs_floor`` (6,)."""
+    run = ar.nav
+    model: SinsModel = filt.model
+    K = run.t.size
+    nb = len(TANGENT_BLOCKS)
+    res = AidedResult(run_index, np.full((K, 3), np.nan), np.full(K, np.nan),
+                      np.full((K, nb), np.nan), np.full(K, np.nan), np.full(12, np.nan),
+                      np.full(K - 1, np.nan))
+    main = _Recorder(filt)
+    floor = np.asarray(obs_floor, float)
+
+    def paper_fusion() -> GnssFusion:
+        return GnssFusion(model, main, ar.origin, gc.aiding(),
+                          obs_cov=lambda n: model.obs_noise_cov(n, floor_sd=floor))
+
+    aligning = bank
+    active: Filter = YawBankFilter(nav) if bank else main
+    fusion = GnssFusion(nav, active, ar.origin, gc.aiding()) if bank else paper_fusion()
+    fixes, nxt = ar.fixes, 0
+    wait = gc.delay_s + 0.1
+    k = 0
+    try:
+        if bank:
+            b = active.initialize(run.x0, run.P0, rng=rng)
+        else:
+            ic_sd = (np.asarray(ic.pos_sd_m), ic.vel_sd_mps, math.radians(ic.att_sd_deg))
+            x0, P0 = paper_prior(model, run.x0[0:3], run.x0[3:6], run.x0[6:10],
+                                 _first_reading(run.epochs[0]), *ic_sd, ic)
+            b = main.initialize(x0, P0, rng=rng)
+        for k in range(K):
+            if k > 0:
+                u = run.epochs[k - 1]
+                t0 = time.perf_counter()
+                t_close = float(u.t[-1]) + wait
+                j = nxt
+                while j < len(fixes) and fixes[j].t_s < t_close:
+                    j += 1
+                fusion.offer(list(fixes[nxt:j]))
+                nxt = j
+                if aligning:
+                    b = fusion.epoch(b, u, rng=rng)
+                    if active.decided(b):  # type: ignore[attr-defined]
+                        x, P = active.mean_cov(b)
+                        aligning = False
+                        active = main
+                        fusion = paper_fusion()
+                        t_end = float(u.t[-1])
+                        fusion.offer([f for f in fixes[:nxt] if f.t_s - gc.delay_s > t_end])
+                        x0, P0 = _paper_from_nav(model, nav, x, P, u, ic)
+                        b = main.initialize(x0, P0, rng=rng)
+                        res.decided_at_s = float(run.t[k])
+                else:
+                    b = fusion.epoch(b, _span(u), rng=rng)
+                res.step_s[k - 1] = time.perf_counter() - t0
+            x, P = active.mean_cov(b)
+            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+                res.failure, res.failed_at = "non-finite", k
+                break
+            xt = run.x_true[k]
+            res.pos_err[k] = x[0:3] - xt[0:3]
+            res.yaw_err[k] = math.remainder(_yaw(x[6:10]) - _yaw(xt[6:10]), 2 * math.pi)
+            if aligning:
+                e, Pe = nav.difference(x, xt), np.asarray(P)
+            else:
+                e, Pe = paper_errors(x, np.asarray(P), xt)
+            try:
+                n, nbk = nees_tangent(e[None], Pe[None], nb)
+                res.nees[k], res.nees_blocks[k] = n[0], nbk[0]
+            except np.linalg.LinAlgError:
+                res.failure, res.failed_at = "non-PD", k
+                break
+            if k == K - 1:
+                res.sensor_err = e[9:21].copy()
+    except (FilterError, np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
+        res.failure, res.failed_at = type(exc).__name__, k
+    if res.failure is not None and res.failed_at is not None:
+        res.pos_err[res.failed_at:] = np.nan
+    if main.ess:
+        res.ess = np.asarray(main.ess)
+    c = fusion.counters
+    res.fused = int(c["fused.position"])
+    res.rejected = int(c["rejected.position"])
+    return res
+
+
 def filter_rng(seed: int, case: str, traj: str, run: int, label: str) -> np.random.Generator:
     ss = np.random.SeedSequence(entropy=[seed, key32(case_key(case, traj))],
                                 spawn_key=(run, 1, key32(label)))
@@ -229,6 +404,8 @@ class AidedTask:
     kind: str
     ic: InitialSigmas
     origin: tuple[float, float, float]
+    paper: ModelParams | None = None  # the paper rows' model (None: nav rows only)
+    nav_rows: bool = True
 
 
 def task_run(task: AidedTask, model: NavModel, j: int) -> AidedRun:
@@ -263,18 +440,29 @@ def run_aided_task(task: AidedTask) -> tuple[str, str, dict[str, list[AidedResul
     case the row ``unaided`` (the EKF from the prior without fixes, over the outage's
     length). Returns (case, trajectory, rows, worker CPU s per row)."""
     model = NavModel(task.nav_params)
-    filters = {s.label: build_filter(s, model) for s in task.specs}
-    out: dict[str, list[AidedResult]] = {s.label: [] for s in task.specs}
+    pm = None if task.paper is None else SinsModel(task.paper)
+    bank = task.case == "align"
+    rows: list[tuple[str, Filter, bool]] = []
+    for s in task.specs:
+        if task.nav_rows:
+            rows.append((s.label, build_filter(s, model), False))
+        if pm is not None:
+            rows.append((paper_label(s.label), build_filter(s, pm), True))
+    out: dict[str, list[AidedResult]] = {label: [] for label, _, _ in rows}
     cpu = dict.fromkeys(out, 0.0)
     with np.errstate(all="ignore"):
         for j in task.run_indices:
             ar = task_run(task, model, j)
-            for s in task.specs:
+            for label, filt, paper in rows:
                 c0 = time.process_time()
-                rng = filter_rng(task.seed, task.case, task.traj, j, s.label)
-                out[s.label].append(fly(filters[s.label], ar, j, task.gc, rng,
-                                        bank=task.case == "align"))
-                cpu[s.label] += time.process_time() - c0
+                rng = filter_rng(task.seed, task.case, task.traj, j, label)
+                if paper:
+                    r = fly_paper(filt, ar, j, task.gc, rng, nav=model, ic=task.ic,
+                                  obs_floor=OBS_FLOOR, bank=bank)
+                else:
+                    r = fly(filt, ar, j, task.gc, rng, bank=bank)
+                out[label].append(r)
+                cpu[label] += time.process_time() - c0
             if task.case == "aided":
                 _, _, info = _bound(task)
                 t_fix, n = fix_noise(ar, model, task.gc.delay_s)
@@ -338,19 +526,25 @@ class CaseResult:
 
 
 def gnss_tasks(config, specs: list[FilterSpec]) -> list[AidedTask]:
-    """The tasks of every case × trajectory, chunks of at most 10 runs (``config`` a
-    :class:`~sinsd.study.config.StudyConfig`)."""
+    """The tasks of every case × trajectory (``config`` a
+    :class:`~sinsd.study.config.StudyConfig`), with paper rows when ``gnss.models`` has
+    ``"paper"``."""
     gc = config.gnss
     runs = gc.runs or config.runs
     origin = (config.lat_deg, config.lon_deg, config.h_m)
+    paper = (paper_params(config.model_params(), gc) if "paper" in gc.models else None)
+    # Chunks of at most 10 runs, and at least four per case and trajectory when the runs
+    # allow (so a small study keeps two workers busy); the numbers do not depend on it.
+    size = max(1, min(10, -(-runs // 4)))
     out = []
     for case in gc.cases:
         for traj in gc.trajectories:
-            for lo in range(0, runs, 10):
+            for lo in range(0, runs, size):
                 out.append(AidedTask(case, traj, tuple(specs),
-                                     tuple(range(lo, min(lo + 10, runs))), runs, config.seed,
-                                     gc, config.nav_params(), config.nav_rate_hz,
-                                     config.nav_sample_kind, config.ic, origin))
+                                     tuple(range(lo, min(lo + size, runs))), runs,
+                                     config.seed, gc, config.nav_params(),
+                                     config.nav_rate_hz, config.nav_sample_kind, config.ic,
+                                     origin, paper, "nav" in gc.models))
     return out
 
 

@@ -214,11 +214,15 @@ def _n(x: float | None, fmt: str = ".2f") -> str:
 def markdown_gnss(js: dict, config) -> list[str]:
     """The summary.md section of the GNSS cases: tables computed from ``js``."""
     gc = config.gnss
-    L = ["", "## GNSS-aided cases (nav model)", "",
+    models = " and ".join(f"`{m}`" for m in gc.models)
+    paper = ("; rows `<filter>/paper` are the paper model (process noise "
+             f"q_a = {gc.paper_q_accel:g} (m/s²)²/s, q_ω = {gc.paper_q_gyro:g} (rad/s)²/s), "
+             "scored on the 21 components the models share" if "paper" in gc.models else "")
+    L = ["", f"## GNSS-aided cases ({models} model{'s' if len(gc.models) > 1 else ''})", "",
          f"Fixes at {gc.rate_hz:g} Hz, σ = {gc.pos_sd_m:g} m per axis and {gc.vel_sd_mps:g} "
          f"m/s, fused by the runtime's GNSS fusion; {gc.runs or config.runs} runs per case "
          "and trajectory; sensor table "
-         f"`{config.sensor}`. Method: docs/study.md."]
+         f"`{config.sensor}`{paper}. Method: docs/study.md."]
     if "aided" in js:
         L += ["", f"### `aided` ({gc.aided_s:g} s)", "",
               "Horizontal RMSE over the second half of the run and at its end against the "

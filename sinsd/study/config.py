@@ -65,12 +65,22 @@ class GnssCaseConfig:
     align_s: float = 60.0  # duration of the align case, s
     align_tol_deg: float = 5.0
     runs: int | None = None  # None: the study's runs
+    models: tuple[str, ...] = ("nav", "paper")  # the models whose rows the cases run
+    paper_q_accel: float = 1.0  # the paper model's specific-force random walk, (m/s²)²/s
+    paper_q_gyro: float = 0.1  # its angular-rate random walk, (rad/s)²/s
 
     def __post_init__(self) -> None:
         bad = [c for c in self.cases if c not in GNSS_CASES]
         if bad:
             raise ValueError(f"gnss.cases: unknown {bad!r}; allowed values: "
                              f"{', '.join(GNSS_CASES)}")
+        bad = [m for m in self.models if m not in MODELS]
+        if bad or not self.models:
+            raise ValueError(f"gnss.models: unknown or empty {list(self.models)!r}; allowed "
+                             f"values: {', '.join(MODELS)}")
+        if not (self.paper_q_accel >= 0 and self.paper_q_gyro >= 0):
+            raise ValueError("gnss.paper_q_accel and gnss.paper_q_gyro must be >= 0, got "
+                             f"{self.paper_q_accel}, {self.paper_q_gyro}")
         if not self.rate_hz > 0:
             raise ValueError(f"gnss.rate_hz must be > 0, got {self.rate_hz}")
         if not (self.pos_sd_m > 0 and self.vel_sd_mps > 0):
@@ -207,7 +217,7 @@ class StudyConfig:
         d["models"] = list(self.models)
         d["particles"] = {k: list(v) for k, v in self.particles.items()}
         d["ic"]["pos_sd_m"] = list(self.ic.pos_sd_m)
-        for k in ("cases", "trajectories", "outage_probe_s"):
+        for k in ("cases", "trajectories", "outage_probe_s", "models"):
             d["gnss"][k] = list(d["gnss"][k])
         return d
 
@@ -302,10 +312,10 @@ def load_config(path: str | Path | None = None) -> StudyConfig:
     gn = _section(doc, "gnss")
     g = d.gnss
     gkw: dict[str, Any] = {}
-    for key in ("cases", "trajectories"):
+    for key in ("cases", "trajectories", "models"):
         gkw[key] = _take(gn, key, "gnss", strs, getattr(g, key))
     for key in ("rate_hz", "pos_sd_m", "vel_sd_mps", "delay_s", "aided_s", "outage_start_s",
-                "outage_s", "align_s", "align_tol_deg"):
+                "outage_s", "align_s", "align_tol_deg", "paper_q_accel", "paper_q_gyro"):
         gkw[key] = _take(gn, key, "gnss", float, getattr(g, key))
     gkw["outage_probe_s"] = _take(gn, "outage_probe_s", "gnss",
                                   lambda v: tuple(float(x) for x in v), g.outage_probe_s)

@@ -47,6 +47,12 @@ def test_errors_name_the_option_and_the_allowed_values() -> None:
         FilterOptions(resampling="best")
     with pytest.raises(ValueError, match=r"attitude_jitter: expected a number in \[0, 1\]"):
         FilterOptions(attitude_jitter=1.5)
+    with pytest.raises(ValueError, match=r"resample_threshold: expected a number in \(0, 1\]"):
+        FilterOptions(resample_threshold=0.0)
+    with pytest.raises(ValueError, match=r"regularization: expected a number in \[0, 1\]"):
+        FilterOptions(regularization=-0.1)
+    with pytest.raises(ValueError, match=r"regularization: filter 'mpf' does not take it"):
+        make_filter("mpf", SinsModel(), regularization=0.5)
     with pytest.raises(ValueError, match=r"particles: filter 'ekf' does not take it \(its "
                                          r"options: none\)"):
         make_filter("ekf", SinsModel(), particles=10)
@@ -55,5 +61,6 @@ def test_errors_name_the_option_and_the_allowed_values() -> None:
 def test_options_for_a_kind_drop_what_it_does_not_take() -> None:
     opts = FilterOptions(particles=50, roughening=0.1, attitude_jitter=0.02)
     assert opts.for_kind("sckf") == {}
-    assert opts.for_kind("pf") == {"particles": 50, "resampling": None, "roughening": 0.1}
+    assert opts.for_kind("pf") == {"particles": 50, "resampling": None, "roughening": 0.1,
+                                   "regularization": None, "resample_threshold": None}
     assert opts.for_kind("mpf")["attitude_jitter"] == 0.02
