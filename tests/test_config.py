@@ -110,6 +110,8 @@ def _error(data: dict) -> ConfigError:
     ({"filter": {"attitude_jitter": -0.01}}, "filter.attitude_jitter", "in [0, 1]"),
     ({"filter": {"attitude_jitter": float("inf")}}, "filter.attitude_jitter", "in [0, 1]"),
     ({"filter": {"attitude_jitter": 2.0}}, "filter.attitude_jitter", "in [0, 1]"),
+    ({"filter": {"regularization": 1.5}}, "filter.regularization", "in [0, 1]"),
+    ({"filter": {"resample_threshold": 0.0}}, "filter.resample_threshold", "in (0, 1]"),
     ({"filter": {"on_overrun": "fallback", "fallback": "sckf"}}, "filter.fallback",
      "must differ"),
     ({"imu": {"replay": {"speed": "fast"}}}, "imu.replay.speed", "expected one of: max"),
@@ -213,6 +215,19 @@ def test_attitude_jitter_reaches_the_mpf() -> None:
     st = settings_from_config(parse_config({"filter": {"model": "paper", "kind": "mpf"}}))
     assert default_filter_factory("mpf", SinsModel(), st).attitude_jitter == 1e-2  # type: ignore[attr-defined]
     assert default_filter_factory("sckf", SinsModel(), st).name == "sckf"
+
+
+def test_resampling_options_reach_the_particle_filters() -> None:
+    from sinsd.models.nav import NavModel
+    from sinsd.runtime.pipeline import default_filter_factory
+    from sinsd.runtime.settings import settings_from_config
+
+    st = settings_from_config(parse_config({"filter": {"kind": "pf", "regularization": 0.3,
+                                                       "resample_threshold": 0.6}}))
+    f = default_filter_factory("pf", NavModel(), st)
+    assert (f.regularization, f.resample_threshold) == (0.3, 0.6)  # type: ignore[attr-defined]
+    g = default_filter_factory("mpf", NavModel(), st)  # takes the threshold, not h
+    assert g.resample_threshold == 0.6  # type: ignore[attr-defined]
 
 
 def test_defaults_come_from_their_one_home() -> None:
