@@ -1,6 +1,7 @@
-"""GNSS-aided nav model (Table 1, `copter`, fixes at 5 Hz with 1.5 m / 0.1 m/s noise fused by
-the runtime's GnssFusion): the filters' horizontal RMSE against the aided Cramér–Rao bound,
-their ANEES, and the outage drift against dead reckoning.
+"""GNSS-aided nav model, and the paper model's Gaussian filters on the same runs (Table 1,
+`copter`, fixes at 5 Hz with 1.5 m / 0.1 m/s noise fused by the runtime's GnssFusion): the
+filters' horizontal RMSE against the aided Cramér–Rao bound, their ANEES, and the outage drift
+against dead reckoning.
 
 The RMSE-to-bound ratio is measured against the bound's own linear estimator on the same runs
 (:func:`sinsd.study.bounds.aided_linearised_errors`: the Kalman filter with the bound's gains,
@@ -27,12 +28,16 @@ import pytest
 from sinsd.models.nav import NavModel
 from sinsd.study import bounds
 from sinsd.study.aided import (
+    OBS_FLOOR,
     AidedRun,
     case_seeds,
     filter_rng,
     fix_noise,
     fly,
+    fly_paper,
     make_aided_run,
+    paper_label,
+    paper_model,
 )
 from sinsd.study.config import GnssCaseConfig, StudyConfig
 from sinsd.study.runner import FilterSpec, build_filter
@@ -45,6 +50,10 @@ T_S = 8.0  # s of aided flight
 T_AVG_S = 3.0  # the averaging interval starts here (the prior's 3-m error is gone by then)
 ROWS = (FilterSpec("ekf", "ekf"), FilterSpec("ukf", "ukf"), FilterSpec("ckf", "ckf"),
         FilterSpec("sckf", "sckf"), FilterSpec("mpf@100", "mpf", 100))
+# The paper model's Gaussian rows on the same runs (its mpf@100 is not consistent with fixes:
+# ANEES 68 on these runs, the s_a particles collapse; docs/study.md).
+PAPER_ROWS = ROWS[:4]
+LABELS = [s.label for s in ROWS] + [paper_label(s.label) for s in PAPER_ROWS]
 SEED = 20260117
 
 
@@ -72,6 +81,12 @@ def aided():
         f = build_filter(spec, model)
         res[spec.label] = [fly(f, r, j, gc, filter_rng(SEED, "aided", "copter", j, spec.label))
                            for j, r in enumerate(runs)]
+    pm = paper_model(config, gc)
+    for spec in PAPER_ROWS:
+        f, label = build_filter(spec, pm), paper_label(spec.label)
+        res[label] = [fly_paper(f, r, j, gc, filter_rng(SEED, "aided", "copter", j, label),
+                                nav=model, ic=config.ic, obs_floor=OBS_FLOOR)
+                      for j, r in enumerate(runs)]
     return runs[0].nav.t, crb_h, lin, res
 
 
@@ -89,7 +104,7 @@ def test_linearised_estimator_meets_the_bound(aided):
     assert abs(ms - target) < 3 * se, (ms, se, target)
 
 
-@pytest.mark.parametrize("label", [s.label for s in ROWS])
+@pytest.mark.parametrize("label", LABELS)
 def test_horizontal_rmse_within_10_percent_of_the_aided_bound(aided, label):
     t, _, lin, res = aided
     rs = res[label]
@@ -100,7 +115,7 @@ def test_horizontal_rmse_within_10_percent_of_the_aided_bound(aided, label):
     assert 0.9 <= ratio <= 1.1, ratio
 
 
-@pytest.mark.parametrize("label", [s.label for s in ROWS])
+@pytest.mark.parametrize("label", LABELS)
 def test_anees_within_half_and_twice_the_dimension(aided, label):
     """ANEES over the runs and the averaging interval's epochs, and at the last epoch."""
     t, _, _, res = aided
