@@ -177,3 +177,22 @@ def test_mpf_attitude_jitter_enters_the_attitude_block_only(copter):
     assert np.abs(d).max() < 1e-15
     from sinsd.filters.mpf.nav import NAV_PARTITION
     assert NAV_PARTITION.nonlinear == (6, 7, 8, 9)
+
+
+@pytest.mark.parametrize("name", ["pf", "mpf"])
+def test_on_the_nav_model_every_update_resamples_unless_told_otherwise(copter, name):
+    """The nav defaults resample (and move) after every update: the weights leave each update
+    uniform. With τ = ½ a high-ESS update keeps its weights."""
+    truth, epochs = copter
+    m = PositionAided(NavParams(sensor=IDEAL, sample_rate_hz=FS))
+    x0, P0 = _start(m, truth)
+    u = epochs[0]
+    y = truth.r_ned[int(np.searchsorted(truth.t, u.t[-1]))]
+    for tau, uniform in ((None, True), (0.5, False)):
+        f = make_filter(name, m, particles=COUNTS[name], resample_threshold=tau)
+        rng = np.random.default_rng(11)
+        b = f.initialize(x0, P0, rng=rng)
+        b, d = f.step(b, u.duration, y, np.eye(3) * 25.0, u=u, rng=rng)
+        assert d.ess > 0.5 * COUNTS[name]  # a broad fix: no resampling is due by the ESS
+        lw = b.log_weights
+        assert np.allclose(lw, lw[0], rtol=0, atol=1e-12) == uniform
