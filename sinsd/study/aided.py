@@ -143,74 +143,6 @@ def _yaw(q: Array) -> float:
     return float(quat.to_euler(q)[2])
 
 
-def fly(filt: Filter, ar: AidedRun, run_index: int, gc: GnssCaseConfig,
-        rng: np.random.Generator | None, *, bank: bool = False) -> AidedResult:
-    """Run ``filt`` over the aided run: initialise at the prior, then per epoch offer the
-    fixes that have arrived by its end plus the delay and 0.1 s (as the runtime waits) and
-    let :class:`GnssFusion` predict and fuse. With ``bank`` the yaw bank runs first and
-    ``filt`` starts from its most probable member once it has decided. Never raises for a
-    filter failure: it is recorded, the epochs after it stay NaN."""
-    run = ar.nav
-    model: NavModel = filt.model
-    K = run.t.size
-    nb = len(TANGENT_BLOCKS)
-    res = AidedResult(run_index, np.full((K, 3), np.nan), np.full(K, np.nan),
-                      np.full((K, nb), np.nan), np.full(K, np.nan), np.full(12, np.nan),
-                      np.full(K - 1, np.nan))
-    main = _Recorder(filt)
-    active: Filter = YawBankFilter(model) if bank else main
-    fusion = GnssFusion(model, active, ar.origin, gc.aiding())
-    fixes, nxt = ar.fixes, 0
-    wait = gc.delay_s + 0.1
-    k = 0
-    try:
-        b = active.initialize(run.x0, run.P0, rng=rng)
-        for k in range(K):
-            if k > 0:
-                u = run.epochs[k - 1]
-                t0 = time.perf_counter()
-                t_close = float(u.t[-1]) + wait
-                j = nxt
-                while j < len(fixes) and fixes[j].t_s < t_close:
-                    j += 1
-                fusion.offer(list(fixes[nxt:j]))
-                nxt = j
-                b = fusion.epoch(b, u, rng=rng)
-                if bank and isinstance(active, YawBankFilter) and active.decided(b):
-                    x, P = active.mean_cov(b)
-                    active = main
-                    fusion.filter = main
-                    b = main.initialize(x, P, rng=rng)
-                    res.decided_at_s = float(run.t[k])
-                res.step_s[k - 1] = time.perf_counter() - t0
-            x, P = active.mean_cov(b)
-            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
-                res.failure, res.failed_at = "non-finite", k
-                break
-            xt = run.x_true[k]
-            res.pos_err[k] = x[0:3] - xt[0:3]
-            res.yaw_err[k] = math.remainder(_yaw(x[6:10]) - _yaw(xt[6:10]), 2 * math.pi)
-            e = model.difference(x, xt)
-            try:
-                n, nbk = nees_tangent(e[None], np.asarray(P)[None], nb)
-                res.nees[k], res.nees_blocks[k] = n[0], nbk[0]
-            except np.linalg.LinAlgError:
-                res.failure, res.failed_at = "non-PD", k
-                break
-            if k == K - 1:
-                res.sensor_err = e[9:21].copy()
-    except (FilterError, np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
-        res.failure, res.failed_at = type(exc).__name__, k
-    if res.failure is not None and res.failed_at is not None:
-        res.pos_err[res.failed_at:] = np.nan
-    if main.ess:
-        res.ess = np.asarray(main.ess)
-    c = fusion.counters
-    res.fused = int(c["fused.position"])
-    res.rejected = int(c["rejected.position"])
-    return res
-
-
 PAPER_SUFFIX = "/paper"
 # The paper rows' floor on the SD of a span's mean reading: the daemon's defaults
 # (filter.obs_floor_accel_mps2, filter.obs_floor_gyro_radps), accel then gyro.
@@ -283,6 +215,90 @@ def paper_errors(x: Array, P: Array, x_true_nav: Array) -> tuple[Array, Array]:
     return e, (J @ P @ J.T)[np.ix_(_SHARED, _SHARED)]
 
 
+def _offer_until(fusion: GnssFusion, fixes: tuple, nxt: int, t_close: float) -> int:
+    """Offer ``fixes[nxt:]`` received before ``t_close``; returns the next index."""
+    j = nxt
+    while j < len(fixes) and fixes[j].t_s < t_close:
+        j += 1
+    fusion.offer(list(fixes[nxt:j]))
+    return j
+
+
+class _NavRow:
+    """How :func:`_fly` runs a nav-model row: the epochs as they are, the run's prior, the
+    tangent error, and the yaw bank's estimate taken over as it is by the same fusion."""
+
+    def __init__(self, model: NavModel) -> None:
+        self.model = model
+
+    def fusion(self, filt: Filter, ar: AidedRun, gc: GnssCaseConfig) -> GnssFusion:
+        return GnssFusion(self.model, filt, ar.origin, gc.aiding())
+
+    def start(self, filt: Filter, run: NavRun, rng) -> object:
+        return filt.initialize(run.x0, run.P0, rng=rng)
+
+    @staticmethod
+    def input(u):
+        return u
+
+    def errors(self, x: Array, P: Array, xt: Array) -> tuple[Array, Array]:
+        return self.model.difference(x, xt), np.asarray(P)
+
+    def take_over(self, filt: Filter, fusion: GnssFusion, x: Array, P: Array, u, ar, gc,
+                  nxt: int, rng) -> tuple[object, GnssFusion]:
+        fusion.filter = filt
+        return filt.initialize(x, P, rng=rng), fusion
+
+
+class _PaperRow(_NavRow):
+    """A paper-model row: the epochs as :class:`MeanSpan`, the prior of :func:`paper_prior`,
+    the errors of :func:`paper_errors`; after the nav yaw bank a fusion of its own, offered
+    the fixes the bank's still held."""
+
+    def __init__(self, model: SinsModel, nav: NavModel, ic: InitialSigmas,
+                 obs_floor: Array) -> None:
+        super().__init__(nav)
+        self.paper, self.ic = model, ic
+        self.floor = np.asarray(obs_floor, float)
+
+    def fusion(self, filt: Filter, ar: AidedRun, gc: GnssCaseConfig) -> GnssFusion:
+        m, floor = self.paper, self.floor
+        return GnssFusion(m, filt, ar.origin, gc.aiding(),
+                          obs_cov=lambda n: m.obs_noise_cov(n, floor_sd=floor))
+
+    def start(self, filt: Filter, run: NavRun, rng) -> object:
+        ic = self.ic
+        x0, P0 = paper_prior(self.paper, run.x0[0:3], run.x0[3:6], run.x0[6:10],
+                             _first_reading(run.epochs[0]), np.asarray(ic.pos_sd_m),
+                             ic.vel_sd_mps, math.radians(ic.att_sd_deg), ic)
+        return filt.initialize(x0, P0, rng=rng)
+
+    @staticmethod
+    def input(u):
+        return _span(u)
+
+    def errors(self, x: Array, P: Array, xt: Array) -> tuple[Array, Array]:
+        return paper_errors(x, np.asarray(P), xt)
+
+    def take_over(self, filt: Filter, fusion: GnssFusion, x: Array, P: Array, u, ar, gc,
+                  nxt: int, rng) -> tuple[object, GnssFusion]:
+        own = self.fusion(filt, ar, gc)
+        t_end = float(u.t[-1])
+        own.offer([f for f in ar.fixes[:nxt] if f.t_s - gc.delay_s > t_end])
+        x0, P0 = _paper_from_nav(self.paper, self.model, x, P, u, self.ic)
+        return filt.initialize(x0, P0, rng=rng), own
+
+
+def fly(filt: Filter, ar: AidedRun, run_index: int, gc: GnssCaseConfig,
+        rng: np.random.Generator | None, *, bank: bool = False) -> AidedResult:
+    """Run ``filt`` (on the nav model) over the aided run: initialise at the prior, then per
+    epoch offer the fixes that have arrived by its end plus the delay and 0.1 s (as the
+    runtime waits) and let :class:`GnssFusion` predict and fuse. With ``bank`` the yaw bank
+    runs first and ``filt`` starts from its most probable member once it has decided. Never
+    raises for a filter failure: it is recorded, the epochs after it stay NaN."""
+    return _fly(filt, ar, run_index, gc, rng, bank, _NavRow(filt.model))
+
+
 def fly_paper(filt: Filter, ar: AidedRun, run_index: int, gc: GnssCaseConfig,
               rng: np.random.Generator | None, *, nav: NavModel, ic: InitialSigmas,
               obs_floor: Array, bank: bool = False) -> AidedResult:
@@ -293,58 +309,41 @@ def fly_paper(filt: Filter, ar: AidedRun, run_index: int, gc: GnssCaseConfig,
     starts from its decided estimate (:func:`_paper_from_nav`); the fixes the bank's fusion
     still held are offered to the paper filter's. The observation covariance of a mean of n
     samples is the model's, its SDs floored at ``obs_floor`` (6,)."""
+    return _fly(filt, ar, run_index, gc, rng, bank, _PaperRow(filt.model, nav, ic, obs_floor))
+
+
+def _fly(filt: Filter, ar: AidedRun, run_index: int, gc: GnssCaseConfig,
+         rng: np.random.Generator | None, bank: bool, row: _NavRow) -> AidedResult:
+    """The loop :func:`fly` and :func:`fly_paper` share (``row`` says what differs)."""
     run = ar.nav
-    model: SinsModel = filt.model
     K = run.t.size
     nb = len(TANGENT_BLOCKS)
     res = AidedResult(run_index, np.full((K, 3), np.nan), np.full(K, np.nan),
                       np.full((K, nb), np.nan), np.full(K, np.nan), np.full(12, np.nan),
                       np.full(K - 1, np.nan))
     main = _Recorder(filt)
-    floor = np.asarray(obs_floor, float)
-
-    def paper_fusion() -> GnssFusion:
-        return GnssFusion(model, main, ar.origin, gc.aiding(),
-                          obs_cov=lambda n: model.obs_noise_cov(n, floor_sd=floor))
-
-    aligning = bank
-    active: Filter = YawBankFilter(nav) if bank else main
-    fusion = GnssFusion(nav, active, ar.origin, gc.aiding()) if bank else paper_fusion()
-    fixes, nxt = ar.fixes, 0
+    bank_f = YawBankFilter(row.model) if bank else None
+    fusion = (_NavRow(row.model).fusion(bank_f, ar, gc) if bank_f is not None
+              else row.fusion(main, ar, gc))
+    active: Filter = bank_f if bank_f is not None else main
+    nxt = 0
     wait = gc.delay_s + 0.1
     k = 0
     try:
-        if bank:
-            b = active.initialize(run.x0, run.P0, rng=rng)
-        else:
-            ic_sd = (np.asarray(ic.pos_sd_m), ic.vel_sd_mps, math.radians(ic.att_sd_deg))
-            x0, P0 = paper_prior(model, run.x0[0:3], run.x0[3:6], run.x0[6:10],
-                                 _first_reading(run.epochs[0]), *ic_sd, ic)
-            b = main.initialize(x0, P0, rng=rng)
+        b = (bank_f.initialize(run.x0, run.P0, rng=rng) if bank_f is not None
+             else row.start(main, run, rng))
         for k in range(K):
+            aligning = active is bank_f
             if k > 0:
                 u = run.epochs[k - 1]
                 t0 = time.perf_counter()
-                t_close = float(u.t[-1]) + wait
-                j = nxt
-                while j < len(fixes) and fixes[j].t_s < t_close:
-                    j += 1
-                fusion.offer(list(fixes[nxt:j]))
-                nxt = j
-                if aligning:
-                    b = fusion.epoch(b, u, rng=rng)
-                    if active.decided(b):  # type: ignore[attr-defined]
-                        x, P = active.mean_cov(b)
-                        aligning = False
-                        active = main
-                        fusion = paper_fusion()
-                        t_end = float(u.t[-1])
-                        fusion.offer([f for f in fixes[:nxt] if f.t_s - gc.delay_s > t_end])
-                        x0, P0 = _paper_from_nav(model, nav, x, P, u, ic)
-                        b = main.initialize(x0, P0, rng=rng)
-                        res.decided_at_s = float(run.t[k])
-                else:
-                    b = fusion.epoch(b, _span(u), rng=rng)
+                nxt = _offer_until(fusion, ar.fixes, nxt, float(u.t[-1]) + wait)
+                b = fusion.epoch(b, u if aligning else row.input(u), rng=rng)
+                if aligning and bank_f.decided(b):  # type: ignore[union-attr]
+                    x, P = bank_f.mean_cov(b)  # type: ignore[union-attr]
+                    b, fusion = row.take_over(main, fusion, x, P, u, ar, gc, nxt, rng)
+                    active, aligning = main, False
+                    res.decided_at_s = float(run.t[k])
                 res.step_s[k - 1] = time.perf_counter() - t0
             x, P = active.mean_cov(b)
             if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
@@ -353,10 +352,8 @@ def fly_paper(filt: Filter, ar: AidedRun, run_index: int, gc: GnssCaseConfig,
             xt = run.x_true[k]
             res.pos_err[k] = x[0:3] - xt[0:3]
             res.yaw_err[k] = math.remainder(_yaw(x[6:10]) - _yaw(xt[6:10]), 2 * math.pi)
-            if aligning:
-                e, Pe = nav.difference(x, xt), np.asarray(P)
-            else:
-                e, Pe = paper_errors(x, np.asarray(P), xt)
+            e, Pe = (row.model.difference(x, xt), np.asarray(P)) if aligning \
+                else row.errors(x, P, xt)
             try:
                 n, nbk = nees_tangent(e[None], Pe[None], nb)
                 res.nees[k], res.nees_blocks[k] = n[0], nbk[0]
@@ -375,6 +372,7 @@ def fly_paper(filt: Filter, ar: AidedRun, run_index: int, gc: GnssCaseConfig,
     res.fused = int(c["fused.position"])
     res.rejected = int(c["rejected.position"])
     return res
+
 
 
 def filter_rng(seed: int, case: str, traj: str, run: int, label: str) -> np.random.Generator:

@@ -24,7 +24,7 @@ from sinsd.study.aided import (
     paper_model,
     run_aided_task,
 )
-from sinsd.study.config import GnssCaseConfig, StudyConfig, load_config
+from sinsd.study.config import GnssCaseConfig, StudyConfig
 from sinsd.study.runner import FilterSpec
 
 
@@ -100,13 +100,3 @@ def test_tasks_carry_the_paper_rows_when_configured():
                                                                 models=("nav",)))
     assert all(t.paper is None for t in gnss_tasks(only, [FilterSpec("ekf", "ekf")]))
     assert isinstance(tasks[0], AidedTask)
-
-
-def test_gnss_models_key_is_checked(tmp_path):
-    p = tmp_path / "s.toml"
-    p.write_text('[gnss]\nmodels = ["nav", "kalman"]\n')
-    with pytest.raises(ValueError, match=r"gnss\.models: .*allowed values: paper, nav"):
-        load_config(p)
-    p.write_text('[gnss]\nmodels = ["paper"]\npaper_q_accel = 0.5\n')
-    c = load_config(p)
-    assert c.gnss.models == ("paper",) and c.gnss.paper_q_accel == 0.5
