@@ -189,11 +189,12 @@ def _span(u) -> MeanSpan:
     return MeanSpan(float(u.t0), float(u.t[-1]), u.t, u.gyro, u.accel)
 
 
-def _paper_from_nav(model: SinsModel, nav: NavModel, x: Array, P: Array, u,
-                    ic: InitialSigmas) -> tuple[Array, Array]:
+def _paper_from_nav(model: SinsModel, x: Array, P: Array, u, ic: InitialSigmas
+                    ) -> tuple[Array, Array]:
     """The paper prior at a nav estimate (x (22,), P (21, 21) in the nav tangent): position,
     velocity and attitude with the SDs of P's marginals (p and v rotated to NED), the rate and
-    specific force from ``u``'s last sample, the sensor errors at their prior."""
+    specific force from ``u``'s last sample, the sensor errors at their prior (carrying the
+    bank's sensor-error estimate and its covariance over was tried: no faster alignment)."""
     R = quat.dcm(x[6:10])
     sd = np.sqrt(np.clip(np.diagonal(P), 0.0, None))
     pos = np.sqrt(np.diagonal(R @ P[0:3, 0:3] @ R.T))
@@ -285,7 +286,7 @@ class _PaperRow(_NavRow):
         own = self.fusion(filt, ar, gc)
         t_end = float(u.t[-1])
         own.offer([f for f in ar.fixes[:nxt] if f.t_s - gc.delay_s > t_end])
-        x0, P0 = _paper_from_nav(self.paper, self.model, x, P, u, self.ic)
+        x0, P0 = _paper_from_nav(self.paper, x, P, u, self.ic)
         return filt.initialize(x0, P0, rng=rng), own
 
 
