@@ -196,11 +196,11 @@ def _paper_from_nav(model: SinsModel, x: Array, P: Array, u, ic: InitialSigmas
     specific force from ``u``'s last sample, the sensor errors at their prior (carrying the
     bank's sensor-error estimate and its covariance over was tried: no faster alignment)."""
     R = quat.dcm(x[6:10])
-    sd = np.sqrt(np.clip(np.diagonal(P), 0.0, None))
     pos = np.sqrt(np.diagonal(R @ P[0:3, 0:3] @ R.T))
     vel = np.sqrt(np.diagonal(R @ P[3:6, 3:6] @ R.T))
+    att = np.sqrt(np.diagonal(P)[6:9])
     y = np.concatenate([u.accel[-1], u.gyro[-1]])
-    return paper_prior(model, x[0:3], x[3:6], x[6:10], y, pos, vel, sd[6:9], ic)
+    return paper_prior(model, x[0:3], x[3:6], x[6:10], y, pos, vel, att, ic)
 
 
 def paper_errors(x: Array, P: Array, x_true_nav: Array) -> tuple[Array, Array]:
@@ -323,27 +323,27 @@ def _fly(filt: Filter, ar: AidedRun, run_index: int, gc: GnssCaseConfig,
                       np.full((K, nb), np.nan), np.full(K, np.nan), np.full(12, np.nan),
                       np.full(K - 1, np.nan))
     main = _Recorder(filt)
+    # While the yaw bank aligns, the stage is the nav model's (the bank's members are nav
+    # filters); the row's own takes over once the bank has decided.
     bank_f = YawBankFilter(row.model) if bank else None
-    fusion = (_NavRow(row.model).fusion(bank_f, ar, gc) if bank_f is not None
-              else row.fusion(main, ar, gc))
+    stage: _NavRow = _NavRow(row.model) if bank_f is not None else row
     active: Filter = bank_f if bank_f is not None else main
+    fusion = stage.fusion(active, ar, gc)
     nxt = 0
     wait = gc.delay_s + 0.1
     k = 0
     try:
-        b = (bank_f.initialize(run.x0, run.P0, rng=rng) if bank_f is not None
-             else row.start(main, run, rng))
+        b = stage.start(active, run, rng)
         for k in range(K):
-            aligning = active is bank_f
             if k > 0:
                 u = run.epochs[k - 1]
                 t0 = time.perf_counter()
                 nxt = _offer_until(fusion, ar.fixes, nxt, float(u.t[-1]) + wait)
-                b = fusion.epoch(b, u if aligning else row.input(u), rng=rng)
-                if aligning and bank_f.decided(b):  # type: ignore[union-attr]
+                b = fusion.epoch(b, stage.input(u), rng=rng)
+                if active is bank_f and bank_f.decided(b):  # type: ignore[union-attr]
                     x, P = bank_f.mean_cov(b)  # type: ignore[union-attr]
                     b, fusion = row.take_over(main, fusion, x, P, u, ar, gc, nxt, rng)
-                    active, aligning = main, False
+                    active, stage = main, row
                     res.decided_at_s = float(run.t[k])
                 res.step_s[k - 1] = time.perf_counter() - t0
             x, P = active.mean_cov(b)
@@ -353,8 +353,7 @@ def _fly(filt: Filter, ar: AidedRun, run_index: int, gc: GnssCaseConfig,
             xt = run.x_true[k]
             res.pos_err[k] = x[0:3] - xt[0:3]
             res.yaw_err[k] = math.remainder(_yaw(x[6:10]) - _yaw(xt[6:10]), 2 * math.pi)
-            e, Pe = (row.model.difference(x, xt), np.asarray(P)) if aligning \
-                else row.errors(x, P, xt)
+            e, Pe = stage.errors(x, P, xt)
             try:
                 n, nbk = nees_tangent(e[None], Pe[None], nb)
                 res.nees[k], res.nees_blocks[k] = n[0], nbk[0]
