@@ -57,11 +57,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import dataclasses
     import sys
     import time
 
     t_start = time.perf_counter()
+    from sinsd.study.engine import STUDY_PRELOAD, Engine
+
+    # The cluster starts first, in the background, while the config is read, the study's
+    # modules are imported and the runs are drawn.
+    try:
+        engine = Engine(args.scheduler, args.workers, preload=STUDY_PRELOAD)
+    except ValueError as e:
+        print(f"sinsd study: {e}", file=sys.stderr)
+        return 2
+    engine.start_in_background()
+    try:
+        return _study(args, engine, t_start)
+    finally:
+        engine.close()
+
+
+def _study(args: argparse.Namespace, engine, t_start: float) -> int:
+    """The command's body once its engine is starting."""
+    import dataclasses
+    import sys
+
     from sinsd.study.config import load_config
 
     config = load_config(args.config)
@@ -93,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
 
         summary = run_pipeline(config, args.out, workers=args.workers,
                                particles=args.particles, t_start=t_start,
-                               scheduler=args.scheduler, shared=False)
+                               scheduler=args.scheduler, engine=engine)
     except ValueError as e:
         print(f"sinsd study: {e}", file=sys.stderr)
         return 2

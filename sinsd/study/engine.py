@@ -25,10 +25,14 @@ import os
 import sys
 import threading
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any
 
 from sinsd.blas import single_threaded
+
+# What a study's workers import while they start (the filters, models and run loops).
+STUDY_PRELOAD = ("sinsd.study.runner",)
 
 # Loggers that print tracebacks while a cluster shuts down (heartbeats to a closing scheduler).
 _NOISY = ("distributed", "distributed.worker", "distributed.nanny", "distributed.core",
@@ -43,6 +47,20 @@ class EngineInfo:
     workers: int
     threads: int
     dashboard: str | None
+
+
+def _forkserver_preload(modules: tuple[str, ...]) -> None:
+    """Make the forkserver that starts the local workers import ``modules`` (and numpy,
+    scipy, distributed) once, so each worker is a fork of an interpreter that has them
+    instead of a fresh interpreter importing them again. Takes effect only before this
+    process's forkserver starts (the first local cluster); later clusters reuse it."""
+    import multiprocessing
+
+    from distributed.utils import get_mp_context
+
+    get_mp_context()  # Dask sets its own preload list on first use; ours replaces it
+    multiprocessing.get_context("forkserver").set_forkserver_preload(
+        ["distributed", "numpy", "scipy", *modules])
 
 
 def default_workers() -> int:
@@ -88,11 +106,49 @@ class Engine:
         self.client: Any = None
         self._cluster: Any = None
         self._stack = contextlib.ExitStack()
+        self._starting: Future | None = None
+        self._start_thread: threading.Thread | None = None
+
+    def start_in_background(self) -> Future:
+        """Start the engine (as entering it does) in a thread and return at once: a future
+        whose result is the engine, or the start's exception. A command calls this first, so
+        the cluster starts while it imports and draws its runs; :meth:`scatter`,
+        :meth:`run` and :meth:`info` wait for the start, :meth:`close` waits and closes."""
+        if self._starting is None:
+            fut: Future = Future()
+
+            def start() -> None:
+                try:
+                    fut.set_result(self.__enter__())
+                except BaseException as e:  # handed to whoever waits for the engine
+                    fut.set_exception(e)
+
+            self._starting = fut
+            self._start_thread = threading.Thread(target=start, name="sinsd-engine-start",
+                                                  daemon=True)
+            self._start_thread.start()
+        return self._starting
+
+    @property
+    def pending_start(self) -> Future | None:
+        """The background start while it is still running, else None."""
+        f = self._starting
+        return f if f is not None and not f.done() else None
+
+    def _started(self) -> bool:
+        """Wait for a background start (re-raising its error); False when there is none or
+        this is its own thread."""
+        if self._starting is None or threading.current_thread() is self._start_thread:
+            return False
+        self._starting.result()
+        return True
 
     # -------------------------------------------------------------- lifecycle
     def __enter__(self) -> Engine:
         from distributed import Client, LocalCluster
 
+        if self._started():  # started in the background: entering waits for it
+            return self
         try:
             if self.scheduler is None:
                 import dask
@@ -115,12 +171,14 @@ class Engine:
                 # that take the GIL from a running filter and cores from the other worker:
                 # slowed down, they cost a few per cent less on a small host.
                 with single_threaded(), dask.config.set(
-                        {"distributed.worker.profile.enabled": False,
+                        {"distributed.worker.multiprocessing-method": "forkserver",
+                         "distributed.worker.profile.enabled": False,
                          "distributed.scheduler.worker-saturation": float("inf"),
                          "distributed.nanny.pre-spawn-environ": environ,
                          "distributed.admin.tick.interval": "500ms",
                          "distributed.worker.memory.monitor-interval": "1s",
                          "distributed.admin.system-monitor.interval": "5s"}):
+                    _forkserver_preload(self.preload)
                     self._cluster = LocalCluster(
                         n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                         dashboard_address=None, silence_logs=logging.ERROR,
@@ -142,7 +200,10 @@ class Engine:
         self.close()
 
     def close(self) -> None:
-        """Close the client and, for a local cluster, the cluster (quietly)."""
+        """Close the client and, for a local cluster, the cluster (quietly); a background
+        start is waited for first."""
+        with contextlib.suppress(BaseException):
+            self._started()
         levels = {n: logging.getLogger(n).level for n in _NOISY}
         for n in _NOISY:
             logging.getLogger(n).setLevel(logging.CRITICAL)
@@ -155,12 +216,15 @@ class Engine:
                     self._cluster.close()
         finally:
             self.client = self._cluster = None
+            if threading.current_thread() is not self._start_thread:
+                self._starting = self._start_thread = None
             for n, lv in levels.items():
                 logging.getLogger(n).setLevel(lv)
 
     # -------------------------------------------------------------- introspection
     def info(self) -> EngineInfo:
         """The scheduler (``"local"`` or its address), worker and thread counts, dashboard."""
+        self._started()
         if self.client is None:
             raise RuntimeError("engine not started")
         workers = self.client.scheduler_info(n_workers=-1)["workers"] \
@@ -180,6 +244,7 @@ class Engine:
     # -------------------------------------------------------------- work
     def scatter(self, data: Any) -> Any:
         """Send ``data`` to the cluster once; the returned future can be a task argument."""
+        self._started()
         return self.client.scatter(data, hash=False)
 
     def run(self, fn: Callable[..., Any], tasks: Iterable[tuple], *, total: int,
@@ -195,6 +260,7 @@ class Engine:
         from distributed import as_completed
         from tqdm import tqdm
 
+        self._started()
         tasks = list(tasks)
         futures = {}
         for i, t in enumerate(tasks):

@@ -22,7 +22,7 @@ from sinsd.models.paper import SinsModel
 from sinsd.sim.scenario import MonteCarloRun
 from sinsd.study import bounds
 from sinsd.study.config import StudyConfig
-from sinsd.study.engine import Engine, shared_engine
+from sinsd.study.engine import STUDY_PRELOAD, Engine, shared_engine
 from sinsd.study.runner import (
     FilterSpec,
     FilterTask,
@@ -39,7 +39,7 @@ from sinsd.study.runner import (
 Array = NDArray[np.float64]
 
 # Modules the local cluster's workers import while they start.
-PRELOAD = ("sinsd.study.runner",)
+PRELOAD = STUDY_PRELOAD
 
 
 @dataclass
@@ -98,7 +98,8 @@ def run_study(config: StudyConfig, specs: list[FilterSpec], *, workers: int = 2,
     ``workers`` processes: with ``shared`` this process's shared one
     (:func:`sinsd.study.engine.shared_engine`, closed at exit), otherwise one started here
     and closed on return (the command line's). A cluster that has to start starts in a
-    thread while the parent draws the runs."""
+    thread while the parent draws the runs, as does a given engine still starting
+    (:meth:`Engine.start_in_background`)."""
     if workers < 1:
         raise ValueError("workers must be >= 1")
     if progress is None:
@@ -111,6 +112,8 @@ def run_study(config: StudyConfig, specs: list[FilterSpec], *, workers: int = 2,
         started = starter.submit(engine.__enter__)
     elif engine is None:
         started = starter.submit(shared_engine, workers, PRELOAD)
+    else:  # given, perhaps still starting in the background: draw the runs meanwhile
+        started = engine.pending_start
     try:
         return _run_study(config, specs, engine, started, workers, progress)
     finally:

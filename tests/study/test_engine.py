@@ -145,3 +145,36 @@ def test_results_arrive_on_the_engine_that_ran_them_whatever_client_came_after()
         finally:
             release.set()
     assert got == {i: i * i for i in range(6)}
+
+
+def _blas_env(_: int) -> dict[str, str]:
+    return {k: os.environ.get(k, "") for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+
+
+def test_background_start_then_work_then_close():
+    """An engine started in the background answers once it is up (scatter and run wait for
+    the start; entering it after that waits too and does not start a second cluster), its
+    forked workers have one BLAS thread, and close() leaves it stopped. A start that fails
+    (nothing listens at the address) hands its error to the first call that needs the
+    cluster, and close() after it does not raise."""
+    eng = Engine(workers=1, progress=False)
+    fut = eng.start_in_background()
+    try:
+        assert eng.start_in_background() is fut
+        got = dict(eng.run(_blas_env, [0], total=1, units=lambda t, r: 1))
+        assert got[0] == {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+        assert fut.done() and fut.result() is eng and eng.pending_start is None
+        client = eng.client
+        with eng as same:
+            assert same is eng and eng.client is client
+            assert eng.info().workers == 1
+    finally:
+        eng.close()
+    assert eng.client is None
+
+    dead = Engine("tcp://127.0.0.1:9", progress=False, timeout_s=1.0)
+    dead.start_in_background()
+    with pytest.raises(OSError):
+        dead.scatter([1, 2])
+    dead.close()
+    assert dead.client is None
