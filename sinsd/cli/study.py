@@ -61,6 +61,10 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     t_start = time.perf_counter()
+    # numpy's BLAS pools are sized at its import: here, not while the engine's start below
+    # has the workers' one-thread variables set in this process's environment.
+    import numpy  # noqa: F401
+
     from sinsd.study.engine import STUDY_PRELOAD, Engine
 
     # The cluster starts first, in the background, while the config is read, the study's

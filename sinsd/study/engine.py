@@ -9,9 +9,12 @@
 * ``scheduler="tcp://host:port"``: an existing cluster started with ``dask scheduler`` and
   ``dask worker`` (the workers must import ``sinsd``); nothing is started or stopped.
 
-Worker processes run with one BLAS/OpenMP thread (the environment is set around the spawn,
+A local cluster's worker processes are forked from a forkserver that has imported Dask,
+numpy, scipy and the ``preload`` modules. They run with one BLAS/OpenMP thread (the
+environment is set around the forkserver's and the workers' start,
 :func:`sinsd.blas.single_threaded`, and Dask's nanny sets the same variables), so a task's
-numbers do not depend on where it runs. :meth:`Engine.run` submits tasks and yields
+numbers do not depend on where it runs. :meth:`Engine.start_in_background` starts the
+cluster in a thread while the caller prepares its work. :meth:`Engine.run` submits tasks and yields
 ``(task, result)`` pairs as they complete, with a tqdm progress bar on the terminal.
 """
 
