@@ -205,7 +205,7 @@ class Engine:
     def close(self) -> None:
         """Close the client and, for a local cluster, the cluster (quietly); a background
         start is waited for first."""
-        with contextlib.suppress(BaseException):
+        with contextlib.suppress(Exception):  # the start's error was the caller's to see
             self._started()
         levels = {n: logging.getLogger(n).level for n in _NOISY}
         for n in _NOISY:
