@@ -67,6 +67,9 @@ def run(args: argparse.Namespace) -> int:
 
     from sinsd.study.engine import STUDY_PRELOAD, Engine
 
+    if args.runs is not None and args.runs < 2:  # before a cluster is started for nothing
+        print("sinsd study: --runs must be >= 2", file=sys.stderr)
+        return 2
     # The cluster starts first, in the background, while the config is read, the study's
     # modules are imported and the runs are drawn.
     try:

@@ -118,6 +118,14 @@ def test_unknown_filter_named_by_user_is_an_error(tmp_path, capsys):
     assert "nosuch" in capsys.readouterr().err
 
 
+def test_bad_command_line_is_an_error_naming_the_option(tmp_path, capsys):
+    for argv, word in ((["--runs", "1"], "--runs"), (["--workers", "0"], "workers"),
+                       (["--scheduler", "10.0.0.5:8786"], "--scheduler")):
+        assert main(["study", *argv, "--out", str(tmp_path)]) == 2
+        assert word in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
 def test_sensor_table2_and_one_scenario(tmp_path):
     rc = main(["study", "--runs", "2", "--duration", "2", "--filters", "ekf", "--scenarios",
                "circle", "--sensor", "table2", "--workers", "1", "--out", str(tmp_path)])
