@@ -173,10 +173,33 @@ class NavSteps:
         return blk, sl, C.T @ R @ C
 
 
+def span_mean_cov(q_accel: float, q_gyro: float, t: Array, t_end: float) -> Array:
+    """Covariance (6 × 6, diagonal; accel then gyro) of a span's mean reading about the
+    reading at the span's end, under the paper model's random-walk prior on the specific force
+    and the rate (PSDs ``q_accel`` (m/s²)²/s, ``q_gyro`` (rad/s)²/s). For the n sample times
+    t_i (s) and τ_i = t_end − t_i,
+
+        Var(mean_i W(t_i) − W(t_end)) = q / n² · Σ_i Σ_j min(τ_i, τ_j)
+                                       = q / n² · Σ_k τ_(k) (2 (n − 1 − k) + 1)
+
+    with τ sorted ascending (about q T / 3 for samples spread over a span T)."""
+    tau = np.sort(np.maximum(t_end - np.asarray(t, float), 0.0))
+    n = tau.size
+    if n == 0:
+        return np.zeros((6, 6))
+    k = np.arange(n)
+    v = float(np.dot(tau, 2 * (n - 1 - k) + 1)) / n**2
+    return np.diag([q_accel * v] * 3 + [q_gyro * v] * 3)
+
+
 class PaperSteps:
     """How the fusion advances and measures a paper belief: the epoch's input is a
     :class:`~sinsd.aiding.timing.MeanSpan`; each part is predicted over its duration and
-    updated with its own samples' mean reading (the model's observation)."""
+    updated with its own samples' mean reading (the model's observation). The model observes
+    the specific force and rate at the span's end; the reading is their mean over the span,
+    so its covariance is ``obs_cov(count)`` plus :func:`span_mean_cov` (the random walk's
+    spread between the two; without it a manoeuvre's change within a span is learnt as a
+    sensor bias)."""
 
     def __init__(self, model: SinsModel, obs_cov: Callable[[int], Array]) -> None:
         self.model = model
@@ -197,7 +220,9 @@ class PaperSteps:
         y = u.y
         if y is None or not imu_update:
             return belief, None, None
-        belief, d = filt.update(belief, y, self.obs_cov(u.count), rng=rng)
+        p = self.model.params
+        R = self.obs_cov(u.count) + span_mean_cov(p.q_accel, p.q_gyro, u.t, u.t_end)
+        belief, d = filt.update(belief, y, R, rng=rng)
         return belief, None, d
 
     @staticmethod

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from sinsd.aiding.checks import GnssCheckLimits
-from sinsd.aiding.fusion import AidingSettings, GnssFusion
+from sinsd.aiding.fusion import AidingSettings, GnssFusion, span_mean_cov
 from sinsd.aiding.gnss import PaperGnssMeasurement
 from sinsd.aiding.timing import MeanSpan
 from sinsd.filters import make_filter
@@ -108,7 +108,28 @@ def test_lever_arm_jacobian_matches_central_differences():
         np.testing.assert_allclose(h.jacobian(np.stack([x, x])), np.stack([H, H]))
 
 
-def test_an_epoch_without_a_fix_is_the_unaided_step():
+def test_span_mean_covariance_is_the_random_walks():
+    """The variance of a span's mean of a random walk about its end value: against 20 000
+    simulated walks (the estimate's SE is 1 %, the bound 4 %), and q T / 3 for many evenly
+    spread samples."""
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(0.0, 0.2, 17))
+    t_end = 0.21
+    q = 2.5
+    # W(t_end) − W(t_i) for each draw: increments of the walk backwards from t_end.
+    grid = np.r_[t_end, t[::-1]]
+    steps = rng.normal(0.0, 1.0, (20000, t.size)) * np.sqrt(q * -np.diff(grid))
+    dev = np.cumsum(steps, axis=1).mean(axis=1)
+    C = span_mean_cov(q, 1e-3 * q, t, t_end)
+    assert C.shape == (6, 6) and np.count_nonzero(C - np.diag(np.diag(C))) == 0
+    assert np.var(dev) == pytest.approx(C[0, 0], rel=0.04)
+    assert C[3, 3] == pytest.approx(1e-3 * C[0, 0])
+    even = np.linspace(0.0, 1.0, 2001)[1:]
+    assert span_mean_cov(q, q, even, 1.0)[0, 0] == pytest.approx(q / 3, rel=1e-3)
+    assert not span_mean_cov(q, q, np.array([]), 1.0).any()
+
+
+def test_an_epoch_without_a_fix_is_one_step_with_the_epochs_mean():
     m = SinsModel()
     f = make_filter("ekf", m)
     y0 = np.array([0.1, 0.0, -9.8, 0.01, 0.0, 0.02])
@@ -122,7 +143,9 @@ def test_an_epoch_without_a_fix_is_the_unaided_step():
     span = MeanSpan(0.0, 1.0, t, gy, ac)
     fusion = GnssFusion(m, f, ORIGIN, AidingSettings(zero_velocity=False))
     b = fusion.epoch(f.initialize(x0, P0), span)
-    ref, _ = f.update(f.predict(f.initialize(x0, P0), 1.0), span.y, m.obs_noise_cov(100))
+    R = m.obs_noise_cov(100) + span_mean_cov(m.params.q_accel, m.params.q_gyro, t, 1.0)
+    assert R[0, 0] > 2 * m.obs_noise_cov(100)[0, 0]  # the walk's term is not negligible
+    ref, _ = f.update(f.predict(f.initialize(x0, P0), 1.0), span.y, R)
     np.testing.assert_allclose(f.mean_cov(b)[0], f.mean_cov(ref)[0], atol=1e-12)
     # cut in two: each part's samples, each part's mean
     a, rest = span.cut(0.37)
