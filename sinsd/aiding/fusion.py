@@ -15,8 +15,9 @@ How a span of the epoch advances the belief depends on the model (:class:`NavSte
 - **paper** (the epoch's mean IMU reading is the model's observation): the span
   :class:`~sinsd.aiding.timing.MeanSpan` is cut at t_m into the samples up to t_m and those
   after; each part is predicted over its duration and updated with the mean reading of its
-  own samples, R = the per-sample noise / count (floored), so that an epoch without a fix is
-  exactly the unaided step: one prediction and one update with the epoch's mean.
+  own samples, R = the per-sample noise / count (floored) plus the random walk's spread
+  between the span's mean and the state at its end (:func:`span_mean_cov`); an epoch without
+  a fix is one prediction and one update with the epoch's mean.
 
 Per fix, in order:
 
