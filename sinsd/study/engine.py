@@ -63,7 +63,7 @@ def _forkserver_preload(modules: tuple[str, ...]) -> None:
 
     get_mp_context()  # Dask sets its own preload list on first use; ours replaces it
     multiprocessing.get_context("forkserver").set_forkserver_preload(
-        ["distributed", "numpy", "scipy", *modules])
+        ["distributed", "numpy", "scipy", "matplotlib.pyplot", *modules])
 
 
 def default_workers() -> int:

@@ -5,10 +5,12 @@ plots; their keys are listed in docs/study.md). The CLI and the tests both go th
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import platform
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +18,7 @@ import numpy as np
 from sinsd import __version__
 from sinsd.study import report
 from sinsd.study.config import StudyConfig
-from sinsd.study.engine import Engine, engine_for
+from sinsd.study.engine import Engine, engine_for, shared_engine
 from sinsd.study.metrics import chi2_band
 from sinsd.study.runner import resolve_filters
 from sinsd.study.study import PRELOAD, run_study
@@ -56,6 +58,27 @@ def run_gnss_cases(config: StudyConfig, specs: list, out: Path, *, workers: int,
     return js
 
 
+def _png(fn: Callable[..., None], args: tuple, kwargs: dict) -> bytes:
+    """Engine task: one plot, drawn into memory; returns the PNG file's bytes."""
+    buf = io.BytesIO()
+    fn(buf, *args, **kwargs)
+    return buf.getvalue()
+
+
+def _draw(out: Path, jobs: list[tuple], engine: Engine | None) -> None:
+    """Write each job's plot ``out/<file>``: drawn by the engine's workers side by side
+    when an engine is given (the files are written here, so a remote cluster needs no
+    shared disk), else one after another in this process."""
+    if engine is None:
+        for name, fn, args, kwargs in jobs:
+            fn(out / name, *args, **kwargs)
+        return
+    done = engine.run(_png, jobs, total=len(jobs), units=lambda task, res: 1,
+                      desc="plots", args=lambda j: j[1:], progress=False)
+    for (name, *_), png in done:
+        (out / name).write_bytes(png)
+
+
 def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
                  particles: tuple[int, ...] | None = None,
                  progress: bool | None = None, t_start: float | None = None,
@@ -88,29 +111,39 @@ def run_pipeline(config: StudyConfig, out: str | Path, *, workers: int = 2,
                             shared=shared) if config.scenarios else {}
         gnss = run_gnss_cases(config, specs, out, workers=workers, progress=bool(progress),
                               engine=engine)
-    t2 = time.perf_counter()
-    scen_json, series = summarize(config, results)
-    t = {k: r.t for k, r in results.items()}
-    crb = {k: r.crb for k, r in results.items()}
-    nav = {k: (r.nav.t, r.nav.crb) for k, r in results.items() if r.nav is not None}
-    report.write_csv(out / "rmse.csv", t, series, crb, nav)
-    for name, rows in series.items():
-        meta = {"filters": scen_json[name]["filters"], "runs": config.runs}
-        if "paper" in config.models:
-            prow = {k: v for k, v in rows.items() if not is_nav(k)}
-            report.plot_rmse(out / f"rmse_{name}.png", name, t[name], prow, crb[name], meta)
-            report.plot_nees(out / f"nees_{name}.png", name, t[name], prow,
-                             chi2_band(27, config.runs, config.ci_level), meta)
-        if name in nav:
-            nrow = {k: v for k, v in rows.items() if is_nav(k)}
-            tn, cn = nav[name]
-            report.plot_rmse(out / f"rmse_{name}_nav.png", f"{name}, nav model", tn, nrow,
-                             cn, meta)
-            report.plot_nees(out / f"nees_{name}_nav.png", f"{name}, nav model", tn, nrow,
-                             chi2_band(21, config.runs, config.ci_level), meta, dof=21)
-    if scen_json:
-        report.plot_compute_time(out / "compute_time.png", scen_json)
-        report.plot_pareto(out / "pareto.png", scen_json)
+        t2 = time.perf_counter()
+        scen_json, series = summarize(config, results)
+        t = {k: r.t for k, r in results.items()}
+        crb = {k: r.crb for k, r in results.items()}
+        nav = {k: (r.nav.t, r.nav.crb) for k, r in results.items() if r.nav is not None}
+        report.write_csv(out / "rmse.csv", t, series, crb, nav)
+        jobs: list[tuple] = []  # (file name, plot function, its arguments after the file)
+        for name, rows in series.items():
+            meta = {"filters": scen_json[name]["filters"], "runs": config.runs}
+            if "paper" in config.models:
+                prow = {k: v for k, v in rows.items() if not is_nav(k)}
+                jobs.append((f"rmse_{name}.png", report.plot_rmse,
+                             (name, t[name], prow, crb[name], meta), {}))
+                jobs.append((f"nees_{name}.png", report.plot_nees,
+                             (name, t[name], prow, chi2_band(27, config.runs, config.ci_level),
+                              meta), {}))
+            if name in nav:
+                nrow = {k: v for k, v in rows.items() if is_nav(k)}
+                tn, cn = nav[name]
+                jobs.append((f"rmse_{name}_nav.png", report.plot_rmse,
+                             (f"{name}, nav model", tn, nrow, cn, meta), {}))
+                jobs.append((f"nees_{name}_nav.png", report.plot_nees,
+                             (f"{name}, nav model", tn, nrow,
+                              chi2_band(21, config.runs, config.ci_level), meta), {"dof": 21}))
+        if scen_json:
+            jobs.append(("compute_time.png", report.plot_compute_time, (scen_json,), {}))
+            jobs.append(("pareto.png", report.plot_pareto, (scen_json,), {}))
+        # The plots on the engine that ran the study if it is still open (given, or this
+        # call's), else on the shared one if that ran it, else here.
+        plot_engine = engine if engine is not None else (
+            shared_engine(workers, PRELOAD) if shared and scheduler is None and results
+            else None)
+        _draw(out, jobs, plot_engine)
     t3 = time.perf_counter()
     summary = {
         "config": config.to_dict(),

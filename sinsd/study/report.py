@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -55,8 +56,8 @@ def _style(label: str, i: int) -> tuple[str, str]:
     return _LINE_STYLES.get(label.removesuffix("/nav"), (f"C{4 + i % 6}", "-"))
 
 
-def plot_rmse(path: Path, scen: str, t: np.ndarray, rows: dict[str, Series], crb: np.ndarray,
-              meta: dict) -> None:
+def plot_rmse(path: Path | IO[bytes], scen: str, t: np.ndarray, rows: dict[str, Series],
+              crb: np.ndarray, meta: dict) -> None:
     """Top: RMSE vs time (log). Bottom: RMSE / CRB, where filters that overlap on a log
     axis can be told apart."""
     plt = _plt()
@@ -91,7 +92,7 @@ def plot_rmse(path: Path, scen: str, t: np.ndarray, rows: dict[str, Series], crb
     plt.close(fig)
 
 
-def plot_nees(path: Path, scen: str, t: np.ndarray, rows: dict[str, Series],
+def plot_nees(path: Path | IO[bytes], scen: str, t: np.ndarray, rows: dict[str, Series],
               band: tuple[float, float] | None, meta: dict, dof: int = 27) -> None:
     """Top: ``dof``-dim NEES (mean over runs) vs time with the chi² band (27 for the paper
     model, 21 for the nav model). Bottom: per-block NEES at the last epoch (3 dof each),
@@ -154,7 +155,7 @@ def _step_ms(scen_json: dict) -> dict[str, float]:
     return {k: float(np.median(v)) for k, v in out.items()}
 
 
-def plot_compute_time(path: Path, scen_json: dict) -> None:
+def plot_compute_time(path: Path | IO[bytes], scen_json: dict) -> None:
     plt = _plt()
     ms = _step_ms(scen_json)
     labels = list(ms)
@@ -176,7 +177,7 @@ def plot_compute_time(path: Path, scen_json: dict) -> None:
     plt.close(fig)
 
 
-def plot_pareto(path: Path, scen_json: dict) -> None:
+def plot_pareto(path: Path | IO[bytes], scen_json: dict) -> None:
     """RMSE at the end (95 % CI bars) against per-step time, one panel per scenario; the
     paper's criterion is the least RMSE at a given compute time."""
     plt = _plt()

@@ -111,6 +111,27 @@ def test_workers_invariance_and_seed_reproducibility(cli_study, small_config, tm
     assert other["scenarios"]["accel"]["filters"]["ckf"]["rmse_final_m"] != a
 
 
+def test_plots_drawn_by_the_workers_equal_those_drawn_here(cli_study, tmp_path):
+    """The engine's workers draw the plots into memory; the files are byte for byte what
+    this process draws."""
+    from sinsd.study import report
+    from sinsd.study.engine import shared_engine
+    from sinsd.study.pipeline import _draw
+    from sinsd.study.study import PRELOAD
+
+    scen = json.loads((cli_study / "summary.json").read_text())["scenarios"]
+    jobs = [("compute_time.png", report.plot_compute_time, (scen,), {}),
+            ("pareto.png", report.plot_pareto, (scen,), {})]
+    (tmp_path / "w").mkdir()
+    (tmp_path / "h").mkdir()
+    _draw(tmp_path / "w", jobs, shared_engine(2, PRELOAD))
+    _draw(tmp_path / "h", jobs, None)
+    for name, *_ in jobs:
+        png = (tmp_path / "w" / name).read_bytes()
+        assert png.startswith(b"\x89PNG") and len(png) > 10_000
+        assert png == (tmp_path / "h" / name).read_bytes()
+
+
 def test_unknown_filter_named_by_user_is_an_error(tmp_path, capsys):
     rc = main(["study", "--runs", "2", "--duration", "2", "--filters", "ekf,nosuch",
                "--out", str(tmp_path)])
