@@ -78,6 +78,7 @@ from sinsd.models.nav import P as POS
 from sinsd.models.nav import Q as QUAT
 from sinsd.models.nav import V as VEL
 from sinsd.models.paper import SinsModel
+from sinsd.models.paper_span import SpanSinsModel
 from sinsd.state import R as PAPER_R
 from sinsd.state import V as PAPER_V
 
@@ -217,12 +218,24 @@ class PaperSteps:
     def advance(self, filt: Filter, belief: object, u: MeanSpan, rng, imu_update: bool
                 ) -> tuple[object, Array | None, StepDiagnostics | None]:
         """(belief at the part's end, None, the observation update's diagnostics or None)."""
+        if isinstance(self.model, SpanSinsModel):
+            for piece in u.pieces(self.model.max_span_s):
+                belief, _, d = self._advance_span(filt, belief, piece, rng, imu_update)
+            return belief, None, d
+        return self._advance_span(filt, belief, u, rng, imu_update)
+
+    def _advance_span(self, filt: Filter, belief: object, u: MeanSpan, rng,
+                      imu_update: bool) -> tuple[object, None, StepDiagnostics | None]:
+        """One predict over the span and one update with its mean reading."""
         belief = filt.predict(belief, u.duration, rng=rng)
         y = u.y
         if y is None or not imu_update:
             return belief, None, None
         p = self.model.params
-        R = self.obs_cov(u.count) + span_mean_cov(p.q_accel, p.q_gyro, u.t, u.t_end)
+        if isinstance(self.model, SpanSinsModel):
+            R = self.obs_cov(u.count) + self.model.reading_cov(u.t, u.t0, u.t_end)
+        else:
+            R = self.obs_cov(u.count) + span_mean_cov(p.q_accel, p.q_gyro, u.t, u.t_end)
         belief, d = filt.update(belief, y, R, rng=rng)
         return belief, None, d
 

@@ -56,7 +56,6 @@ from sinsd.models.nav import P as POS
 from sinsd.models.nav import Q as QUAT
 from sinsd.models.paper import _d_rotate_dq
 from sinsd.models.preintegration import skew
-from sinsd.state import N_STATE as PAPER_N
 from sinsd.state import Q as PQ
 from sinsd.state import R as PR
 from sinsd.state import V as PV
@@ -213,7 +212,7 @@ class PaperGnssMeasurement(_FixKind):
         n = np.sum(q * q, axis=-1)[..., None, None]
         b = self._arm(x)
         C = quat.dcm(q)
-        H = np.zeros((*x.shape[:-1], 3, PAPER_N))
+        H = np.zeros((*x.shape[:-1], 3, x.shape[-1]))
         i3 = np.arange(3)
         pos = self.kind == "position"
         H[..., i3, (PR.start if pos else PV.start) + i3] = 1.0

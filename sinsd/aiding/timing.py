@@ -104,6 +104,21 @@ class MeanSpan:
             return None
         return np.concatenate([self.accel.mean(axis=0), self.gyro.mean(axis=0)])
 
+    def pieces(self, max_s: float) -> list[MeanSpan]:
+        """The span cut at sample times into pieces of at most ``max_s`` seconds where the
+        samples allow (a piece ends at the last sample within ``max_s`` of its start, and
+        holds at least one sample): the whole span if it is no longer, or has < 2 samples."""
+        out: list[MeanSpan] = []
+        span = self
+        lim = max_s + 1e-9 * max(1.0, max_s)  # sample times a rounding error past the limit
+        while span.duration > lim and span.count > 1:
+            j = int(np.searchsorted(span.t, span.t0 + lim, side="right"))
+            j = min(max(j, 1), span.count - 1)  # ≥ 1 sample in each part
+            head, span = span.cut(float(span.t[j - 1]))
+            out.append(head)
+        out.append(span)
+        return out
+
     def cut(self, t_m: float) -> tuple[MeanSpan, MeanSpan]:
         """(before, after) at ``t_m`` with ``t0 < t_m < t_end``: the samples at or before
         ``t_m`` and those after. Raises ValueError for a time outside the span."""

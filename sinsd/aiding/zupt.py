@@ -27,7 +27,6 @@ from sinsd import quat
 from sinsd.models.nav import BG, DBG, DSG, DTH, DV, N_TANGENT, SG, V
 from sinsd.models.nav import Q as QUAT
 from sinsd.models.preintegration import skew
-from sinsd.state import N_STATE as PAPER_N
 from sinsd.state import V as PV
 from sinsd.state import W as PW
 
@@ -83,7 +82,7 @@ class _PaperSelection:
 
     def jacobian(self, x: Array) -> Array:
         x = np.asarray(x, float)
-        H = np.zeros((*x.shape[:-1], self.dim, PAPER_N))
+        H = np.zeros((*x.shape[:-1], self.dim, x.shape[-1]))
         i = np.arange(self.dim)
         H[..., i, self.block.start + i] = 1.0
         return H

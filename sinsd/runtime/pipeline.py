@@ -70,6 +70,7 @@ from sinsd.filters.registry import FilterOptions, filter_entry
 from sinsd.models.base import Model
 from sinsd.models.nav import ImuEpoch, NavModel, NavParams, ned_covariance
 from sinsd.models.paper import ModelParams, SinsModel, initial_state
+from sinsd.models.paper_span import SpanSinsModel, extend_state
 from sinsd.models.preintegration import SAMPLE_KINDS
 from sinsd.runtime.counters import CounterSink, Reason
 from sinsd.runtime.deadline import DeadlineMonitor
@@ -464,8 +465,13 @@ class Runtime:
             return NavModel(NavParams(lat0_rad=math.radians(lat), h0_m=h, sensor=s.sensor,
                                       sample_rate_hz=s.sample_rate_hz,
                                       sample_kind=s.sample_kind))
-        return SinsModel(ModelParams(lat0_rad=math.radians(lat), h0_m=h, sensor=s.sensor,
-                                     q_accel=s.q_accel, q_gyro=s.q_gyro))
+        # With aiding, an epoch's samples are observed as the span's mean specific force and
+        # rate (the span-mean states); the unaided paper model is the paper's 28 states.
+        params = ModelParams(lat0_rad=math.radians(lat), h0_m=h, sensor=s.sensor,
+                             q_accel=s.q_accel, q_gyro=s.q_gyro)
+        if self._aided():
+            return SpanSinsModel(params, sample_kind=s.sample_kind)
+        return SinsModel(params)
 
     def _carried_conditions(self) -> tuple[InitialConditions, Array]:
         """Initial conditions and NED position (m) from the estimate of the model a reload
@@ -517,6 +523,8 @@ class Runtime:
                 common["r_ned"] = r0 + np.asarray(ic.v_ned) * (ep.t_end - t_fix)
             x0, P0 = initial_state(self.model, y0=ep.y, accel_sd=s.accel_sd_init,
                                    rate_sd=s.rate_sd_init, **common)
+            if isinstance(self.model, SpanSinsModel):
+                x0, P0 = extend_state(x0, P0)
         self._carry = None
         self.counters.inc("init")
         self.belief = self.filter.initialize(x0, P0, rng=self.rng)

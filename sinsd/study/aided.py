@@ -45,6 +45,7 @@ from sinsd.config import FilterConfig
 from sinsd.filters import Filter, FilterError
 from sinsd.models.nav import TANGENT_BLOCKS, NavModel, NavParams
 from sinsd.models.paper import ModelParams, SinsModel, initial_state
+from sinsd.models.paper_span import SpanSinsModel, extend_state
 from sinsd.sim.gnss import GnssSim
 from sinsd.sim.navrun import NavRun, make_nav_run
 from sinsd.sim.scenario import InitialSigmas
@@ -157,11 +158,14 @@ def paper_label(label: str) -> str:
     return label + PAPER_SUFFIX
 
 
-def paper_model(config, gc: GnssCaseConfig) -> SinsModel:
-    """The paper model of the study's sensor and origin with the cases' process noise
-    (``gnss.paper_q_accel``, ``gnss.paper_q_gyro``: a manoeuvring vehicle's specific force and
-    rate change far faster than the paper's unaided defaults assume)."""
-    return SinsModel(paper_params(config.model_params(), gc))
+def paper_model(config, gc: GnssCaseConfig) -> SpanSinsModel:
+    """The paper model with span-mean states (:mod:`sinsd.models.paper_span`) of the study's
+    sensor and origin, with the cases' process noise (``gnss.paper_q_accel``,
+    ``gnss.paper_q_gyro``: a manoeuvring vehicle's specific force and rate change far faster
+    than the paper's unaided defaults assume), spans of at most ``gnss.paper_max_span_s`` and
+    the nav runs' sample kind."""
+    return SpanSinsModel(paper_params(config.model_params(), gc),
+                         max_span_s=gc.paper_max_span_s, sample_kind=config.nav_sample_kind)
 
 
 def paper_params(params: ModelParams, gc: GnssCaseConfig) -> ModelParams:
@@ -173,9 +177,10 @@ def paper_prior(model: SinsModel, r: Array, v: Array, q: Array, y0: Array, pos_s
     """The paper model's (x₀, P₀) at the given position, velocity, attitude and SDs, the
     specific force and rate from the reading ``y0`` = [accel, gyro] (vague SDs of ``ic``),
     the sensor errors at their prior (:func:`sinsd.models.paper.initial_state`)."""
-    return initial_state(model, r_ned=r, v_ned=v, q=q, y0=y0, pos_sd=pos_sd, vel_sd=vel_sd,
+    x, P = initial_state(model, r_ned=r, v_ned=v, q=q, y0=y0, pos_sd=pos_sd, vel_sd=vel_sd,
                          att_sd_rad=att_sd_rad, accel_sd=ic.accel_sd_mps2,
                          rate_sd=ic.rate_sd_radps)
+    return extend_state(x, P) if isinstance(model, SpanSinsModel) else (x, P)
 
 
 def _first_reading(u) -> Array:
@@ -207,6 +212,7 @@ def paper_errors(x: Array, P: Array, x_true_nav: Array) -> tuple[Array, Array]:
     """(e (21,), Pₑ (21, 21)): the paper estimate's error against a nav truth on the shared
     components, with its covariance J P Jᵀ restricted to them (attitude as a rotation vector,
     :func:`sinsd.study.metrics.error_map`)."""
+    x, P = x[:28], P[:28, :28]  # the span-mean states, if any, are not scored
     xt = np.empty(28)
     xt[0:10] = x_true_nav[0:10]
     xt[10:16] = x[10:16]  # the specific force and rate are not scored

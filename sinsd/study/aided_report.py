@@ -216,7 +216,8 @@ def markdown_gnss(js: dict, config) -> list[str]:
     gc = config.gnss
     models = " and ".join(f"`{m}`" for m in gc.models)
     paper = ("; rows `<filter>/paper` are the paper model (process noise "
-             f"q_a = {gc.paper_q_accel:g} (m/s²)²/s, q_ω = {gc.paper_q_gyro:g} (rad/s)²/s), "
+             f"q_a = {gc.paper_q_accel:g} (m/s²)²/s, q_ω = {gc.paper_q_gyro:g} (rad/s)²/s, "
+             f"spans of at most {gc.paper_max_span_s:g} s), "
              "scored on the 21 components the models share" if "paper" in gc.models else "")
     L = ["", f"## GNSS-aided cases ({models} model{'s' if len(gc.models) > 1 else ''})", "",
          f"Fixes at {gc.rate_hz:g} Hz, σ = {gc.pos_sd_m:g} m per axis and {gc.vel_sd_mps:g} "

@@ -68,6 +68,7 @@ class GnssCaseConfig:
     models: tuple[str, ...] = ("nav", "paper")  # the models whose rows the cases run
     paper_q_accel: float = 1.0  # the paper model's specific-force random walk, (m/s²)²/s
     paper_q_gyro: float = 0.1  # its angular-rate random walk, (rad/s)²/s
+    paper_max_span_s: float = 0.1  # the longest span of one paper-model predict and update, s
 
     def __post_init__(self) -> None:
         bad = [c for c in self.cases if c not in GNSS_CASES]
@@ -83,6 +84,9 @@ class GnssCaseConfig:
                              f"{self.paper_q_accel}, {self.paper_q_gyro}")
         if not self.rate_hz > 0:
             raise ValueError(f"gnss.rate_hz must be > 0, got {self.rate_hz}")
+        if not (math.isfinite(self.paper_max_span_s) and self.paper_max_span_s > 0):
+            raise ValueError("gnss.paper_max_span_s must be a number of seconds > 0, got "
+                             f"{self.paper_max_span_s}")
         if not (self.pos_sd_m > 0 and self.vel_sd_mps > 0):
             raise ValueError("gnss.pos_sd_m and gnss.vel_sd_mps must be > 0")
         if any(not 0 < p <= self.outage_s for p in self.outage_probe_s):
@@ -315,7 +319,8 @@ def load_config(path: str | Path | None = None) -> StudyConfig:
     for key in ("cases", "trajectories", "models"):
         gkw[key] = _take(gn, key, "gnss", strs, getattr(g, key))
     for key in ("rate_hz", "pos_sd_m", "vel_sd_mps", "delay_s", "aided_s", "outage_start_s",
-                "outage_s", "align_s", "align_tol_deg", "paper_q_accel", "paper_q_gyro"):
+                "outage_s", "align_s", "align_tol_deg", "paper_q_accel", "paper_q_gyro",
+                "paper_max_span_s"):
         gkw[key] = _take(gn, key, "gnss", float, getattr(g, key))
     gkw["outage_probe_s"] = _take(gn, "outage_probe_s", "gnss",
                                   lambda v: tuple(float(x) for x in v), g.outage_probe_s)

@@ -9,6 +9,7 @@ weights collapse onto one particle within seconds (docs/aiding.md)."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -20,6 +21,7 @@ from sinsd.aiding.gnss import PaperGnssMeasurement
 from sinsd.aiding.timing import MeanSpan
 from sinsd.filters import make_filter
 from sinsd.models.paper import ModelParams, SinsModel, initial_state
+from sinsd.models.paper_span import SpanSinsModel, extend_state
 from sinsd.sensors import SensorErrors
 from sinsd.sim.gnss import GnssSim, GnssSimSettings
 from sinsd.sim.truth import trajectory
@@ -36,24 +38,30 @@ def _truth(t):
     return trajectory("copter", t, lat0_rad=math.radians(ORIGIN[0]), h0_m=ORIGIN[2])
 
 
-def _fly(name: str, *, aided: bool = True):
-    """(errors (K,) m at each epoch's end, counters, fusion) of one 12-s copter flight."""
+def _fly(name: str, *, aided: bool = True, span: bool = False, outage_from: float | None = None):
+    """(errors (K,) m at each epoch's end, counters, fusion) of one 12-s copter flight: the
+    28-state model, or with ``span`` the span-mean model (spans of at most 0.1 s); with
+    ``outage_from`` no fixes from that time on."""
     sensor = SensorErrors()
     truth = _truth(np.arange(0, int(T * FS) + 1) / FS)
     rng = np.random.default_rng(7)
     # Process noise for a manoeuvring copter: its specific force and rate change by ~1 m/s²
     # and ~0.3 rad/s within a second, far beyond the model's defaults (1e-4, 1e-6).
-    m = SinsModel(ModelParams(sensor=sensor, lat0_rad=math.radians(ORIGIN[0]), h0_m=ORIGIN[2],
-                              q_accel=0.1, q_gyro=1e-3))
+    p = ModelParams(sensor=sensor, lat0_rad=math.radians(ORIGIN[0]), h0_m=ORIGIN[2],
+                    q_accel=0.1, q_gyro=1e-3)
+    m = SpanSinsModel(p) if span else SinsModel(p)
     gy, ac = noisy_imu(truth, sensor, rng, FS)
     sim = GnssSim(_truth, ORIGIN, rng, GnssSimSettings(
-        delay_s=0.11, glitches=[(*GLITCH, (50.0, 0.0, 0.0))]))
+        delay_s=0.11, glitches=[(*GLITCH, (50.0, 0.0, 0.0))],
+        outages=[] if outage_from is None else [(outage_from, T + 1.0)]))
     f = make_filter(name, m, **OPTIONS.get(name, {}))
     frng = np.random.default_rng(1)
     x0, P0 = initial_state(m, r_ned=truth.r_ned[0] + rng.normal(0, 1.0, 3),
                            v_ned=truth.v_ned[0], q=truth.q[0],
                            y0=np.concatenate([ac[0], gy[0]]), pos_sd=2.0, vel_sd=0.3,
                            att_sd_rad=0.02)
+    if span:
+        x0, P0 = extend_state(x0, P0)
     b = f.initialize(x0, P0, rng=frng)
     floor = np.full(6, 5e-5)
     fusion = GnssFusion(m, f, ORIGIN, AidingSettings(checks=GnssCheckLimits(check_pass_s=0.0)),
@@ -79,9 +87,10 @@ def test_dead_reckoning_leaves_the_bound():
     assert errs.max() > 5 * BOUND_M
 
 
+@pytest.mark.parametrize("span", [False, True], ids=["28", "span"])
 @pytest.mark.parametrize("name", ["ekf", "ukf", "ckf", "sckf", "mpf"])
-def test_every_filter_stays_on_the_truth_and_rejects_the_glitch(name):
-    errs, c, _ = _fly(name)
+def test_every_filter_stays_on_the_truth_and_rejects_the_glitch(name, span):
+    errs, c, _ = _fly(name, span=span)
     assert errs.max() < BOUND_M, np.round(errs, 2)
     # the glitch's 10 fixes are gated out, the others fused
     assert c["rejected.position"] >= 9
@@ -151,3 +160,39 @@ def test_an_epoch_without_a_fix_is_one_step_with_the_epochs_mean():
     a, rest = span.cut(0.37)
     assert a.count == 37 and rest.count == 63 and a.t_end == rest.t0 == 0.37
     np.testing.assert_allclose(a.y[3:], gy[:37].mean(axis=0))
+
+
+def test_span_means_dead_reckon_where_the_end_values_drift():
+    """Fixes stop at 6 s: the span-mean model, whose readings pin each span's mean specific
+    force and rate, holds the position through the remaining 6 s far better than the
+    28-state model, which observes the mean as the end value."""
+    plain, _, _ = _fly("ekf", span=False, outage_from=6.0)
+    span, _, _ = _fly("ekf", span=True, outage_from=6.0)
+    assert span[5] < BOUND_M and plain[5] < BOUND_M  # aided up to the outage
+    assert span[-1] < plain[-1] / 3, (span[-1], plain[-1])
+
+
+def test_a_span_model_epoch_is_pieces_of_at_most_the_max_span():
+    m = SpanSinsModel(max_span_s=0.1)
+    f = make_filter("ekf", m)
+    y0 = np.array([0.1, 0.0, -9.8, 0.01, 0.0, 0.02])
+    x0, P0 = extend_state(*initial_state(m, r_ned=np.zeros(3), v_ned=np.array([1.0, 0, 0]),
+                                         q=np.array([1.0, 0, 0, 0]), y0=y0, pos_sd=2.0,
+                                         vel_sd=0.3, att_sd_rad=0.02))
+    rng = np.random.default_rng(0)
+    t = np.arange(1, 101) / 100.0
+    gy = y0[3:] + rng.normal(0, 1e-3, (100, 3))
+    ac = y0[:3] + rng.normal(0, 1e-2, (100, 3))
+    span = MeanSpan(0.0, 1.0, t, gy, ac)
+    pieces = span.pieces(0.1)
+    assert [p.count for p in pieces] == [10] * 10
+    assert all(p.duration <= 0.1 + 1e-12 for p in pieces)
+    assert pieces[0].t0 == 0.0 and pieces[-1].t_end == 1.0
+    assert all(a.t_end == b.t0 for a, b in itertools.pairwise(pieces))
+    fusion = GnssFusion(m, f, ORIGIN, AidingSettings(zero_velocity=False))
+    b = fusion.epoch(f.initialize(x0, P0), span)
+    ref = f.initialize(x0, P0)
+    for p in pieces:  # mean samples: R is the sensor's over the piece's count alone
+        ref, _ = f.update(f.predict(ref, p.duration), p.y, m.obs_noise_cov(p.count))
+    np.testing.assert_allclose(f.mean_cov(b)[0], f.mean_cov(ref)[0], atol=1e-12)
+    assert MeanSpan(0.0, 1.0, t[:1], gy[:1], ac[:1]).pieces(0.1)[0].count == 1

@@ -64,7 +64,7 @@ from sinsd.filters.mpf.moves import (
 from sinsd.filters.mpf.nav import NAV_PARTITION, NavEngine
 from sinsd.filters.mpf.paper import Proposal
 from sinsd.filters.mpf.partition import Partition
-from sinsd.filters.mpf.structure import structure_for
+from sinsd.filters.mpf.structure import default_partition, structure_for
 from sinsd.filters.pf import (
     ESS_FRACTION,
     check_nonneg,
@@ -119,10 +119,10 @@ class MPF(Filter):
         self.resample_threshold = check_threshold(resample_threshold, ESS_FRACTION)
         structure = structure_for(model)
         if partition is None:
-            if structure is None:
+            partition = default_partition(model)
+            if partition is None:
                 raise ValueError(f"mpf: no structure is declared for {type(model).__name__}; "
                                  "pass partition=Partition(...)")
-            partition = structure.partition
         if partition.n != model.n:
             raise ValueError(f"partition covers {partition.n} states, model has {model.n}")
         self._set_options(particles, resampling, roughening, attitude_jitter)

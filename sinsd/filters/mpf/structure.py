@@ -13,8 +13,10 @@ from sinsd.filters.base import Array
 from sinsd.filters.mpf.belief import Joint
 from sinsd.filters.mpf.moves import AttitudeJitter
 from sinsd.filters.mpf.paper import PaperStructure, Proposal
-from sinsd.filters.mpf.partition import Partition
+from sinsd.filters.mpf.partition import Partition, indices
 from sinsd.models.paper import SinsModel
+from sinsd.models.paper_span import N_SPAN_STATE, SpanSinsModel
+from sinsd.state import Q
 
 
 class Structure(Protocol):
@@ -46,6 +48,26 @@ class Structure(Protocol):
 
 
 STRUCTURES: dict[type, Callable[[Any], Structure]] = {SinsModel: PaperStructure}
+
+# The partition of a model type that runs on the general path (no declared structure):
+# the span-mean paper model keeps only the attitude as particles, every other state (the
+# scale factors too, which enter its observation bilinearly and are linearised per particle
+# at its Kalman mean) in the Kalman part.
+PARTITIONS: dict[type, Partition] = {
+    SpanSinsModel: Partition(nonlinear=indices(Q),
+                             linear=tuple(i for i in range(N_SPAN_STATE) if i not in
+                                          indices(Q)),
+                             unit_norm=(indices(Q),)),
+}
+
+
+def default_partition(model: object) -> Partition | None:
+    """The partition of the model's declared structure, else of :data:`PARTITIONS`, else
+    None."""
+    make = STRUCTURES.get(type(model))
+    if make is not None:
+        return make(model).partition
+    return PARTITIONS.get(type(model))
 
 
 def structure_for(model: object) -> Structure | None:
