@@ -217,7 +217,7 @@ class Output:
     closed_at: float
     counters: dict[str, int]
     degraded: tuple[Reason, ...] = ()
-    model: str = "paper"  # the layout of x and P: "paper" (28, 28) or "nav" (22, 21)
+    model: str = "paper"  # layout of x and P: "paper" (28, 28; 34, 34 aided) or "nav" (22, 21)
     since_aided_s: float | None = None  # sensor s since the last fused fix (None: never)
     innovations: tuple[Innovation, ...] = ()  # the epoch's measurement records
     gnss_checks_failed: tuple[str, ...] = ()  # the newest fix's failed quality checks

@@ -120,9 +120,13 @@ def test_gnss_config_keys_are_checked(tmp_path):
     p.write_text('[gnss]\nmodels = ["nav", "kalman"]\n')
     with pytest.raises(ValueError, match=r"gnss\.models: .*allowed values: paper, nav"):
         load_config(p)
-    p.write_text('[gnss]\nmodels = ["paper"]\npaper_q_accel = 0.5\n')
+    p.write_text('[gnss]\npaper_max_span_s = 0\n')
+    with pytest.raises(ValueError, match=r"gnss\.paper_max_span_s must be .* > 0"):
+        load_config(p)
+    p.write_text('[gnss]\nmodels = ["paper"]\npaper_q_accel = 0.5\npaper_max_span_s = 0.2\n')
     c = load_config(p)
     assert c.gnss.models == ("paper",) and c.gnss.paper_q_accel == 0.5
+    assert c.gnss.paper_max_span_s == 0.2
 
 
 def test_gnss_cases_run_on_the_engine_and_do_not_depend_on_the_workers():
