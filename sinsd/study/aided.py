@@ -164,8 +164,13 @@ def paper_model(config, gc: GnssCaseConfig) -> SpanSinsModel:
     ``gnss.paper_q_gyro``: a manoeuvring vehicle's specific force and rate change far faster
     than the paper's unaided defaults assume), spans of at most ``gnss.paper_max_span_s`` and
     the nav runs' sample kind."""
-    return SpanSinsModel(paper_params(config.model_params(), gc),
-                         max_span_s=gc.paper_max_span_s, sample_kind=config.nav_sample_kind)
+    return span_model(paper_params(config.model_params(), gc), gc, config.nav_sample_kind)
+
+
+def span_model(params: ModelParams, gc: GnssCaseConfig, kind: str) -> SpanSinsModel:
+    """The paper rows' model from its parameters: spans of at most ``gc.paper_max_span_s``,
+    readings of sample kind ``kind``."""
+    return SpanSinsModel(params, max_span_s=gc.paper_max_span_s, sample_kind=kind)
 
 
 def paper_params(params: ModelParams, gc: GnssCaseConfig) -> ModelParams:
@@ -444,7 +449,7 @@ def run_aided_task(task: AidedTask) -> tuple[str, str, dict[str, list[AidedResul
     case the row ``unaided`` (the EKF from the prior without fixes, over the outage's
     length). Returns (case, trajectory, rows, worker CPU s per row)."""
     model = NavModel(task.nav_params)
-    pm = None if task.paper is None else SinsModel(task.paper)
+    pm = None if task.paper is None else span_model(task.paper, task.gc, task.kind)
     bank = task.case == "align"
     rows: list[tuple[str, Filter, bool]] = []
     for s in task.specs:

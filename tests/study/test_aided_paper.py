@@ -13,10 +13,12 @@ import pytest
 from sinsd import quat
 from sinsd.filters import make_filter
 from sinsd.models.nav import NavModel
+from sinsd.models.paper_span import SpanSinsModel
 from sinsd.study.aided import (
     OBS_FLOOR,
     AidedTask,
     case_seeds,
+    filter_rng,
     fly_paper,
     gnss_tasks,
     make_aided_run,
@@ -96,6 +98,14 @@ def test_tasks_carry_the_paper_rows_when_configured():
     assert [t.run_indices for t in tasks] == [(0,), (1,)]  # two runs: one per chunk
     _, _, rows, cpu = run_aided_task(tasks[0])
     assert set(rows) == {"ekf", "ekf/paper", "linearised"} and set(cpu) >= {"ekf/paper"}
+    # The task's paper row is the span-mean model the library call builds, bit for bit.
+    model, ar = _run(config, "aided")
+    pm = paper_model(config, config.gnss)
+    assert isinstance(pm, SpanSinsModel) and pm.max_span_s == config.gnss.paper_max_span_s
+    r = fly_paper(make_filter("ekf", pm), ar, 0, config.gnss,
+                  filter_rng(config.seed, "aided", "copter", 0, "ekf/paper"), nav=model,
+                  ic=config.ic, obs_floor=OBS_FLOOR)
+    np.testing.assert_array_equal(rows["ekf/paper"][0].pos_err, r.pos_err)
     only = dataclasses.replace(config, gnss=dataclasses.replace(config.gnss,
                                                                 models=("nav",)))
     assert all(t.paper is None for t in gnss_tasks(only, [FilterSpec("ekf", "ekf")]))
