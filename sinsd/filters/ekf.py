@@ -23,6 +23,7 @@ from sinsd.filters.linalg import min_diag, safe_cholesky, symmetrize
 from sinsd.models.base import Measurement, Model
 from sinsd.models.nav import NavModel
 from sinsd.models.paper import SinsModel
+from sinsd.models.paper_span import SpanSinsModel
 
 
 class EKF(Filter):
@@ -35,6 +36,9 @@ class EKF(Filter):
         if type(model) is SinsModel:
             self._F = partial(ekf_paper.propagate_jacobian, model)
             self._H = partial(ekf_paper.observe_jacobian, model)
+        elif type(model) is SpanSinsModel:
+            self._F = partial(ekf_paper.span_propagate_jacobian, model)
+            self._H = partial(ekf_paper.span_observe_jacobian, model)
         else:
             self._F, self._H = model.propagate_jacobian, model.observe_jacobian
         self._second = getattr(model, "second_order_moments", None)

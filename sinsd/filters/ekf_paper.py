@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sinsd.models.paper import SinsModel, _rk4_tangent
+from sinsd.models.paper_span import ABAR, N_SPAN_STATE, WBAR, SpanSinsModel
 from sinsd.state import N_OBS, N_STATE, A, W
 
 Array = NDArray[np.float64]
@@ -131,3 +132,33 @@ def _dcm_rows(q0: float, q1: float, q2: float, q3: float) -> list[list[float]]:
     return [[q0*q0 + q1*q1 - q2*q2 - q3*q3, 2*(q1*q2 - q0*q3), 2*(q1*q3 + q0*q2)],
             [2*(q1*q2 + q0*q3), q0*q0 - q1*q1 + q2*q2 - q3*q3, 2*(q2*q3 - q0*q1)],
             [2*(q1*q3 - q0*q2), 2*(q2*q3 + q0*q1), q0*q0 - q1*q1 - q2*q2 + q3*q3]]
+
+
+def span_propagate_jacobian(m: SpanSinsModel, x: Array, dt: float, u: object = None
+                            ) -> tuple[Array, Array]:
+    """(x(t + dt), F) for one state x (34,) of the span-mean variant: the 28-state kernel,
+    then ā⁺ = a, ω̄⁺ = ω (:meth:`SpanSinsModel.propagate_jacobian`)."""
+    x = np.asarray(x, dtype=float)
+    x28, F28 = propagate_jacobian(m, x[:N_STATE], dt, u)
+    out = np.concatenate([x28, x[A], x[W]])
+    F = np.zeros((N_SPAN_STATE, N_SPAN_STATE))
+    F[:N_STATE, :N_STATE] = F28
+    i3 = np.arange(3)
+    F[ABAR.start + i3, A.start + i3] = 1.0
+    F[WBAR.start + i3, W.start + i3] = 1.0
+    return out, F
+
+
+def span_observe_jacobian(m: SpanSinsModel, x: Array) -> Array:
+    """H (6, 34) for one state of the span-mean variant: the 28-state kernel at the state
+    with a, ω replaced by ā, ω̄, its a and ω columns moved to ā and ω̄."""
+    x = np.asarray(x, dtype=float)
+    xm = x[:N_STATE].copy()
+    xm[A], xm[W] = x[ABAR], x[WBAR]
+    H28 = observe_jacobian(m, xm)
+    H = np.zeros((N_OBS, N_SPAN_STATE))
+    H[:, :N_STATE] = H28
+    H[:, ABAR], H[:, WBAR] = H28[:, A], H28[:, W]
+    H[:, A] = 0.0
+    H[:, W] = 0.0
+    return H

@@ -1,4 +1,5 @@
-"""The EKF's float kernels for the paper model give the model's batched reference to the bit."""
+"""The EKF's float kernels for the paper model (and its span-mean variant) give the model's
+batched reference to the bit."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import pytest
 
 from sinsd.filters import ekf_paper
 from sinsd.models.paper import SinsModel
+from sinsd.models.paper_span import SpanSinsModel
 from sinsd.sim.truth import trajectory
 
 
@@ -31,6 +33,19 @@ def test_float_kernels_equal_the_reference_bit_for_bit(dt):
         np.testing.assert_array_equal(xk, xr)
         np.testing.assert_array_equal(Fk, Fr)
         np.testing.assert_array_equal(ekf_paper.observe_jacobian(m, x), m.observe_jacobian(x))
+
+
+def test_span_kernels_equal_the_span_model_bit_for_bit():
+    m = SpanSinsModel()
+    rng = np.random.default_rng(12)
+    for x in _states(m, rng, 50):
+        xs = np.concatenate([x, x[10:16] + rng.normal(0.0, 0.1, 6)])
+        xr, Fr = m.propagate_jacobian(xs, 0.1)
+        xk, Fk = ekf_paper.span_propagate_jacobian(m, xs, 0.1)
+        np.testing.assert_array_equal(xk, xr)
+        np.testing.assert_array_equal(Fk, Fr)
+        np.testing.assert_array_equal(ekf_paper.span_observe_jacobian(m, xs),
+                                      m.observe_jacobian(xs))
 
 
 def test_inputs_are_refused_as_by_the_model():
