@@ -37,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, help="seconds per run")
     parser.add_argument("--sensor", choices=("table1", "table2"), default=None)
     parser.add_argument("--seed", type=int, default=None)
-    parser.add_argument("--chunk", type=int, default=None, help="runs per task (default 10)")
+    parser.add_argument("--chunk", type=int, default=None, help="runs per task (default 50)")
     parser.add_argument("--workers", type=int, default=None,
                         help="processes of the local Dask cluster (default: the cores)")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",

@@ -81,7 +81,7 @@ class SweepSpec:
     grids: tuple[dict[str, tuple], ...]
     bound_grids: tuple[dict[str, tuple], ...] = ()
     particles: tuple[int, ...] | None = None
-    chunk: int = 10
+    chunk: int = 50
     band_m: tuple[float, float] | None = None
     band_label: str = ""
     title: str = "sweep"

@@ -8,7 +8,7 @@
                                  # the packaged one)
     runs = 30                    # and seed, duration_s, sensor, filters, particles,
     scenarios = ["accel"]        # models, scenarios: the study's options
-    chunk = 10                   # runs per task
+    chunk = 50                   # runs per task
     band_m = [28.0, 34.0]        # a horizontal band on the RMSE plots
     band_label = "..."
 
@@ -103,7 +103,7 @@ def build_spec(path: str | Path | None = None, *, grids: list[dict] | None = Non
             raise ValueError(f"[sweep].band_m must be [low, high] with low < high, got {band}")
     raw_grids = grids if grids is not None else _tables(doc, "grid")
     raw_bounds = bound_grids if bound_grids is not None else _tables(doc, "bound_grid")
-    chunk = int(sw.get("chunk", 10))
+    chunk = int(sw.get("chunk", SweepSpec.chunk))
     return SweepSpec(base=base, grids=tuple(parse_grid(g) for g in raw_grids),
                      bound_grids=tuple(parse_grid(g) for g in raw_bounds),
                      particles=particles, chunk=chunk,
