@@ -289,31 +289,38 @@ class SinsModel(VectorState):
         return out.reshape(x.shape), F.reshape(*x.shape[:-1], N_STATE, N_STATE)
 
     # ------------------------------------------------------------------ observation
+    # The states the observation reads as the specific force and the rate (a subclass may
+    # observe others in their place: the span-mean variant, sinsd.models.paper_span).
+    _obs_a = A
+    _obs_w = W
+
     def _w_ib(self, x: Array) -> Array:
         """ω_ib = ω + C(Q)ᵀ ω_ie^n, body, rad/s (what a gyro measures)."""
+        w = x[..., self._obs_w]
         if not self.params.earth_rate_in_obs:
-            return x[..., W]
+            return w
         q = x[..., Q]
-        return x[..., W] + quat.rotate_t(q, np.broadcast_to(self._w_ie, (*q.shape[:-1], 3)))
+        return w + quat.rotate_t(q, np.broadcast_to(self._w_ie, (*q.shape[:-1], 3)))
 
     def observe(self, x: Array) -> Array:
         """h(x) = [(I + S_a) a + b_a, (I + S_ω) ω_ib + b_ω], ``(..., 6)``, m/s² and rad/s."""
         x = np.asarray(x, dtype=float)
-        ya = (1.0 + x[..., SA]) * x[..., A] + x[..., BA]
+        ya = (1.0 + x[..., SA]) * x[..., self._obs_a] + x[..., BA]
         yw = (1.0 + x[..., SW]) * self._w_ib(x) + x[..., BW]
         return np.concatenate([ya, yw], axis=-1)
 
     def observe_jacobian(self, x: Array) -> Array:
-        """H = ∂h/∂x, ``(..., 6, 28)``: diagonal in a, s_a, ω, s_ω, identity in b_a, b_ω, and
+        """H = ∂h/∂x, ``(..., 6, n)``: diagonal in a, s_a, ω, s_ω, identity in b_a, b_ω, and
         ∂y_ω/∂Q = (I + S_ω) ∂(C(Q)ᵀ ω_ie^n)/∂Q."""
         x = np.asarray(x, dtype=float)
         batch = x.shape[:-1]
-        H = np.zeros((*batch, N_OBS, N_STATE))
+        H = np.zeros((*batch, N_OBS, self.n))
         i3 = np.arange(3)
-        H[..., i3, A.start + i3] = 1.0 + x[..., SA]
-        H[..., i3, SA.start + i3] = x[..., A]
+        a, w = self._obs_a, self._obs_w
+        H[..., i3, a.start + i3] = 1.0 + x[..., SA]
+        H[..., i3, SA.start + i3] = x[..., a]
         H[..., i3, BA.start + i3] = 1.0
-        H[..., 3 + i3, W.start + i3] = 1.0 + x[..., SW]
+        H[..., 3 + i3, w.start + i3] = 1.0 + x[..., SW]
         H[..., 3 + i3, SW.start + i3] = self._w_ib(x)
         H[..., 3 + i3, BW.start + i3] = 1.0
         if self.params.earth_rate_in_obs:

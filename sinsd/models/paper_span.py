@@ -26,10 +26,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from sinsd import quat
-from sinsd.models.paper import N_NOISE, ModelParams, SinsModel, _d_rotate_t_dq
+from sinsd.models.paper import N_NOISE, ModelParams, SinsModel
 from sinsd.models.preintegration import SAMPLE_KINDS
-from sinsd.state import BA, BW, N_OBS, N_STATE, SA, SW, A, Q, W
+from sinsd.state import N_STATE, A, W
 
 Array = NDArray[np.float64]
 
@@ -51,6 +50,10 @@ class SpanSinsModel(SinsModel):
     name = "paper"
     n = N_SPAN_STATE
     dim = N_SPAN_STATE
+    # The observation (SinsModel.observe and its Jacobian) reads the span means:
+    # h(x) = [(I + S_a) ā + b_a, (I + S_ω)(ω̄ + C(Q)ᵀ ω_ie) + b_ω].
+    _obs_a = ABAR
+    _obs_w = WBAR
 
     def __init__(self, params: ModelParams | None = None, *,
                  max_span_s: float = DEFAULT_MAX_SPAN_S, sample_kind: str = "mean") -> None:
@@ -114,38 +117,6 @@ class SpanSinsModel(SinsModel):
                 G[..., ABAR.start + i, 3 * i:3 * i + 3] = la[1] / t
                 G[..., WBAR.start + i, 9 + 2 * i:9 + 2 * i + 2] = lw[1] / t
         return G
-
-    def observe(self, x: Array) -> Array:
-        """h(x) = [(I + S_a) ā + b_a, (I + S_ω)(ω̄ + C(Q)ᵀ ω_ie) + b_ω], m/s² and rad/s."""
-        x = np.asarray(x, dtype=float)
-        ya = (1.0 + x[..., SA]) * x[..., ABAR] + x[..., BA]
-        yw = (1.0 + x[..., SW]) * self._w_bar_ib(x) + x[..., BW]
-        return np.concatenate([ya, yw], axis=-1)
-
-    def _w_bar_ib(self, x: Array) -> Array:
-        """ω̄ + C(Q)ᵀ ω_ie^n, body, rad/s (the mean rate a gyro measures)."""
-        if not self.params.earth_rate_in_obs:
-            return x[..., WBAR]
-        q = x[..., Q]
-        return x[..., WBAR] + quat.rotate_t(q, np.broadcast_to(self.earth_rate,
-                                                               (*q.shape[:-1], 3)))
-
-    def observe_jacobian(self, x: Array) -> Array:
-        """H = ∂h/∂x, (6, 34): diagonal in ā, s_a, ω̄, s_ω, identity in b_a, b_ω, and the
-        Earth-rate term's ∂/∂Q."""
-        x = np.asarray(x, dtype=float)
-        batch = x.shape[:-1]
-        H = np.zeros((*batch, N_OBS, N_SPAN_STATE))
-        H[..., _I3, ABAR.start + _I3] = 1.0 + x[..., SA]
-        H[..., _I3, SA.start + _I3] = x[..., ABAR]
-        H[..., _I3, BA.start + _I3] = 1.0
-        H[..., 3 + _I3, WBAR.start + _I3] = 1.0 + x[..., SW]
-        H[..., 3 + _I3, SW.start + _I3] = self._w_bar_ib(x)
-        H[..., 3 + _I3, BW.start + _I3] = 1.0
-        if self.params.earth_rate_in_obs:
-            u = np.broadcast_to(self.earth_rate, (*batch, 3))
-            H[..., 3:6, Q] = (1.0 + x[..., SW])[..., :, None] * _d_rotate_t_dq(x[..., Q], u)
-        return H
 
 
 def extend_state(x: Array, P: Array, rel_sd: float = 1e-3) -> tuple[Array, Array]:
