@@ -114,6 +114,8 @@ class MeanSpan:
         while span.duration > lim and span.count > 1:
             j = int(np.searchsorted(span.t, span.t0 + lim, side="right"))
             j = min(max(j, 1), span.count - 1)  # ≥ 1 sample in each part
+            if not span.t0 < float(span.t[j - 1]) < span.t_end:
+                break  # samples at the span's ends: no cut inside it
             head, span = span.cut(float(span.t[j - 1]))
             out.append(head)
         out.append(span)

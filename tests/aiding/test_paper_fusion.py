@@ -196,3 +196,6 @@ def test_a_span_model_epoch_is_pieces_of_at_most_the_max_span():
         ref, _ = f.update(f.predict(ref, p.duration), p.y, m.obs_noise_cov(p.count))
     np.testing.assert_allclose(f.mean_cov(b)[0], f.mean_cov(ref)[0], atol=1e-12)
     assert MeanSpan(0.0, 1.0, t[:1], gy[:1], ac[:1]).pieces(0.1)[0].count == 1
+    # samples only at the span's ends: nothing to cut at, the span stays whole
+    ends = MeanSpan(0.0, 1.0, np.array([0.0, 1.0]), gy[:2], ac[:2]).pieces(0.1)
+    assert len(ends) == 1 and ends[0].count == 2
