@@ -379,6 +379,11 @@ class SinsModel(VectorState):
         return G @ np.swapaxes(G, -1, -2)
 
     # ------------------------------------------------------------------ initial belief
+    def from_paper_belief(self, x: Array, P: Array) -> tuple[Array, Array]:
+        """A 28-state belief (x, P) as this model's: unchanged here (a model with more
+        states extends it)."""
+        return x, P
+
     def initial_covariance(self, q: Array, *, pos_sd: Array, vel_sd: Array, att_sd_rad: Array,
                            accel_sd: float, rate_sd: float) -> Array:
         """P₀ from per-axis SDs. Attitude SD is a small rotation in body axes mapped to the
@@ -474,6 +479,7 @@ def initial_state(model: SinsModel, *, r_ned: Array, v_ned: Array, q: Array, y0:
     a₀ = (Y_a − b̄_a)/(1 + s̄_a), ω₀ = (Y_ω − b̄_ω)/(1 + s̄_ω) − C(Q)ᵀω_ie, with vague SDs
     (``accel_sd`` m/s², ``rate_sd`` rad/s): a linearisation point, not information — the
     first update with y0 carries the information and its correlation with the biases.
+    Returned as ``model.from_paper_belief(x₀, P₀)`` (the span-mean variant's 34 states).
     """
     sens = model.params.sensor
     mu = sens.mean_vector()
@@ -486,4 +492,4 @@ def initial_state(model: SinsModel, *, r_ned: Array, v_ned: Array, q: Array, y0:
     x[16:] = mu
     P = model.initial_covariance(x[Q], pos_sd=pos_sd, vel_sd=vel_sd, att_sd_rad=att_sd_rad,
                                  accel_sd=accel_sd, rate_sd=rate_sd)
-    return x, P
+    return model.from_paper_belief(x, P)

@@ -78,6 +78,10 @@ class SpanSinsModel(SinsModel):
             return np.zeros((6, 6))
         return sample_mean_cov(self.params.q_accel, self.params.q_gyro, span_t, t0, t_end)
 
+    def from_paper_belief(self, x: Array, P: Array) -> tuple[Array, Array]:
+        """A 28-state belief as this model's: :func:`extend_state`."""
+        return extend_state(x, P)
+
     def propagate(self, x: Array, dt: float, u: object = None) -> Array:
         """x(t + dt): the paper states by :meth:`SinsModel.propagate`, ā⁺ = a, ω̄⁺ = ω (the
         means' expectations given the span's start)."""

@@ -70,7 +70,7 @@ from sinsd.filters.registry import FilterOptions, filter_entry
 from sinsd.models.base import Model
 from sinsd.models.nav import ImuEpoch, NavModel, NavParams, ned_covariance
 from sinsd.models.paper import ModelParams, SinsModel, initial_state
-from sinsd.models.paper_span import SpanSinsModel, extend_state
+from sinsd.models.paper_span import SpanSinsModel
 from sinsd.models.preintegration import SAMPLE_KINDS
 from sinsd.runtime.counters import CounterSink, Reason
 from sinsd.runtime.deadline import DeadlineMonitor
@@ -523,8 +523,6 @@ class Runtime:
                 common["r_ned"] = r0 + np.asarray(ic.v_ned) * (ep.t_end - t_fix)
             x0, P0 = initial_state(self.model, y0=ep.y, accel_sd=s.accel_sd_init,
                                    rate_sd=s.rate_sd_init, **common)
-            if isinstance(self.model, SpanSinsModel):
-                x0, P0 = extend_state(x0, P0)
         self._carry = None
         self.counters.inc("init")
         self.belief = self.filter.initialize(x0, P0, rng=self.rng)

@@ -45,7 +45,7 @@ from sinsd.config import FilterConfig
 from sinsd.filters import Filter, FilterError
 from sinsd.models.nav import TANGENT_BLOCKS, NavModel, NavParams
 from sinsd.models.paper import ModelParams, SinsModel, initial_state
-from sinsd.models.paper_span import SpanSinsModel, extend_state
+from sinsd.models.paper_span import SpanSinsModel
 from sinsd.sim.gnss import GnssSim
 from sinsd.sim.navrun import NavRun, make_nav_run
 from sinsd.sim.scenario import InitialSigmas
@@ -182,10 +182,9 @@ def paper_prior(model: SinsModel, r: Array, v: Array, q: Array, y0: Array, pos_s
     """The paper model's (x₀, P₀) at the given position, velocity, attitude and SDs, the
     specific force and rate from the reading ``y0`` = [accel, gyro] (vague SDs of ``ic``),
     the sensor errors at their prior (:func:`sinsd.models.paper.initial_state`)."""
-    x, P = initial_state(model, r_ned=r, v_ned=v, q=q, y0=y0, pos_sd=pos_sd, vel_sd=vel_sd,
+    return initial_state(model, r_ned=r, v_ned=v, q=q, y0=y0, pos_sd=pos_sd, vel_sd=vel_sd,
                          att_sd_rad=att_sd_rad, accel_sd=ic.accel_sd_mps2,
                          rate_sd=ic.rate_sd_radps)
-    return extend_state(x, P) if isinstance(model, SpanSinsModel) else (x, P)
 
 
 def _first_reading(u) -> Array:

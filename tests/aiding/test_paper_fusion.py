@@ -21,7 +21,7 @@ from sinsd.aiding.gnss import PaperGnssMeasurement
 from sinsd.aiding.timing import MeanSpan
 from sinsd.filters import make_filter
 from sinsd.models.paper import ModelParams, SinsModel, initial_state
-from sinsd.models.paper_span import SpanSinsModel, extend_state
+from sinsd.models.paper_span import SpanSinsModel
 from sinsd.sensors import SensorErrors
 from sinsd.sim.gnss import GnssSim, GnssSimSettings
 from sinsd.sim.truth import trajectory
@@ -60,8 +60,6 @@ def _fly(name: str, *, aided: bool = True, span: bool = False, outage_from: floa
                            v_ned=truth.v_ned[0], q=truth.q[0],
                            y0=np.concatenate([ac[0], gy[0]]), pos_sd=2.0, vel_sd=0.3,
                            att_sd_rad=0.02)
-    if span:
-        x0, P0 = extend_state(x0, P0)
     b = f.initialize(x0, P0, rng=frng)
     floor = np.full(6, 5e-5)
     fusion = GnssFusion(m, f, ORIGIN, AidingSettings(checks=GnssCheckLimits(check_pass_s=0.0)),
@@ -176,9 +174,9 @@ def test_a_span_model_epoch_is_pieces_of_at_most_the_max_span():
     m = SpanSinsModel(max_span_s=0.1)
     f = make_filter("ekf", m)
     y0 = np.array([0.1, 0.0, -9.8, 0.01, 0.0, 0.02])
-    x0, P0 = extend_state(*initial_state(m, r_ned=np.zeros(3), v_ned=np.array([1.0, 0, 0]),
-                                         q=np.array([1.0, 0, 0, 0]), y0=y0, pos_sd=2.0,
-                                         vel_sd=0.3, att_sd_rad=0.02))
+    x0, P0 = initial_state(m, r_ned=np.zeros(3), v_ned=np.array([1.0, 0, 0]),
+                           q=np.array([1.0, 0, 0, 0]), y0=y0, pos_sd=2.0, vel_sd=0.3,
+                           att_sd_rad=0.02)
     rng = np.random.default_rng(0)
     t = np.arange(1, 101) / 100.0
     gy = y0[3:] + rng.normal(0, 1e-3, (100, 3))
