@@ -136,8 +136,8 @@ def test_span_mean_covariance_is_the_random_walks():
     assert not span_mean_cov(q, q, np.array([]), 1.0).any()
 
 
-def test_an_epoch_without_a_fix_is_one_step_with_the_epochs_mean():
-    m = SinsModel()
+def _level_epoch(m: SinsModel):
+    """(EKF, x₀, P₀, a 1-s span of 100 noisy samples) for a level, slowly moving start."""
     f = make_filter("ekf", m)
     y0 = np.array([0.1, 0.0, -9.8, 0.01, 0.0, 0.02])
     x0, P0 = initial_state(m, r_ned=np.zeros(3), v_ned=np.array([1.0, 0, 0]),
@@ -147,7 +147,13 @@ def test_an_epoch_without_a_fix_is_one_step_with_the_epochs_mean():
     t = np.arange(1, 101) / 100.0
     gy = y0[3:] + rng.normal(0, 1e-3, (100, 3))
     ac = y0[:3] + rng.normal(0, 1e-2, (100, 3))
-    span = MeanSpan(0.0, 1.0, t, gy, ac)
+    return f, x0, P0, MeanSpan(0.0, 1.0, t, gy, ac)
+
+
+def test_an_epoch_without_a_fix_is_one_step_with_the_epochs_mean():
+    m = SinsModel()
+    f, x0, P0, span = _level_epoch(m)
+    t, gy = span.t, span.gyro
     fusion = GnssFusion(m, f, ORIGIN, AidingSettings(zero_velocity=False))
     b = fusion.epoch(f.initialize(x0, P0), span)
     R = m.obs_noise_cov(100) + span_mean_cov(m.params.q_accel, m.params.q_gyro, t, 1.0)
@@ -172,16 +178,8 @@ def test_span_means_dead_reckon_where_the_end_values_drift():
 
 def test_a_span_model_epoch_is_pieces_of_at_most_the_max_span():
     m = SpanSinsModel(max_span_s=0.1)
-    f = make_filter("ekf", m)
-    y0 = np.array([0.1, 0.0, -9.8, 0.01, 0.0, 0.02])
-    x0, P0 = initial_state(m, r_ned=np.zeros(3), v_ned=np.array([1.0, 0, 0]),
-                           q=np.array([1.0, 0, 0, 0]), y0=y0, pos_sd=2.0, vel_sd=0.3,
-                           att_sd_rad=0.02)
-    rng = np.random.default_rng(0)
-    t = np.arange(1, 101) / 100.0
-    gy = y0[3:] + rng.normal(0, 1e-3, (100, 3))
-    ac = y0[:3] + rng.normal(0, 1e-2, (100, 3))
-    span = MeanSpan(0.0, 1.0, t, gy, ac)
+    f, x0, P0, span = _level_epoch(m)
+    t, gy, ac = span.t, span.gyro, span.accel
     pieces = span.pieces(0.1)
     assert [p.count for p in pieces] == [10] * 10
     assert all(p.duration <= 0.1 + 1e-12 for p in pieces)
