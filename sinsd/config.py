@@ -46,6 +46,7 @@ from sinsd.filters.registry import (
     FilterOptions,
     check_option,
 )
+from sinsd.models.paper_span import DEFAULT_MAX_SPAN_S
 from sinsd.sensors import TABLE1
 
 FilterKind = Literal[tuple(REGISTRY)]  # type: ignore[valid-type]
@@ -397,7 +398,9 @@ class FilterConfig(_Section):
     ``rate_hz``: epochs per second of sensor time.
     ``budget_ms``: compute deadline of one step. ``on_overrun``: what an overrun does
     (``docs/daemon.md``). ``q_accel`` (m/s²)²/s and ``q_gyro`` (rad/s)²/s: PSDs of the paper
-    model's specific-force and rate random walks.
+    model's specific-force and rate random walks. ``paper_max_span_s`` (s): with GNSS aiding,
+    the paper model (its span-mean form) predicts and updates over spans of at most this
+    long, cut at sample times (``docs/model.md``).
     ``obs_floor_accel_mps2``/``obs_floor_gyro_radps``: lower bound on the SD of an epoch's
     mean observation (per-sample SD / √count is floored at this). ``seed``: the filter's
     random generator (particle filters), so runs and replays are reproducible.
@@ -423,6 +426,7 @@ class FilterConfig(_Section):
     seed: Annotated[int, Field(ge=0)] = 0
     q_accel: NonNegFloat = 1e-4
     q_gyro: NonNegFloat = 1e-6
+    paper_max_span_s: PosFloat = DEFAULT_MAX_SPAN_S
     obs_floor_accel_mps2: NonNegFloat = 5e-5
     obs_floor_gyro_radps: NonNegFloat = 5e-5
 

@@ -70,7 +70,7 @@ from sinsd.filters.registry import FilterOptions, filter_entry
 from sinsd.models.base import Model
 from sinsd.models.nav import ImuEpoch, NavModel, NavParams, ned_covariance
 from sinsd.models.paper import ModelParams, SinsModel, initial_state
-from sinsd.models.paper_span import SpanSinsModel
+from sinsd.models.paper_span import DEFAULT_MAX_SPAN_S, SpanSinsModel
 from sinsd.models.preintegration import SAMPLE_KINDS
 from sinsd.runtime.counters import CounterSink, Reason
 from sinsd.runtime.deadline import DeadlineMonitor
@@ -103,6 +103,7 @@ class Settings:
     sensor: SensorErrors = field(default_factory=SensorErrors)
     q_accel: float = ModelParams.q_accel
     q_gyro: float = ModelParams.q_gyro
+    paper_max_span_s: float = DEFAULT_MAX_SPAN_S  # paper + aiding: the longest span, s
     obs_floor: tuple[float, ...] = (5e-5,) * 3 + (5e-5,) * 3  # SD floor [accel, gyro]
     init_mode: str = "config"
     config_ic: InitialConditions = field(default_factory=lambda: InitialConditions(
@@ -326,9 +327,9 @@ class Runtime:
             self.filter = self.belief = self.model = None
             return
         model_changed = ((new.sensor, new.q_accel, new.q_gyro, new.sample_rate_hz,
-                          new.sample_kind)
+                          new.sample_kind, new.paper_max_span_s)
                          != (old.sensor, old.q_accel, old.q_gyro, old.sample_rate_hz,
-                             old.sample_kind))
+                             old.sample_kind, old.paper_max_span_s))
         # An option rebuilds the filter only if the configured filter takes it.
         options_changed = (new.filter_options.for_kind(new.kind)
                            != old.filter_options.for_kind(new.kind))
@@ -470,7 +471,8 @@ class Runtime:
         params = ModelParams(lat0_rad=math.radians(lat), h0_m=h, sensor=s.sensor,
                              q_accel=s.q_accel, q_gyro=s.q_gyro)
         if self._aided():
-            return SpanSinsModel(params, sample_kind=s.sample_kind)
+            return SpanSinsModel(params, max_span_s=s.paper_max_span_s,
+                                 sample_kind=s.sample_kind)
         return SinsModel(params)
 
     def _carried_conditions(self) -> tuple[InitialConditions, Array]:

@@ -50,6 +50,7 @@ def settings_from_config(cfg: Config) -> Settings:
         budget_ms=f.budget_ms,
         rate_hz=f.rate_hz, filter_options=f.filter_options(), seed=f.seed,
         sensor=sensor_errors(cfg), q_accel=f.q_accel, q_gyro=f.q_gyro,
+        paper_max_span_s=f.paper_max_span_s,
         obs_floor=(f.obs_floor_accel_mps2,) * 3 + (f.obs_floor_gyro_radps,) * 3,
         init_mode="config" if g.source == "config" else "gnss", config_ic=ic,
         min_accuracy_m=g.min_accuracy_m, max_velocity_accuracy_mps=g.max_velocity_accuracy_mps,

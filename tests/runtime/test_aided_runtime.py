@@ -15,8 +15,11 @@ from drivers.samples import AttitudePrior, GnssFix
 from sinsd import quat
 from sinsd.aiding.checks import GnssCheckLimits
 from sinsd.aiding.fusion import AidingSettings
+from sinsd.config import ConfigError, parse_config
 from sinsd.earth import DEFAULT_ORIGIN
+from sinsd.models.paper_span import SpanSinsModel
 from sinsd.runtime import InitialConditions, Reason, Runtime, Settings
+from sinsd.runtime.settings import settings_from_config
 from sinsd.sensors import SensorErrors
 from sinsd.sim.bridge import SimSource
 from sinsd.sim.gnss import GnssSimSettings
@@ -165,3 +168,15 @@ def test_paper_model_is_aided_in_the_runtime():
     assert all(o.valid and o.updated for _, _, o in rows[1:])
     c = outs[-1].counters
     assert c["aiding.fused.position"] >= 5 * (len(rows) - 2) and c["aiding.late"] == 0
+
+
+def test_the_paper_models_longest_span_comes_from_the_config():
+    """With aiding the daemon's paper model is the span-mean form with the configured longest
+    span; a bad value is refused, naming the key."""
+    cfg = parse_config({"filter": {"model": "paper", "paper_max_span_s": 0.05},
+                        "gnss": {"source": "sim"}})
+    rt = Runtime(settings_from_config(cfg), clock=FakeClock())
+    model = rt._make_model(None)
+    assert isinstance(model, SpanSinsModel) and model.max_span_s == 0.05
+    with pytest.raises(ConfigError, match=r"filter\.paper_max_span_s"):
+        parse_config({"filter": {"paper_max_span_s": 0.0}})

@@ -346,13 +346,25 @@ class MPF(Filter):
                 sht: Array | None, measurement: Measurement | None = None
                 ) -> tuple[Array, Array] | None:
         """Target moments of the resample-move: the Gaussian (linear-MMSE) update of the
-        predicted mixture with its own cross-covariances, mean Σ w₀ᵢ mᵢ + K ν and covariance
-        Pxx − K Pxyᵀ, K = Pxy Smix⁻¹; None without a pending belief or with the moves off."""
-        if not (belief.pending and self.roughening > 0.0):
+        mixture before the update with its own cross-covariances, mean Σ w₀ᵢ mᵢ + K ν and
+        covariance Pxx − K Pxyᵀ, K = Pxy Smix⁻¹; None with the moves off.
+
+        A predicted (pending) belief's components are the joint Gaussians N(mᵢ, Σᵢ); an
+        updated one's (a second measurement at the same time, such as a GNSS fix after the
+        span's reading) are the particle xⁿᵢ with its KF N(x̂ˡᵢ, Pᵢ), i.e. Σᵢ = blkdiag(0, Pᵢ)
+        and Σᵢ Hᵢᵀ = [0; Pᵢ Cᵢᵀ]."""
+        if not self.roughening > 0.0:
             return None
         m = belief.X
         Dm = m - w0 @ m
-        if sht is not None:
+        if not belief.pending:
+            li = self._li
+            C = self._H(m, measurement)[:, :, li]
+            Pxx = (Dm.T * w0) @ Dm
+            Pxx[np.ix_(li, li)] += np.tensordot(w0, belief.P, axes=1)
+            Pxy = (Dm.T * w0) @ Dy
+            Pxy[li] += np.tensordot(w0, belief.P @ np.swapaxes(C, -1, -2), axes=1)
+        elif sht is not None:
             assert belief.joint is not None
             Pxx = belief.joint.weighted(w0) + (Dm.T * w0) @ Dm
             sh = np.empty((m.shape[1], sht.shape[2]))
