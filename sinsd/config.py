@@ -504,7 +504,10 @@ class RuntimeConfig(_Section):
     whose horizontal 1-σ exceeds this is published ``valid = false``; so is one that has gone
     ``deadreckon_timeout_s`` without a fused GNSS fix (counted from its start when it never
     had one). ``gnss_outage_after_s``: with aiding on, an epoch that long after the last
-    fused fix is DEGRADED with the reason ``gnss_outage``."""
+    fused fix is DEGRADED with the reason ``gnss_outage``. ``max_nis_ratio``: with aiding
+    on, an epoch whose GNSS innovations over the last ``nis_window_s`` are this many times
+    larger (in the median, normalised squared size) than the filter's own covariance
+    predicts is DEGRADED with the reason ``overconfident`` (``docs/daemon.md``)."""
 
     stale_timeout_s: PosFloat = 2.0
     min_sample_fraction: Annotated[float, Field(ge=0, le=1)] = 0.9
@@ -513,6 +516,8 @@ class RuntimeConfig(_Section):
     max_valid_sigma_m: PosFloat = 10.0
     deadreckon_timeout_s: PosFloat = 10.0
     gnss_outage_after_s: PosFloat = 1.0
+    max_nis_ratio: PosFloat = 4.0
+    nis_window_s: PosFloat = 30.0
 
 
 # --- the whole file ----------------------------------------------------------------------

@@ -48,6 +48,10 @@ LAYOUTS: dict[str, Layout] = {
 }
 
 
+def _finite_or_none(v: float | None) -> float | None:
+    return float(v) if v is not None and math.isfinite(v) else None
+
+
 def _l(v: np.ndarray) -> list[float]:
     return [float(a) for a in v]
 
@@ -100,7 +104,8 @@ def health_payload(out) -> Health:
                   counters={k: int(v) for k, v in out.counters.items() if v >= 0}, nis=nis,
                   degraded=[str(r) for r in getattr(out, "degraded", ())],
                   since_aided_s=since if since is not None and math.isfinite(since) else None,
-                  gnss_checks_failed=list(getattr(out, "gnss_checks_failed", ())))
+                  gnss_checks_failed=list(getattr(out, "gnss_checks_failed", ())),
+                  nis_ratio=_finite_or_none(getattr(out, "nis_ratio", None)))
 
 
 def innovations_payload(out) -> Innovations | None:

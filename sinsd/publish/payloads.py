@@ -92,8 +92,8 @@ class Health(_Payload):
     (bad frames by reason, gaps, rejected messages, repairs, publisher drops, …; monotonic
     since start; ``docs/counters.md``) and the last step's NIS (None before the first
     update; with the nav model None until a GNSS fix or a rest update is fused), the reasons
-    of a DEGRADED epoch, the seconds since the last fused fix and the receiver checks the
-    newest fix failed."""
+    of a DEGRADED epoch, the seconds since the last fused fix, the receiver checks the
+    newest fix failed and the GNSS innovations' consistency ratio."""
 
     schema_: Literal["sinsd.health/1"] = Field("sinsd.health/1", alias="schema")
     state: HealthState
@@ -107,6 +107,11 @@ class Health(_Payload):
     gnss_checks_failed: list[str] = Field(default_factory=list,
                                           description="quality checks the newest fix failed "
                                           "(fix_type, satellites, h_acc, v_acc, s_acc)")
+    nis_ratio: NonNeg | None = Field(
+        None, description="median over the GNSS measurements of the last runtime.nis_window_s "
+        "of NIS / median of chi2(m): about 1 when the covariance is honest, c when it is c "
+        "times too small; above runtime.max_nis_ratio the epoch is DEGRADED (overconfident); "
+        "null without aiding or with fewer than 30 measurements in the window")
 
 
 class InnovationRecord(BaseModel):

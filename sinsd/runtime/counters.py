@@ -34,6 +34,7 @@ class Reason(StrEnum):
     REPAIRS = "repairs"  # the filter repaired its covariance
     OVERRUN = "overrun"  # the step took longer than the budget
     GNSS_OUTAGE = "gnss_outage"  # aiding configured, but no fix fused for outage_after_s
+    OVERCONFIDENT = "overconfident"  # GNSS innovations far larger than the covariance says
 
 
 class CounterSink:

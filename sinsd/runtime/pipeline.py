@@ -62,6 +62,7 @@ from numpy.typing import NDArray
 
 from sinsd.aiding.align import YawBankFilter
 from sinsd.aiding.checks import GnssQuality
+from sinsd.aiding.consistency import ConsistencyMonitor
 from sinsd.aiding.fusion import AidingSettings, GnssFusion, Innovation, Prefixed
 from sinsd.aiding.timing import MeanSpan, cut_epoch
 from sinsd.earth import DEFAULT_ORIGIN
@@ -122,6 +123,8 @@ class Settings:
     max_valid_sigma_m: float = 10.0  # pose invalid above this horizontal 1-σ
     deadreckon_timeout_s: float = 10.0  # pose invalid after this long without aiding
     outage_after_s: float = 1.0  # GNSS_OUTAGE after this long without a fused fix
+    max_nis_ratio: float = 4.0  # OVERCONFIDENT above this median NIS ratio (consistency.py)
+    nis_window_s: float = 30.0  # ... over the GNSS records of this many seconds
     hold_margin_s: float = 0.1  # an epoch waits delay + this for its fixes to arrive
     align_yaw_sd_rad: float = math.radians(20.0)  # nav + aiding: a larger initial heading SD
     #                                               aligns in motion (ALIGNING) first
@@ -222,6 +225,7 @@ class Output:
     since_aided_s: float | None = None  # sensor s since the last fused fix (None: never)
     innovations: tuple[Innovation, ...] = ()  # the epoch's measurement records
     gnss_checks_failed: tuple[str, ...] = ()  # the newest fix's failed quality checks
+    nis_ratio: float | None = None  # the GNSS innovations' median NIS ratio (consistency.py)
 
 
 def _merged(diags: list) -> object | None:
@@ -286,6 +290,7 @@ class Runtime:
         self._held: deque[Epoch] = deque()  # closed epochs waiting for their fixes
         self._t_init: float | None = None  # sensor time the estimate started
         self._innov: tuple[Innovation, ...] = ()
+        self._consistency = self._make_monitor(settings)
 
     # --- configuration -------------------------------------------------------------------
     @staticmethod
@@ -293,6 +298,10 @@ class Runtime:
         return Initializer(mode=s.init_mode, config_ic=s.config_ic,
                            min_accuracy_m=s.min_accuracy_m,
                            max_velocity_accuracy_mps=s.max_velocity_accuracy_mps)
+
+    @staticmethod
+    def _make_monitor(s: Settings) -> ConsistencyMonitor:
+        return ConsistencyMonitor(window_s=s.nis_window_s, max_ratio=s.max_nis_ratio)
 
     @property
     def filter_name(self) -> str:
@@ -307,6 +316,8 @@ class Runtime:
         attitude with their SDs (sensor errors back at the prior), about the same origin."""
         old, self.settings = self.settings, new
         self.deadline.budget_ms, self.deadline.policy = new.budget_ms, new.on_overrun
+        if (new.nis_window_s, new.max_nis_ratio) != (old.nis_window_s, old.max_nis_ratio):
+            self._consistency = self._make_monitor(new)
         if new.rate_hz != old.rate_hz:
             b = EpochBuilder(new.rate_hz)
             b.counters = self.builder.counters
@@ -528,6 +539,7 @@ class Runtime:
         self._carry = None
         self.counters.inc("init")
         self.belief = self.filter.initialize(x0, P0, rng=self.rng)
+        self._consistency.clear()
         self.fusion = None
         if self._aided():
             self.fusion = GnssFusion(self.model, self.filter, self.origin, s.aiding,
@@ -592,6 +604,7 @@ class Runtime:
         self.counters.inc("reinits")
         self.counters.inc("reinits." + reason)
         reasons.append(Reason.REINIT)
+        self._consistency.clear()
 
     def _run_step(self, ep: Epoch, number: int, reasons: list[Reason], *, predict: bool,
                   u: ImuEpoch | None = None) -> Output:
@@ -707,6 +720,9 @@ class Runtime:
             valid = False
         if self.fusion is not None and unaided > s.outage_after_s:
             reasons.append(Reason.GNSS_OUTAGE)
+        self._consistency.offer(self._innov, t)
+        if self.fusion is not None and self._consistency.overconfident():
+            reasons.append(Reason.OVERCONFIDENT)
         return valid, since
 
     def _aligned(self, bank: YawBankFilter, belief: object) -> object:
@@ -758,6 +774,7 @@ class Runtime:
                       updated=updated, closed_at=closed_at, counters=self.counters.snapshot(),
                       degraded=tuple(reasons), model=self.settings.model,
                       since_aided_s=since_aided,
+                      nis_ratio=self._consistency.ratio() if kind == "epoch" else None,
                       innovations=self._innov if kind == "epoch" else (),
                       gnss_checks_failed=(self._quality.last_failed
                                           if self._quality is not None else ()))

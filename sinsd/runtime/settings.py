@@ -58,7 +58,8 @@ def settings_from_config(cfg: Config) -> Settings:
         reinit_inflation=rt.reinit_inflation, sample_rate_hz=cfg.sensor.noise_rate_hz,
         sample_kind=cfg.sensor.sample_kind, aiding=aiding_settings(cfg),
         max_valid_sigma_m=rt.max_valid_sigma_m, deadreckon_timeout_s=rt.deadreckon_timeout_s,
-        outage_after_s=rt.gnss_outage_after_s,
+        outage_after_s=rt.gnss_outage_after_s, max_nis_ratio=rt.max_nis_ratio,
+        nis_window_s=rt.nis_window_s,
         align_yaw_sd_rad=math.radians(g.align_yaw_sd_deg))
 
 

@@ -76,6 +76,9 @@ STATE_SCHEMA: dict[str, Any] = {
                  "DEGRADED 3, STALE 4"},
         "nis": {"type": ["number", "null"]},
         "since_aided_s": {"type": ["number", "null"], "description": "s"},
+        "nis_ratio": {"type": ["number", "null"], "description": "GNSS innovations' median "
+                      "NIS / chi2 median over the window; ~1 honest, > max_nis_ratio "
+                      "overconfident"},
         "degraded": {"type": "integer", "description": "number of DEGRADED reasons"},
     },
 }
@@ -166,7 +169,8 @@ def state_message(health: Health) -> dict[str, Any]:
     """``/P/state``: the health state with its number (``STATE_CODES``)."""
     return {"t": health.t, "epoch": health.epoch, "state": health.state,
             "code": STATE_CODES[health.state], "nis": health.nis,
-            "since_aided_s": health.since_aided_s, "degraded": len(health.degraded)}
+            "since_aided_s": health.since_aided_s, "nis_ratio": health.nis_ratio,
+            "degraded": len(health.degraded)}
 
 
 def innovation_messages(inn: Innovations) -> list[tuple[str, float, dict[str, Any]]]:

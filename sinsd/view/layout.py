@@ -122,8 +122,9 @@ def layout(prefixes: list[str] | tuple[str, ...] = DEFAULT_PREFIXES) -> fl.Layou
                                  [("innovation/position.test_ratio", "position"),
                                   ("innovation/velocity.test_ratio", "velocity")],
                                  y_label="1")),
-                     (1.0, _plot("NIS, since aided", ps,
-                                 [("state.nis", "NIS"), ("state.since_aided_s", "since aided s")],
+                     (1.0, _plot("NIS, its window ratio, since aided", ps,
+                                 [("state.nis", "NIS"), ("state.nis_ratio", "NIS ratio"),
+                                  ("state.since_aided_s", "since aided s")],
                                  y_label="1, s")))),
         (1.0, _plot("position innovation ± 1-σ", ps,
                     [(f"innovation/position.innovation[{i}]", f"ν{n}")

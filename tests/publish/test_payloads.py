@@ -18,7 +18,8 @@ TOPIC_FIELDS = {
              "accel_bias_mps2_sigma", "gyro_bias_radps_sigma", "accel_scale_sigma",
              "gyro_scale_sigma"},
     "timing": {"step_ms", "budget_ms", "overrun", "overruns_total", "samples", "latency_ms"},
-    "health": {"state", "counters", "nis", "degraded", "since_aided_s", "gnss_checks_failed"},
+    "health": {"state", "counters", "nis", "degraded", "since_aided_s", "gnss_checks_failed",
+               "nis_ratio"},
     "innovations": {"records"},
 }
 COMMON = {"schema", "t", "epoch", "filter"}

@@ -7,6 +7,7 @@ dead-reckoning timeout) and recovers."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -43,9 +44,10 @@ def flown():
     return _fly(src, ic, attitude=True)
 
 
-def _fly(src: SimSource, ic: InitialConditions, *, attitude: bool, **kw):
+def _fly(src: SimSource, ic: InitialConditions, *, attitude: bool, fix_map=None, **kw):
     """The runtime (nav, ekf, aiding; ``kw`` other settings) over the whole simulated
-    stream; with ``attitude`` an autopilot's attitude (the truth's, σ 2°) beside each fix."""
+    stream; with ``attitude`` an autopilot's attitude (the truth's, σ 2°) beside each fix;
+    ``fix_map`` rewrites each fix."""
     settings = Settings(**{"model": "nav", "kind": "ekf", "init_mode": "gnss",
                            "config_ic": ic, "aiding": AidingSettings(delay_s=0.11), **kw})
     clock = FakeClock()
@@ -56,6 +58,8 @@ def _fly(src: SimSource, ic: InitialConditions, *, attitude: bool, **kw):
         clock.advance(0.01)
         items = []
         for it in src.poll():
+            if fix_map is not None and isinstance(it, GnssFix):
+                it = fix_map(it)
             items.append(it)
             if attitude and isinstance(it, GnssFix):
                 q = trajectory("copter", np.array([src.bridge.sim_time(it.t_s)])).q[0]
@@ -92,6 +96,44 @@ def test_starts_after_the_receiver_is_trusted_and_stays_on_the_truth(flown):
     assert max(e for _, e, _ in aided) < 3.0
     assert all(o.valid and Reason.GNSS_OUTAGE not in o.degraded for _, _, o in aided)
     assert all(o.updated for _, _, o in aided[1:])  # the first is the initialisation
+
+
+def test_an_honest_filter_is_not_flagged_overconfident(flown):
+    outs, src, _ = flown
+    rows = _errors(outs, src)
+    ratios = [o.nis_ratio for t, _, o in rows if t < OUTAGE[0]]
+    assert ratios[-1] is not None and max(r for r in ratios if r is not None) < 2.0
+    assert all(Reason.OVERCONFIDENT not in o.degraded for _, _, o in rows)
+    assert outs[-1].counters.get("degraded.overconfident", 0) == 0
+
+
+def test_a_receiver_reporting_a_quarter_of_its_error_makes_the_epochs_overconfident():
+    """Fixes 4 times noisier than the accuracy they report (6 m and 1.2 m/s said to be
+    1.5 m and 0.3 m/s): the filter's innovation covariance is ~16 times too small, which the
+    window's median NIS ratio shows as DEGRADED (overconfident)."""
+    src = SimSource(scenario="copter", seed=7, speed=None, duration_s=45.0,
+                    sensor=SensorErrors(), gnss=True, via="direct",
+                    gnss_settings=GnssSimSettings(delay_s=0.11, h_sigma_m=6.0, v_sigma_m=6.0,
+                                                  vel_sigma_mps=1.2),
+                    lat0_deg=DEFAULT_ORIGIN.lat_deg, lon0_deg=DEFAULT_ORIGIN.lon_deg,
+                    h0_m=DEFAULT_ORIGIN.alt_m)
+    tr0 = trajectory("copter", np.array([0.0]))
+    ic = InitialConditions(*DEFAULT_ORIGIN, (0.0, 0.0, 0.0), tuple(tr0.q[0]), (3.0,) * 3,
+                           (0.3,) * 3, (math.radians(2.0),) * 3)
+
+    def quarter(f: GnssFix) -> GnssFix:
+        return replace(f, h_acc_m=f.h_acc_m / 4, v_acc_m=f.v_acc_m / 4,
+                       vel_acc_mps=f.vel_acc_mps / 4)
+
+    outs, src, _ = _fly(src, ic, attitude=True, fix_map=quarter,
+                        aiding=AidingSettings(delay_s=0.11,
+                                              checks=GnssCheckLimits(check_pass_s=2.0,
+                                                                     max_h_acc_m=5.0)))
+    late = [o for o in outs if o.x is not None and o.nis_ratio is not None][-10:]
+    assert len(late) == 10
+    assert all(o.nis_ratio > 4.0 and Reason.OVERCONFIDENT in o.degraded
+               and o.state == "DEGRADED" for o in late), [o.nis_ratio for o in late]
+    assert outs[-1].counters["degraded.overconfident"] >= 10
 
 
 def test_outage_degrades_then_invalidates_then_recovers(flown):
