@@ -121,3 +121,50 @@ def test_static_move_keeps_the_predicted_observation_and_the_prior() -> None:
     np.testing.assert_allclose(z.std(axis=0), 1.0, atol=0.03)
     c = np.mean((X[:, st] - mean[sel]) / sd[sel] * z, axis=0)
     np.testing.assert_allclose(c, np.sqrt(1 - 0.25), atol=0.03)
+
+
+def test_a_second_update_moves_the_survivors_to_the_gaussian_update_of_the_mixture() -> None:
+    """A GNSS fix after the span's own reading (an update of an updated belief): the target
+    is the Kalman update of the mixture's moments (the measurement is linear here), and the
+    survivors of its resampling are moved there, not left as copies."""
+    from sinsd.aiding.gnss import PaperGnssMeasurement
+    from sinsd.filters import MPF
+    from sinsd.filters.mpf.belief import mixture_innovation
+    from sinsd.models.paper import initial_state
+    from sinsd.models.paper_span import SpanSinsModel
+
+    m = SpanSinsModel()
+    g = np.random.default_rng(11)
+    x0, P0 = initial_state(m, r_ned=np.zeros(3), v_ned=np.array([5.0, 0.0, 0.0]),
+                           q=np.array([1.0, 0.0, 0.0, 0.0]),
+                           y0=np.array([0.0, 0.0, -9.81, 0.0, 0.0, 0.0]), pos_sd=3.0,
+                           vel_sd=0.3, att_sd_rad=0.02)
+    f = MPF(m, particles=100, roughening=1.0, resample_threshold=1.0)
+    b = f.initialize(x0, P0, rng=g)
+    b = f.predict(b, 0.1, rng=g)
+    b, _ = f.update(b, m.observe(x0[None])[0], np.diag([1e-4] * 3 + [1e-6] * 3), rng=g)
+    assert not b.pending
+    meas = PaperGnssMeasurement("position", np.zeros(3))
+    y, R = x0[:3] + np.array([2.0, -1.0, 0.5]), np.eye(3) * 1.5**2
+    w0 = np.exp(b.log_weights)
+    li = f._li
+    # the target by hand: the Kalman update of the mixture's mean and covariance
+    mean = w0 @ b.X
+    D = b.X - mean
+    cov = (D.T * w0) @ D
+    cov[np.ix_(li, li)] += np.tensordot(w0, b.P, axes=1)
+    H = np.zeros((3, m.n))
+    H[:, :3] = np.eye(3)
+    S = H @ cov @ H.T + R
+    K = cov @ H.T @ np.linalg.inv(S)
+    want_mean, want_cov = mean + K @ (y - H @ mean), cov - K @ S @ K.T
+    Yh = meas.observe(b.X)
+    C = np.asarray(meas.jacobian(b.X))[:, :, li]
+    S_i = C @ b.P @ np.swapaxes(C, -1, -2) + R
+    _, Dy, Smix, innov, _ = mixture_innovation(w0, Yh, S_i, y)
+    M, Pi = f._target(b, w0, Dy, Smix, innov, None, meas)
+    np.testing.assert_allclose(M, want_mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(Pi, want_cov, rtol=0, atol=1e-9 * np.abs(want_cov).max())
+    b2, _ = f.update(b, y, R, rng=g, measurement=meas)
+    assert np.unique(b2.X, axis=0).shape[0] == 100  # moved, not copies
+    np.testing.assert_allclose(b2.X[:, li].mean(axis=0), want_mean[li], rtol=0, atol=1e-8)

@@ -19,7 +19,8 @@ f(xᵢ); xⁿ is drawn from that conditional q with antithetic normals. (2) The 
 on the drawn xⁿ: with the Cholesky factor L of Σᵢ ordered [n, l], x̂ˡ = fˡ + Lₗₙ Lₙₙ⁻¹ (xⁿ − fⁿ),
 P = Lₗₗ Lₗₗᵀ. (3) Weights: log wᵢ += log N(y; h(xᵢ), Cᵢ Pᵢ Cᵢᵀ + R) + log N(xⁿ; fⁿ, Σₙₙ) −
 log q(xⁿ), then the per-particle KF update with y. Resample when ESS < N/2, then the
-moment-matched move to the Gaussian (linear-MMSE) update of the predicted mixture and the
+moment-matched move to the Gaussian (linear-MMSE) update of the mixture before the update
+(predicted, or already updated at the same time) and the
 pCN move of the static components (``roughening`` = their h and β; 0 = off). Without an
 observation (two predicts in a row) the particle part is drawn from the prior.
 
