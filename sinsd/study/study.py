@@ -105,12 +105,12 @@ def run_study(config: StudyConfig, specs: list[FilterSpec], *, workers: int = 2,
     if progress is None:
         progress = sys.stderr.isatty()
     own = engine is None and (scheduler is not None or not shared)
-    starter = ThreadPoolExecutor(1) if engine is None else None
-    started = None
+    starter = None
     if own:
         engine = Engine(scheduler, workers, progress=progress, preload=PRELOAD)
-        started = starter.submit(engine.__enter__)
-    elif engine is None:
+        started = engine.start_in_background()
+    elif engine is None:  # the shared engine has no object before it starts
+        starter = ThreadPoolExecutor(1)
         started = starter.submit(shared_engine, workers, PRELOAD)
     else:  # given, perhaps still starting in the background: draw the runs meanwhile
         started = engine.pending_start
