@@ -337,10 +337,11 @@ class Runtime:
                 self._carry = (x, P, old.model)
             self.filter = self.belief = self.model = None
             return
-        model_changed = ((new.sensor, new.q_accel, new.q_gyro, new.sample_rate_hz,
-                          new.sample_kind, new.paper_max_span_s)
-                         != (old.sensor, old.q_accel, old.q_gyro, old.sample_rate_hz,
-                             old.sample_kind, old.paper_max_span_s))
+        span = new.paper_max_span_s != old.paper_max_span_s and new.model == "paper"
+        model_changed = span or ((new.sensor, new.q_accel, new.q_gyro, new.sample_rate_hz,
+                                  new.sample_kind)
+                                 != (old.sensor, old.q_accel, old.q_gyro, old.sample_rate_hz,
+                                     old.sample_kind))
         # An option rebuilds the filter only if the configured filter takes it.
         options_changed = (new.filter_options.for_kind(new.kind)
                            != old.filter_options.for_kind(new.kind))
@@ -706,7 +707,9 @@ class Runtime:
         """(valid, seconds since the last fused fix) of the estimate published at ``t``:
         invalid when its horizontal 1-σ exceeds ``max_valid_sigma_m`` or it has gone
         ``deadreckon_timeout_s`` without aiding (since its start when never aided); with
-        aiding configured, GNSS_OUTAGE after ``outage_after_s`` without a fused fix."""
+        aiding configured, GNSS_OUTAGE after ``outage_after_s`` without a fused fix and
+        OVERCONFIDENT when the window's GNSS innovations say the covariance is more than
+        ``max_nis_ratio`` times too small (:mod:`sinsd.aiding.consistency`)."""
         s = self.settings
         last = self.fusion.last_fused_t if self.fusion is not None else None
         since = None if last is None else max(t - last, 0.0)
