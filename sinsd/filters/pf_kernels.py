@@ -27,6 +27,7 @@ from sinsd.filters.base import Array
 from sinsd.models.base import Model
 from sinsd.models.nav import DP, DTH, DV, NavModel, _dcm, increment_noise_factor
 from sinsd.models.paper import SinsModel
+from sinsd.models.paper_span import SpanSinsModel
 from sinsd.state import BA, BW, N_OBS, N_STATE, SA, SW, A, Q, R, V, W
 
 
@@ -253,8 +254,11 @@ class NavKernels:
 
 
 # Fast kernels by model type (a subclass takes its nearest declared base's); any other model
-# goes through GeneralKernels.
-KERNELS: dict[type, Callable[[Any], Kernels]] = {SinsModel: PaperKernels, NavModel: NavKernels}
+# goes through GeneralKernels. The span-mean variant subclasses the paper model but has 34
+# states, which the 28-state row kernels do not know: it is declared to take the general ones.
+KERNELS: dict[type, Callable[[Any], Kernels]] = {SinsModel: PaperKernels,
+                                                 SpanSinsModel: GeneralKernels,
+                                                 NavModel: NavKernels}
 
 
 def kernels_for(model: Model) -> Kernels:

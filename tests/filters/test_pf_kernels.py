@@ -14,6 +14,7 @@ from sinsd.filters.pf_kernels import (
     per_state,
 )
 from sinsd.models.paper import ModelParams, SinsModel
+from sinsd.models.paper_span import SpanSinsModel
 from sinsd.state import N_STATE
 
 
@@ -34,6 +35,28 @@ def test_kernels_are_declared_by_model_type() -> None:
     assert isinstance(kernels_for(SinsModel()), PaperKernels)
     lin = LinearGaussianModel(np.eye(2), np.eye(1, 2), np.eye(2))
     assert isinstance(kernels_for(lin), GeneralKernels)
+    assert isinstance(kernels_for(SpanSinsModel()), GeneralKernels)  # 34 states, not 28
+
+
+def test_the_span_mean_variant_predicts_and_updates_with_the_pf() -> None:
+    """The bootstrap PF on the 34-state variant: its noise has the variant's dimension and a
+    predict–update cycle runs (the 28-state row kernels, which it used to inherit, broke the
+    first predict)."""
+    from sinsd.filters.pf import PF
+    from sinsd.models.paper import initial_state
+
+    m = SpanSinsModel()
+    x0, P0 = initial_state(m, r_ned=np.zeros(3), v_ned=np.zeros(3),
+                           q=np.array([1.0, 0.0, 0.0, 0.0]),
+                           y0=np.array([0.0, 0.0, -9.81, 0.0, 0.0, 0.0]), pos_sd=1.0,
+                           vel_sd=0.1, att_sd_rad=0.01)
+    g = np.random.default_rng(2)
+    f = PF(m, particles=200)
+    b = f.initialize(x0, P0, rng=g)
+    b = f.predict(b, 0.1, rng=g)
+    b, _ = f.update(b, m.observe(x0[None])[0], np.diag([1e-2] * 3 + [1e-4] * 3), rng=g)
+    x, P = f.mean_cov(b)
+    assert x.shape == (34,) and P.shape == (34, 34) and np.all(np.isfinite(P))
 
 
 def test_paper_observe_and_propagate_equal_the_reference() -> None:
