@@ -736,6 +736,7 @@ class Runtime:
         self.filter = self._factory(self.settings.kind, self.model, self.settings)
         self.fusion.filter = self.filter
         self.counters.inc("align.decided")
+        self._consistency.clear()  # the bank's innovations say nothing of the new filter
         log.info("heading decided: %.1f° ± %.1f°; running %s", math.degrees(psi),
                  math.degrees(sd), self.filter.name)
         return self.filter.initialize(x, P, rng=self.rng)
