@@ -98,12 +98,11 @@ def timing_payload(out, *, latency_ms: float) -> Timing:
 
 
 def health_payload(out) -> Health:
-    nis = out.nis if out.nis is not None and math.isfinite(out.nis) else None
-    since = getattr(out, "since_aided_s", None)
     return Health(t=out.t, epoch=out.epoch, filter=out.filter, state=out.state,
-                  counters={k: int(v) for k, v in out.counters.items() if v >= 0}, nis=nis,
+                  counters={k: int(v) for k, v in out.counters.items() if v >= 0},
+                  nis=_finite_or_none(out.nis),
                   degraded=[str(r) for r in getattr(out, "degraded", ())],
-                  since_aided_s=since if since is not None and math.isfinite(since) else None,
+                  since_aided_s=_finite_or_none(getattr(out, "since_aided_s", None)),
                   gnss_checks_failed=list(getattr(out, "gnss_checks_failed", ())),
                   nis_ratio=_finite_or_none(getattr(out, "nis_ratio", None)))
 
