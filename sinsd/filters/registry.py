@@ -12,12 +12,17 @@ Options (see ``docs/filters.md`` and ``docs/mpf.md`` for what they do):
                      component). ``mpf``: the jitter h of the moment-matched resample-move and
                      the pCN step β of the scale factors toward their prior.
 ``attitude_jitter``  ``mpf`` only: SD (rad/√s) of the rotation-vector random walk added to
-                     the particles' attitude in the time update, a number in [0, 1]; 0 = off.
+                     the particles' attitude in the time update, a number in [0, 1]; 0 = off;
+                     default the model's (0 on ``nav``, 1e-2 on ``paper``, 1e-3 on its
+                     span-mean variant).
 ``regularization``   ``pf`` only: bandwidth h in [0, 1] of the Liu–West move after
                      resampling (keeps the cloud's mean and covariance, renews every
                      component); 0 = off; default the model's (1 on ``nav``, 0 on ``paper``).
 ``resample_threshold``  resample when ESS < τ N, τ a number in (0, 1]; 1 = at every update
-                     (``pf``, ``mpf``); default the model's (1 on ``nav``, ½ on ``paper``).
+                     (``pf``, ``mpf``); default the model's (1 on ``nav``, ½ on ``paper``;
+                     ``mpf`` on the span-mean variant: 1 at a GNSS or other measurement
+                     update, ½ at the span's own reading). ``mpf``'s ``roughening``
+                     defaults likewise: 1 on ``nav`` and the span-mean variant, ½ on ``paper``.
 
 An option left ``None`` takes the kind's default (:attr:`FilterEntry.defaults`).
 """

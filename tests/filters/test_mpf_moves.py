@@ -168,3 +168,42 @@ def test_a_second_update_moves_the_survivors_to_the_gaussian_update_of_the_mixtu
     b2, _ = f.update(b, y, R, rng=g, measurement=meas)
     assert np.unique(b2.X, axis=0).shape[0] == 100  # moved, not copies
     np.testing.assert_allclose(b2.X[:, li].mean(axis=0), want_mean[li], rtol=0, atol=1e-8)
+
+
+def test_span_variant_moves_at_every_measurement_and_not_at_every_reading() -> None:
+    """The span-mean variant's defaults: jitter 1e-3 rad/√s, h = 1, and a resample-move at
+    every update with a Measurement (a GNSS fix), while the span's own reading resamples only
+    below N/2; an explicit ``resample_threshold`` applies to both."""
+    from sinsd.aiding.gnss import PaperGnssMeasurement
+    from sinsd.filters import MPF
+    from sinsd.models.paper import initial_state
+    from sinsd.models.paper_span import SpanSinsModel
+
+    m = SpanSinsModel()
+    f = MPF(m, particles=50)
+    assert (f.attitude_jitter, f.roughening, f.resample_threshold,
+            f.measurement_threshold) == (1e-3, 1.0, 0.5, 1.0)
+    explicit = MPF(m, particles=50, resample_threshold=0.3, roughening=0.5,
+                   attitude_jitter=1e-2)
+    assert (explicit.attitude_jitter, explicit.roughening, explicit.resample_threshold,
+            explicit.measurement_threshold) == (1e-2, 0.5, 0.3, 0.3)
+    paper = MPF(SinsModel(), particles=50)  # the 28-state model keeps its defaults
+    assert (paper.attitude_jitter, paper.roughening, paper.measurement_threshold) == (
+        1e-2, 0.5, 0.5)
+    g = np.random.default_rng(5)
+    x0, P0 = initial_state(m, r_ned=np.zeros(3), v_ned=np.array([5.0, 0.0, 0.0]),
+                           q=np.array([1.0, 0.0, 0.0, 0.0]),
+                           y0=np.array([0.0, 0.0, -9.81, 0.0, 0.0, 0.0]), pos_sd=3.0,
+                           vel_sd=0.3, att_sd_rad=0.02)
+    b = f.initialize(x0, P0, rng=g)
+    b = f.predict(b, 0.1, rng=g)
+    # a reading with a loose R leaves the weights unequal (no resampling above N/2) ...
+    b, d = f.update(b, m.observe(x0[None])[0], np.diag([1e-2] * 3 + [1e-4] * 3), rng=g)
+    assert d.ess is not None and 25 < d.ess < 50
+    assert np.ptp(b.log_weights) > 0.0
+    # ... a fix resamples and moves however high the ESS
+    meas = PaperGnssMeasurement("position", np.zeros(3))
+    b2, d2 = f.update(b, x0[:3] + 0.5, np.eye(3) * 1.5**2, rng=g, measurement=meas)
+    assert d2.ess is not None and d2.ess > 25
+    np.testing.assert_array_equal(b2.log_weights, np.full(50, -np.log(50)))
+    assert np.unique(b2.X, axis=0).shape[0] == 50

@@ -18,7 +18,9 @@ keeps the N joint Gaussians (``pending``); the particle part is drawn at the upd
 f(xᵢ); xⁿ is drawn from that conditional q with antithetic normals. (2) The KF conditioned
 on the drawn xⁿ: with the Cholesky factor L of Σᵢ ordered [n, l], x̂ˡ = fˡ + Lₗₙ Lₙₙ⁻¹ (xⁿ − fⁿ),
 P = Lₗₗ Lₗₗᵀ. (3) Weights: log wᵢ += log N(y; h(xᵢ), Cᵢ Pᵢ Cᵢᵀ + R) + log N(xⁿ; fⁿ, Σₙₙ) −
-log q(xⁿ), then the per-particle KF update with y. Resample when ESS < N/2, then the
+log q(xⁿ), then the per-particle KF update with y. Resample when ESS < τ N (τ =
+``resample_threshold``, ½ by default; on the span-mean variant of the paper model τ = 1 at an
+update with a ``Measurement`` such as a GNSS fix, ½ at the span's own reading), then the
 moment-matched move to the Gaussian (linear-MMSE) update of the mixture before the update
 (predicted, or already updated at the same time) and the
 pCN move of the static components (``roughening`` = their h and β; 0 = off). Without an
@@ -83,6 +85,7 @@ from sinsd.filters.resampling import (
 )
 from sinsd.models.base import Measurement, Model
 from sinsd.models.nav import NavModel
+from sinsd.models.paper_span import SpanSinsModel
 
 DEFAULT_PARTICLES = 100
 DEFAULT_ROUGHENING = 0.5
@@ -92,6 +95,12 @@ NAV_DEFAULT_ROUGHENING = 1.0
 NAV_DEFAULT_ATTITUDE_JITTER = 0.0
 # The nav engine resamples (and moves) at every update: docs/mpf.md, "Path degeneracy".
 NAV_DEFAULT_RESAMPLE_THRESHOLD = 1.0
+# The span-mean variant of the paper model (docs/mpf.md, "The span-mean variant"): a small
+# jitter, and a full moment-matched move at every GNSS (or other measurement) update, while
+# the span's own reading resamples only when ESS < N/2.
+SPAN_DEFAULT_ROUGHENING = 1.0
+SPAN_DEFAULT_ATTITUDE_JITTER = 1e-3  # rad/√s
+SPAN_DEFAULT_MEASUREMENT_THRESHOLD = 1.0
 
 
 class MPF(Filter):
@@ -118,6 +127,16 @@ class MPF(Filter):
                            partition)
             return
         self.resample_threshold = check_threshold(resample_threshold, ESS_FRACTION)
+        # The threshold at an update with a Measurement (a GNSS fix, a zupt): the same as at
+        # the model's own observation unless the span variant's default applies.
+        self.measurement_threshold = self.resample_threshold
+        if isinstance(model, SpanSinsModel):
+            if resample_threshold is None:
+                self.measurement_threshold = SPAN_DEFAULT_MEASUREMENT_THRESHOLD
+            if roughening is None:
+                roughening = SPAN_DEFAULT_ROUGHENING
+            if attitude_jitter is None:
+                attitude_jitter = SPAN_DEFAULT_ATTITUDE_JITTER
         structure = structure_for(model)
         if partition is None:
             partition = default_partition(model)
@@ -315,7 +334,8 @@ class MPF(Filter):
             raise FilterError(f"mpf: {exc}") from None
         ess = effective_sample_size(w)
         estimate = mixture_moments(Xu, Pu, w, self.partition.linear, self.model.normalize)
-        if resample_due(ess, self.particles, self.resample_threshold):
+        tau = self.resample_threshold if measurement is None else self.measurement_threshold
+        if resample_due(ess, self.particles, tau):
             idx = self._resample(w, rng)
             Pu = Pu[idx]
             lw = np.full(self.particles, -np.log(self.particles))
