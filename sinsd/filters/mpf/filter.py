@@ -95,9 +95,9 @@ NAV_DEFAULT_ROUGHENING = 1.0
 NAV_DEFAULT_ATTITUDE_JITTER = 0.0
 # The nav engine resamples (and moves) at every update: docs/mpf.md, "Path degeneracy".
 NAV_DEFAULT_RESAMPLE_THRESHOLD = 1.0
-# The span-mean variant of the paper model (docs/mpf.md, "The span-mean variant"): a small
-# jitter, and a full moment-matched move at every GNSS (or other measurement) update, while
-# the span's own reading resamples only when ESS < N/2.
+# The span-mean variant of the paper model (docs/mpf.md, "The span-mean variant's
+# defaults"): a small jitter, and a full moment-matched move at every GNSS (or other
+# measurement) update, while the span's own reading resamples only when ESS < N/2.
 SPAN_DEFAULT_ROUGHENING = 1.0
 SPAN_DEFAULT_ATTITUDE_JITTER = 1e-3  # rad/√s
 SPAN_DEFAULT_MEASUREMENT_THRESHOLD = 1.0
